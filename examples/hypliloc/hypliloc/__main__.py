@@ -1,0 +1,5 @@
+import sys
+
+from hypliloc.cli import main
+
+sys.exit(main())

@@ -1,0 +1,7 @@
+"""hypgeo: numerically careful hyperbolic geometry for PyTorch.
+
+``hypgeo.poincare`` holds the functional maths of the Poincare ball, ``hypgeo.PoincareBall`` is the
+manifold object (a geoopt manifold), and ``hypgeo.nn`` holds the layers.
+"""
+
+__version__ = "0.1.0"
