@@ -1,0 +1,267 @@
+"""Attention over node sets: the GA layer of HypLiLoc, its learnable-metric form, and hyperbolic attention.
+
+All layers read node sets batch-first, ``x: (B, N, C)``, and an optional ``mask: (B, N)`` bool tensor that is True
+for real nodes. Padded nodes (mask False) receive no attention weight, so they never change the outputs of real
+nodes; the outputs at padded nodes are zero (the origin, for the hyperbolic layer). A row whose keys are all padded
+gives zero weights, never NaN.
+
+Each head ``k`` works on its own slice of width ``d = C / heads`` of one shared linear map, as in the paper's
+eq. (FC) ``P_k = P W_k + b_k``; queries, keys and values are all ``P_k``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "AttentionStyle",
+    "ATTENTION_STYLES",
+    "METRICS",
+    "GraphAttention",
+    "MetricAttention",
+    "resolve_style",
+]
+
+
+@dataclass(frozen=True)
+class AttentionStyle:
+    """What happens around the attention product ``A_k P_k`` of a Euclidean attention layer.
+
+    The output is built in this order: ``y = concat_k A_k P_k``; ``y = y + x`` if ``residual``;
+    ``y = LayerNorm(y)`` if ``layer_norm``; ``y = ReLU(y)`` if ``relu``. ``scaled`` divides the attention scores
+    by ``sqrt(d)`` before the softmax.
+
+    Presets (see ``ATTENTION_STYLES``): ``"paper"`` is eqs. (Ak)/(AMk) as printed (no scaling, nothing around
+    the product); ``"published"`` is the authors' code (no scaling, LayerNorm then ReLU, no residual);
+    ``"transformer"`` is the usual post-norm block (scaled, residual, LayerNorm).
+    """
+
+    scaled: bool = False
+    residual: bool = False
+    layer_norm: bool = False
+    relu: bool = False
+
+
+ATTENTION_STYLES: dict[str, AttentionStyle] = {
+    "paper": AttentionStyle(),
+    "published": AttentionStyle(layer_norm=True, relu=True),
+    "transformer": AttentionStyle(scaled=True, residual=True, layer_norm=True),
+}
+
+METRICS = ("free", "symmetric", "positive_definite", "riemannian", None)
+_METRIC_INITS = ("zeros", "identity")
+
+
+def resolve_style(style: str | AttentionStyle) -> AttentionStyle:
+    """Return the ``AttentionStyle`` named by ``style`` (a key of ``ATTENTION_STYLES``) or ``style`` itself."""
+    if isinstance(style, AttentionStyle):
+        return style
+    if isinstance(style, str) and style in ATTENTION_STYLES:
+        return ATTENTION_STYLES[style]
+    raise ValueError(f"unknown attention style {style!r}; expected an AttentionStyle or one of {sorted(ATTENTION_STYLES)}")
+
+
+def _check_heads(dim: int, heads: int) -> int:
+    """Validate ``dim`` and ``heads`` and return the per-head width ``dim // heads``."""
+    if not isinstance(dim, int) or dim <= 0:
+        raise ValueError(f"dim must be a positive int, got {dim!r}")
+    if not isinstance(heads, int) or heads <= 0:
+        raise ValueError(f"heads must be a positive int, got {heads!r}")
+    if dim % heads != 0:
+        raise ValueError(f"heads={heads} does not divide dim={dim}")
+    return dim // heads
+
+
+def _check_nodes(x: Tensor, dim: int, mask: Tensor | None) -> None:
+    """Check that ``x`` is a ``(B, N, dim)`` node set and ``mask`` a matching ``(B, N)`` bool tensor."""
+    if x.dim() != 3 or x.shape[-1] != dim:
+        raise ValueError(f"expected nodes of shape (B, N, {dim}), got {tuple(x.shape)}")
+    if mask is not None:
+        if mask.dtype != torch.bool:
+            raise ValueError(f"mask must be a bool tensor, got dtype {mask.dtype}")
+        if mask.shape != x.shape[:2]:
+            raise ValueError(f"mask shape {tuple(mask.shape)} does not match nodes {tuple(x.shape[:2])}")
+
+
+def masked_softmax(scores: Tensor, mask: Tensor | None) -> Tensor:
+    """Row-wise softmax of ``scores: (B, H, N, N)`` over keys, with padded keys given exactly zero weight.
+
+    ``mask: (B, N)`` is True for real nodes. Padded keys are filled with the dtype's most negative finite value
+    rather than -inf, so a row with no real key gives a uniform softmax that the final multiplication by the
+    key mask turns into zeros (no NaN in the forward or the backward pass). Where a row has a real key, the
+    filled entries underflow to exactly 0, as -inf would.
+    """
+    if mask is None:
+        return torch.softmax(scores, dim=-1)
+    keep = mask[:, None, None, :]
+    scores = scores.masked_fill(~keep, torch.finfo(scores.dtype).min)
+    return torch.softmax(scores, dim=-1) * keep
+
+
+def _zero_padded(y: Tensor, mask: Tensor | None) -> Tensor:
+    """Set the rows of padded nodes of ``y: (B, N, C)`` to zero."""
+    return y if mask is None else y * mask[..., None]
+
+
+class _MultiHeadNodeAttention(nn.Module):
+    """Shared body of the Euclidean attention layers: one linear map split into heads, a styled output."""
+
+    def __init__(self, dim: int, heads: int, *, bias: bool, style: str | AttentionStyle) -> None:
+        super().__init__()
+        self.head_dim = _check_heads(dim, heads)
+        self.dim = dim
+        self.heads = heads
+        self.style = resolve_style(style)
+        self.proj = nn.Linear(dim, dim, bias=bias)
+        self.norm = nn.LayerNorm(dim) if self.style.layer_norm else None
+
+    def _scores(self, h: Tensor) -> Tensor:
+        """Attention logits ``(B, H, N, N)`` from per-head features ``h: (B, H, N, d)``."""
+        raise NotImplementedError
+
+    def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        """``x: (B, N, C)``, ``mask: (B, N)`` bool or None -> ``(B, N, C)``."""
+        _check_nodes(x, self.dim, mask)
+        b, n, _ = x.shape
+        h = self.proj(x).view(b, n, self.heads, self.head_dim).transpose(1, 2)
+        scores = self._scores(h)
+        if self.style.scaled:
+            scores = scores / math.sqrt(self.head_dim)
+        weights = masked_softmax(scores, mask)
+        y = (weights @ h).transpose(1, 2).reshape(b, n, self.dim)
+        if self.style.residual:
+            y = y + x
+        if self.norm is not None:
+            y = self.norm(y)
+        if self.style.relu:
+            y = torch.relu(y)
+        return _zero_padded(y, mask)
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, heads={self.heads}, style={self.style}"
+
+
+class GraphAttention(_MultiHeadNodeAttention):
+    r"""Multi-head attention over the complete graph of the nodes: the GA layer of HypLiLoc (Sec. 3.2).
+
+    .. math::
+        P_k = P W_k + b_k \quad\text{(eq. FC)}, \qquad
+        A_k = \mathrm{softmax}(P_k P_k^\top) \quad\text{(eq. Ak)}, \qquad
+        P^{GA} = \Vert_k\, A_k P_k .
+
+    Args:
+        dim: node width ``C`` (input and output).
+        heads: number of heads; must divide ``dim``.
+        bias: whether the linear map has the bias ``b_k``.
+        style: an ``AttentionStyle`` or a preset name: ``"paper"`` (default, the equations as printed),
+            ``"published"`` (the authors' code: LayerNorm and ReLU on the output), ``"transformer"``.
+
+    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool (True for real nodes) -> ``(B, N, C)``.
+    """
+
+    def __init__(self, dim: int, heads: int = 8, *, bias: bool = True, style: str | AttentionStyle = "paper") -> None:
+        super().__init__(dim, heads, bias=bias, style=style)
+
+    def _scores(self, h: Tensor) -> Tensor:
+        return h @ h.transpose(-1, -2)
+
+
+class _LearnableMetric(nn.Module):
+    """A learnable ``(d, d)`` (or ``(heads, d, d)``) matrix under one of the constraints of the paper's Table 4.
+
+    Parametrisations (``W``, ``S`` unconstrained, ``L`` lower triangular with diagonal ``exp(l)``):
+
+    - ``"free"``: ``M = W``.
+    - ``"symmetric"``: ``M = (W + W^T) / 2``.
+    - ``"positive_definite"``: ``M = L L^T + (S - S^T) / 2``, so ``x^T M x = |L^T x|^2 > 0`` for ``x != 0``
+      while ``M`` need not be symmetric.
+    - ``"riemannian"``: ``M = L L^T``, symmetric positive definite (a Cholesky factor with positive diagonal).
+    """
+
+    def __init__(self, metric: str, init: str, size: tuple[int, ...]) -> None:
+        super().__init__()
+        if metric not in METRICS or metric is None:
+            raise ValueError(f"unknown metric {metric!r}; expected one of {list(METRICS)}")
+        if init not in _METRIC_INITS:
+            raise ValueError(f"unknown metric init {init!r}; expected one of {list(_METRIC_INITS)}")
+        self.metric = metric
+        d = size[-1]
+        eye = torch.eye(d).expand(size).clone()
+        if metric in ("free", "symmetric"):
+            self.weight = nn.Parameter(eye if init == "identity" else torch.zeros(size))
+            return
+        if init == "zeros":
+            raise ValueError(
+                f"init='zeros' is not positive definite, so it cannot start metric={metric!r}; use init='identity'"
+            )
+        # Raw Cholesky factor: strict lower part as is, diagonal as log; zeros give L = I, so M starts at I.
+        self.cholesky = nn.Parameter(torch.zeros(size))
+        if metric == "positive_definite":
+            self.skew = nn.Parameter(torch.zeros(size))
+
+    def forward(self) -> Tensor:
+        if self.metric == "free":
+            return self.weight
+        if self.metric == "symmetric":
+            return 0.5 * (self.weight + self.weight.transpose(-1, -2))
+        raw = self.cholesky
+        factor = torch.tril(raw, diagonal=-1) + torch.diag_embed(torch.exp(raw.diagonal(dim1=-2, dim2=-1)))
+        m = factor @ factor.transpose(-1, -2)
+        if self.metric == "positive_definite":
+            m = m + 0.5 * (self.skew - self.skew.transpose(-1, -2))
+        return m
+
+
+class MetricAttention(_MultiHeadNodeAttention):
+    r"""Graph attention with a learnable feature metric ``M``: the fusion GA layer of HypLiLoc, eq. (AMk).
+
+    .. math::
+        A_k^M = \mathrm{softmax}(P_k M P_k^\top), \qquad P^{GA} = \Vert_k\, A_k^M P_k .
+
+    Args:
+        dim: node width ``C``.
+        heads: number of heads; must divide ``dim``. ``M`` has the per-head width ``d = C / heads``.
+        metric: the constraint on ``M`` (the paper's Table 4): ``"free"`` (no constraint, the paper's best and the
+            default), ``"symmetric"``, ``"positive_definite"`` (``x^T M x > 0`` for ``x != 0``, not necessarily
+            symmetric), ``"riemannian"`` (symmetric positive definite), or ``None`` (no ``M``: plain GA).
+        metric_init: ``"zeros"`` (the published code: attention starts uniform) or ``"identity"`` (starts as
+            plain GA). The positive definite constraints start at the identity only.
+        share_metric: one ``M`` for all heads (the published code, default) or one per head.
+        bias: whether the linear map has a bias.
+        style: an ``AttentionStyle`` or preset name (``"paper"``, ``"published"``, ``"transformer"``).
+
+    ``metric_matrix`` is the constrained matrix, ``(d, d)`` or ``(heads, d, d)``, or None when ``metric=None``.
+
+    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool -> ``(B, N, C)``.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        heads: int = 8,
+        *,
+        metric: str | None = "free",
+        metric_init: str = "zeros",
+        share_metric: bool = True,
+        bias: bool = True,
+        style: str | AttentionStyle = "paper",
+    ) -> None:
+        super().__init__(dim, heads, bias=bias, style=style)
+        if metric not in METRICS:
+            raise ValueError(f"unknown metric {metric!r}; expected one of {list(METRICS)}")
+        size = (self.head_dim, self.head_dim) if share_metric else (heads, self.head_dim, self.head_dim)
+        self.metric = None if metric is None else _LearnableMetric(metric, metric_init, size)
+
+    @property
+    def metric_matrix(self) -> Tensor | None:
+        """The constrained metric ``M``: ``(d, d)`` if shared across heads, else ``(heads, d, d)``."""
+        return None if self.metric is None else self.metric()
+
+    def _scores(self, h: Tensor) -> Tensor:
+        if self.metric is None:
+            return h @ h.transpose(-1, -2)
+        return (h @ self.metric()) @ h.transpose(-1, -2)
