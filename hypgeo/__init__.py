@@ -5,3 +5,5 @@ manifold object (a geoopt manifold), and ``hypgeo.nn`` holds the layers.
 """
 
 __version__ = "0.1.0"
+
+from hypgeo import lorentz  # noqa: E402  (Lorentz/Klein conversions)
