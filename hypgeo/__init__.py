@@ -7,3 +7,6 @@ manifold object (a geoopt manifold), and ``hypgeo.nn`` holds the layers.
 __version__ = "0.1.0"
 
 from hypgeo import lorentz  # noqa: E402  (Lorentz/Klein conversions)
+from hypgeo import poincare  # noqa: E402  (functional Poincare-ball ops)
+
+__all__ = ["lorentz", "poincare"]

@@ -1,0 +1,191 @@
+"""Numerical building blocks of hypgeo: the only home of eps constants and dtype limits.
+
+Strategy (see ``docs/numerics.md``):
+
+* Big tensors ``(..., D)`` are touched only in their own dtype. Per-row scalars ``(..., 1)`` -- squared norms,
+  inner products, the *gap* ``1 - c|x|^2`` and every transcendental function -- are computed in float64, with
+  reductions accumulated in float64 straight from the input (``torch.linalg.vector_norm(..., dtype=float64)``;
+  a product of two float32 numbers is exact in float64). The gap of a float32 point is then exact up to float64
+  rounding, which is where the accuracy near the boundary comes from.
+* The default boundary of the ball of curvature ``-c`` is ``sqrt(c)|x| <= 1 - eps(dtype)``: two float steps
+  below the sphere, the largest radius a point can keep after componentwise rounding. It allows a hyperbolic
+  distance from the origin of ``ln(2/eps - 1)/sqrt(c)``: 16.6 in float32, 36.7 in float64.
+* Inputs on or outside the sphere never produce NaN or Inf: the gap is floored at ``eps(dtype)/2`` (a point just
+  beyond the last float below the sphere), so such points behave like points at distance ``ln(8/eps)/sqrt(c)``.
+* Ratios such as ``tanh(t)/t`` and ``asinh(t)/t`` are evaluated with ``|t|`` floored at :data:`TINY`; both are
+  flat at 0 to float64 precision, so the floor changes no value and gives the right (zero) derivative there.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "TINY",
+    "Curvature",
+    "as_curvature",
+    "boundary_margin",
+    "gap_floor",
+    "min_gap",
+    "max_norm",
+    "max_radius",
+    "radius_to_norm",
+    "norm64",
+    "sq_norm64",
+    "dot64",
+    "gap",
+    "boundary_scale",
+    "asinh_ratio",
+    "tanh_ratio",
+    "check_same_size",
+]
+
+#: Floor for the absolute argument of the float64 ratios ``asinh(t)/t`` and ``tanh(t)/t``. Both equal 1 to
+#: float64 precision for ``|t| < 1e-8``, so any floor far below that is exact; 1e-150 keeps its square normal.
+TINY = 1e-150
+
+#: Floor of the gap ``1 - c|x|^2`` in units of ``eps(dtype)``; see the module docstring.
+_GAP_FLOOR_IN_EPS = 0.5
+
+
+def boundary_margin(dtype: torch.dtype) -> float:
+    """Default distance of the boundary from the unit sphere, in the rescaled norm ``sqrt(c)|x|``.
+
+    ``eps(dtype)`` (the float spacing above 1) is two float steps below 1: 2**-23 in float32, 2**-52 in float64.
+    """
+    return float(torch.finfo(dtype).eps)
+
+
+def min_gap(dtype: torch.dtype) -> float:
+    """The gap ``1 - c|x|^2`` of a point on the default boundary: ``1 - (1 - eps)^2``."""
+    eps = boundary_margin(dtype)
+    return eps * (2.0 - eps)
+
+
+def gap_floor(dtype: torch.dtype) -> float:
+    """Floor applied to the gap ``1 - c|x|^2`` of inputs, so points on or outside the sphere stay finite."""
+    return _GAP_FLOOR_IN_EPS * boundary_margin(dtype)
+
+
+def max_norm(c: float | Tensor, dtype: torch.dtype) -> float | Tensor:
+    """Default maximum Euclidean norm of a point of the ball of curvature ``-c`` in ``dtype``:
+    ``(1 - eps(dtype)) / sqrt(c)``. ``c``: a positive float or a tensor (returned as a tensor)."""
+    m = 1.0 - boundary_margin(dtype)
+    if isinstance(c, Tensor):
+        return m / torch.sqrt(c)
+    return m / math.sqrt(c)
+
+
+def max_radius(c: float | Tensor, dtype: torch.dtype) -> float | Tensor:
+    """Hyperbolic distance from the origin of a point on the default boundary:
+    ``(2/sqrt c) artanh(1 - eps) = ln((2 - eps)/eps) / sqrt(c)``; 16.64 (float32), 36.74 (float64) at c = 1."""
+    eps = boundary_margin(dtype)
+    r = math.log((2.0 - eps) / eps)
+    if isinstance(c, Tensor):
+        return r / torch.sqrt(c)
+    return r / math.sqrt(c)
+
+
+def radius_to_norm(radius: float | Tensor, c: float | Tensor) -> float | Tensor:
+    """Euclidean norm of a point at hyperbolic distance ``radius`` from the origin: ``tanh(sqrt(c) r / 2)/sqrt(c)``."""
+    if isinstance(radius, Tensor) or isinstance(c, Tensor):
+        c_t = torch.as_tensor(c, dtype=torch.float64)
+        sc = torch.sqrt(c_t)
+        return torch.tanh(sc * torch.as_tensor(radius, dtype=torch.float64) / 2) / sc
+    sc = math.sqrt(c)
+    return math.tanh(sc * radius / 2) / sc
+
+
+class Curvature:
+    """A validated curvature magnitude ``c > 0`` in float64 form, for the per-row scalar arithmetic.
+
+    ``c`` and ``sqrt_c`` are Python floats when the user gave a number, float64 tensors (differentiable, shaped
+    as given, to broadcast against ``(..., 1)``) when the user gave a tensor.
+    """
+
+    __slots__ = ("c", "sqrt_c")
+
+    def __init__(self, c: float | Tensor, sqrt_c: float | Tensor) -> None:
+        self.c = c
+        self.sqrt_c = sqrt_c
+
+
+def as_curvature(c: float | Tensor) -> Curvature:
+    """Validate ``c`` and return its float64 form.
+
+    A number must be finite and > 0, else ValueError naming it. A tensor is checked the same way in eager mode;
+    under ``torch.compile`` the data-dependent check is skipped (it would break the graph), so a compiled caller
+    must pass a valid tensor.
+    """
+    if isinstance(c, Tensor):
+        if not (c.is_floating_point()):
+            raise ValueError(f"curvature c must be a floating-point tensor, got dtype {c.dtype}")
+        if not torch.compiler.is_compiling():
+            ok = torch.isfinite(c) & (c > 0)
+            if not bool(ok.all()):
+                bad = c.detach()[~ok].flatten()[:4].tolist()
+                raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got values {bad}")
+        c64 = c.to(torch.float64)
+        return Curvature(c64, torch.sqrt(c64))
+    if isinstance(c, bool) or not isinstance(c, (int, float)):
+        raise ValueError(f"curvature c must be a positive float or a tensor, got {c!r}")
+    c = float(c)
+    if not (math.isfinite(c) and c > 0.0):
+        raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got c={c!r}")
+    return Curvature(c, math.sqrt(c))
+
+
+def check_same_size(dim: int, **tensors: Tensor) -> None:
+    """Raise ValueError unless all ``tensors`` have the same size along ``dim`` (the vector dimension)."""
+    sizes = {}
+    for name, t in tensors.items():
+        if not -t.dim() <= dim < max(t.dim(), 1):
+            raise ValueError(f"dim={dim} is out of range for {name} of shape {tuple(t.shape)}")
+        sizes[name] = t.shape[dim]
+    if len(set(sizes.values())) > 1:
+        shapes = ", ".join(f"{n}: {tuple(t.shape)}" for n, t in tensors.items())
+        raise ValueError(f"vector dimension (dim={dim}) differs between inputs: {shapes}")
+
+
+def norm64(x: Tensor, dim: int) -> Tensor:
+    """Euclidean norm over ``dim`` accumulated in float64: ``x: (..., D) -> (..., 1)`` float64.
+    Its gradient at 0 is 0 (a subgradient), not NaN."""
+    return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+
+
+def sq_norm64(x: Tensor, dim: int) -> Tensor:
+    """Squared Euclidean norm over ``dim`` in float64, ``(..., 1)``."""
+    return norm64(x, dim).square()
+
+
+def dot64(x: Tensor, y: Tensor, dim: int) -> Tensor:
+    """Inner product over ``dim`` summed in float64 (products rounded in the input dtype), ``(..., 1)``."""
+    return torch.sum(x * y, dim=dim, keepdim=True, dtype=torch.float64)
+
+
+def gap(sq_norm: Tensor, cv: Curvature, dtype: torch.dtype) -> Tensor:
+    """The gap ``1 - c|x|^2`` (float64) from a float64 squared norm, floored at :func:`gap_floor` so that points
+    on or outside the sphere give finite results. ``2 / gap`` is the conformal factor ``lambda_x``."""
+    return torch.clamp_min(1.0 - cv.c * sq_norm, gap_floor(dtype))
+
+
+def boundary_scale(g: Tensor, dtype: torch.dtype) -> Tensor:
+    """Factor ``<= 1`` that moves a point of gap ``g = 1 - c|y|^2`` (float64) back onto the default boundary
+    when it lies beyond it: ``sqrt((1 - min_gap) / max(1 - g, 1 - min_gap))``; exactly 1 inside."""
+    inner = 1.0 - min_gap(dtype)
+    return torch.sqrt(inner / torch.clamp_min(1.0 - g, inner))
+
+
+def asinh_ratio(t: Tensor) -> Tensor:
+    """``asinh(t)/t`` (even, 1 at 0) in the dtype of ``t``, exact and NaN-free at ``t = 0``."""
+    a = torch.clamp_min(t.abs(), TINY)
+    return torch.asinh(a) / a
+
+
+def tanh_ratio(t: Tensor) -> Tensor:
+    """``tanh(t)/t`` (even, 1 at 0) in the dtype of ``t``, exact and NaN-free at ``t = 0`` and at large ``|t|``."""
+    a = torch.clamp_min(t.abs(), TINY)
+    return torch.tanh(a) / a

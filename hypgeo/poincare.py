@@ -1,0 +1,500 @@
+r"""Functional gyrovector operations on the Poincare ball of curvature ``-c`` (``c > 0``).
+
+The ball is :math:`\mathbb{D}^n_c = \{x \in \mathbb{R}^n : c\|x\|^2 < 1\}` with metric
+:math:`g_x = \lambda_x^2 g^E`, :math:`\lambda_x = 2/(1 - c\|x\|^2)` (Ungar, "A gyrovector space approach to
+hyperbolic geometry", 2009; Ganea et al., "Hyperbolic neural networks", NeurIPS 2018, whose equation numbers the
+docstrings cite as [HNN eq. n]).
+
+Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
+
+* ``x: (..., D)`` with the vector dimension at ``dim``; inputs broadcast like ordinary torch arithmetic.
+* ``c``: a positive float, or a floating tensor broadcasting against ``(..., 1)`` (differentiable). A float that
+  is <= 0 or not finite raises ValueError; a tensor is checked the same way except under ``torch.compile``.
+* Precision: squared norms and inner products are accumulated in float64 and every per-row scalar (shape
+  ``(..., 1)``) is computed in float64, then cast back; ``(..., D)`` tensors stay in the input dtype. See
+  :mod:`hypgeo._numerics`.
+* Boundary policy: every op that returns a point returns it inside the default boundary
+  ``sqrt(c)|x| <= 1 - eps(dtype)`` (:func:`hypgeo._numerics.max_norm`). Inputs are expected inside the closed
+  ball; points on or outside the sphere give finite (not NaN/Inf) but meaningless results, as if they sat just
+  beyond the last float below the sphere. :func:`project` maps any point into the ball, and can also enforce a
+  smaller maximum hyperbolic radius.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from hypgeo._numerics import (
+    TINY,
+    Curvature,
+    as_curvature,
+    asinh_ratio,
+    boundary_margin,
+    boundary_scale,
+    check_same_size,
+    dot64,
+    gap,
+    gap_floor,
+    min_gap,
+    norm64,
+    radius_to_norm,
+    sq_norm64,
+    tanh_ratio,
+)
+
+__all__ = [
+    "mobius_add",
+    "mobius_sub",
+    "mobius_scalar_mul",
+    "mobius_matvec",
+    "gyration",
+    "conformal_factor",
+    "expmap",
+    "logmap",
+    "expmap0",
+    "logmap0",
+    "dist",
+    "dist0",
+    "cdist",
+    "parallel_transport",
+    "transp0",
+    "inner",
+    "norm",
+    "project",
+    "geodesic",
+    "weighted_midpoint",
+    "dist2plane",
+]
+
+_F64 = torch.float64
+
+
+def _scalar64(r: float | Tensor) -> float | Tensor:
+    """A per-row multiplier (float or tensor broadcasting against ``(..., 1)``) in float64 form."""
+    return r.to(_F64) if isinstance(r, Tensor) else float(r)
+
+
+def _saturation_clip(th: Tensor, dtype: torch.dtype) -> Tensor:
+    """Factor <= 1 that caps ``|th|`` (a float64 ``tanh`` value, the rescaled norm of a result) at
+    ``1 - eps(dtype)``: the default boundary. Exactly 1 below it; NaN-free gradient at ``th = 0``."""
+    m = 1.0 - boundary_margin(dtype)
+    return m / torch.clamp_min(th.abs(), m)
+
+
+def _sech2(t: Tensor) -> Tensor:
+    """``1 - tanh(t)^2 = 4 e^{-2|t|} / (1 + e^{-2|t|})^2`` (float64), without overflow at large ``|t|``."""
+    e = torch.exp(-2.0 * t.abs())
+    return 4.0 * e / (1.0 + e).square()
+
+
+def _gyro_sum(
+    x: Tensor, s: Tensor, gx: Tensor, gy: Tensor, cv: Curvature, negate_x: bool = False, dim: int = -1
+) -> tuple[Tensor, Tensor]:
+    r"""Core of Mobius addition ``x (+) y``, given ``s = x + y`` and the gaps ``gx = 1 - c|x|^2``,
+    ``gy = 1 - c|y|^2`` (float64, ``(..., 1)``). With ``negate_x`` it computes ``(-x) (+) y`` from
+    ``s = y - x`` instead.
+
+    Written without cancellation: :math:`1 + 2c\langle x,y\rangle + c\|y\|^2 = g_x + c\|s\|^2` and
+    :math:`1 + 2c\langle x,y\rangle + c^2\|x\|^2\|y\|^2 = g_x g_y + c\|s\|^2`, so
+
+    .. math:: x \oplus_c y = \frac{g_x s + c\|s\|^2 x}{g_x g_y + c\|s\|^2},\qquad
+              1 - c\|x \oplus_c y\|^2 = \frac{g_x g_y}{g_x g_y + c\|s\|^2}.
+
+    Returns the point (capped at the default boundary) and its float64 gap.
+    """
+    dtype = s.dtype
+    cs2 = cv.c * sq_norm64(s, dim)
+    den = gx * gy + cs2
+    g_out = gx * gy / den
+    scale = boundary_scale(g_out, dtype) / den
+    fs = (gx * scale).to(dtype)
+    fx = (cs2 * scale).to(dtype)
+    if negate_x:
+        fx = -fx
+    g_out = torch.clamp_min(g_out, min_gap(dtype))
+    return s * fs + x * fx, g_out
+
+
+def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Mobius addition [HNN eq. 2]:
+
+    .. math:: x \oplus_c y = \frac{(1 + 2c\langle x,y\rangle + c\|y\|^2)\,x + (1 - c\|x\|^2)\,y}
+                                  {1 + 2c\langle x,y\rangle + c^2\|x\|^2\|y\|^2}
+
+    evaluated in the cancellation-free form of :func:`_gyro_sum` (exact at ``y = -x``).
+    ``x, y: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, y=y)
+    gx = gap(sq_norm64(x, dim), cv, x.dtype)
+    gy = gap(sq_norm64(y, dim), cv, y.dtype)
+    return _gyro_sum(x, x + y, gx, gy, cv, dim=dim)[0]
+
+
+def mobius_sub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Mobius subtraction :math:`x \ominus_c y = x \oplus_c (-y)`. ``x, y: (..., D)`` -> ``(..., D)``."""
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, y=y)
+    gx = gap(sq_norm64(x, dim), cv, x.dtype)
+    gy = gap(sq_norm64(y, dim), cv, y.dtype)
+    return _gyro_sum(x, x - y, gx, gy, cv, dim=dim)[0]
+
+
+def _artanh_parts(x: Tensor, cv: Curvature, dim: int) -> tuple[Tensor, Tensor, Tensor]:
+    r"""Per-row float64 ``(n, g, q)`` with ``n = |x|``, ``g = 1 - c|x|^2`` and
+    :math:`q = \operatorname{artanh}(\sqrt c\,n)/(\sqrt c\,n)`, using
+    :math:`\operatorname{artanh}(z) = \operatorname{asinh}(z/\sqrt{1 - z^2})`, well conditioned up to the
+    boundary because ``g`` is exact."""
+    n = norm64(x, dim)
+    g = gap(n.square(), cv, x.dtype)
+    rg = torch.rsqrt(g)
+    q = asinh_ratio(cv.sqrt_c * n * rg) * rg
+    return n, g, q
+
+
+def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Mobius scalar multiplication [HNN eq. 3]:
+
+    .. math:: r \otimes_c x = \frac{1}{\sqrt c}\tanh\!\big(r\,\operatorname{artanh}(\sqrt c\|x\|)\big)
+                             \frac{x}{\|x\|}
+
+    ``r``: a float or a tensor broadcasting against ``(..., 1)``; ``x: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    r64 = _scalar64(r)
+    n, _, q = _artanh_parts(x, cv, dim)
+    t = r64 * q * (cv.sqrt_c * n)  # r artanh(sqrt(c)|x|)
+    th = torch.tanh(t)
+    f = r64 * tanh_ratio(t) * q * _saturation_clip(th, x.dtype)
+    return x * f.to(x.dtype)
+
+
+def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Mobius matrix-vector multiplication [HNN eq. 27]:
+
+    .. math:: M \otimes_c x = \frac{1}{\sqrt c}\tanh\!\Big(\frac{\|Mx\|}{\|x\|}
+              \operatorname{artanh}(\sqrt c\|x\|)\Big)\frac{Mx}{\|Mx\|}, \qquad M \otimes_c x = 0 \text{ if } Mx = 0.
+
+    ``m: (E, D)`` or batched ``(..., E, D)``; ``x: (..., D)`` -> ``(..., E)``.
+    """
+    cv = as_curvature(c)
+    if m.dim() < 2:
+        raise ValueError(f"mobius_matvec needs a matrix m of shape (..., E, D), got shape {tuple(m.shape)}")
+    xl = x.movedim(dim, -1)
+    if xl.shape[-1] != m.shape[-1]:
+        raise ValueError(
+            f"mobius_matvec: m of shape {tuple(m.shape)} takes vectors of size {m.shape[-1]}, "
+            f"but x of shape {tuple(x.shape)} has size {xl.shape[-1]} along dim={dim}"
+        )
+    mx = xl @ m.transpose(-1, -2)
+    n, _, q = _artanh_parts(xl, cv, -1)
+    nmx = norm64(mx, -1)
+    t = nmx * q * cv.sqrt_c  # |Mx|/|x| artanh(sqrt(c)|x|)
+    th = torch.tanh(t)
+    f = tanh_ratio(t) * q * _saturation_clip(th, x.dtype)
+    return (mx * f.to(mx.dtype)).movedim(-1, dim)
+
+
+def gyration(u: Tensor, v: Tensor, w: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Gyration :math:`\operatorname{gyr}[u,v]w = \ominus(u \oplus v) \oplus (u \oplus (v \oplus w))`, in closed
+    form (Ungar 2009, eq. 3.8 with curvature):
+
+    .. math:: \operatorname{gyr}[u,v]w = w + 2\frac{A u + B v}{D},\quad
+        A = -c^2\langle u,w\rangle\|v\|^2 + c\langle v,w\rangle + 2c^2\langle u,v\rangle\langle v,w\rangle,\quad
+        B = -c^2\langle v,w\rangle\|u\|^2 - c\langle u,w\rangle,
+
+    :math:`D = 1 + 2c\langle u,v\rangle + c^2\|u\|^2\|v\|^2 = g_u g_v + c\|u+v\|^2`.
+    ``u, v, w: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, u=u, v=v, w=w)
+    cc = cv.c
+    u2, v2 = sq_norm64(u, dim), sq_norm64(v, dim)
+    uv, uw, vw = dot64(u, v, dim), dot64(u, w, dim), dot64(v, w, dim)
+    den = gap(u2, cv, u.dtype) * gap(v2, cv, v.dtype) + cc * sq_norm64(u + v, dim)
+    a = cc * (vw + cc * (2.0 * uv * vw - uw * v2))
+    b = -cc * (uw + cc * vw * u2)
+    dtype = w.dtype
+    return w + u * (2.0 * a / den).to(dtype) + v * (2.0 * b / den).to(dtype)
+
+
+def conformal_factor(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
+    r"""Conformal factor :math:`\lambda^c_x = 2/(1 - c\|x\|^2)` [HNN eq. 1]. ``x: (..., D)`` -> ``(...)``
+    (``(..., 1)`` with ``keepdim``)."""
+    cv = as_curvature(c)
+    lam = 2.0 / gap(sq_norm64(x, dim), cv, x.dtype)
+    return _finish(lam, x.dtype, dim, keepdim)
+
+
+def _finish(v: Tensor, dtype: torch.dtype, dim: int, keepdim: bool) -> Tensor:
+    """Cast a float64 per-row result back to ``dtype``, dropping the reduced ``dim`` unless ``keepdim``."""
+    v = v.to(dtype)
+    return v if keepdim else v.squeeze(dim)
+
+
+def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Exponential map at the origin [HNN eq. 13 at x = 0]:
+    :math:`\exp^c_0(v) = \tanh(\sqrt c\|v\|)\,v/(\sqrt c\|v\|)`, capped at the default boundary (a huge ``v``
+    lands on it). ``v: (..., D)`` -> ``(..., D)``."""
+    cv = as_curvature(c)
+    t = cv.sqrt_c * norm64(v, dim)
+    f = tanh_ratio(t) * _saturation_clip(torch.tanh(t), v.dtype)
+    return v * f.to(v.dtype)
+
+
+def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Logarithmic map at the origin [HNN eq. 14 at x = 0]:
+    :math:`\log^c_0(y) = \operatorname{artanh}(\sqrt c\|y\|)\,y/(\sqrt c\|y\|)`, with
+    :math:`\operatorname{artanh}(z) = \operatorname{asinh}(z/\sqrt{1-z^2})` and the exact float64 gap.
+    ``y: (..., D)`` -> ``(..., D)``."""
+    cv = as_curvature(c)
+    _, _, q = _artanh_parts(y, cv, dim)
+    return y * q.to(y.dtype)
+
+
+def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Exponential map at ``x`` [HNN eq. 13]:
+
+    .. math:: \exp^c_x(v) = x \oplus_c \Big(\tanh\big(\tfrac{\sqrt c\,\lambda^c_x\|v\|}{2}\big)
+              \frac{v}{\sqrt c\|v\|}\Big)
+
+    The second summand ``w`` is never rounded to the input dtype on its own: its gap
+    :math:`1 - \tanh^2 = \operatorname{sech}^2` is exact and only ``x + w`` is formed.
+    ``x, v: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, v=v)
+    gx = gap(sq_norm64(x, dim), cv, x.dtype)
+    t = cv.sqrt_c * norm64(v, dim) / gx
+    fw = (tanh_ratio(t) / gx).to(v.dtype)
+    gw = torch.clamp_min(_sech2(t), gap_floor(v.dtype))
+    return _gyro_sum(x, x + v * fw, gx, gw, cv, dim=dim)[0]
+
+
+def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Logarithmic map at ``x`` [HNN eq. 14]:
+
+    .. math:: \log^c_x(y) = \frac{2}{\sqrt c\,\lambda^c_x}\operatorname{artanh}(\sqrt c\|u\|)\frac{u}{\|u\|},
+              \qquad u = (-x) \oplus_c y.
+
+    With ``s = y - x``: :math:`u = (g_x s - c\|s\|^2 x)/D`, :math:`\|u\| = \|s\|/\sqrt D`,
+    :math:`D = g_x g_y + c\|s\|^2`, and :math:`\operatorname{artanh}(\sqrt c\|u\|) =
+    \operatorname{asinh}(\sqrt c\|s\|/\sqrt{g_x g_y})`, so no point near the boundary is ever rounded.
+    ``x, y: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, y=y)
+    dtype = x.dtype
+    s = y - x
+    gx = gap(sq_norm64(x, dim), cv, dtype)
+    gy = gap(sq_norm64(y, dim), cv, y.dtype)
+    ns = norm64(s, dim)
+    cs2 = cv.c * ns.square()
+    den = gx * gy + cs2
+    rg = torch.rsqrt(gx * gy)
+    f = gx * asinh_ratio(cv.sqrt_c * ns * rg) * rg * torch.rsqrt(den)
+    return s * (f * gx).to(dtype) - x * (f * cs2).to(dtype)
+
+
+def _dist_from_parts(sqrt_c: float | Tensor, n_diff: Tensor, g_prod: Tensor) -> Tensor:
+    r""":math:`\frac{2}{\sqrt c}\operatorname{asinh}\big(\sqrt c\,\|x - y\| / \sqrt{g_x g_y}\big)` in float64."""
+    return 2.0 * torch.asinh(sqrt_c * n_diff * torch.rsqrt(g_prod)) / sqrt_c
+
+
+def dist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
+    r"""Geodesic distance [HNN eq. 9]:
+
+    .. math:: d_c(x, y) = \frac{2}{\sqrt c}\operatorname{artanh}(\sqrt c\|(-x)\oplus_c y\|)
+              = \frac{2}{\sqrt c}\operatorname{asinh}\Big(\frac{\sqrt c\,\|x - y\|}
+              {\sqrt{(1 - c\|x\|^2)(1 - c\|y\|^2)}}\Big),
+
+    the second form being well conditioned both at ``x = y`` and far from it.
+    ``x, y: (..., D)`` -> ``(...)`` (``(..., 1)`` with ``keepdim``).
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, y=y)
+    gx = gap(sq_norm64(x, dim), cv, x.dtype)
+    gy = gap(sq_norm64(y, dim), cv, y.dtype)
+    d = _dist_from_parts(cv.sqrt_c, norm64(x - y, dim), gx * gy)
+    return _finish(d, x.dtype, dim, keepdim)
+
+
+def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
+    r"""Distance from the origin:
+    :math:`d_c(0, x) = \frac{2}{\sqrt c}\operatorname{asinh}\big(\sqrt c\|x\|/\sqrt{1 - c\|x\|^2}\big)`.
+    ``x: (..., D)`` -> ``(...)`` (``(..., 1)`` with ``keepdim``)."""
+    cv = as_curvature(c)
+    n = norm64(x, dim)
+    d = _dist_from_parts(cv.sqrt_c, n, gap(n.square(), cv, x.dtype))
+    return _finish(d, x.dtype, dim, keepdim)
+
+
+def cdist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0) -> Tensor:
+    r"""Pairwise geodesic distances :math:`D_{ij} = d_c(x_i, y_j)` (formula of :func:`dist`).
+
+    ``x: (..., N, D)``, ``y: (..., M, D)`` -> ``(..., N, M)``. A tensor ``c`` broadcasts against
+    ``(..., 1, 1)``. Euclidean differences are taken exactly (no ``|x|^2 + |y|^2 - 2<x,y>`` expansion).
+    """
+    cv = as_curvature(c)
+    if x.dim() < 2 or y.dim() < 2:
+        raise ValueError(
+            f"cdist needs x: (..., N, D) and y: (..., M, D), got shapes {tuple(x.shape)} and {tuple(y.shape)}"
+        )
+    check_same_size(-1, x=x, y=y)
+    gx = gap(sq_norm64(x, -1), cv, x.dtype)
+    gy = gap(sq_norm64(y, -1), cv, y.dtype).transpose(-1, -2)
+    de = torch.cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist").to(_F64)
+    return _dist_from_parts(cv.sqrt_c, de, gx * gy).to(x.dtype)
+
+
+def parallel_transport(x: Tensor, y: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Parallel transport of a tangent vector ``v`` from ``x`` to ``y`` along the geodesic
+    (Ungar 2009; Shimizu et al., "Hyperbolic neural networks++", eq. 11):
+
+    .. math:: P^c_{x \to y}(v) = \frac{\lambda^c_x}{\lambda^c_y}\operatorname{gyr}[y, -x]\,v.
+
+    ``x, y, v: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, y=y, v=v)
+    gx = gap(sq_norm64(x, dim), cv, x.dtype)
+    gy = gap(sq_norm64(y, dim), cv, y.dtype)
+    return gyration(y, -x, v, c=c, dim=dim) * (gy / gx).to(v.dtype)
+
+
+def transp0(y: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Parallel transport from the origin to ``y``: :math:`P^c_{0 \to y}(v) = (1 - c\|y\|^2)\,v`
+    (``gyr[y, 0]`` is the identity). ``y, v: (..., D)`` -> ``(..., D)``."""
+    cv = as_curvature(c)
+    check_same_size(dim, y=y, v=v)
+    return v * gap(sq_norm64(y, dim), cv, y.dtype).to(v.dtype)
+
+
+def inner(
+    x: Tensor, u: Tensor, v: Tensor | None = None, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False
+) -> Tensor:
+    r"""Riemannian inner product of tangent vectors at ``x``: :math:`\langle u, v\rangle_x =
+    (\lambda^c_x)^2\langle u, v\rangle` (``v = u`` when omitted). ``x, u, v: (..., D)`` -> ``(...)``.
+    A result beyond the dtype's range (e.g. float32 vectors of norm 1e30) is honestly ``inf``."""
+    cv = as_curvature(c)
+    v = u if v is None else v
+    check_same_size(dim, x=x, u=u, v=v)
+    lam = 2.0 / gap(sq_norm64(x, dim), cv, x.dtype)
+    uv = sq_norm64(u, dim) if v is u else dot64(u, v, dim)
+    return _finish(lam.square() * uv, u.dtype, dim, keepdim)
+
+
+def norm(x: Tensor, u: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
+    r"""Riemannian norm of a tangent vector ``u`` at ``x``: :math:`\|u\|_x = \lambda^c_x\|u\|`.
+    ``x, u: (..., D)`` -> ``(...)``."""
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, u=u)
+    lam = 2.0 / gap(sq_norm64(x, dim), cv, x.dtype)
+    return _finish(lam * norm64(u, dim), u.dtype, dim, keepdim)
+
+
+def project(
+    x: Tensor, *, c: float | Tensor = 1.0, max_radius: float | None = None, dim: int = -1
+) -> Tensor:
+    r"""Map points into the ball: rows with :math:`\|x\| > \rho` are rescaled to norm :math:`\rho`, others kept.
+
+    :math:`\rho` is the default boundary :math:`(1 - \epsilon_{dtype})/\sqrt c`
+    (:func:`hypgeo._numerics.max_norm`), or, with ``max_radius`` (a positive hyperbolic distance from the
+    origin), :math:`\min(\tanh(\sqrt c\,r/2)/\sqrt c, \text{default})`. ``x: (..., D)`` -> ``(..., D)``.
+    """
+    cv = as_curvature(c)
+    m = 1.0 - boundary_margin(x.dtype)
+    if max_radius is not None:
+        if isinstance(max_radius, bool) or not isinstance(max_radius, (int, float)):
+            raise ValueError(f"max_radius must be a positive float, got {max_radius!r}")
+        if not (float(max_radius) > 0.0 and float(max_radius) < float("inf")):
+            raise ValueError(f"max_radius must be finite and > 0, got max_radius={max_radius!r}")
+        rho = cv.sqrt_c * radius_to_norm(float(max_radius), cv.c)  # sqrt(c) * (allowed norm)
+        m = torch.clamp_max(rho, m) if isinstance(rho, Tensor) else min(m, rho)
+    n = cv.sqrt_c * norm64(x, dim)
+    f = m / torch.clamp_min(n, m)
+    return x * f.to(x.dtype)
+
+
+def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
+    r"""Point at parameter ``t`` on the geodesic from ``x`` (t = 0) to ``y`` (t = 1):
+    :math:`\gamma_{x\to y}(t) = x \oplus_c (t \otimes_c ((-x) \oplus_c y)) = \exp^c_x(t\log^c_x y)`
+    (the two forms agree). ``t``: float or tensor broadcasting against ``(..., 1)``; ``x, y: (..., D)``."""
+    u = logmap(x, y, c=c, dim=dim)
+    tt = t.to(u.dtype) if isinstance(t, Tensor) else float(t)
+    return expmap(x, tt * u, c=c, dim=dim)
+
+
+def weighted_midpoint(
+    x: Tensor,
+    weights: Tensor | None = None,
+    *,
+    c: float | Tensor = 1.0,
+    dim: int = -1,
+    reducedim: int = -2,
+    keepdim: bool = False,
+) -> Tensor:
+    r"""Weighted gyromidpoint (Ungar, "Barycentric calculus in Euclidean and hyperbolic geometry", 2010):
+
+    .. math:: m = \tfrac12 \otimes_c \frac{\sum_i w_i \lambda^c_{x_i} x_i}{\sum_i w_i (\lambda^c_{x_i} - 1)},
+
+    the Einstein midpoint of the points in Klein coordinates mapped back to the ball by :math:`\frac12\otimes_c`,
+    :math:`\tfrac12 \otimes_c z = z / (1 + \sqrt{1 - c\|z\|^2})`.
+
+    ``x: (..., N, D)`` (points along ``reducedim``, vectors along ``dim``); ``weights``: non-negative, shaped like
+    ``x`` without ``dim`` (e.g. ``(..., N)``) or broadcasting to it, ``None`` for equal weights.
+    Returns ``(..., D)`` (``reducedim`` kept with size 1 if ``keepdim``).
+    """
+    cv = as_curvature(c)
+    nd = x.dim()
+    dim_p, red_p = dim % nd, reducedim % nd
+    if dim_p == red_p:
+        raise ValueError(f"weighted_midpoint: dim={dim} and reducedim={reducedim} name the same axis of {tuple(x.shape)}")
+    dtype = x.dtype
+    lam = 2.0 / gap(sq_norm64(x, dim), cv, dtype)
+    if weights is None:
+        w = torch.ones((), dtype=_F64, device=x.device)
+    else:
+        w = weights.to(_F64).unsqueeze(dim)
+    num = torch.sum(x * (w * lam).to(dtype), dim=red_p, keepdim=True)
+    den = torch.clamp_min(torch.sum(w * (lam - 1.0), dim=red_p, keepdim=True), TINY)
+    z = num * (1.0 / den).to(dtype)
+    # 1/2 (x) z, with sqrt(c)|z| <= 1 enforced and the result capped at the default boundary.
+    rz = torch.clamp(cv.sqrt_c * norm64(z, dim), max=1.0)
+    half = 1.0 / (1.0 + torch.sqrt(1.0 - rz.square()))
+    f = half * _saturation_clip(rz * half, dtype)
+    out = z * f.to(dtype)
+    return out if keepdim else out.squeeze(red_p)
+
+
+def dist2plane(
+    x: Tensor,
+    p: Tensor,
+    a: Tensor,
+    *,
+    c: float | Tensor = 1.0,
+    dim: int = -1,
+    keepdim: bool = False,
+    signed: bool = False,
+) -> Tensor:
+    r"""Distance from ``x`` to the gyroplane through ``p`` with normal ``a`` (a tangent vector at ``p``)
+    [HNN eq. 25 / Theorem 5]:
+
+    .. math:: d_c(x, \tilde H_{a,p}) = \frac{1}{\sqrt c}\operatorname{asinh}\Big(
+              \frac{2\sqrt c\,|\langle z, a\rangle|}{(1 - c\|z\|^2)\,\|a\|}\Big),\qquad z = (-p) \oplus_c x,
+
+    the gap of ``z`` coming exactly from :func:`_gyro_sum`. ``signed`` keeps the sign of
+    :math:`\langle z, a\rangle`. ``x, p, a: (..., D)`` -> ``(...)``.
+    """
+    cv = as_curvature(c)
+    check_same_size(dim, x=x, p=p, a=a)
+    gp = gap(sq_norm64(p, dim), cv, p.dtype)
+    gx = gap(sq_norm64(x, dim), cv, x.dtype)
+    z, gz = _gyro_sum(p, x - p, gp, gx, cv, negate_x=True, dim=dim)
+    za = dot64(z, a, dim)
+    na = torch.clamp_min(norm64(a, dim), TINY)
+    arg = 2.0 * cv.sqrt_c * za / (gz * na)
+    if not signed:
+        arg = arg.abs()
+    return _finish(torch.asinh(arg) / cv.sqrt_c, x.dtype, dim, keepdim)
