@@ -1,0 +1,185 @@
+"""Training configuration: one frozen dataclass, named presets, and the CLI flags generated from its fields.
+
+``TrainConfig`` holds every training knob (optimisation, schedule, data loading, mixed precision, validation
+cadence) plus the model preset / overrides and the preprocessing overrides, so a run is fully described by its
+``config.json``. ``--preset NAME`` picks a preset; every field is also a flag (``--batch-size 8``) that overrides it.
+
+Presets:
+
+* ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
+  schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
+* ``tiny``: the ``tiny`` model on the simulated city, sized for ``make demo`` (about 8 minutes of training on
+  2 CPU cores); cosine schedule.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+SCHEDULES = ("step", "cosine", "constant")
+AMP_MODES = ("none", "bf16")
+NONFINITE_POLICIES = ("raise", "skip")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every knob of one training run (see the module docstring for the presets)."""
+
+    #: model preset for ``hypliloc.model.build_model`` and keyword overrides of its fields
+    model: str = "paper"
+    model_overrides: dict = field(default_factory=dict)
+    #: overrides of the data team's ``PreprocessConfig`` fields (point count / image size come from the model)
+    preprocess: dict = field(default_factory=dict)
+    epochs: int = 150
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 5e-4
+    #: "step" (StepLR(step_size, gamma), per epoch), "cosine" (to 0 over ``epochs``) or "constant"
+    schedule: str = "step"
+    step_size: int = 20
+    gamma: float = 0.5
+    #: initial values of the loss's learnable weights s_x, s_q (the PoseLoss of the paper's Eq. for L)
+    sx_init: float = 0.0
+    sq_init: float = -3.0
+    seed: int = 0
+    num_workers: int = 2
+    #: "bf16": torch.autocast bfloat16 in forward (CPU AMX or GPU); "none": float32
+    amp: str = "none"
+    #: max global gradient norm; 0 disables clipping
+    grad_clip: float = 0.0
+    #: validate (and maybe write best.pt) every this many epochs, and after the last epoch
+    eval_every: int = 1
+    eval_batch_size: int = 32
+    #: what a NaN/Inf loss does: "raise" stops the run naming epoch/step; "skip" drops the batch, counted and logged
+    nonfinite: str = "raise"
+    #: the data team's training augmentation (random point permutation etc.)
+    augment: bool = True
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        checks = {
+            "schedule": (self.schedule, SCHEDULES),
+            "amp": (self.amp, AMP_MODES),
+            "nonfinite": (self.nonfinite, NONFINITE_POLICIES),
+            "device": (self.device, DEVICES),
+        }
+        for name, (value, allowed) in checks.items():
+            if value not in allowed:
+                raise ValueError(f"{name}={value!r} is not one of {allowed}")
+        for name in ("epochs", "batch_size", "eval_every", "eval_batch_size", "step_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_workers < 0:
+            raise ValueError(f"num_workers must be >= 0, got {self.num_workers}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.weight_decay < 0 or self.grad_clip < 0:
+            raise ValueError(f"weight_decay and grad_clip must be >= 0, got {self.weight_decay}, {self.grad_clip}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        for name in ("model_overrides", "preprocess"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields: {sorted(unknown)}")
+        return cls(**d)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    "paper": TrainConfig(),
+    "tiny": TrainConfig(
+        model="tiny",
+        epochs=12,
+        batch_size=16,
+        lr=2e-3,
+        weight_decay=5e-4,
+        schedule="cosine",
+        num_workers=1,
+        eval_every=3,
+    ),
+}
+
+
+def get_preset(name: str, **overrides: Any) -> TrainConfig:
+    """The preset ``name`` with ``overrides`` (field=value) replaced."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown training preset {name!r}; choose from {sorted(PRESETS)}")
+    try:
+        return dataclasses.replace(PRESETS[name], **overrides)
+    except TypeError as e:
+        raise ValueError(f"bad override for preset {name!r}: {e}") from e
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# CLI: one flag per field
+
+
+def parse_key_values(items: list[str] | None, flag: str) -> dict:
+    """``["a=1", "b=x"]`` -> ``{"a": 1, "b": "x"}``; values read as Python literals when they parse as one."""
+    out: dict = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag} expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def _bool(s: str) -> bool:
+    v = s.lower()
+    if v in ("1", "true", "yes", "on"):
+        return True
+    if v in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected a boolean, got {s!r}")
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--preset`` and one ``--field-name`` flag per TrainConfig field (default: the preset's value)."""
+    g = parser.add_argument_group("training configuration (--preset, then per-field overrides)")
+    g.add_argument("--preset", default="tiny", choices=sorted(PRESETS), help="training preset (default: tiny)")
+    for f in fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        shown = {n: getattr(p, f.name) for n, p in PRESETS.items()}
+        help_text = f"preset values: {shown}"
+        if f.name in ("model_overrides", "preprocess"):
+            g.add_argument(flag, action="append", metavar="KEY=VALUE", help=f"repeatable; {help_text}")
+        elif f.name in ("schedule", "amp", "nonfinite", "device"):
+            choices = {"schedule": SCHEDULES, "amp": AMP_MODES, "nonfinite": NONFINITE_POLICIES, "device": DEVICES}
+            g.add_argument(flag, choices=choices[f.name], help=help_text)
+        elif f.type in (bool, "bool"):
+            g.add_argument(flag, type=_bool, metavar="BOOL", help=help_text)
+        else:
+            kind = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            g.add_argument(flag, type=kind, help=help_text)
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The preset named by ``args.preset`` with every flag that was given applied on top."""
+    overrides: dict = {}
+    for f in fields(TrainConfig):
+        value = getattr(args, f.name, None)
+        if value is None:
+            continue
+        if f.name in ("model_overrides", "preprocess"):
+            base = dict(getattr(PRESETS[args.preset], f.name))
+            base.update(parse_key_values(value, "--" + f.name.replace("_", "-")))
+            value = base
+        overrides[f.name] = value
+    return get_preset(args.preset, **overrides)

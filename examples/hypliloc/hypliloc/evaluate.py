@@ -1,0 +1,235 @@
+"""``hypliloc evaluate``: a checkpoint's pose errors per test run, the constant-pose baseline, the outlier table.
+
+Predictions are de-normalised with the *training* translation statistics (``t = t_norm * std + mean``) and
+rotations recovered from the predicted log-quaternion with ``qexp``; errors as in :mod:`hypliloc.metrics`.
+Outputs in ``--out``:
+
+* ``metrics.json``: ``{"runs": {RUN: {t_mean, t_median, r_mean, r_median, n}}, "mean": {...}, "baseline": {...},
+  "baseline_runs": {...}, "outlier_filter": {...}, "error_filter": {...}, "split", "checkpoint", "epoch"}``
+  (metres, degrees; ``mean`` is the unweighted mean over runs, ``baseline`` the same for the constant predictor
+  of the training runs' mean pose);
+* ``trajectory.png``: ground truth beside prediction per run (hypliloc.plots);
+* ``predictions.npz``: per-pose predicted / true positions and quaternions, errors and run names.
+
+The outlier-filter tables (supplement, "Performance After Outlier Filtering") pool the poses of all evaluated runs.
+``outlier_filter`` follows the supplement: a prediction farther than the threshold from every training pose is
+discarded. ``error_filter`` keeps the poses whose translation *error* is below the threshold (an oracle view that
+needs ground truth, given for comparison).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+from hypliloc import metrics as M
+from hypliloc.checkpoint import load_checkpoint
+from hypliloc.data import poses
+
+
+@torch.inference_mode()
+def predict(
+    model: nn.Module,
+    dataset,
+    *,
+    batch_size: int = 32,
+    device: torch.device | str = "cpu",
+    amp: str = "none",
+    num_workers: int = 0,
+) -> dict:
+    """Run the fused head over ``dataset`` in order.
+
+    Returns numpy arrays ``t_pred, t_gt: (N, 3)`` (normalised), ``u_pred, u_gt: (N, 3)`` (log-quaternions) and
+    ``run: (N,)`` run names.
+    """
+    device = torch.device(device)
+    was_training = model.training
+    model.eval()
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
+    out: dict[str, list] = {"t_pred": [], "u_pred": [], "t_gt": [], "u_gt": [], "run": []}
+    for batch in loader:
+        points = batch["points"].to(device)
+        image = batch["image"].to(device) if "image" in batch else None
+        bev = batch["bev"].to(device) if "bev" in batch else None
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
+            y = model(points, image, bev=bev)
+        out["t_pred"].append(y["t"].float().cpu().numpy())
+        out["u_pred"].append(y["q"].float().cpu().numpy())
+        out["t_gt"].append(batch["t"].numpy())
+        out["u_gt"].append(batch["q"].numpy())
+        out["run"].extend(str(r) for r in batch["run"])
+    model.train(was_training)
+    if not out["run"]:
+        raise ValueError("the dataset to evaluate is empty")
+    res = {k: np.concatenate(v).astype(np.float64) for k, v in out.items() if k != "run"}
+    res["run"] = np.asarray(out["run"])
+    return res
+
+
+def denormalize(t_norm, stats: tuple) -> np.ndarray:
+    """``t = t_norm * std + mean`` with the training statistics ``stats = (mean (3,), std (3,))``."""
+    mean, std = (np.asarray(a, dtype=np.float64) for a in stats)
+    return np.asarray(t_norm, dtype=np.float64) * std + mean
+
+
+def pose_errors(pred: dict, stats: tuple) -> dict:
+    """Metric poses and per-pose errors from :func:`predict`'s output: adds ``t_pred_m, t_gt_m: (N, 3)``,
+    ``q_pred, q_gt: (N, 4)``, ``t_err, r_err: (N,)``."""
+    t_pred, t_gt = denormalize(pred["t_pred"], stats), denormalize(pred["t_gt"], stats)
+    q_pred, q_gt = poses.qexp(pred["u_pred"]), poses.qexp(pred["u_gt"])
+    return {
+        **pred,
+        "t_pred_m": t_pred,
+        "t_gt_m": t_gt,
+        "q_pred": q_pred,
+        "q_gt": q_gt,
+        "t_err": M.translation_errors(t_pred, t_gt),
+        "r_err": M.rotation_errors_deg(q_pred, q_gt),
+    }
+
+
+def validate(model: nn.Module, dataset, stats: tuple, config, device) -> dict:
+    """The validation summary the training loop logs: the mean over validation runs of the four statistics,
+    plus ``"runs"`` per run."""
+    pred = pose_errors(predict(model, dataset, batch_size=config.eval_batch_size, device=device, amp=config.amp), stats)
+    res = M.per_run_metrics(pred["t_err"], pred["r_err"], pred["run"])
+    return {**res["mean"], "runs": res["runs"]}
+
+
+def dataset_poses(dataset, stats: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """All poses of a dataset split in metres / unit quaternions: ``(t (N, 3), q (N, 4))``.
+
+    Uses the split's pose arrays when it exposes them (``dataset.poses_normalized() -> (t (N,3), u (N,3))``),
+    else reads every item.
+    """
+    if hasattr(dataset, "poses_normalized"):
+        t, u = dataset.poses_normalized()
+    else:
+        items = [dataset[i] for i in range(len(dataset))]
+        if not items:
+            raise ValueError("the training split is empty: no baseline pose")
+        t = np.stack([np.asarray(it["t"], dtype=np.float64) for it in items])
+        u = np.stack([np.asarray(it["q"], dtype=np.float64) for it in items])
+    return denormalize(t, stats), poses.qexp(u)
+
+
+def compute_metrics(pred: dict, t_train: np.ndarray, q_train: np.ndarray, thresholds=M.OUTLIER_THRESHOLDS) -> dict:
+    """metrics.json's content (less the provenance keys) from :func:`pose_errors` output and the training poses."""
+    res = M.per_run_metrics(pred["t_err"], pred["r_err"], pred["run"])
+    base = M.constant_baseline(t_train, q_train, pred["t_gt_m"], pred["q_gt"], pred["run"])
+    dist_to_train = M.nearest_distance(pred["t_pred_m"], t_train)
+    return {
+        "runs": res["runs"],
+        "mean": res["mean"],
+        "baseline": base["mean"],
+        "baseline_runs": base["runs"],
+        "baseline_pose": base["pose"],
+        "outlier_filter": {
+            "criterion": "distance from the predicted position to the nearest training pose (m)",
+            "rows": M.outlier_filter_table(pred["t_err"], pred["r_err"], dist_to_train, thresholds),
+        },
+        "error_filter": {
+            "criterion": "translation error (m), oracle",
+            "rows": M.outlier_filter_table(pred["t_err"], pred["r_err"], pred["t_err"], thresholds),
+        },
+    }
+
+
+def model_from_checkpoint(state: dict) -> nn.Module:
+    from hypliloc.model import build_model
+
+    cfg = state["config"]
+    model = build_model(cfg["model"], **cfg["model_overrides"])
+    model.load_state_dict(state["model"])
+    return model
+
+
+def evaluate(
+    checkpoint: str | os.PathLike,
+    data: str | os.PathLike | None,
+    out_dir: str | os.PathLike,
+    *,
+    split: str = "test",
+    batch_size: int = 32,
+    device: str = "cpu",
+    amp: str = "none",
+    plot: bool = True,
+    model: nn.Module | None = None,
+    datasets: dict | None = None,
+    verbose: bool = True,
+) -> dict:
+    """Evaluate ``checkpoint`` on ``split`` of the cache ``data``; write metrics.json (+ trajectory.png,
+    predictions.npz) in ``out_dir``; return the metrics dict. ``model`` / ``datasets`` ({"train", split}) replace
+    the ones built from the checkpoint and the cache (tests)."""
+    if split not in ("test", "val"):
+        raise ValueError(f"split must be 'test' or 'val', got {split!r}")
+    state = load_checkpoint(checkpoint)
+    if model is None:
+        model = model_from_checkpoint(state)
+    else:
+        model.load_state_dict(state["model"])
+    model.to(device)
+    if datasets is None:
+        from hypliloc.data.dataset import LidarPoseDataset
+        from hypliloc.train import model_modalities
+
+        if data is None or not Path(data).exists():
+            raise FileNotFoundError(f"preprocessed cache not found: {data}")
+        mods = model_modalities(model)
+        kw = {} if mods is None else {"modalities": mods}
+        datasets = {"train": LidarPoseDataset(data, "train", **kw), split: LidarPoseDataset(data, split, **kw)}
+    stats = (state["stats"]["t_mean"].numpy(), state["stats"]["t_std"].numpy())
+    pred = pose_errors(predict(model, datasets[split], batch_size=batch_size, device=device, amp=amp), stats)
+    t_train, q_train = dataset_poses(datasets["train"], stats)
+    result = compute_metrics(pred, t_train, q_train)
+    result.update({"split": split, "checkpoint": str(checkpoint), "epoch": int(state["epoch"])})
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    np.savez(
+        out_dir / "predictions.npz",
+        **{k: pred[k] for k in ("t_pred_m", "t_gt_m", "q_pred", "q_gt", "t_err", "r_err", "run")},
+    )
+    if plot:
+        from hypliloc.plots import trajectory_figure
+
+        trajectory_figure(pred["t_gt_m"], pred["t_pred_m"], pred["t_err"], pred["run"], out_dir / "trajectory.png")
+    if verbose:
+        print(M.metrics_markdown(result))
+        print()
+        print("Outlier filter (supplement): predictions farther than the threshold from every training pose dropped")
+        print(M.outlier_markdown(result["outlier_filter"]["rows"]))
+    return result
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="a best.pt / last.pt written by `hypliloc train`")
+    parser.add_argument("--data", required=True, help="the preprocessed cache the model was trained on")
+    parser.add_argument("--out", required=True, help="directory for metrics.json, trajectory.png, predictions.npz")
+    parser.add_argument("--split", default="test", choices=("test", "val"), help="runs to evaluate (default: test)")
+    parser.add_argument("--batch-size", type=int, default=32, help="evaluation batch size (default: 32)")
+    parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast in the forward pass")
+    parser.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
+
+
+def run(args: argparse.Namespace) -> int:
+    evaluate(
+        args.checkpoint,
+        args.data,
+        args.out,
+        split=args.split,
+        batch_size=args.batch_size,
+        device=args.device,
+        amp="bf16" if args.bf16 else "none",
+        plot=not args.no_plot,
+    )
+    return 0

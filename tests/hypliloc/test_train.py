@@ -1,0 +1,205 @@
+"""Training loop: exact resume, NaN/Inf guard, checkpoints/logs, config checks (small fake model and dataset).
+
+The fakes here follow the model / data contracts (``model(points, image, bev=None) -> {"t", "q", "heads"}``,
+dataset items ``{"points", "image", "t", "q", "timestamp", "run"}`` with ``.stats``); test_ddp.py and
+test_evaluate.py load this file for them.
+"""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from hypliloc.checkpoint import load_checkpoint
+from hypliloc.config import TrainConfig
+from hypliloc.train import NonFiniteLossError, train
+
+N_POINTS, IMAGE_SHAPE = 24, (1, 4, 6)
+
+
+class FakeModel(nn.Module):
+    """A few-hundred-parameter stand-in with the real model's call signature (and a dropout, to use the RNG)."""
+
+    def __init__(self):
+        super().__init__()
+        self.config = SimpleNamespace(num_points=N_POINTS, image_shape=IMAGE_SHAPE, use_sph=True)
+        self.point_mlp = nn.Sequential(nn.Linear(3, 16), nn.ReLU(), nn.Linear(16, 16))
+        self.image_fc = nn.Linear(int(np.prod(IMAGE_SHAPE)), 8)
+        self.drop = nn.Dropout(0.2)
+        self.t_head = nn.Linear(24, 3)
+        self.q_head = nn.Linear(24, 3)
+
+    def forward(self, points, image, bev=None):
+        f = torch.cat([self.point_mlp(points).amax(dim=1), self.image_fc(image.flatten(1))], dim=1)
+        f = self.drop(f)
+        t, q = self.t_head(f), 0.1 * self.q_head(f)
+        return {"t": t, "q": q, "heads": {"fused": {"t": t, "q": q}}}
+
+
+class FakeLoss(nn.Module):
+    """The PoseLoss form ``exp(-sx) L1(t) + sx + exp(-sq) L1(q) + sq`` with learnable ``sx, sq``."""
+
+    def __init__(self, sx_init=0.0, sq_init=-3.0):
+        super().__init__()
+        self.sx = nn.Parameter(torch.tensor(sx_init))
+        self.sq = nn.Parameter(torch.tensor(sq_init))
+
+    def forward(self, out, t, q):
+        lt = (out["t"] - t).abs().mean()
+        lq = (out["q"] - q).abs().mean()
+        loss = torch.exp(-self.sx) * lt + self.sx + torch.exp(-self.sq) * lq + self.sq
+        return loss, {"l_t": float(lt.detach()), "l_q": float(lq.detach())}
+
+
+class FakeScans(Dataset):
+    """Random scans whose pose is a function of the points (so it can be learned); runs "a" and "b".
+
+    Targets are normalised translations and log-quaternions; ``augment`` permutes point order with torch's RNG
+    (in the loading process), as the real dataset's augmentation does.
+    """
+
+    def __init__(self, n=32, seed=0, augment=False, nan_at=None):
+        g = np.random.default_rng(seed)
+        self.points = g.normal(size=(n, N_POINTS, 3)).astype(np.float32)
+        self.images = g.normal(size=(n, *IMAGE_SHAPE)).astype(np.float32)
+        self.t = self.points.mean(axis=1) * 3.0
+        self.q = 0.05 * self.points[:, 0, :]
+        if nan_at is not None:
+            self.t[nan_at] = np.nan
+        self.runs = ["a" if i < n // 2 else "b" for i in range(n)]
+        self.augment = augment
+        self.stats = {"t_mean": [100.0, -50.0, 2.0], "t_std": [20.0, 10.0, 1.0]}
+
+    def __len__(self):
+        return len(self.t)
+
+    def __getitem__(self, i):
+        pts = torch.from_numpy(self.points[i])
+        if self.augment:
+            pts = pts[torch.randperm(pts.shape[0])]
+        return {
+            "points": pts,
+            "image": torch.from_numpy(self.images[i]),
+            "t": torch.from_numpy(self.t[i]),
+            "q": torch.from_numpy(self.q[i]),
+            "timestamp": i,
+            "run": self.runs[i],
+        }
+
+
+def fake_datasets(n_train=32, n_val=8, nan_at=None):
+    return {"train": FakeScans(n_train, 0, augment=True, nan_at=nan_at), "val": FakeScans(n_val, 1)}
+
+
+def fake_config(**kw):
+    base = dict(model="fake", epochs=2, batch_size=8, lr=1e-2, num_workers=0, seed=3, eval_every=1, eval_batch_size=8)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def run_fake(config, out, **kw):
+    torch.manual_seed(config.seed)  # as train() seeds before it builds the real model
+    model, loss = FakeModel(), FakeLoss(config.sx_init, config.sq_init)
+    datasets = kw.pop("datasets", None) or fake_datasets()
+    result = train(config, None, out, model=model, loss_fn=loss, datasets=datasets, progress=False, **kw)
+    return result, model, loss
+
+
+def assert_same_state(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+@pytest.mark.parametrize("num_workers", [0, 1])
+def test_resume_continues_exactly(tmp_path, num_workers):
+    cfg = fake_config(num_workers=num_workers, schedule="step", step_size=1, gamma=0.5)
+    _, model_a, loss_a = run_fake(cfg, tmp_path / "a")
+    run_fake(cfg, tmp_path / "b", stop_after=1)
+    assert load_checkpoint(tmp_path / "b" / "last.pt")["epoch"] == 1
+    _, model_b, loss_b = run_fake(cfg, tmp_path / "b", resume=True)
+    assert_same_state(model_a.state_dict(), model_b.state_dict())
+    assert_same_state(loss_a.state_dict(), loss_b.state_dict())
+    ca, cb = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
+    assert ca["step"] == cb["step"] == 2 * (32 // 8)
+    assert ca["scheduler"] == cb["scheduler"]
+    assert torch.equal(ca["rng"]["torch"], cb["rng"]["torch"])
+    log_a = [json.loads(x) for x in (tmp_path / "a" / "log.jsonl").read_text().splitlines()]
+    log_b = [json.loads(x) for x in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log_b] == [1, 2]
+    assert [r["train"]["loss"] for r in log_a] == [r["train"]["loss"] for r in log_b]
+
+
+def test_training_changes_weights_and_data_order_depends_on_seed(tmp_path):
+    _, m1, _ = run_fake(fake_config(seed=1, epochs=1), tmp_path / "s1")
+    _, m1b, _ = run_fake(fake_config(seed=1, epochs=1), tmp_path / "s1b")
+    _, m2, _ = run_fake(fake_config(seed=2, epochs=1), tmp_path / "s2")
+    assert_same_state(m1.state_dict(), m1b.state_dict())
+    assert not torch.equal(m1.t_head.weight, m2.t_head.weight)
+    init = FakeModel()
+    init.load_state_dict(load_checkpoint(tmp_path / "s1" / "last.pt")["model"])
+    assert torch.equal(init.t_head.weight, m1.t_head.weight)
+
+
+def test_outputs_log_best_and_loss_weights_are_optimised(tmp_path):
+    cfg = fake_config(epochs=3)
+    result, _, loss = run_fake(cfg, tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text()) == cfg.to_dict()
+    log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log] == [1, 2, 3]
+    for r in log:
+        assert {"loss", "l_t", "l_q"} <= r["train"].keys() and r["samples_per_s"] > 0
+        assert {"t_mean", "t_median", "r_mean", "r_median", "n", "runs"} <= r["val"].keys()
+        assert set(r["val"]["runs"]) == {"a", "b"}
+    best_epoch = min(log, key=lambda r: r["val"]["t_mean"])["epoch"]
+    assert result["best"]["epoch"] == best_epoch
+    assert load_checkpoint(tmp_path / "best.pt")["epoch"] == best_epoch
+    assert loss.sx.item() != 0.0 and loss.sq.item() != -3.0  # the loss weights are trained too
+    assert not list(tmp_path.glob(".*tmp"))  # atomic writes leave no temporaries
+
+
+def test_eval_every(tmp_path):
+    run_fake(fake_config(epochs=3, eval_every=2), tmp_path)
+    log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert ["val" in r for r in log] == [False, True, True]  # every 2nd epoch and the last
+
+
+def test_nonfinite_loss_raises_naming_epoch_and_writes_no_checkpoint(tmp_path):
+    with pytest.raises(NonFiniteLossError, match=r"epoch 1, batch \d+"):
+        run_fake(fake_config(), tmp_path, datasets=fake_datasets(nan_at=5))
+    assert not (tmp_path / "last.pt").exists() and not (tmp_path / "best.pt").exists()
+
+
+def test_nonfinite_loss_skip_counts_batches(tmp_path):
+    cfg = fake_config(nonfinite="skip", epochs=1)
+    _, model, _ = run_fake(cfg, tmp_path, datasets=fake_datasets(nan_at=5))
+    log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert log[0]["skipped_batches"] == 1
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+    assert load_checkpoint(tmp_path / "last.pt")["step"] == 32 // 8 - 1
+
+
+def test_refuses_to_overwrite_and_bad_resume(tmp_path):
+    run_fake(fake_config(epochs=1), tmp_path)
+    with pytest.raises(FileExistsError, match="last.pt"):
+        run_fake(fake_config(epochs=1), tmp_path)
+    with pytest.raises(ValueError, match=r"\['lr'\]"):
+        run_fake(fake_config(epochs=2, lr=0.5), tmp_path, resume=True)
+    with pytest.raises(FileNotFoundError, match="last.pt"):
+        run_fake(fake_config(), tmp_path / "empty", resume=True)
+
+
+def test_bf16_autocast_and_grad_clip_run(tmp_path):
+    _, model, _ = run_fake(fake_config(epochs=1, amp="bf16", grad_clip=0.5), tmp_path)
+    assert all(p.dtype == torch.float32 and torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_too_small_training_split(tmp_path):
+    with pytest.raises(ValueError, match="fewer than one batch"):
+        run_fake(fake_config(batch_size=64), tmp_path)
