@@ -5,6 +5,30 @@ MetricAttention, HyperbolicAttention) and ``fusion`` (DualSpaceAttention). The l
 for all ball maths.
 """
 
-from hypgeo.nn.attention import ATTENTION_STYLES, METRICS, AttentionStyle, GraphAttention, MetricAttention
+from hypgeo.nn.attention import (
+    ATTENTION_STYLES,
+    METRICS,
+    AttentionStyle,
+    GraphAttention,
+    HyperbolicAttention,
+    MetricAttention,
+)
+from hypgeo.nn.fusion import HYPERBOLIC_BRANCHES, DualSpaceAttention
+from hypgeo.nn.linear import HypMLR, MobiusLinear
+from hypgeo.nn.maps import Curvature, FromPoincare, ToPoincare
 
-__all__ = ["ATTENTION_STYLES", "METRICS", "AttentionStyle", "GraphAttention", "MetricAttention"]
+__all__ = [
+    "ATTENTION_STYLES",
+    "HYPERBOLIC_BRANCHES",
+    "METRICS",
+    "AttentionStyle",
+    "Curvature",
+    "DualSpaceAttention",
+    "FromPoincare",
+    "GraphAttention",
+    "HyperbolicAttention",
+    "HypMLR",
+    "MetricAttention",
+    "MobiusLinear",
+    "ToPoincare",
+]

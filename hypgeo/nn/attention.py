@@ -17,12 +17,16 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from hypgeo import poincare
+from hypgeo.nn.maps import Curvature
+
 __all__ = [
     "AttentionStyle",
     "ATTENTION_STYLES",
     "METRICS",
     "GraphAttention",
     "MetricAttention",
+    "HyperbolicAttention",
     "resolve_style",
 ]
 
@@ -265,3 +269,73 @@ class MetricAttention(_MultiHeadNodeAttention):
         if self.metric is None:
             return h @ h.transpose(-1, -2)
         return (h @ self.metric()) @ h.transpose(-1, -2)
+
+
+class HyperbolicAttention(nn.Module):
+    r"""Multi-head attention inside the Poincare ball: distance scores, gyromidpoint aggregation.
+
+    For each head ``k`` (width ``d = C / heads``), queries, keys and values are ball points of the ``d``-ball,
+    made by a tangent-space affine map (the Mobius matrix-vector product plus a tangent bias):
+
+    .. math::
+        q_i = \exp^c_0(W^Q_k \log^c_0 x_i + b^Q_k), \quad k_j = \dots, \quad v_j = \dots
+
+    Scores are negative hyperbolic distances with a learnable inverse temperature :math:`\beta > 0`
+    (Gulcehre et al., ICLR 2019, "Hyperbolic Attention Networks"), and each output is the gyromidpoint
+    (Ungar's weighted midpoint, ``poincare.weighted_midpoint``) of the values:
+
+    .. math::
+        \alpha_{ij} = \mathrm{softmax}_j\big(-\beta\, d_c(q_i, k_j)\big), \qquad
+        m_i = \mathrm{mid}_c\big(\{v_j\}, \{\alpha_{ij}\}\big).
+
+    The heads are joined in the tangent space at 0 and mapped back:
+    :math:`y_i = \exp^c_0\big(W^O [\log^c_0 m_i^{(1)}, \dots, \log^c_0 m_i^{(H)}] + b^O\big)`, so every output
+    lies in the ball. As :math:`c \to 0` the exp/log maps become the identity, :math:`d_c(q, k) \to 2\|q - k\|`
+    and the gyromidpoint becomes the weighted mean: the layer becomes Euclidean attention with scores
+    :math:`-2\beta\|q_i - k_j\|`.
+
+    Args:
+        dim: node width ``C``.
+        heads: number of heads; must divide ``dim``.
+        c: curvature, > 0.
+        bias: whether the affine maps have biases.
+
+    Shapes: ``x: (B, N, C)`` ball points, ``mask: (B, N)`` bool -> ``(B, N, C)`` ball points; padded nodes
+    (mask False) get no weight and output the origin.
+    """
+
+    def __init__(self, dim: int, heads: int = 8, c: float = 1.0, *, bias: bool = True) -> None:
+        super().__init__()
+        self.head_dim = _check_heads(dim, heads)
+        self.dim = dim
+        self.heads = heads
+        self.curvature = Curvature(c)
+        self.qkv = nn.Linear(dim, 3 * dim, bias=bias)
+        self.out = nn.Linear(dim, dim, bias=bias)
+        self.log_beta = nn.Parameter(torch.zeros(()))
+
+    @property
+    def beta(self) -> Tensor:
+        """Inverse temperature of the distance scores, ``exp(log_beta)``."""
+        return torch.exp(self.log_beta)
+
+    def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        """``x: (B, N, C)`` in the ball, ``mask: (B, N)`` bool or None -> ``(B, N, C)`` in the ball."""
+        _check_nodes(x, self.dim, mask)
+        c = self.curvature()
+        b, n, _ = x.shape
+        tangent = self.qkv(poincare.logmap0(x, c=c)).view(b, n, 3, self.heads, self.head_dim)
+        q, k, v = poincare.expmap0(tangent, c=c).permute(2, 0, 3, 1, 4).unbind(0)  # each (B, H, N, d)
+        scores = -self.beta * poincare.cdist(q, k, c=c)  # (B, H, N, N)
+        weights = masked_softmax(scores, mask)
+        if mask is not None:
+            # A row with no real key has all-zero weights; give it ones so the midpoint stays finite (its output
+            # is zeroed below, being a padded-only batch element).
+            weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
+        mid = poincare.weighted_midpoint(v.unsqueeze(-3), weights, c=c)  # (B, H, N, d)
+        joined = poincare.logmap0(mid, c=c).transpose(1, 2).reshape(b, n, self.dim)
+        y = poincare.project(poincare.expmap0(self.out(joined), c=c), c=c)
+        return _zero_padded(y, mask)
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, heads={self.heads}"

@@ -1,0 +1,103 @@
+r"""Space-specific interaction of HypLiLoc (Sec. 3.4): attention in Euclidean and hyperbolic space, fused.
+
+.. math::
+    F^{E} = F, \qquad F^{H} = \exp^c_0(F), \qquad
+    F^{space} = w^{E}\, \mathrm{GA}_E(F^{E}) + w^{H}\, \mathrm{GA}_H(F^{H}),
+
+with ``GA`` the metric attention of eq. (AMk) and :math:`w^E, w^H` learnable weights (starting at 1, as in the
+published code).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from hypgeo.nn.attention import AttentionStyle, HyperbolicAttention, MetricAttention
+from hypgeo.nn.maps import FromPoincare, ToPoincare
+
+__all__ = ["DualSpaceAttention", "HYPERBOLIC_BRANCHES"]
+
+HYPERBOLIC_BRANCHES = ("paper", "geodesic")
+
+
+class DualSpaceAttention(nn.Module):
+    r"""The paper's space-specific interaction: a Euclidean and a hyperbolic attention branch, summed with weights.
+
+    Branches:
+
+    - Euclidean: ``MetricAttention`` on ``F``.
+    - Hyperbolic, ``hyperbolic="paper"`` (the published code): ``F^H = proj(exp_0^c(F))`` and ``MetricAttention``
+      applied to the ball coordinates as if they were Euclidean; no log map back.
+    - Hyperbolic, ``hyperbolic="geodesic"``: ``HyperbolicAttention`` on ``F^H`` (distance scores, gyromidpoint),
+      mapped back with ``log_0^c`` so both branches add in the same (tangent) space.
+
+    Args:
+        dim: node width ``C``.
+        heads: attention heads; must divide ``dim``.
+        c: curvature of the hyperbolic branch, > 0 (the published code uses 0.1).
+        metric, metric_init, share_metric, style: passed to every ``MetricAttention`` (see there); use
+            ``style="published"`` for the authors' LayerNorm + ReLU.
+        hyperbolic: ``"paper"`` or ``"geodesic"``.
+        euclidean_branch, hyperbolic_branch: set either False for the paper's "w/o Euclidean" / "w/o hyperbolic"
+            ablations; at least one must stay.
+
+    ``branch_weights`` holds :math:`(w^E, w^H)` (only the weights of the branches in use), initialised to ones.
+
+    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool -> ``(B, N, C)``.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        heads: int = 8,
+        c: float = 0.1,
+        *,
+        metric: str | None = "free",
+        metric_init: str = "zeros",
+        share_metric: bool = True,
+        style: str | AttentionStyle = "paper",
+        hyperbolic: str = "paper",
+        euclidean_branch: bool = True,
+        hyperbolic_branch: bool = True,
+    ) -> None:
+        super().__init__()
+        if hyperbolic not in HYPERBOLIC_BRANCHES:
+            raise ValueError(f"unknown hyperbolic branch {hyperbolic!r}; expected one of {list(HYPERBOLIC_BRANCHES)}")
+        if not (euclidean_branch or hyperbolic_branch):
+            raise ValueError("euclidean_branch=False and hyperbolic_branch=False leave no branch; keep at least one")
+        self.hyperbolic_mode = hyperbolic
+
+        def metric_attention() -> MetricAttention:
+            return MetricAttention(
+                dim, heads, metric=metric, metric_init=metric_init, share_metric=share_metric, style=style
+            )
+
+        self.euclidean = metric_attention() if euclidean_branch else None
+        self.to_ball = ToPoincare(c) if hyperbolic_branch else None
+        self.hyperbolic: nn.Module | None = None
+        self.from_ball = None
+        if hyperbolic_branch:
+            if hyperbolic == "paper":
+                self.hyperbolic = metric_attention()
+            else:
+                self.hyperbolic = HyperbolicAttention(dim, heads, c)
+                self.from_ball = FromPoincare(c)
+        self.branch_weights = nn.Parameter(torch.ones(int(euclidean_branch) + int(hyperbolic_branch)))
+
+    def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        branches = []
+        if self.euclidean is not None:
+            branches.append(self.euclidean(x, mask=mask))
+        if self.hyperbolic is not None:
+            h = self.hyperbolic(self.to_ball(x), mask=mask)
+            if self.from_ball is not None:
+                h = self.from_ball(h)
+            branches.append(h)
+        out = self.branch_weights[0] * branches[0]
+        if len(branches) == 2:
+            out = out + self.branch_weights[1] * branches[1]
+        return out
+
+    def extra_repr(self) -> str:
+        return f"hyperbolic={self.hyperbolic_mode!r}"

@@ -1,0 +1,130 @@
+r"""Layers between Euclidean features and the Poincare ball: the exp and log maps at the origin.
+
+The paper (Sec. 3.3, "Hyperbolic Embedding") takes features as tangent vectors at the base point 0 and embeds them
+with the exponential map
+
+.. math::
+    \exp^c_0(v) = \tanh(\sqrt{c}\,\|v\|)\,\frac{v}{\sqrt{c}\,\|v\|},
+
+the case :math:`x = 0` of :math:`\exp^c_x(v) = x \oplus_c \tanh(\sqrt{c}\,\lambda^c_x \|v\| / 2)\,v/(\sqrt{c}\|v\|)`
+(:math:`\lambda^c_0 = 2`). Its inverse is :math:`\log^c_0(y) = \operatorname{artanh}(\sqrt{c}\|y\|)\,y/(\sqrt{c}\|y\|)`.
+The ball maths lives in ``hypgeo.poincare``; these modules own the curvature and the options.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from hypgeo import poincare
+from hypgeo._numerics import as_curvature
+
+__all__ = ["Curvature", "ToPoincare", "FromPoincare", "check_curvature", "clip_features"]
+
+
+def check_curvature(c: float) -> float:
+    """Return ``c`` as a float after checking that it is a finite number > 0 (the ball has curvature ``-c``)."""
+    if isinstance(c, bool) or not isinstance(c, (int, float)):
+        raise ValueError(f"curvature c of a layer must be a number > 0, got {c!r}")
+    return as_curvature(c).c
+
+
+class Curvature(nn.Module):
+    """The curvature parameter ``c > 0`` of a layer: a fixed float, or learnable as ``c = exp(log_c)``.
+
+    Calling the module returns ``c``: a Python float when fixed (so compiled graphs see a constant), a 0-dim
+    tensor when learnable (differentiable, and positive for any value of the raw parameter ``log_c``).
+    """
+
+    def __init__(self, c: float = 1.0, learnable: bool = False) -> None:
+        super().__init__()
+        c = check_curvature(c)
+        self.learnable = bool(learnable)
+        if self.learnable:
+            self.log_c = nn.Parameter(torch.tensor(math.log(c)))
+        else:
+            self.value = c
+
+    def forward(self) -> float | Tensor:
+        return torch.exp(self.log_c) if self.learnable else self.value
+
+    def extra_repr(self) -> str:
+        return "learnable" if self.learnable else f"c={self.value}"
+
+
+def clip_features(x: Tensor, r: float, dim: int = -1) -> Tensor:
+    r"""Feature clipping of Guo et al. (CVPR 2022): :math:`x \leftarrow \min(1, r / \|x\|)\, x` along ``dim``.
+
+    Written as ``x * r / max(||x||, r)``, which is the same number and never divides by zero.
+    ``x: (..., D)`` -> ``(..., D)``, every row of norm at most ``r``.
+    """
+    norm = torch.linalg.vector_norm(x, dim=dim, keepdim=True)
+    return x * (r / torch.clamp_min(norm, r))
+
+
+class ToPoincare(nn.Module):
+    r"""Embed Euclidean features in the Poincare ball: :math:`y = \mathrm{proj}(\exp^c_0(\mathrm{clip}_r(x)))`.
+
+    Args:
+        c: curvature (the ball has curvature ``-c``), > 0.
+        learnable_c: learn ``c`` (as ``exp(log_c)``, so it stays positive).
+        clip_r: if given (> 0), clip feature norms to ``r`` before the map (Guo et al., CVPR 2022); ``r`` around 1
+            to 2.3 keeps gradients away from the vanishing region near the boundary.
+        dim: the feature dimension.
+
+    Shapes: ``x: (..., D)`` (e.g. a node set ``(B, N, C)``) -> same shape, every row strictly inside the ball.
+    """
+
+    def __init__(self, c: float = 1.0, learnable_c: bool = False, clip_r: float | None = None, dim: int = -1) -> None:
+        super().__init__()
+        self.curvature = Curvature(c, learnable_c)
+        if clip_r is not None:
+            if isinstance(clip_r, bool) or not isinstance(clip_r, (int, float)) or not (0 < clip_r < math.inf):
+                raise ValueError(f"clip_r must be a finite number > 0 or None, got {clip_r!r}")
+            clip_r = float(clip_r)
+        self.clip_r = clip_r
+        self.dim = dim
+
+    @property
+    def c(self) -> float | Tensor:
+        """The current curvature ``c``."""
+        return self.curvature()
+
+    def forward(self, x: Tensor) -> Tensor:
+        c = self.curvature()
+        if self.clip_r is not None:
+            x = clip_features(x, self.clip_r, dim=self.dim)
+        return poincare.project(poincare.expmap0(x, c=c, dim=self.dim), c=c, dim=self.dim)
+
+    def extra_repr(self) -> str:
+        return f"clip_r={self.clip_r}, dim={self.dim}"
+
+
+class FromPoincare(nn.Module):
+    r"""Map ball points back to the tangent space at 0: :math:`v = \log^c_0(y)`.
+
+    Args:
+        c: curvature, > 0; pass the ``c`` of the matching ``ToPoincare`` (``to_ball.c``) to invert it.
+        learnable_c: learn ``c`` (as ``exp(log_c)``).
+        dim: the feature dimension.
+
+    Shapes: ``y: (..., D)`` inside the ball -> ``(..., D)``.
+    """
+
+    def __init__(self, c: float = 1.0, learnable_c: bool = False, dim: int = -1) -> None:
+        super().__init__()
+        self.curvature = Curvature(c, learnable_c)
+        self.dim = dim
+
+    @property
+    def c(self) -> float | Tensor:
+        """The current curvature ``c``."""
+        return self.curvature()
+
+    def forward(self, y: Tensor) -> Tensor:
+        return poincare.logmap0(y, c=self.curvature(), dim=self.dim)
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}"

@@ -1,0 +1,145 @@
+"""HyperbolicAttention: stays in the ball, matches its formula, reduces to Euclidean attention as c -> 0."""
+
+import math
+
+import pytest
+import torch
+
+from hypgeo import poincare
+from hypgeo.nn import HyperbolicAttention
+
+B, N, C, H = 2, 6, 8, 2
+
+
+def _ball_nodes(c=1.0, seed=0, dtype=torch.float64, scale=1.0):
+    g = torch.Generator().manual_seed(seed)
+    return poincare.expmap0(scale * torch.randn(B, N, C, generator=g, dtype=dtype), c=c)
+
+
+def _mask():
+    mask = torch.ones(B, N, dtype=torch.bool)
+    mask[0, 3:] = False
+    mask[1, 0] = False
+    return mask
+
+
+def _layer(c=1.0, dtype=torch.float64, seed=0):
+    torch.manual_seed(seed)
+    layer = HyperbolicAttention(C, H, c).to(dtype)
+    with torch.no_grad():
+        layer.log_beta.fill_(0.3)
+    return layer
+
+
+def _explicit(layer, x, c):
+    """The layer's formula one head and one query at a time, with the functional ops."""
+    d = C // H
+    t = layer.qkv(poincare.logmap0(x, c=c))
+    outs = []
+    for b in range(x.shape[0]):
+        heads = []
+        for k in range(H):
+            q = poincare.expmap0(t[b, :, k * d : (k + 1) * d], c=c)
+            kk = poincare.expmap0(t[b, :, C + k * d : C + (k + 1) * d], c=c)
+            v = poincare.expmap0(t[b, :, 2 * C + k * d : 2 * C + (k + 1) * d], c=c)
+            rows = []
+            for i in range(x.shape[1]):
+                alpha = torch.softmax(-layer.beta * poincare.dist(q[i], kk, c=c), dim=0)
+                rows.append(poincare.weighted_midpoint(v, alpha, c=c))
+            heads.append(poincare.logmap0(torch.stack(rows), c=c))
+        outs.append(poincare.expmap0(layer.out(torch.cat(heads, dim=-1)), c=c))
+    return torch.stack(outs)
+
+
+@pytest.mark.parametrize("c", [0.3, 1.0])
+def test_matches_the_formula(c):
+    layer = _layer(c)
+    x = _ball_nodes(c)
+    torch.testing.assert_close(layer(x), _explicit(layer, x, c))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("c", [0.1, 1.0, 4.0])
+def test_outputs_stay_inside_the_ball(c, dtype):
+    layer = _layer(c, dtype)
+    with torch.no_grad():
+        layer.out.weight.mul_(50.0)  # push outputs towards the boundary
+    x = _ball_nodes(c, dtype=dtype, scale=20.0)
+    y = layer(x, mask=_mask())
+    assert torch.isfinite(y).all()
+    assert (math.sqrt(c) * torch.linalg.vector_norm(y.double(), dim=-1) < 1.0).all()
+
+
+def test_reduces_to_euclidean_attention_as_c_goes_to_zero():
+    layer = _layer(1.0)
+    x = _ball_nodes(1.0, seed=2)  # |x| < 1: deep inside the balls of tiny c
+    t = layer.qkv(x).view(B, N, 3, H, C // H).permute(2, 0, 3, 1, 4)
+    q, k, v = t.unbind(0)
+    alpha = torch.softmax(-2 * layer.beta * torch.cdist(q, k), dim=-1)
+    ref = layer.out((alpha @ v).transpose(1, 2).reshape(B, N, C))
+    errors = []
+    for c in [1e-2, 1e-4, 1e-6]:
+        layer.curvature = type(layer.curvature)(c)
+        errors.append((layer(x) - ref).abs().max().item())
+    assert errors[-1] < 1e-5, errors
+    assert errors[0] > errors[1] > errors[2], errors
+
+
+def test_padded_nodes_get_no_weight_and_do_not_change_real_outputs():
+    layer, x, mask = _layer(), _ball_nodes(), _mask()
+    out = layer(x, mask=mask)
+    x2 = torch.where(mask[..., None], x, _ball_nodes(seed=7, scale=5.0))
+    out2 = layer(x2, mask=mask)
+    torch.testing.assert_close(out2[mask], out[mask])
+    assert torch.count_nonzero(out[~mask]) == 0
+    real = x[0, mask[0]][None]
+    torch.testing.assert_close(layer(real)[0], out[0, mask[0]])
+
+
+def test_all_padded_element_is_finite_with_finite_grads():
+    layer = _layer(dtype=torch.float32)
+    x = _ball_nodes(dtype=torch.float32).requires_grad_(True)
+    mask = _mask()
+    mask[1] = False
+    out = layer(x, mask=mask)
+    assert torch.isfinite(out).all() and torch.count_nonzero(out[1]) == 0
+    out.sum().backward()
+    assert torch.isfinite(x.grad).all()
+    for name, p in layer.named_parameters():
+        assert torch.isfinite(p.grad).all(), name
+
+
+def test_gradients_reach_every_parameter():
+    layer = _layer(dtype=torch.float32)
+    layer(_ball_nodes(dtype=torch.float32), mask=_mask()).pow(2).sum().backward()
+    for name, p in layer.named_parameters():
+        assert p.grad is not None and torch.count_nonzero(p.grad) > 0, name
+
+
+def test_permutation_equivariance():
+    layer, x, mask = _layer(), _ball_nodes(), _mask()
+    out = layer(x, mask=mask)
+    g = torch.Generator().manual_seed(4)
+    for _ in range(3):
+        perm = torch.randperm(N, generator=g)
+        torch.testing.assert_close(layer(x[:, perm], mask=mask[:, perm]), out[:, perm])
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(dim=8, heads=3), "heads=3 does not divide dim=8"),
+        (dict(dim=8, heads=2, c=0.0), "curvature c"),
+        (dict(dim=8, heads=2, c=-0.5), "curvature c"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        HyperbolicAttention(**kwargs)
+
+
+def test_compiles_fullgraph():
+    layer = _layer(0.5, torch.float32)
+    x = _ball_nodes(0.5, dtype=torch.float32)
+    compiled = torch.compile(layer, fullgraph=True, backend="aot_eager")
+    torch.testing.assert_close(compiled(x, mask=_mask()), layer(x, mask=_mask()))

@@ -1,0 +1,108 @@
+"""ToPoincare / FromPoincare: the exp and log maps at 0, clipping, learnable curvature, errors."""
+
+import math
+
+import pytest
+import torch
+
+from hypgeo import poincare
+from hypgeo.nn import Curvature, FromPoincare, ToPoincare
+from hypgeo.nn.maps import clip_features
+
+
+def _x(seed=0, shape=(2, 5, 6), scale=1.0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    return scale * torch.randn(*shape, generator=g, dtype=dtype)
+
+
+@pytest.mark.parametrize("c", [0.1, 1.0, 3.0])
+def test_to_poincare_is_the_closed_form_exp_map(c):
+    x = _x()
+    y = ToPoincare(c)(x)
+    n = torch.linalg.vector_norm(x, dim=-1, keepdim=True)
+    ref = torch.tanh(math.sqrt(c) * n) * x / (math.sqrt(c) * n)
+    torch.testing.assert_close(y, ref)
+    assert (torch.linalg.vector_norm(y, dim=-1) < 1 / math.sqrt(c)).all()
+
+
+@pytest.mark.parametrize("c", [0.1, 1.0])
+def test_from_poincare_inverts_to_poincare(c):
+    x = _x(scale=0.7)
+    torch.testing.assert_close(FromPoincare(c)(ToPoincare(c)(x)), x)
+
+
+def test_huge_features_stay_inside_the_ball_in_float32():
+    x = _x(scale=1e4, dtype=torch.float32)
+    y = ToPoincare(1.0)(x)
+    assert torch.isfinite(y).all()
+    assert (torch.linalg.vector_norm(y.double(), dim=-1) < 1.0).all()
+
+
+def test_clipping_caps_norms_and_leaves_short_vectors_alone():
+    x = torch.cat([_x(scale=5.0), _x(seed=1, scale=0.01)], dim=1)
+    clipped = clip_features(x, 1.5)
+    norms = torch.linalg.vector_norm(clipped, dim=-1)
+    assert (norms <= 1.5 + 1e-12).all()
+    short = torch.linalg.vector_norm(x, dim=-1) <= 1.5
+    torch.testing.assert_close(clipped[short], x[short], rtol=0, atol=0)
+    long = ~short
+    torch.testing.assert_close(norms[long], torch.full_like(norms[long], 1.5))
+    # Clipping keeps directions.
+    cos = torch.nn.functional.cosine_similarity(clipped, x, dim=-1)
+    torch.testing.assert_close(cos, torch.ones_like(cos))
+
+
+def test_to_poincare_with_clip_equals_exp_of_clipped():
+    x = _x(scale=4.0)
+    torch.testing.assert_close(ToPoincare(1.0, clip_r=2.0)(x), poincare.expmap0(clip_features(x, 2.0), c=1.0))
+
+
+def test_clipping_at_zero_has_finite_gradient():
+    x = torch.zeros(3, 4, requires_grad=True)
+    ToPoincare(1.0, clip_r=1.0)(x).sum().backward()
+    assert torch.isfinite(x.grad).all()
+
+
+def test_learnable_curvature_gets_gradients_and_stays_positive():
+    layer = ToPoincare(0.5, learnable_c=True)
+    assert isinstance(layer.c, torch.Tensor)
+    torch.testing.assert_close(layer.c, torch.tensor(0.5))
+    x = _x(dtype=torch.float32)
+    layer(x).pow(2).sum().backward()
+    assert layer.curvature.log_c.grad is not None and layer.curvature.log_c.grad != 0
+    with torch.no_grad():
+        layer.curvature.log_c.fill_(-50.0)
+    assert layer.c > 0
+
+
+def test_fixed_curvature_is_a_float_and_has_no_parameters():
+    layer = ToPoincare(0.1)
+    assert layer.c == 0.1
+    assert list(layer.parameters()) == []
+
+
+@pytest.mark.parametrize("c", [0.0, -1.0, float("nan"), float("inf"), "1", True])
+def test_bad_curvature_raises(c):
+    with pytest.raises(ValueError, match="curvature c"):
+        ToPoincare(c)
+    with pytest.raises(ValueError, match="curvature c"):
+        FromPoincare(c)
+    with pytest.raises(ValueError, match="curvature c"):
+        Curvature(c)
+
+
+@pytest.mark.parametrize("r", [0.0, -2.0, float("inf"), "2"])
+def test_bad_clip_raises(r):
+    with pytest.raises(ValueError, match="clip_r must be"):
+        ToPoincare(1.0, clip_r=r)
+
+
+def test_maps_compile_fullgraph():
+    to_ball, from_ball = ToPoincare(0.1, clip_r=2.0), FromPoincare(0.1)
+    x = _x(dtype=torch.float32, scale=3.0)
+
+    def roundtrip(v):
+        return from_ball(to_ball(v))
+
+    compiled = torch.compile(roundtrip, fullgraph=True, backend="aot_eager")
+    torch.testing.assert_close(compiled(x), roundtrip(x))
