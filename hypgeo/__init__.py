@@ -8,5 +8,6 @@ __version__ = "0.1.0"
 
 from hypgeo import lorentz  # noqa: E402  (Lorentz/Klein conversions)
 from hypgeo import poincare  # noqa: E402  (functional Poincare-ball ops)
+from hypgeo import nn  # noqa: E402  (layers: maps, Mobius linear, attention, fusion)
 
 __all__ = ["lorentz", "poincare"]
