@@ -26,12 +26,12 @@ N_POINTS, IMAGE_SHAPE = 24, (1, 4, 6)
 class FakeModel(nn.Module):
     """A few-hundred-parameter stand-in with the real model's call signature (and a dropout, to use the RNG)."""
 
-    def __init__(self):
+    def __init__(self, dropout=0.2):
         super().__init__()
         self.config = SimpleNamespace(num_points=N_POINTS, image_shape=IMAGE_SHAPE, use_sph=True)
         self.point_mlp = nn.Sequential(nn.Linear(3, 16), nn.ReLU(), nn.Linear(16, 16))
         self.image_fc = nn.Linear(int(np.prod(IMAGE_SHAPE)), 8)
-        self.drop = nn.Dropout(0.2)
+        self.drop = nn.Dropout(dropout)
         self.t_head = nn.Linear(24, 3)
         self.q_head = nn.Linear(24, 3)
 
@@ -103,9 +103,9 @@ def fake_config(**kw):
     return TrainConfig(**base)
 
 
-def run_fake(config, out, **kw):
+def run_fake(config, out, dropout=0.2, **kw):
     torch.manual_seed(config.seed)  # as train() seeds before it builds the real model
-    model, loss = FakeModel(), FakeLoss(config.sx_init, config.sq_init)
+    model, loss = FakeModel(dropout), FakeLoss(config.sx_init, config.sq_init)
     datasets = kw.pop("datasets", None) or fake_datasets()
     result = train(config, None, out, model=model, loss_fn=loss, datasets=datasets, progress=False, **kw)
     return result, model, loss

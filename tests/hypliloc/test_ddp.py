@@ -1,0 +1,75 @@
+"""Two-process DDP training on CPU (torchrun, gloo): replicas stay identical and match one process.
+
+The child processes load the fakes from test_train.py by path, train, and each writes its final weights; with the
+global batch split over two ranks and gradients averaged, the result must equal a single-process run with the same
+global batch (same samples per step, same order), up to float summation order.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import torch
+
+HERE = Path(__file__).resolve().parent
+
+
+def load_fakes():
+    spec = importlib.util.spec_from_file_location("hypliloc_train_fakes", HERE / "test_train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+CHILD = textwrap.dedent(
+    """
+    import importlib.util, os, sys
+    import torch
+    import torch.distributed as dist
+    torch.set_num_threads(1)
+    spec = importlib.util.spec_from_file_location("fakes", sys.argv[1])
+    fakes = importlib.util.module_from_spec(spec); spec.loader.exec_module(fakes)
+    out = sys.argv[2]
+    cfg = fakes.fake_config(epochs=2, batch_size=8)
+    _, model, loss = fakes.run_fake(cfg, out, dropout=0.0)
+    rank = dist.get_rank()
+    # what each replica saw differs (DistributedSampler shards), so equal weights mean gradients were averaged
+    torch.save({"model": model.state_dict(), "loss": loss.state_dict(), "world": dist.get_world_size()},
+               os.path.join(out, f"rank{rank}.pt"))
+    dist.destroy_process_group()
+    """
+)
+
+
+def test_two_process_gloo_replicas_in_sync(tmp_path):
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        env.pop(k, None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script),
+         str(HERE / "test_train.py"), str(out)],
+        env=env, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r0, r1 = (torch.load(out / f"rank{r}.pt", weights_only=True) for r in (0, 1))
+    assert r0["world"] == r1["world"] == 2
+    for part in ("model", "loss"):
+        for k in r0[part]:
+            assert torch.equal(r0[part][k], r1[part][k]), (part, k)
+    # only rank 0 wrote the run's files; it wrote a checkpoint per epoch and a log line per epoch
+    assert (out / "last.pt").exists() and len((out / "log.jsonl").read_text().splitlines()) == 2
+
+    fakes = load_fakes()
+    _, single, single_loss = fakes.run_fake(fakes.fake_config(epochs=2, batch_size=8), tmp_path / "single", dropout=0.0)
+    for k, v in single.state_dict().items():
+        torch.testing.assert_close(r0["model"][k], v, rtol=1e-4, atol=1e-5)
+    for k, v in single_loss.state_dict().items():
+        torch.testing.assert_close(r0["loss"][k], v, rtol=1e-4, atol=1e-5)

@@ -1,0 +1,80 @@
+"""hypliloc.evaluate on a fake model trained for one epoch: metrics.json layout, de-normalisation, baseline, plot."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hypliloc import evaluate as E
+from hypliloc import metrics as M
+from hypliloc.data import poses
+
+HERE = Path(__file__).resolve().parent
+
+
+def load_fakes():
+    spec = importlib.util.spec_from_file_location("hypliloc_train_fakes_eval", HERE / "test_train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+fakes = load_fakes()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    fakes.run_fake(fakes.fake_config(epochs=1), out)
+    return out
+
+
+def test_metrics_json_layout_and_values(trained, tmp_path):
+    datasets = {"train": fakes.FakeScans(32, 0), "test": fakes.FakeScans(12, 7)}
+    res = E.evaluate(trained / "last.pt", None, tmp_path, model=fakes.FakeModel(), datasets=datasets, verbose=False)
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk == json.loads(json.dumps(res))
+    keys = {"t_mean", "t_median", "r_mean", "r_median", "n"}
+    assert set(res["runs"]) == {"a", "b"} and all(set(s) == keys for s in res["runs"].values())
+    assert set(res["mean"]) == keys and set(res["baseline"]) == keys
+    assert res["mean"]["n"] == 12 and res["split"] == "test" and res["epoch"] == 1
+    assert [r["threshold"] for r in res["outlier_filter"]["rows"]] == [None, 25, 10, 7, 5, 3, 1]
+    assert (tmp_path / "trajectory.png").stat().st_size > 10_000
+
+    # recompute by hand: de-normalise with the training stats, qexp the log-quaternions
+    model = fakes.FakeModel()
+    model.load_state_dict(torch.load(trained / "last.pt", weights_only=True)["model"])
+    model.eval()
+    test = datasets["test"]
+    mean, std = np.array(test.stats["t_mean"]), np.array(test.stats["t_std"])
+    with torch.no_grad():
+        y = model(torch.from_numpy(test.points), torch.from_numpy(test.images))
+    t_pred = y["t"].numpy().astype(np.float64) * std + mean
+    t_gt = test.t.astype(np.float64) * std + mean
+    t_err = np.linalg.norm(t_pred - t_gt, axis=1)
+    r_err = poses.rotation_error_deg(poses.qexp(y["q"].numpy()), poses.qexp(test.q))
+    assert res["runs"]["a"]["t_mean"] == pytest.approx(t_err[:6].mean(), rel=1e-5)
+    assert res["runs"]["b"]["r_median"] == pytest.approx(np.median(r_err[6:]), rel=1e-4, abs=1e-4)
+    t_train = datasets["train"].t.astype(np.float64) * std + mean
+    base_err = np.linalg.norm(t_gt - t_train.mean(axis=0), axis=1)
+    assert res["baseline"]["t_mean"] == pytest.approx((base_err[:6].mean() + base_err[6:].mean()) / 2, rel=1e-9)
+    d = M.nearest_distance(t_pred, t_train)
+    kept = d < 10
+    row10 = next(r for r in res["outlier_filter"]["rows"] if r["threshold"] == 10)
+    assert row10["remaining"] == pytest.approx(kept.mean())
+    pred = np.load(tmp_path / "predictions.npz")
+    np.testing.assert_allclose(pred["t_err"], t_err, rtol=1e-5)
+
+
+def test_evaluate_errors(trained, tmp_path):
+    with pytest.raises(ValueError, match="split"):
+        E.evaluate(trained / "last.pt", None, tmp_path, split="train", model=fakes.FakeModel(), datasets={})
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        E.evaluate(trained / "nope.pt", None, tmp_path, model=fakes.FakeModel(), datasets={})
+    with pytest.raises(FileNotFoundError, match="no_cache"):
+        E.evaluate(trained / "last.pt", tmp_path / "no_cache", tmp_path, model=fakes.FakeModel())
