@@ -39,6 +39,7 @@ class DualSpaceAttention(nn.Module):
         metric, metric_init, share_metric, style: passed to every ``MetricAttention`` (see there); use
             ``style="published"`` for the authors' LayerNorm + ReLU.
         hyperbolic: ``"paper"`` or ``"geodesic"``.
+        clip_r, max_radius: options of the ``ToPoincare`` map into the ball (feature clipping, projection radius).
         euclidean_branch, hyperbolic_branch: set either False for the paper's "w/o Euclidean" / "w/o hyperbolic"
             ablations; at least one must stay.
 
@@ -58,6 +59,8 @@ class DualSpaceAttention(nn.Module):
         share_metric: bool = True,
         style: str | AttentionStyle = "paper",
         hyperbolic: str = "paper",
+        clip_r: float | None = None,
+        max_radius: float | None = None,
         euclidean_branch: bool = True,
         hyperbolic_branch: bool = True,
     ) -> None:
@@ -74,7 +77,7 @@ class DualSpaceAttention(nn.Module):
             )
 
         self.euclidean = metric_attention() if euclidean_branch else None
-        self.to_ball = ToPoincare(c) if hyperbolic_branch else None
+        self.to_ball = ToPoincare(c, clip_r=clip_r, max_radius=max_radius) if hyperbolic_branch else None
         self.hyperbolic: nn.Module | None = None
         self.from_ball = None
         if hyperbolic_branch:

@@ -31,6 +31,15 @@ def check_curvature(c: float) -> float:
     return as_curvature(c).c
 
 
+def _positive_or_none(name: str, value: float | None) -> float | None:
+    """``value`` as a float after checking it is a finite number > 0; None passes through."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
+        raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
+    return float(value)
+
+
 class Curvature(nn.Module):
     """The curvature parameter ``c > 0`` of a layer: a fixed float, or learnable as ``c = exp(log_c)``.
 
@@ -72,19 +81,26 @@ class ToPoincare(nn.Module):
         learnable_c: learn ``c`` (as ``exp(log_c)``, so it stays positive).
         clip_r: if given (> 0), clip feature norms to ``r`` before the map (Guo et al., CVPR 2022); ``r`` around 1
             to 2.3 keeps gradients away from the vanishing region near the boundary.
+        max_radius: if given, project to at most this hyperbolic distance from the origin
+            (``poincare.project``); None keeps the dtype's default boundary. The published HypLiLoc code projects
+            to Euclidean norm ``(1 - 1e-3)/sqrt(c)``, i.e. ``max_radius = 2 artanh(1 - 1e-3)/sqrt(c)``.
         dim: the feature dimension.
 
     Shapes: ``x: (..., D)`` (e.g. a node set ``(B, N, C)``) -> same shape, every row strictly inside the ball.
     """
 
-    def __init__(self, c: float = 1.0, learnable_c: bool = False, clip_r: float | None = None, dim: int = -1) -> None:
+    def __init__(
+        self,
+        c: float = 1.0,
+        learnable_c: bool = False,
+        clip_r: float | None = None,
+        max_radius: float | None = None,
+        dim: int = -1,
+    ) -> None:
         super().__init__()
         self.curvature = Curvature(c, learnable_c)
-        if clip_r is not None:
-            if isinstance(clip_r, bool) or not isinstance(clip_r, (int, float)) or not (0 < clip_r < math.inf):
-                raise ValueError(f"clip_r must be a finite number > 0 or None, got {clip_r!r}")
-            clip_r = float(clip_r)
-        self.clip_r = clip_r
+        self.max_radius = _positive_or_none("max_radius", max_radius)
+        self.clip_r = _positive_or_none("clip_r", clip_r)
         self.dim = dim
 
     @property
@@ -96,10 +112,11 @@ class ToPoincare(nn.Module):
         c = self.curvature()
         if self.clip_r is not None:
             x = clip_features(x, self.clip_r, dim=self.dim)
-        return poincare.project(poincare.expmap0(x, c=c, dim=self.dim), c=c, dim=self.dim)
+        y = poincare.expmap0(x, c=c, dim=self.dim)
+        return poincare.project(y, c=c, max_radius=self.max_radius, dim=self.dim)
 
     def extra_repr(self) -> str:
-        return f"clip_r={self.clip_r}, dim={self.dim}"
+        return f"clip_r={self.clip_r}, max_radius={self.max_radius}, dim={self.dim}"
 
 
 class FromPoincare(nn.Module):

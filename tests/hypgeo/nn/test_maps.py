@@ -106,3 +106,19 @@ def test_maps_compile_fullgraph():
 
     compiled = torch.compile(roundtrip, fullgraph=True, backend="aot_eager")
     torch.testing.assert_close(compiled(x), roundtrip(x))
+
+
+def test_max_radius_caps_the_hyperbolic_distance_from_the_origin():
+    c = 0.1
+    published = 2 * math.atanh(1 - 1e-3) / math.sqrt(c)  # the authors' projection to (1 - 1e-3)/sqrt(c)
+    y = ToPoincare(c, max_radius=published)(_x(scale=100.0))
+    norms = torch.linalg.vector_norm(y, dim=-1)
+    torch.testing.assert_close(norms, torch.full_like(norms, (1 - 1e-3) / math.sqrt(c)))
+    small = _x(scale=0.1)
+    torch.testing.assert_close(ToPoincare(c, max_radius=published)(small), ToPoincare(c)(small))
+
+
+@pytest.mark.parametrize("r", [0.0, -1.0, float("nan"), "3"])
+def test_bad_max_radius_raises(r):
+    with pytest.raises(ValueError, match="max_radius must be"):
+        ToPoincare(1.0, max_radius=r)
