@@ -9,5 +9,6 @@ __version__ = "0.1.0"
 from hypgeo import lorentz  # noqa: E402  (Lorentz/Klein conversions)
 from hypgeo import poincare  # noqa: E402  (functional Poincare-ball ops)
 from hypgeo import nn  # noqa: E402  (layers: maps, Mobius linear, attention, fusion)
+from hypgeo.manifold import PoincareBall  # noqa: E402  (the geoopt manifold)
 
-__all__ = ["lorentz", "poincare"]
+__all__ = ["PoincareBall", "lorentz", "poincare"]

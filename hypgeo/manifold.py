@@ -1,0 +1,408 @@
+r"""``PoincareBall``: the Poincare ball as a :class:`geoopt.Manifold`.
+
+The object face of :mod:`hypgeo.poincare`: every method forwards to the functional op of the same meaning, with
+this ball's curvature, so :class:`geoopt.ManifoldParameter`, :class:`geoopt.optim.RiemannianAdam` and
+:class:`geoopt.optim.RiemannianSGD` work on it unchanged. Method names, argument order and keywords (``dim=-1``,
+``keepdim=False``, ``project=True``) follow ``geoopt.PoincareBall`` (geoopt 0.5), which is the reference
+interface; code written for geoopt's ball runs on this one.
+
+Curvature: the ball :math:`\{x : c\|x\|^2 < 1\}` has sectional curvature :math:`k = -c`, ``c > 0``.
+
+* ``learnable=False`` (default): ``c`` is a float64 buffer (moves with ``.to(device)``, saved in the
+  ``state_dict`` as ``fixed_c``, never trained).
+* ``learnable=True``: ``c = softplus(isp_c)`` with ``isp_c`` an ``nn.Parameter`` of the default dtype (the same
+  parametrisation and parameter name as geoopt), so any gradient step keeps ``c`` positive.
+
+Points outside the ball (the policy, see ``docs/numerics.md``):
+
+* :meth:`projx` maps every point into the ball: points beyond the dtype-aware boundary
+  (``sqrt(c)|x| <= 1 - eps(dtype)``, hyperbolic radius 16.6 in float32, 36.7 in float64, see
+  :mod:`hypgeo._numerics`) are scaled radially onto it; points inside are returned unchanged.
+* :meth:`check_point` raises ``ValueError`` naming the largest offending norm (and the bound ``1/sqrt(c)``) for a
+  point that is not finite or not strictly inside the ball; :meth:`check_point_on_manifold` returns
+  ``False`` with the same message as the reason, and :meth:`assert_check_point_on_manifold` raises it.
+* The other ops never return NaN/Inf for such points (the functional ops floor the gap ``1 - c|x|^2``), but
+  their results describe a point at the boundary, not the input: project first.
+
+``project=True`` (geoopt's keyword on every method returning a point) is honoured without extra work: the
+functional ops already return every point inside the default boundary, which is what geoopt's projection
+ensures. ``project=False`` returns the same, already bounded, result.
+
+``assert_check_point`` (called by ``geoopt.ManifoldTensor`` at construction) keeps geoopt's meaning, a shape
+check only, so a parameter may be created from raw data and projected afterwards as with geoopt.
+
+Not offered (geoopt has them): ``mobius_coadd``/``mobius_cosub``, ``mobius_pointwise_mul``, ``antipode``,
+``geodesic_unit``, ``sproj``/``inv_sproj``: the functional module has no counterpart yet.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, List, Optional, Tuple
+
+import geoopt
+import torch
+import torch.nn.functional as F
+from geoopt.manifolds.base import Manifold, ScalingInfo
+from geoopt.utils import broadcast_shapes, size2shape
+
+from hypgeo import poincare
+from hypgeo._numerics import as_curvature, norm64
+
+__all__ = ["PoincareBall"]
+
+
+def _inverse_softplus(c: float) -> float:
+    """``log(exp(c) - 1)``, the raw parameter whose softplus is ``c``, without overflow for large ``c``."""
+    return c + math.log(-math.expm1(-c))
+
+
+class PoincareBall(Manifold):
+    """The Poincare ball of curvature ``-c`` (``c > 0``), a geoopt manifold over ``hypgeo.poincare``.
+
+    Args:
+        c: curvature magnitude, a positive finite float (or 0-dim tensor).
+        learnable: make ``c`` a trainable parameter (``c = softplus(isp_c)``).
+
+    Raises:
+        ValueError: ``c`` not finite or ``<= 0``, naming the value.
+
+    Attributes:
+        c: the curvature magnitude, a 0-dim tensor (differentiable when learnable).
+        k: the sectional curvature ``-c``.
+    """
+
+    ndim = 1
+    reversible = False
+    name = property(lambda self: self.__class__.__name__)
+    __scaling__ = Manifold.__scaling__.copy()
+
+    def __init__(self, c: float | torch.Tensor = 1.0, learnable: bool = False) -> None:
+        super().__init__()
+        if isinstance(c, torch.Tensor):
+            if c.numel() != 1:
+                raise ValueError(f"curvature c must be a scalar, got a tensor of shape {tuple(c.shape)}")
+            c = c.item()
+        c = as_curvature(c).c
+        self.learnable = bool(learnable)
+        if self.learnable:
+            self.isp_c = torch.nn.Parameter(torch.tensor(_inverse_softplus(c), dtype=torch.get_default_dtype()))
+        else:
+            # float64 whatever the default dtype: the ops do their per-row scalars in float64, and a float32
+            # c = 0.7 would already move the boundary 1/sqrt(c) by 9e-9, beyond a float64 point's precision.
+            self.register_buffer("fixed_c", torch.tensor(c, dtype=torch.float64))
+
+    @property
+    def c(self) -> torch.Tensor:
+        """Curvature magnitude ``c > 0`` (0-dim tensor)."""
+        return F.softplus(self.isp_c) if self.learnable else self.fixed_c
+
+    @property
+    def k(self) -> torch.Tensor:
+        """Sectional curvature ``k = -c``."""
+        return -self.c
+
+    @property
+    def radius(self) -> torch.Tensor:
+        """Euclidean radius ``1/sqrt(c)`` of the ball."""
+        return self.c.rsqrt()
+
+    def extra_repr(self) -> str:
+        return f"c={self.c.item():.6g}, learnable={self.learnable}"
+
+    # ----------------------------------------------------------------------------------------------- checks
+    def _outside_reason(self, x: torch.Tensor, dim: int = -1) -> Optional[str]:
+        """``None`` if every point is finite and strictly inside the ball, else a message with the worst norm."""
+        with torch.no_grad():
+            n = norm64(x, dim)
+            scaled = n * self.c.detach().double().sqrt()
+            bad = ~(scaled < 1.0)
+            if not bool(bad.any()):
+                return None
+            worst = n[bad].max() if bool(torch.isfinite(n[bad]).all()) else n[bad][~torch.isfinite(n[bad])][0]
+            return (
+                f"point has norm {worst.item()!r}, not inside the ball of radius 1/sqrt(c) = "
+                f"{self.radius.item()!r} ({int(bad.sum())} of {bad.numel()} points); map it in with projx"
+            )
+
+    def check_point(self, x: torch.Tensor, *, explain: bool = False, dim: int = -1):
+        """Check that ``x: (..., D)`` holds valid points of this ball: shape, finite, ``sqrt(c)|x| < 1``.
+
+        Returns ``True`` (``(True, None)`` with ``explain``) for valid points.
+
+        Raises:
+            ValueError: the shape has no manifold dimension, or a point is not finite or not strictly inside the
+                ball; the message names the largest offending norm and the bound ``1/sqrt(c)``.
+        """
+        self.assert_check_point(x)
+        reason = self._outside_reason(x, dim)
+        if reason is not None:
+            raise ValueError(f"`x` is not a point of {self.name}(c={self.c.item():.6g}): {reason}")
+        return (True, None) if explain else True
+
+    def _check_point_on_manifold(
+        self, x: torch.Tensor, *, atol: float = 1e-5, rtol: float = 1e-5, dim: int = -1
+    ) -> Tuple[bool, Optional[str]]:
+        # atol/rtol: accepted for geoopt's signature; a point is in the open ball or not, with no tolerance.
+        reason = self._outside_reason(x, dim)
+        return reason is None, reason
+
+    def _check_vector_on_tangent(
+        self, x: torch.Tensor, u: torch.Tensor, *, atol: float = 1e-5, rtol: float = 1e-5, dim: int = -1
+    ) -> Tuple[bool, Optional[str]]:
+        # Every vector of R^D is a tangent vector of the ball; only finiteness can fail.
+        if not bool(torch.isfinite(u).all()):
+            return False, "tangent vector has non-finite entries"
+        return True, None
+
+    # ------------------------------------------------------------------------------ metric and projections
+    def projx(self, x: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Map ``x: (..., D)`` into the ball (radially onto the dtype-aware boundary when beyond it)."""
+        return poincare.project(x, c=self.c, dim=dim)
+
+    def proju(self, x: torch.Tensor, u: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Tangent projection: the identity (every ``u`` is tangent), broadcast to the shape of ``x``."""
+        return u.expand(broadcast_shapes(x.shape, u.shape))
+
+    def egrad2rgrad(self, x: torch.Tensor, u: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        r"""Riemannian gradient from a Euclidean one: :math:`u / \lambda_x^2` (the metric is
+        :math:`\lambda_x^2 I`)."""
+        lam = poincare.conformal_factor(x, c=self.c, dim=dim, keepdim=True)
+        return u / lam.square()
+
+    def lambda_x(self, x: torch.Tensor, *, dim: int = -1, keepdim: bool = False) -> torch.Tensor:
+        r"""Conformal factor :math:`\lambda_x = 2 / (1 - c\|x\|^2)`."""
+        return poincare.conformal_factor(x, c=self.c, dim=dim, keepdim=keepdim)
+
+    def inner(
+        self,
+        x: torch.Tensor,
+        u: torch.Tensor,
+        v: Optional[torch.Tensor] = None,
+        *,
+        keepdim: bool = False,
+        dim: int = -1,
+    ) -> torch.Tensor:
+        r"""Riemannian inner product :math:`\lambda_x^2 \langle u, v\rangle` (``v`` defaults to ``u``)."""
+        return poincare.inner(x, u, u if v is None else v, c=self.c, keepdim=keepdim, dim=dim)
+
+    def norm(self, x: torch.Tensor, u: torch.Tensor, *, keepdim: bool = False, dim: int = -1) -> torch.Tensor:
+        r"""Riemannian norm :math:`\lambda_x \|u\|`."""
+        return poincare.norm(x, u, c=self.c, keepdim=keepdim, dim=dim)
+
+    # --------------------------------------------------------------------------------------------- distances
+    def dist(self, x: torch.Tensor, y: torch.Tensor, *, keepdim: bool = False, dim: int = -1) -> torch.Tensor:
+        """Geodesic distance ``d_c(x, y)``."""
+        return poincare.dist(x, y, c=self.c, keepdim=keepdim, dim=dim)
+
+    def dist2(self, x: torch.Tensor, y: torch.Tensor, *, keepdim: bool = False, dim: int = -1) -> torch.Tensor:
+        """Squared geodesic distance."""
+        return self.dist(x, y, keepdim=keepdim, dim=dim).square()
+
+    @__scaling__(ScalingInfo(1))
+    def dist0(self, x: torch.Tensor, *, dim: int = -1, keepdim: bool = False) -> torch.Tensor:
+        """Geodesic distance from the origin."""
+        return poincare.dist0(x, c=self.c, keepdim=keepdim, dim=dim)
+
+    @__scaling__(ScalingInfo(1))
+    def dist2plane(
+        self,
+        x: torch.Tensor,
+        p: torch.Tensor,
+        a: torch.Tensor,
+        *,
+        dim: int = -1,
+        keepdim: bool = False,
+        signed: bool = False,
+        scaled: bool = False,
+    ) -> torch.Tensor:
+        """Distance from ``x`` to the gyroplane through ``p`` with normal ``a`` (see ``poincare.dist2plane``);
+        ``scaled`` multiplies it by ``|a|`` (geoopt's option, the form used by hyperbolic MLR)."""
+        d = poincare.dist2plane(x, p, a, c=self.c, dim=dim, keepdim=keepdim, signed=signed)
+        return d * torch.linalg.vector_norm(a, dim=dim, keepdim=keepdim).to(d.dtype) if scaled else d
+
+    # ---------------------------------------------------------------------------- exponential and log maps
+    def expmap(self, x: torch.Tensor, u: torch.Tensor, *, project: bool = True, dim: int = -1) -> torch.Tensor:
+        """Exponential map at ``x`` of the tangent vector ``u``."""
+        return poincare.expmap(x, u, c=self.c, dim=dim)
+
+    def logmap(self, x: torch.Tensor, y: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Logarithmic map at ``x`` of the point ``y``."""
+        return poincare.logmap(x, y, c=self.c, dim=dim)
+
+    @__scaling__(ScalingInfo(u=-1))
+    def expmap0(self, u: torch.Tensor, *, dim: int = -1, project: bool = True) -> torch.Tensor:
+        """Exponential map at the origin."""
+        return poincare.expmap0(u, c=self.c, dim=dim)
+
+    @__scaling__(ScalingInfo(1))
+    def logmap0(self, x: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Logarithmic map at the origin."""
+        return poincare.logmap0(x, c=self.c, dim=dim)
+
+    def retr(self, x: torch.Tensor, u: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """First-order retraction ``projx(x + u)`` (geoopt's choice; ``u`` is assumed already scaled)."""
+        return self.projx(x + u, dim=dim)
+
+    # ------------------------------------------------------------------------------------------- transport
+    def transp(self, x: torch.Tensor, y: torch.Tensor, v: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Parallel transport of ``v`` from ``x`` to ``y``."""
+        return poincare.parallel_transport(x, y, v, c=self.c, dim=dim)
+
+    def transp0(self, y: torch.Tensor, u: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Parallel transport of ``u`` from the origin to ``y``."""
+        return poincare.transp0(y, u, c=self.c, dim=dim)
+
+    def transp0back(self, y: torch.Tensor, u: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Parallel transport of ``u`` from ``y`` back to the origin."""
+        return self.transp(y, torch.zeros_like(y), u, dim=dim)
+
+    def transp_follow_retr(self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor, *, dim: int = -1):
+        """Transport ``v`` from ``x`` to ``retr(x, u)``."""
+        return self.transp(x, self.retr(x, u, dim=dim), v, dim=dim)
+
+    def transp_follow_expmap(
+        self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor, *, dim: int = -1, project: bool = True
+    ) -> torch.Tensor:
+        """Transport ``v`` from ``x`` to ``expmap(x, u)``."""
+        return self.transp(x, self.expmap(x, u, dim=dim, project=project), v, dim=dim)
+
+    def expmap_transp(
+        self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor, *, dim: int = -1, project: bool = True
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(expmap(x, u), v transported there)``."""
+        y = self.expmap(x, u, dim=dim, project=project)
+        return y, self.transp(x, y, v, dim=dim)
+
+    def retr_transp(
+        self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor, *, dim: int = -1
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(retr(x, u), v transported there)``: the step RiemannianAdam/SGD take."""
+        y = self.retr(x, u, dim=dim)
+        return y, self.transp(x, y, v, dim=dim)
+
+    # ------------------------------------------------------------------------------------- gyrovector ops
+    def mobius_add(self, x: torch.Tensor, y: torch.Tensor, *, dim: int = -1, project: bool = True) -> torch.Tensor:
+        """Mobius addition ``x (+) y``."""
+        return poincare.mobius_add(x, y, c=self.c, dim=dim)
+
+    def mobius_sub(self, x: torch.Tensor, y: torch.Tensor, *, dim: int = -1, project: bool = True) -> torch.Tensor:
+        """Mobius subtraction ``x (+) (-y)``."""
+        return poincare.mobius_sub(x, y, c=self.c, dim=dim)
+
+    def mobius_scalar_mul(
+        self, r: torch.Tensor, x: torch.Tensor, *, dim: int = -1, project: bool = True
+    ) -> torch.Tensor:
+        """Mobius scalar multiplication ``r (x) x``."""
+        return poincare.mobius_scalar_mul(r, x, c=self.c, dim=dim)
+
+    def mobius_matvec(
+        self, m: torch.Tensor, x: torch.Tensor, *, dim: int = -1, project: bool = True
+    ) -> torch.Tensor:
+        """Mobius matrix-vector product ``M (x) x`` for ``m: (O, D)``."""
+        return poincare.mobius_matvec(m, x, c=self.c, dim=dim)
+
+    def gyration(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Gyration ``gyr[x, y] z``."""
+        return poincare.gyration(x, y, z, c=self.c, dim=dim)
+
+    def geodesic(self, t: torch.Tensor, x: torch.Tensor, y: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
+        """Point at fraction ``t`` of the geodesic from ``x`` (``t = 0``) to ``y`` (``t = 1``)."""
+        return poincare.geodesic(t, x, y, c=self.c, dim=dim)
+
+    @__scaling__(ScalingInfo.NotCompatible)
+    def mobius_fn_apply(
+        self, fn: Callable, x: torch.Tensor, *args, dim: int = -1, project: bool = True, **kwargs
+    ) -> torch.Tensor:
+        """``expmap0(fn(logmap0(x), *args, **kwargs))``: a Euclidean function applied through the origin's chart."""
+        return self.expmap0(fn(self.logmap0(x, dim=dim), *args, **kwargs), dim=dim)
+
+    @__scaling__(ScalingInfo.NotCompatible)
+    def mobius_fn_apply_chain(self, x: torch.Tensor, *fns: Callable, project: bool = True, dim: int = -1):
+        """``expmap0(fn_n(...fn_1(logmap0(x))))``."""
+        v = self.logmap0(x, dim=dim)
+        for fn in fns:
+            v = fn(v)
+        return self.expmap0(v, dim=dim)
+
+    def weighted_midpoint(
+        self,
+        xs: torch.Tensor,
+        weights: Optional[torch.Tensor] = None,
+        *,
+        reducedim: Optional[int | List[int]] = None,
+        dim: int = -1,
+        keepdim: bool = False,
+        lincomb: bool = False,
+        posweight: bool = False,
+        project: bool = True,
+    ) -> torch.Tensor:
+        """Weighted gyromidpoint of the points of ``xs`` (formula in ``poincare.weighted_midpoint``).
+
+        Args (geoopt's):
+            xs: points, vectors along ``dim``.
+            weights: shaped like ``xs`` without ``dim`` (or broadcasting to it); ``None`` for equal weights.
+            reducedim: the axis or axes holding the points; ``None``: every axis but ``dim``.
+            keepdim: keep the reduced axes with size 1.
+            lincomb: Mobius-scale the midpoint by the total weight (geoopt's gyro-linear combination).
+            posweight: replace each point of negative weight by its antipode ``-x`` with weight ``|w|``.
+            project: kept for geoopt's signature; the result is always inside the boundary.
+        """
+        nd = xs.dim()
+        d = dim % nd
+        if reducedim is None:
+            red = [i for i in range(nd) if i != d]
+        else:
+            red = [r % nd for r in ([reducedim] if isinstance(reducedim, int) else reducedim)]
+        if not red or d in red or len(set(red)) != len(red):
+            raise ValueError(f"weighted_midpoint: bad reducedim={reducedim} for dim={dim} and shape {tuple(xs.shape)}")
+        w_shape = xs.shape[:d] + (1,) + xs.shape[d + 1 :]
+        if weights is None:
+            w = torch.ones(w_shape, dtype=xs.dtype, device=xs.device)
+        else:
+            w = torch.broadcast_to(weights.unsqueeze(d - nd), w_shape)
+        if posweight:
+            xs = torch.where(w < 0, -xs, xs)
+            w = w.abs()
+        # Bring the layout to (kept axes..., points, D): the functional op reduces one axis.
+        keep = [i for i in range(nd) if i != d and i not in red]
+        perm = keep + red + [d]
+        kept_shape = tuple(xs.shape[i] for i in keep)
+        x_flat = xs.permute(perm).reshape(*kept_shape, -1, xs.shape[d])
+        w_flat = w.permute(perm).reshape(*kept_shape, -1)
+        mid = poincare.weighted_midpoint(x_flat, w_flat, c=self.c, dim=-1, reducedim=-2)
+        if lincomb:
+            mid = poincare.mobius_scalar_mul(w_flat.sum(-1, keepdim=True), mid, c=self.c)
+        if keepdim:
+            mid = mid.reshape(*kept_shape, *([1] * len(red)), xs.shape[d])
+            return mid.permute([perm.index(i) for i in range(nd)])
+        return mid.movedim(-1, sorted(keep + [d]).index(d))
+
+    # ------------------------------------------------------------------------------------------- sampling
+    @__scaling__(ScalingInfo(std=-1), "random")
+    def random_normal(self, *size, mean=0, std=1, dtype=None, device=None) -> geoopt.ManifoldTensor:
+        """Points ``expmap0(N(mean, std^2 / D))`` of shape ``size`` (geoopt's sampler). ``dtype`` defaults to
+        torch's default dtype, ``device`` to that of ``c``."""
+        size = size2shape(*size)
+        self._assert_check_shape(size, "x")
+        dtype = torch.get_default_dtype() if dtype is None else dtype
+        device = self.c.device if device is None else device
+        tangent = torch.randn(size, dtype=dtype, device=device) * std / size[-1] ** 0.5 + mean
+        return geoopt.ManifoldTensor(self.expmap0(tangent), manifold=self)
+
+    random = random_normal
+
+    @__scaling__(ScalingInfo(std=-1))
+    def wrapped_normal(self, *size, mean: torch.Tensor, std=1, dtype=None, device=None) -> geoopt.ManifoldTensor:
+        """Wrapped normal around ``mean``: ``expmap(mean, v / lambda_mean)``, ``v ~ N(0, std^2)`` (Mathieu et al.,
+        2019, "Continuous hierarchical representations with Poincare VAEs")."""
+        size = size2shape(*size)
+        self._assert_check_shape(size, "x")
+        dtype = mean.dtype if dtype is None else dtype
+        device = mean.device if device is None else device
+        v = torch.randn(size, dtype=dtype, device=device) * std
+        return geoopt.ManifoldTensor(self.expmap(mean, v / self.lambda_x(mean, keepdim=True)), manifold=self)
+
+    def origin(self, *size, dtype=None, device=None, seed=42) -> geoopt.ManifoldTensor:
+        """The origin, shape ``size`` (``seed`` is ignored, as in geoopt)."""
+        return geoopt.ManifoldTensor(torch.zeros(*size, dtype=dtype, device=device), manifold=self)
