@@ -1,0 +1,110 @@
+"""HypLiLoc (Wang et al., CVPR 2023), assembled as the paper's Figure 2, in the order the data flows.
+
+    points (B, N, 3) --PointBackbone--> F^3D (B, 64, C) ----------------+--> head "3d"
+    image (B, C_in, H, W) --ProjectionBranch--> F^sph (B, 23, C) ------+--> head "sph"
+                     merge (eq. merge) -> F (B, 89, C) -> FFB x L -> F --> head "fused" -> (t, log q)
+
+Every head pools its nodes and regresses ``t`` and ``log q`` (eq. regression); training supervises all of them
+(``hypliloc.loss.PoseLoss``), inference uses the fused head. A single-modality variant has no fusion and
+answers with its own head.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from hypliloc.model.backbone3d import PointBackbone
+from hypliloc.model.config import ModelConfig, get_config
+from hypliloc.model.fusion import FeatureFusionBlock, merge
+from hypliloc.model.heads import PoseHead
+from hypliloc.model.spherical import ProjectionBranch
+
+__all__ = ["HypLiLoc", "build_model"]
+
+
+class HypLiLoc(nn.Module):
+    """The HypLiLoc network for one :class:`ModelConfig` (any ablation variant).
+
+    ``forward(points (B, N, 3), image (B, C, H, W), bev=None)`` returns ``{"t": (B, 3), "q": (B, 3),
+    "heads": {name: {"t", "q"}}}``: ``t`` the translation, ``q`` the log-quaternion, from the fused head (or
+    the only head of a single-modality variant); ``heads`` holds "3d", "sph", "bev" for the modalities in use
+    and "fused" when there are two or more. Inputs of modalities the variant does not use may be None.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.backbones = nn.ModuleDict()
+        for m in c.modalities:
+            if m == "3d":
+                self.backbones[m] = PointBackbone(c)
+            else:
+                shape = c.image_shape if m == "sph" else c.bev_shape
+                self.backbones[m] = ProjectionBranch(shape[0], c.resnet_blocks, c.resnet_width, c.pretrained)
+        self.blocks = nn.ModuleList()
+        if c.fused:
+            for i in range(c.fusion_blocks):
+                published = c.fusion_layout == "published"
+                self.blocks.append(
+                    FeatureFusionBlock(
+                        c, c.modalities, modal_stage=not (published and i == c.fusion_blocks - 1),
+                        normalise=not published,
+                    )
+                )
+        names = [*c.modalities, "fused"] if c.fused else list(c.modalities)
+        self.heads = nn.ModuleDict({n: PoseHead(c.feature_dim, c.head_hidden, c.head_slope) for n in names})
+
+    def _check(self, name: str, x: torch.Tensor | None, shape: tuple[int, ...]) -> None:
+        if x is None:
+            raise ValueError(f"this HypLiLoc variant uses {name}, expected a tensor (B, {', '.join(map(str, shape))})")
+        if x.dim() != len(shape) + 1 or tuple(x.shape[1:]) != tuple(shape):
+            raise ValueError(
+                f"{name} must have shape (B, {', '.join(map(str, shape))}) for this model, got {tuple(x.shape)}"
+            )
+
+    def forward(
+        self, points: torch.Tensor | None, image: torch.Tensor | None, bev: torch.Tensor | None = None
+    ) -> dict[str, Any]:
+        c = self.config
+        inputs = {"3d": points, "sph": image, "bev": bev}
+        shapes = {"3d": (c.num_points, 3), "sph": c.image_shape, "bev": c.bev_shape}
+        batch = None
+        nodes, grids = [], []
+        for m in c.modalities:
+            x = inputs[m]
+            self._check({"3d": "points", "sph": "image", "bev": "bev"}[m], x, shapes[m])
+            if batch is not None and x.shape[0] != batch:
+                raise ValueError(f"inputs disagree on the batch size: {batch} and {x.shape[0]} ({m})")
+            batch = x.shape[0]
+            if m == "3d":
+                nodes.append(self.backbones[m](x))
+                grids.append(None)
+            else:
+                n, grid = self.backbones[m](x)
+                nodes.append(n)
+                grids.append(grid)
+        heads = {m: self.heads[m](x) for m, x in zip(c.modalities, nodes)}
+        if c.fused:
+            counts = [x.shape[1] for x in nodes]
+            fused = merge(nodes)
+            for block in self.blocks:
+                fused = block(fused, counts, grids)
+            heads["fused"] = self.heads["fused"](fused)
+            final = heads["fused"]
+        else:
+            final = heads[c.modalities[0]]
+        return {"t": final["t"], "q": final["q"], "heads": heads}
+
+
+def build_model(preset: str = "paper", **overrides: Any) -> HypLiLoc:
+    """A HypLiLoc network for the preset ``preset`` ("paper" or "tiny") with field ``overrides``.
+
+    Raises:
+        ValueError: unknown preset, unknown field, or a bad value (the message names it).
+        FileNotFoundError: ``pretrained`` names a file that does not exist.
+    """
+    return HypLiLoc(get_config(preset, **overrides))

@@ -1,0 +1,220 @@
+"""PointNet++ building blocks in pure PyTorch: sampling, grouping and set abstraction.
+
+No compiled extension: farthest point sampling is a loop over the K centroids of one batched distance update
+(no per-point Python loop), and the ball query is one batched distance matrix followed by a ``topk`` over
+index keys. Both run on CPU and GPU, on any batch size, and never call ``.item()``.
+
+Point sets are batch-first and channels-last: coordinates ``xyz: (B, N, 3)``, features ``feats: (B, N, C)``.
+Neighbourhood search always runs in float32 with autocast disabled, so a bfloat16 autocast region around the
+model changes the features, never which points are neighbours.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = [
+    "farthest_point_sample",
+    "ball_query",
+    "gather_points",
+    "SharedMLP",
+    "SetAbstraction",
+    "GroupAll",
+]
+
+
+def _check_xyz(xyz: torch.Tensor, name: str = "xyz") -> None:
+    if xyz.dim() != 3 or xyz.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (B, N, 3), got {tuple(xyz.shape)}")
+
+
+def farthest_point_sample(xyz: torch.Tensor, k: int) -> torch.Tensor:
+    """Indices of ``k`` points chosen by farthest point sampling, starting from point 0.
+
+    Greedy rule: ``s_0 = 0`` and ``s_{j+1} = argmax_i min_{l <= j} ||x_i - x_{s_l}||`` (ties go to the lowest
+    index), the order of the published CUDA kernel. A point set stored in farthest-point order therefore
+    returns ``0, 1, ..., k-1``.
+
+    Args:
+        xyz: (B, N, 3) coordinates.
+        k: number of centroids, 1 <= k <= N.
+
+    Returns:
+        (B, k) int64 indices into the N points.
+    """
+    _check_xyz(xyz)
+    batch, n, _ = xyz.shape
+    if not 1 <= k <= n:
+        raise ValueError(f"farthest_point_sample needs 1 <= k <= N = {n}, got k = {k}")
+    with torch.autocast(xyz.device.type, enabled=False):
+        planar = xyz.detach().float().transpose(1, 2).contiguous()  # (B, 3, N): reductions over a short axis
+        nearest = torch.full((batch, n), float("inf"), device=xyz.device)
+        diff = torch.empty_like(planar)
+        current = torch.zeros(batch, 1, dtype=torch.long, device=xyz.device)
+        chosen = [current]
+        for _ in range(k - 1):
+            centre = torch.gather(planar, 2, current.unsqueeze(1).expand(batch, 3, 1))  # (B, 3, 1)
+            torch.sub(planar, centre, out=diff)
+            diff.square_()
+            torch.minimum(nearest, diff.sum(1), out=nearest)
+            current = nearest.argmax(-1, keepdim=True)
+            chosen.append(current)
+        return torch.cat(chosen, dim=1)
+
+
+def ball_query(xyz: torch.Tensor, centroids: torch.Tensor, radius: float, nsample: int) -> torch.Tensor:
+    """Up to ``nsample`` neighbours of each centroid within ``radius``, in index order.
+
+    As the published (VoteNet-style) CUDA kernel: for each centroid, the FIRST ``nsample`` points ``i`` (by
+    increasing index) with ``||x_i - c|| < radius``, not the nearest ones; when fewer are found, the list is
+    padded with the first one found. A centroid with no point inside the radius gets index 0 everywhere
+    (the kernel's initial value); centroids drawn from ``xyz`` always find themselves.
+
+    Args:
+        xyz: (B, N, 3) points.
+        centroids: (B, K, 3) query centres.
+        radius: ball radius, in the units of ``xyz``; > 0.
+        nsample: neighbours per centroid, 1 <= nsample <= N.
+
+    Returns:
+        (B, K, nsample) int64 indices into the N points.
+    """
+    _check_xyz(xyz)
+    _check_xyz(centroids, "centroids")
+    if centroids.shape[0] != xyz.shape[0]:
+        raise ValueError(f"batch sizes differ: xyz {tuple(xyz.shape)}, centroids {tuple(centroids.shape)}")
+    n = xyz.shape[1]
+    if not radius > 0:
+        raise ValueError(f"ball_query radius must be > 0, got {radius}")
+    if not 1 <= nsample <= n:
+        raise ValueError(f"ball_query needs 1 <= nsample <= N = {n}, got nsample = {nsample}")
+    with torch.autocast(xyz.device.type, enabled=False):
+        # Exact differences (no |a|^2 - 2ab + |b|^2 expansion): far points in metres would lose the boundary.
+        dist = torch.cdist(
+            centroids.detach().float(), xyz.detach().float(), compute_mode="donot_use_mm_for_euclid_dist"
+        )  # (B, K, N)
+        index = torch.arange(n, device=xyz.device)
+        # Points inside get their own index as key, points outside the sentinel n: the nsample smallest keys
+        # are the first nsample points inside, in increasing index order.
+        keys = torch.where(dist < radius, index, n)
+        first = keys.topk(nsample, dim=-1, largest=False, sorted=True).values
+        pad = torch.where(first[..., :1] == n, 0, first[..., :1])
+        return torch.where(first == n, pad, first)
+
+
+def gather_points(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``values[b, index[b, ...]]`` for every batch element.
+
+    Args:
+        values: (B, N, C).
+        index: (B, *S) int64 indices into N.
+
+    Returns:
+        (B, *S, C).
+    """
+    batch, n, channels = values.shape
+    if index.shape[0] != batch:
+        raise ValueError(f"batch sizes differ: values {tuple(values.shape)}, index {tuple(index.shape)}")
+    offset = (torch.arange(batch, device=index.device) * n).view(batch, *([1] * (index.dim() - 1)))
+    flat = values.reshape(batch * n, channels).index_select(0, (index + offset).reshape(-1))
+    return flat.view(*index.shape, channels)
+
+
+class SharedMLP(nn.Module):
+    """Point-wise MLP: ``x -> ReLU(BN(x W_1)) -> ... -> ReLU(BN(x W_L))`` on the last axis.
+
+    The 1x1 convolutions of PointNet++ written as linear layers on channels-last tensors (one matmul each);
+    the batch norm statistics run over every leading position.
+
+    Args:
+        in_dim: input channels C_in.
+        widths: output channels of each layer.
+
+    Shapes: ``x: (..., C_in) -> (..., widths[-1])``.
+    """
+
+    def __init__(self, in_dim: int, widths: tuple[int, ...]):
+        super().__init__()
+        if not widths:
+            raise ValueError("SharedMLP needs at least one layer width")
+        dims = (in_dim, *widths)
+        self.linears = nn.ModuleList(nn.Linear(a, b, bias=False) for a, b in zip(dims[:-1], dims[1:]))
+        self.norms = nn.ModuleList(nn.BatchNorm1d(b) for b in widths)
+        self.out_dim = widths[-1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lead = x.shape[:-1]
+        x = x.reshape(-1, x.shape[-1])
+        for linear, norm in zip(self.linears, self.norms):
+            x = torch.relu(norm(linear(x)))
+        return x.view(*lead, self.out_dim)
+
+
+class SetAbstraction(nn.Module):
+    """One PointNet++ set abstraction (SA) layer, single scale.
+
+    Sample K centroids (farthest point sampling, or the first K points when the input is already stored in
+    farthest-point order), group the first ``nsample`` points within ``radius`` of each (ball query), encode
+    each neighbour as ``[x_j - c, f_j]`` with a shared MLP and max-pool over the neighbourhood:
+
+        P_c = max_{j in ball(c)} MLP([x_j - c, f_j])
+
+    Offsets stay in the units of the points (not divided by the radius), as the published code.
+
+    Args:
+        num_centroids: K.
+        radius: ball radius in the units of the points (metres in this project).
+        nsample: neighbours per centroid.
+        in_dim: feature channels C of the input points (0 for bare coordinates).
+        widths: shared MLP widths; the output has ``widths[-1]`` channels.
+        sampling: "fps" or "prefix" (take points 0..K-1: identical to FPS on a farthest-point-ordered input,
+            and free).
+
+    Shapes: ``xyz: (B, N, 3)``, ``feats: (B, N, C)`` or None -> ``(B, K, 3)``, ``(B, K, widths[-1])``.
+    """
+
+    def __init__(
+        self,
+        num_centroids: int,
+        radius: float,
+        nsample: int,
+        in_dim: int,
+        widths: tuple[int, ...],
+        sampling: str = "fps",
+    ):
+        super().__init__()
+        if sampling not in ("fps", "prefix"):
+            raise ValueError(f"sampling must be 'fps' or 'prefix', got {sampling!r}")
+        self.num_centroids, self.radius, self.nsample, self.sampling = num_centroids, radius, nsample, sampling
+        self.mlp = SharedMLP(in_dim + 3, widths)
+        self.out_dim = self.mlp.out_dim
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        _check_xyz(xyz)
+        if xyz.shape[1] < self.num_centroids:
+            raise ValueError(f"SetAbstraction needs at least {self.num_centroids} points, got {xyz.shape[1]}")
+        if self.sampling == "fps":
+            centroids = gather_points(xyz, farthest_point_sample(xyz, self.num_centroids))
+        else:
+            centroids = xyz[:, : self.num_centroids]
+        neighbours = ball_query(xyz, centroids, self.radius, self.nsample)  # (B, K, S)
+        grouped = gather_points(xyz, neighbours) - centroids.unsqueeze(2)  # (B, K, S, 3)
+        if feats is not None:
+            grouped = torch.cat([grouped.to(feats.dtype), gather_points(feats, neighbours)], dim=-1)
+        return centroids, self.mlp(grouped).amax(dim=2)
+
+
+class GroupAll(nn.Module):
+    """The group-all stage: a shared MLP over every node's ``[x_i, f_i]``, without pooling.
+
+    Shapes: ``xyz: (B, N, 3)``, ``feats: (B, N, C)`` -> ``(B, N, widths[-1])``.
+    """
+
+    def __init__(self, in_dim: int, widths: tuple[int, ...]):
+        super().__init__()
+        self.mlp = SharedMLP(in_dim + 3, widths)
+        self.out_dim = self.mlp.out_dim
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        return self.mlp(torch.cat([xyz.to(feats.dtype), feats], dim=-1))
