@@ -20,8 +20,9 @@ def ins_csv(path, rows, header=None):
     """gps/ins.csv from rows (timestamp, northing, easting, down, roll, pitch, yaw)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = [",".join(header or INS_HEADER)]
-    for t, n, e, d, r, p, y in rows:
-        lines.append(f"{int(t)},INS_SOLUTION_GOOD,51.7,-1.2,100.0,{n!r},{e!r},{d!r},30U,0,0,0,{r!r},{p!r},{y!r}")
+    for t, *pose in rows:
+        n, e, d, r, p, y = (repr(float(v)) for v in pose)
+        lines.append(f"{int(t)},INS_SOLUTION_GOOD,51.7,-1.2,100.0,{n},{e},{d},30U,0,0,0,{r},{p},{y}")
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -70,7 +71,7 @@ def oxford_run(run_dir, rng, n_scans=10, n_points=400, t0=1_000_000_000):
     return stamps
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def write():
     return SimpleNamespace(
         planar_bin=planar_bin, ins_csv=ins_csv, timestamps=timestamps, raw_png=raw_png, oxford_run=oxford_run,

@@ -1,0 +1,133 @@
+"""The torch Dataset over a preprocessing cache (see :mod:`hypliloc.data.preprocess` for the layout)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .poses import matrix_to_quaternion, qlog
+from .preprocess import SPH_SCALE
+
+__all__ = ["LidarPoseDataset", "TranslationStats", "MODALITIES"]
+
+MODALITIES = ("points", "sph", "bev")
+
+
+@dataclass(frozen=True)
+class TranslationStats:
+    """Translation normalisation ``t_n = (t - mean) / std``: ``mean, std: (3,)`` float64."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def load(cls, path) -> "TranslationStats":
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such file (run hypliloc preprocess first)")
+        data = json.loads(path.read_text())
+        mean, std = np.asarray(data["mean"], dtype=np.float64), np.asarray(data["std"], dtype=np.float64)
+        if mean.shape != (3,) or std.shape != (3,) or not (std > 0).all():
+            raise ValueError(f"{path}: expected mean and positive std of 3 values each; got {data}")
+        return cls(mean, std)
+
+    def normalise(self, t: np.ndarray) -> np.ndarray:
+        return (np.asarray(t, dtype=np.float64) - self.mean) / self.std
+
+    def denormalise(self, t_n):
+        """Metres from normalised translations ``(..., 3)`` (numpy or torch; torch stays on its device, float64)."""
+        if isinstance(t_n, torch.Tensor):
+            mean = torch.as_tensor(self.mean, dtype=torch.float64, device=t_n.device)
+            std = torch.as_tensor(self.std, dtype=torch.float64, device=t_n.device)
+            return t_n.double() * std + mean
+        return np.asarray(t_n, dtype=np.float64) * self.std + self.mean
+
+
+class LidarPoseDataset(torch.utils.data.Dataset):
+    """Items of one split of a cache, as dicts of tensors.
+
+    ``{"points": (N, 3) float32, "image": (C, H, W) float32, "t": (3,) float32, "q": (3,) float32,
+    "timestamp": int64 scalar, "run": str, "index": int}`` where ``t`` is the normalised translation and ``q`` the
+    log-quaternion (``w >= 0``) of the sensor's world pose. ``image`` is the spherical range image (``C = 1``,
+    values ``r / max_range`` in [0, 1], 0 = empty) when "sph" is requested, else the BEV height image; with both,
+    "image" is spherical and "bev" holds the BEV image. ``modalities`` picks among "points", "sph", "bev".
+
+    augment: a fresh random permutation of the point order per item (the published code's only augmentation).
+    ``.stats`` holds the translation mean and std, ``.runs`` the run names, ``.poses`` the ground-truth poses
+    ``(M, 4, 4)`` float64 and ``translation(i)`` / ``stats.denormalise`` give metres back for metrics.
+    """
+
+    def __init__(self, cache_dir, split: str, *, augment: bool = False, modalities=("points", "sph")):
+        self.cache_dir = Path(cache_dir)
+        self.split = split
+        self.augment = augment
+        self.modalities = tuple(modalities)
+        bad = [m for m in self.modalities if m not in MODALITIES]
+        if bad or not self.modalities:
+            raise ValueError(f"modalities must be a non-empty subset of {MODALITIES}; got {modalities!r}")
+        manifest_path = self.cache_dir / "manifest.json"
+        if not manifest_path.is_file():
+            raise FileNotFoundError(f"{manifest_path}: no such file (not a preprocessing cache)")
+        manifest = json.loads(manifest_path.read_text())
+        config = json.loads((self.cache_dir / "config.json").read_text())["config"]
+        projected = config["projection"].split("+")
+        missing = [m for m in self.modalities if m != "points" and m not in projected]
+        if missing:
+            raise ValueError(f"{self.cache_dir}: images {missing} were not cached (projection {config['projection']!r})")
+        split_path = self.cache_dir / f"{split}.npz"
+        if not split_path.is_file():
+            raise FileNotFoundError(f"{split_path}: split {split!r} was not preprocessed into this cache")
+        with np.load(split_path) as data:
+            self._run_ids = data["run"]
+            self.timestamps = data["timestamp"]
+            self.poses = data["pose"]
+        self._all_runs = manifest["runs"]
+        self.runs = tuple(dict.fromkeys(self._all_runs[i] for i in self._run_ids))
+        self.stats = TranslationStats.load(self.cache_dir / "stats.json")
+        self._t = self.stats.normalise(self.poses[:, :3, 3]).astype(np.float32)
+        self._q = qlog(matrix_to_quaternion(self.poses[:, :3, :3])).astype(np.float32)
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    def run_of(self, i: int) -> str:
+        return self._all_runs[int(self._run_ids[i])]
+
+    def translation(self, i: int) -> np.ndarray:
+        """Ground-truth translation ``(3,)`` float64 in metres of item ``i``."""
+        return self.poses[i, :3, 3].copy()
+
+    def scan_file(self, i: int) -> Path:
+        return self.cache_dir / self.run_of(i) / f"{self.timestamps[i]}.npz"
+
+    def __getitem__(self, i: int) -> dict:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"index {i} out of range for {len(self)} items")
+        i = i % len(self)
+        path = self.scan_file(i)
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in self.modalities}
+        item = {
+            "t": torch.from_numpy(self._t[i].copy()),
+            "q": torch.from_numpy(self._q[i].copy()),
+            "timestamp": torch.tensor(int(self.timestamps[i]), dtype=torch.int64),
+            "run": self.run_of(i),
+            "index": i,
+        }
+        if "points" in self.modalities:
+            points = torch.from_numpy(arrays["points"])
+            if self.augment:
+                points = points[torch.randperm(len(points))]
+            item["points"] = points
+        images = []
+        if "sph" in self.modalities:
+            images.append(("image", arrays["sph"].astype(np.float32) / SPH_SCALE))
+        if "bev" in self.modalities:
+            images.append(("bev" if images else "image", arrays["bev"].astype(np.float32)))
+        for key, image in images:
+            item[key] = torch.from_numpy(np.ascontiguousarray(image[None]))
+        return item

@@ -1,0 +1,432 @@
+"""Preprocessing cache: per scan a fixed-size point set and projection images; per split the poses; the stats.
+
+Cache layout (``preprocess`` returns ``<base>/<dataset>-<config key>``; ``<base>`` defaults to
+``<root>/hypliloc_cache``)::
+
+    config.json          dataset, root and the PreprocessConfig (a second root or config never mixes in)
+    <run>/<ts>.npz       one scan: points (K, 3) float32 (sensor frame, metres);
+                         sph (H, W) uint16 = round(65535 * min(r / max_range, 1)), 0 = empty (when projected);
+                         bev (H', W') float32 heights in metres, 0 = empty (when projected)
+    <split>.npz          run (M,) int32 index into manifest["runs"], timestamp (M,) int64, pose (M, 4, 4) float64
+    stats.json           translation mean and std (3 each) of the training split
+    manifest.json        runs, per-split counts, bad files skipped, and the protocol's notes
+
+A scan is finished when its ``.npz`` exists (written to a temporary name, then renamed), so an interrupted run
+resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import zlib
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from .datasets import DATASETS, SPLITS, DatasetSpec, ScanIndex, SensorSpec, get_dataset, resolve_run_dir
+from .projection import bev_projection, spherical_projection
+from .sampling import farthest_point_sampling, random_sampling
+
+__all__ = ["PreprocessConfig", "PRESETS", "preprocess", "preprocess_scan", "translation_stats", "add_arguments", "run"]
+
+#: Full scale of the uint16 range image stored in the cache.
+SPH_SCALE = 65535
+PROJECTIONS = ("sph", "bev", "sph+bev")
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How each scan is turned into network inputs.
+
+    num_points: points kept per scan, chosen by ``sampling`` ("fps": farthest point sampling from index
+    ``fps_start``, as the published code; "random": uniform without replacement, seeded by ``seed``, run and time).
+    projection: "sph" (spherical range image, eqs. 1-4), "bev" (height image, eq. 5) or "sph+bev".
+    height, width: spherical image size; crop_bottom_half keeps rows ``[height // 2, height)`` (the published
+    code's crop; the lower half of the field of view). fov_deg: ``(up, down)`` vertical field of view in degrees,
+    None for the sensor's. max_range: metres mapped to 1 in the range image, None for the sensor's.
+    bev_height, bev_width: BEV image size; bev_extent: half-width in metres covered by the BEV image in x and y
+    (``x_max = y_max``), None for the sensor's max range.
+    """
+
+    num_points: int = 4096
+    sampling: str = "fps"
+    fps_start: int = 0
+    seed: int = 0
+    projection: str = "sph"
+    height: int = 64
+    width: int = 720
+    crop_bottom_half: bool = False
+    fov_deg: tuple[float, float] | None = None
+    max_range: float | None = None
+    bev_height: int = 256
+    bev_width: int = 256
+    bev_extent: float | None = None
+
+    def __post_init__(self):
+        if self.num_points < 1:
+            raise ValueError(f"num_points must be positive; got {self.num_points}")
+        if self.sampling not in ("fps", "random"):
+            raise ValueError(f"sampling must be 'fps' or 'random'; got {self.sampling!r}")
+        if self.projection not in PROJECTIONS:
+            raise ValueError(f"projection must be one of {PROJECTIONS}; got {self.projection!r}")
+        for name in ("height", "width", "bev_height", "bev_width"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive; got {getattr(self, name)}")
+        if self.crop_bottom_half and self.height < 2:
+            raise ValueError(f"crop_bottom_half needs height >= 2; got {self.height}")
+        if self.fov_deg is not None:
+            object.__setattr__(self, "fov_deg", tuple(float(v) for v in self.fov_deg))
+            if len(self.fov_deg) != 2 or not self.fov_deg[0] > self.fov_deg[1]:
+                raise ValueError(f"fov_deg must be (up, down) with up > down; got {self.fov_deg}")
+        for name in ("max_range", "bev_extent"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be positive; got {value}")
+
+    @property
+    def projections(self) -> tuple[str, ...]:
+        return tuple(self.projection.split("+"))
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        """Stored spherical image ``(H, W)`` after the optional crop."""
+        return (self.height - self.height // 2 if self.crop_bottom_half else self.height, self.width)
+
+    def key(self) -> str:
+        """A short hash of every setting: the cache directory's suffix."""
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:10]
+
+
+#: Named settings. "paper": 4096 FPS points and a 64 x 720 range image; "published": as the authors' code feeds the
+#: network (the bottom half, 32 x 720); "tiny": small inputs for quick runs on the simulated city.
+PRESETS: dict[str, PreprocessConfig] = {
+    "paper": PreprocessConfig(),
+    "published": PreprocessConfig(crop_bottom_half=True),
+    "tiny": PreprocessConfig(num_points=1024, height=32, width=360, crop_bottom_half=False),
+}
+
+
+def preprocess_scan(points: np.ndarray, config: PreprocessConfig, sensor: SensorSpec, rng=None) -> dict:
+    """Arrays cached for one scan ``points: (N, 3+)``: ``points (K, 3)`` float32, ``sph`` uint16, ``bev`` float32.
+
+    ``rng`` (a numpy Generator) is needed only for random sampling. The images use the whole scan, not the sample.
+    """
+    if config.sampling == "fps":
+        idx = farthest_point_sampling(points, config.num_points, start=config.fps_start)
+    else:
+        if rng is None:
+            raise ValueError("random sampling needs an rng")
+        idx = random_sampling(points, config.num_points, rng)
+    out = {"points": np.ascontiguousarray(points[idx, :3], dtype=np.float32)}
+    if "sph" in config.projections:
+        up, down = config.fov_deg or (sensor.fov_up_deg, sensor.fov_down_deg)
+        image = spherical_projection(
+            points,
+            config.height,
+            config.width,
+            fov_up_deg=up,
+            fov_down_deg=down,
+            max_range=config.max_range or sensor.max_range,
+            z_up=sensor.z_up,
+        )
+        if config.crop_bottom_half:
+            image = image[config.height // 2 :]
+        out["sph"] = np.round(image * SPH_SCALE).astype(np.uint16)
+    if "bev" in config.projections:
+        extent = config.bev_extent or sensor.max_range
+        out["bev"] = bev_projection(
+            points, config.bev_height, config.bev_width, x_max=extent, y_max=extent, z_up=sensor.z_up
+        )
+    return out
+
+
+def _scan_seed(seed: int, run: str, timestamp: int) -> list[int]:
+    t = int(timestamp)
+    return [seed, zlib.crc32(run.encode()), t & 0xFFFFFFFF, (t >> 32) & 0xFFFFFFFF]
+
+
+def _process_scan(task) -> tuple[str, str | None, str | None]:
+    """Worker: read, sample, project and save one scan. Returns ``(scan path, error type, message)``; the error
+    fields are None when the scan was cached."""
+    out_path, scan_path, read_scan, config, sensor, seed = task
+    try:
+        points = read_scan(scan_path)
+    except (ValueError, OSError) as err:
+        return str(scan_path), type(err).__name__, str(err)
+    try:
+        arrays = preprocess_scan(points, config, sensor, np.random.default_rng(seed))
+    except ValueError as err:
+        return str(scan_path), "ValueError", f"{scan_path}: {err}"
+    # Errors while writing the cache are not bad input: they propagate.
+    tmp = out_path.with_name(f".{out_path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, out_path)
+    return str(scan_path), None, None
+
+
+def _raise(kind: str, message: str):
+    raise (FileNotFoundError if kind == "FileNotFoundError" else ValueError)(message)
+
+
+def translation_stats(spec: DatasetSpec, train_translations: np.ndarray) -> dict:
+    """``{"mean": [3], "std": [3]}`` of the training translations ``(M, 3)`` (population std).
+
+    A coordinate that varies by less than a micrometre (a flat simulated road) keeps std 1 so normalising never
+    divides by zero;
+    datasets that are not normalised (vReLoc) get mean 0 and std 1.
+    """
+    if not spec.normalise_translation:
+        return {"mean": [0.0, 0.0, 0.0], "std": [1.0, 1.0, 1.0], "normalised": False}
+    if len(train_translations) == 0:
+        raise ValueError(f"{spec.name}: no training scans to compute translation statistics from")
+    mean = train_translations.mean(axis=0)
+    std = train_translations.std(axis=0)
+    std = np.where(std > 1e-6, std, 1.0)
+    return {"mean": mean.tolist(), "std": std.tolist(), "normalised": True}
+
+
+def _check_cache_identity(cache: Path, identity: dict) -> None:
+    path = cache / "config.json"
+    if path.is_file():
+        existing = json.loads(path.read_text())
+        if existing != identity:
+            raise ValueError(
+                f"{path}: this cache was made for {existing}, not {identity}; use another --cache directory"
+            )
+    else:
+        cache.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(identity, indent=2, sort_keys=True))
+
+
+def preprocess(
+    dataset: str,
+    root,
+    cache_dir=None,
+    config: PreprocessConfig = PreprocessConfig(),
+    splits=None,
+    workers: int | None = None,
+    skip_bad: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Cache ``dataset`` found under ``root`` and return the cache directory ``<cache_dir>/<dataset>-<config key>``.
+
+    splits: which of train / val / test to cache (default all; the statistics always come from the training
+    split's poses). workers: processes (default all cores; 1 runs in this process). skip_bad: a bad file (truncated
+    or corrupt scan, missing or malformed pose, wrong header or column count; a whole run when its pose files are
+    bad) is left out, counted and listed in the summary and in manifest.json, instead of raising.
+    Scans already cached are not recomputed.
+    """
+    spec = get_dataset(dataset)
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such dataset root directory")
+    splits = tuple(SPLITS if splits is None else splits)
+    for s in splits:
+        if s not in SPLITS:
+            raise ValueError(f"unknown split {s!r}; known: {SPLITS}")
+    base = Path(cache_dir) if cache_dir is not None else root / "hypliloc_cache"
+    cache = base / f"{dataset}-{config.key()}"
+    _check_cache_identity(
+        cache, {"dataset": dataset, "root": str(root.resolve()), "config": dataclasses.asdict(config)}
+    )
+
+    parts = spec.splits(root)
+    needed = [s for s in SPLITS if s in splits or s == "train"]
+    runs = list(dict.fromkeys(p.run for s in needed for p in parts[s]))
+    skipped: list[dict] = []
+    notes: list[str] = []
+    indexes: dict[str, ScanIndex] = {}
+    for run in runs:
+        try:
+            index = spec.index(root, run)
+        except (ValueError, FileNotFoundError) as err:
+            if not skip_bad:
+                raise
+            skipped.append({"file": run, "reason": f"whole run left out: {err}"})
+            continue
+        for path, err in index.errors:
+            if not skip_bad:
+                raise err
+            skipped.append({"file": path, "reason": str(err)})
+        notes.extend(index.notes)
+        indexes[run] = index
+
+    # Scans of the requested splits, each once.
+    selected: dict[str, list[int]] = {}
+    for s in splits:
+        for part in parts[s]:
+            if part.run in indexes:
+                selected.setdefault(part.run, []).extend(_part_rows(part, indexes[part.run]).tolist())
+    tasks, already = [], 0
+    for run, rows in selected.items():
+        index = indexes[run]
+        (cache / run).mkdir(parents=True, exist_ok=True)
+        for i in sorted(set(rows)):
+            out = cache / run / f"{index.timestamps[i]}.npz"
+            if out.is_file():
+                already += 1
+                continue
+            tasks.append((out, index.paths[i], index.read_scan, config, spec.sensor,
+                          _scan_seed(config.seed, run, index.timestamps[i])))
+
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"workers must be positive; got {workers}")
+    before = len(skipped)
+    _run_tasks(tasks, workers, skip_bad, progress, skipped, desc=f"preprocess {dataset}")
+    done_now = len(tasks) - (len(skipped) - before)
+
+    stats = translation_stats(spec, _part_translations(parts["train"], indexes))
+    (cache / "stats.json").write_text(json.dumps(stats, indent=2))
+    counts = _write_splits(cache, parts, splits, indexes, runs)
+    manifest = {
+        "dataset": dataset,
+        "description": spec.description,
+        "runs": runs,
+        "splits": counts,
+        "skipped": skipped,
+        "notes": notes,
+        "sensor": dataclasses.asdict(spec.sensor),
+    }
+    (cache / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    _print_summary(dataset, cache, counts, done_now, already, skipped, notes)
+    return cache
+
+
+def _run_tasks(tasks, workers, skip_bad, progress, skipped, desc):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), desc=desc, unit="scan", disable=not progress or not tasks, file=sys.stderr)
+
+    def consume(results):
+        for scan, kind, message in results:
+            bar.update(1)
+            if kind is None:
+                continue
+            if not skip_bad:
+                _raise(kind, message)
+            skipped.append({"file": scan, "reason": message})
+
+    try:
+        if workers == 1 or len(tasks) < 2:
+            consume(map(_process_scan, tasks))
+        else:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+                try:
+                    consume(pool.map(_process_scan, tasks, chunksize=max(1, min(32, len(tasks) // (4 * workers)))))
+                except BaseException:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
+    finally:
+        bar.close()
+
+
+def _part_rows(part, index: ScanIndex) -> np.ndarray:
+    return np.arange(len(index.timestamps))[part.select(len(index.timestamps))]
+
+
+def _part_translations(parts, indexes) -> np.ndarray:
+    rows = [indexes[p.run].poses[_part_rows(p, indexes[p.run]), :3, 3] for p in parts if p.run in indexes]
+    return np.concatenate(rows) if rows else np.zeros((0, 3))
+
+
+def _write_splits(cache: Path, parts, splits, indexes, runs) -> dict:
+    """Write ``<split>.npz`` for each requested split, listing only scans whose cache file exists."""
+    counts = {}
+    for s in splits:
+        run_ids, stamps, poses = [], [], []
+        for part in parts[s]:
+            index = indexes.get(part.run)
+            if index is None:
+                continue
+            for i in _part_rows(part, index):
+                if (cache / part.run / f"{index.timestamps[i]}.npz").is_file():
+                    run_ids.append(runs.index(part.run))
+                    stamps.append(index.timestamps[i])
+                    poses.append(index.poses[i])
+        np.savez(
+            cache / f"{s}.npz",
+            run=np.asarray(run_ids, dtype=np.int32),
+            timestamp=np.asarray(stamps, dtype=np.int64),
+            pose=np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4),
+        )
+        counts[s] = len(stamps)
+    return counts
+
+
+def _print_summary(dataset, cache, counts, done_now, already, skipped, notes):
+    total = ", ".join(f"{s} {n}" for s, n in counts.items())
+    print(f"{dataset}: cached in {cache}: {total} scans ({done_now} processed now, {already} already cached)")
+    for note in notes:
+        print(f"  note: {note}")
+    if skipped:
+        print(f"  skipped {len(skipped)} bad file(s):")
+        for item in skipped[:20]:
+            print(f"    {item['reason']}")
+        if len(skipped) > 20:
+            print(f"    ... and {len(skipped) - 20} more (all listed in {cache / 'manifest.json'})")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``hypliloc preprocess`` flags (defaults from the chosen ``--preset``)."""
+    parser.add_argument("--dataset", required=True, choices=sorted(DATASETS), help="dataset definition")
+    parser.add_argument("--root", required=True, type=Path, help="directory holding the dataset's runs")
+    parser.add_argument("--cache", type=Path, default=None, help="cache base directory (default ROOT/hypliloc_cache)")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="settings to start from")
+    parser.add_argument("--num-points", type=int, help="points per scan (paper: 4096)")
+    parser.add_argument("--sampling", choices=("fps", "random"), help="farthest point or uniform random sampling")
+    parser.add_argument("--projection", choices=PROJECTIONS, help="image(s) to cache")
+    parser.add_argument("--height", type=int, help="spherical image rows (paper: 64)")
+    parser.add_argument("--width", type=int, help="spherical image columns (paper: 720)")
+    parser.add_argument("--crop-bottom-half", action="store_true", default=None, help="keep the lower half rows")
+    parser.add_argument("--fov", type=float, nargs=2, metavar=("UP", "DOWN"), help="vertical field of view, degrees")
+    parser.add_argument("--max-range", type=float, help="metres mapped to 1 in the range image")
+    parser.add_argument("--bev-height", type=int, help="BEV image rows")
+    parser.add_argument("--bev-width", type=int, help="BEV image columns")
+    parser.add_argument("--bev-extent", type=float, help="BEV half-width in metres")
+    parser.add_argument("--seed", type=int, help="seed of random sampling")
+    parser.add_argument("--splits", nargs="+", choices=SPLITS, help="splits to cache (default all)")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    parser.add_argument("--skip-bad", action="store_true", help="skip and count bad files instead of stopping")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+_FLAG_FIELDS = {
+    "num_points": "num_points", "sampling": "sampling", "projection": "projection", "height": "height",
+    "width": "width", "crop_bottom_half": "crop_bottom_half", "fov": "fov_deg", "max_range": "max_range",
+    "bev_height": "bev_height", "bev_width": "bev_width", "bev_extent": "bev_extent", "seed": "seed",
+}  # fmt: skip
+
+
+def config_from_args(args: argparse.Namespace) -> PreprocessConfig:
+    """The preset named by ``args.preset`` with every flag that was given replacing its field."""
+    changes = {f: getattr(args, a) for a, f in _FLAG_FIELDS.items() if getattr(args, a, None) is not None}
+    return dataclasses.replace(PRESETS[args.preset], **changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        preprocess(
+            args.dataset,
+            args.root,
+            cache_dir=args.cache,
+            config=config_from_args(args),
+            splits=args.splits,
+            workers=args.workers,
+            skip_bad=args.skip_bad,
+            progress=not args.no_progress,
+        )
+    except (ValueError, FileNotFoundError) as err:
+        print(f"hypliloc preprocess: error: {err}", file=sys.stderr)
+        return 2
+    return 0

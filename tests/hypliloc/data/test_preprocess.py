@@ -1,0 +1,190 @@
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from hypliloc.data import preprocess as pp
+from hypliloc.data.datasets import DATASETS, RunPart, get_dataset
+from hypliloc.data.poses import se3_from_xyzrpy
+from hypliloc.data.projection import spherical_projection
+
+SMALL = pp.PreprocessConfig(num_points=32, height=16, width=64)
+
+
+@pytest.fixture
+def sim_root(tmp_path, write):
+    """A simulated-city root: three runs in the Oxford layout and splits.json."""
+    root = tmp_path / "city"
+    rng = np.random.default_rng(0)
+    for k, run in enumerate(("run-a", "run-b", "run-c")):
+        write.oxford_run(root / run, rng, n_scans=6, n_points=200, t0=1_000_000_000 + k * 10_000_000)
+    (root / "splits.json").write_text(json.dumps({"train": ["run-a", "run-b"], "val": ["run-c"], "test": ["run-c"]}))
+    return root
+
+
+def test_paper_splits_and_val_fraction():
+    ox = get_dataset("oxford").splits("/nonexistent")
+    assert [p.run for p in ox["train"]] == [p.run for p in ox["val"]]
+    assert ox["train"][0] == RunPart("2019-01-11-14-02-26", 0.0, 0.9)
+    assert ox["val"][0] == RunPart("2019-01-11-14-02-26", 0.9, 1.0)
+    assert {p.run for p in ox["test"]} == {
+        "2019-01-10-11-46-21", "2019-01-15-13-06-37", "2019-01-17-14-03-00", "2019-01-18-14-14-42"
+    }  # fmt: skip
+    assert not {p.run for p in ox["test"]} & {p.run for p in ox["train"]}
+    # 95 scans: train the first 85, val the last 10, nothing lost or shared.
+    assert RunPart("r", 0, 0.9).select(95) == slice(0, 85) and RunPart("r", 0.9, 1).select(95) == slice(85, 95)
+    vr = get_dataset("vreloc").splits("/nonexistent")
+    assert [p.run for p in vr["test"]] == ["seq-05", "seq-06", "seq-07", "seq-14"]
+    assert not get_dataset("vreloc").normalise_translation
+    assert set(DATASETS) >= {"oxford", "vreloc", "nclt", "sim"}
+    with pytest.raises(ValueError, match="unknown dataset 'kitty'"):
+        get_dataset("kitty")
+
+
+def test_sim_splits_json_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="splits.json"):
+        get_dataset("sim").splits(tmp_path)
+    (tmp_path / "splits.json").write_text('{"train": ["a"], "test": ["b"]}')
+    with pytest.raises(ValueError, match="splits.json: expected"):
+        get_dataset("sim").splits(tmp_path)
+
+
+def test_preprocess_scan_arrays(write):
+    pts = write.scan_cloud(np.random.default_rng(1), 300)
+    sensor = get_dataset("sim").sensor
+    cfg = pp.PreprocessConfig(num_points=50, height=16, width=64, projection="sph+bev", crop_bottom_half=True)
+    out = pp.preprocess_scan(pts, cfg, sensor)
+    assert out["points"].shape == (50, 3) and out["points"].dtype == np.float32
+    assert out["sph"].shape == (8, 64) and out["sph"].dtype == np.uint16 and cfg.image_shape == (8, 64)
+    full = spherical_projection(pts, 16, 64, fov_up_deg=10.67, fov_down_deg=-30.67, max_range=100, z_up=False)
+    np.testing.assert_array_equal(out["sph"], np.round(full[8:] * 65535).astype(np.uint16))
+    assert out["bev"].shape == (256, 256)
+    with pytest.raises(ValueError, match="needs an rng"):
+        pp.preprocess_scan(pts, pp.PreprocessConfig(sampling="random"), sensor)
+
+
+def test_config_validation_and_key():
+    assert pp.PreprocessConfig().key() == pp.PreprocessConfig().key()
+    assert pp.PreprocessConfig().key() != pp.PRESETS["published"].key()
+    for bad in (dict(sampling="grid"), dict(projection="rgb"), dict(num_points=0), dict(fov_deg=(-30, 10))):
+        with pytest.raises(ValueError):
+            pp.PreprocessConfig(**bad)
+
+
+def test_preprocess_sim_end_to_end_and_resume(sim_root, capsys):
+    cache = pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
+    assert cache == sim_root / "hypliloc_cache" / f"sim-{SMALL.key()}"
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["splits"] == {"train": 12, "val": 6, "test": 6}
+    assert manifest["skipped"] == []
+    files = sorted((cache / "run-a").glob("*.npz"))
+    assert len(files) == 6
+    with np.load(files[0]) as data:
+        assert data["points"].shape == (32, 3) and data["sph"].shape == (16, 64)
+    # Poses: the LiDAR poses of the readers, in the split file.
+    from hypliloc.data.oxford import lidar_poses
+
+    ts, poses = lidar_poses(sim_root / "run-a")
+    with np.load(cache / "train.npz") as data:
+        np.testing.assert_array_equal(data["timestamp"][:6], ts)
+        np.testing.assert_allclose(data["pose"][:6], poses)
+        train_t = data["pose"][:, :3, 3]
+    stats = json.loads((cache / "stats.json").read_text())
+    np.testing.assert_allclose(stats["mean"], train_t.mean(0))
+    # The fixture's runs go along x (northing) only: constant coordinates keep std 1.
+    np.testing.assert_allclose(stats["std"][0], train_t.std(0)[0])
+    assert train_t.std(0)[0] > 0.1 and stats["std"][1:] == [1.0, 1.0]
+    out = capsys.readouterr().out
+    assert "18 processed now, 0 already cached" in out
+
+    mtime = files[0].stat().st_mtime_ns
+    files[1].unlink()
+    pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
+    assert "1 processed now, 17 already cached" in capsys.readouterr().out
+    assert files[0].stat().st_mtime_ns == mtime and files[1].is_file()
+
+    # Another root into the same cache directory is refused.
+    with pytest.raises(ValueError, match="this cache was made for"):
+        pp.preprocess("sim", sim_root / "run-a", cache_dir=sim_root / "hypliloc_cache", config=SMALL, workers=1)
+
+
+def test_preprocess_bad_scans_raise_or_skip(sim_root, capsys):
+    bad = sorted((sim_root / "run-b" / "velodyne_left").glob("*.bin"))
+    bad[0].write_bytes(bad[0].read_bytes()[:-5])  # truncated
+    bad[1].unlink()  # listed in the timestamps file, missing
+    with pytest.raises(ValueError, match=rf"{bad[0].name}: truncated"):
+        pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
+    cache = pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False, skip_bad=True)
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["splits"]["train"] == 10
+    reasons = sorted(item["reason"] for item in manifest["skipped"])
+    assert len(reasons) == 2 and any("truncated" in r for r in reasons) and any("no such file" in r for r in reasons)
+    out = capsys.readouterr().out
+    assert "skipped 2 bad file(s)" in out and bad[0].name in out
+
+
+def test_preprocess_too_few_points_and_bad_ins(sim_root, write):
+    scan = sorted((sim_root / "run-c" / "velodyne_left").glob("*.bin"))[0]
+    write.planar_bin(scan, np.ones((5, 4)))
+    with pytest.raises(ValueError, match=rf"{scan.name}: cannot sample 32 points from a scan of 5"):
+        pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
+    ins = sim_root / "run-b" / "gps" / "ins.csv"
+    ins.write_text("timestamp,northing\n1,2\n")
+    with pytest.raises(ValueError, match="wrong header"):
+        pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
+    cache = pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False, skip_bad=True)
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["splits"] == {"train": 6, "val": 5, "test": 5}
+    assert any("whole run left out" in s["reason"] and s["file"] == "run-b" for s in manifest["skipped"])
+
+
+def test_preprocess_vreloc_missing_pose(tmp_path, write):
+    root = tmp_path / "vreloc"
+    rng = np.random.default_rng(3)
+    for seq in ("seq-03", "seq-12", "seq-15", "seq-16", "seq-05", "seq-06", "seq-07", "seq-14"):
+        for f in range(10):
+            write.planar_bin(root / seq / f"frame-{f:06d}.bin", write.scan_cloud(rng, 64) / 10)
+            T = se3_from_xyzrpy(0.1 * f, 0.2, 0.0, 0, 0, 0.05 * f)
+            (root / seq / f"frame-{f:06d}.pose.txt").write_text(
+                "\n".join(",".join(repr(float(v)) for v in row) for row in T) + "\n"
+            )
+    missing = root / "seq-12" / "frame-000004.pose.txt"
+    missing.unlink()
+    cfg = pp.PreprocessConfig(num_points=16, height=8, width=32)
+    with pytest.raises(FileNotFoundError, match="frame-000004.pose.txt"):
+        pp.preprocess("vreloc", root, config=cfg, workers=1, progress=False)
+    cache = pp.preprocess("vreloc", root, config=cfg, workers=1, progress=False, skip_bad=True)
+    manifest = json.loads((cache / "manifest.json").read_text())
+    # Train: 9 of each of the 4 runs' 10 frames, minus the one without a pose (its run has 9 frames: 8 + 1).
+    assert manifest["splits"] == {"train": 9 + 8 + 9 + 9, "val": 4, "test": 40}
+    assert [s["file"] for s in manifest["skipped"]] == [str(missing)]
+    assert json.loads((cache / "stats.json").read_text())["std"] == [1.0, 1.0, 1.0]
+
+
+def test_preprocess_process_pool_matches_serial(sim_root, tmp_path):
+    serial = pp.preprocess("sim", sim_root, cache_dir=tmp_path / "a", config=SMALL, workers=1, progress=False)
+    pooled = pp.preprocess("sim", sim_root, cache_dir=tmp_path / "b", config=SMALL, workers=2, progress=False)
+    for f in sorted(serial.glob("run-*/*.npz")):
+        with np.load(f) as a, np.load(pooled / f.relative_to(serial)) as b:
+            np.testing.assert_array_equal(a["points"], b["points"])
+            np.testing.assert_array_equal(a["sph"], b["sph"])
+
+
+def test_cli_arguments(sim_root, tmp_path):
+    parser = argparse.ArgumentParser()
+    pp.add_arguments(parser)
+    args = parser.parse_args(
+        ["--dataset", "sim", "--root", str(sim_root), "--cache", str(tmp_path / "c"), "--num-points", "24",
+         "--sampling", "random", "--height", "8", "--width", "32", "--projection", "sph+bev", "--bev-height", "16",
+         "--bev-width", "16", "--workers", "1", "--no-progress", "--fov", "15", "-25"]
+    )  # fmt: skip
+    cfg = pp.config_from_args(args)
+    assert (cfg.num_points, cfg.sampling, cfg.height, cfg.fov_deg, cfg.projection) == (24, "random", 8, (15, -25), "sph+bev")
+    assert cfg.width == 32 and cfg.crop_bottom_half is False
+    assert pp.run(args) == 0
+    cache = tmp_path / "c" / f"sim-{cfg.key()}"
+    with np.load(next(cache.glob("run-a/*.npz"))) as data:
+        assert data["points"].shape == (24, 3) and data["bev"].shape == (16, 16)
+    bad = parser.parse_args(["--dataset", "sim", "--root", str(tmp_path / "none")])
+    assert pp.run(bad) == 2
