@@ -195,3 +195,18 @@ def test_scan_path_prefers_bin_then_png(tmp_path, write):
     assert oxford.scan_path(run, 7).name == "7.bin"
     with pytest.raises(FileNotFoundError, match=r"8\.bin.*8\.png"):
         oxford.scan_path(run, 8)
+
+
+def test_ins_written_from_lidar_poses_round_trips(tmp_path, write):
+    # The simulator's direction: given LiDAR world poses, write ins.csv so lidar_poses returns them exactly.
+    from hypliloc.data.poses import xyzrpy_from_se3
+
+    T_lidar = se3_from_xyzrpy([5.0, 6.0, 7.5], [1.0, 1.5, 2.5], -1.0, [0.0, 0.01, 0.02], 0.0, [0.3, 0.35, 0.5])
+    T_ins = T_lidar @ np.linalg.inv(oxford.sensor_in_ins())
+    stamps = [1_000_000, 1_050_000, 1_100_000]
+    run = tmp_path / "run"
+    write.ins_csv(run / "gps" / "ins.csv", [(t, *xyzrpy_from_se3(T)) for t, T in zip(stamps, T_ins)])
+    write.timestamps(run / "velodyne_left.timestamps", stamps)
+    ts, T = oxford.lidar_poses(run)
+    np.testing.assert_array_equal(ts, stamps)
+    np.testing.assert_allclose(T, T_lidar, atol=1e-9)

@@ -133,3 +133,11 @@ def test_translation_error():
 def test_canonical_rejects_zero():
     with pytest.raises(ValueError, match="non-zero"):
         P.canonical_quaternion([0.0, 0, 0, 0])
+
+
+@given(angle, st.floats(-1.5, 1.5), angle)
+def test_rpy_round_trip(r, p, y):
+    T = P.se3_from_xyzrpy(1.0, -2.0, 3.0, r, p, y)
+    v = P.xyzrpy_from_se3(T)
+    np.testing.assert_allclose(P.se3_from_xyzrpy(*v), T, atol=1e-12)
+    np.testing.assert_allclose(v[4], p, atol=1e-12)

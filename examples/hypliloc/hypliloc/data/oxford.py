@@ -35,6 +35,7 @@ __all__ = [
     "read_ins",
     "read_extrinsics",
     "lidar_poses",
+    "sensor_in_ins",
     "scan_path",
 ]
 
@@ -200,6 +201,15 @@ def _extrinsic(name: str, extrinsics_dir) -> np.ndarray:
     return se3_from_xyzrpy(*EXTRINSICS[name])
 
 
+def sensor_in_ins(sensor="velodyne_left", extrinsics_dir=None) -> np.ndarray:
+    """``T_ins_sensor = inv(T_ins) @ T_sensor`` ``(4, 4)``: the sensor's pose in the INS frame.
+
+    A LiDAR world pose is ``T_world_ins @ T_ins_sensor``; a writer of ins.csv (the simulator) inverts it:
+    ``T_world_ins = T_world_lidar @ inv(T_ins_sensor)``.
+    """
+    return np.linalg.inv(_extrinsic("ins", extrinsics_dir)) @ _extrinsic(sensor, extrinsics_dir)
+
+
 def lidar_poses_and_dropped(run_dir, sensor="velodyne_left", extrinsics_dir=None):
     """As :func:`lidar_poses`, plus the number of listed scans dropped for lying outside the INS time range."""
     run_dir = Path(run_dir)
@@ -208,8 +218,7 @@ def lidar_poses_and_dropped(run_dir, sensor="velodyne_left", extrinsics_dir=None
     if len(ins_ts) < 2:
         raise ValueError(f"{run_dir / 'gps' / 'ins.csv'}: need at least two INS rows to interpolate")
     inside, T_world_ins = interpolate_poses(ins_ts, ins_poses, scan_ts)
-    T_ins_sensor = np.linalg.inv(_extrinsic("ins", extrinsics_dir)) @ _extrinsic(sensor, extrinsics_dir)
-    return scan_ts[inside], T_world_ins @ T_ins_sensor, int((~inside).sum())
+    return scan_ts[inside], T_world_ins @ sensor_in_ins(sensor, extrinsics_dir), int((~inside).sum())
 
 
 def lidar_poses(run_dir, sensor="velodyne_left", extrinsics_dir=None) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,9 @@ import numpy as np
 
 __all__ = [
     "se3_from_xyzrpy",
+    "xyzrpy_from_se3",
     "rotation_from_rpy",
+    "rpy_from_rotation",
     "matrix_to_quaternion",
     "quaternion_to_matrix",
     "canonical_quaternion",
@@ -66,6 +68,25 @@ def se3_from_xyzrpy(x, y, z, roll, pitch, yaw) -> np.ndarray:
     T[..., 2, 3] = z
     T[..., 3, 3] = 1.0
     return T
+
+
+def rpy_from_rotation(R) -> np.ndarray:
+    """Angles ``(..., 3)`` = (roll, pitch, yaw) with ``R = Rz(yaw) Ry(pitch) Rx(roll)``, pitch in [-pi/2, pi/2].
+
+    ``pitch = -asin(R20)``, ``roll = atan2(R21, R22)``, ``yaw = atan2(R10, R00)`` (at ``|pitch| = pi/2`` only
+    ``yaw -+ roll`` is determined).
+    """
+    R = _f64(R)
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def xyzrpy_from_se3(T) -> np.ndarray:
+    """``(..., 6)`` = (x, y, z, roll, pitch, yaw) of poses ``T: (..., 4, 4)``; the inverse of :func:`se3_from_xyzrpy`."""
+    T = _f64(T)
+    return np.concatenate([T[..., :3, 3], rpy_from_rotation(T[..., :3, :3])], axis=-1)
 
 
 def canonical_quaternion(q) -> np.ndarray:
