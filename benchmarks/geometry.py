@@ -1,0 +1,321 @@
+"""hypgeo beside geoopt on the Poincare ball: accuracy per radius, representable range, forward+backward speed.
+
+One run measures three tables and prints them as markdown (and writes them with ``--out PATH``):
+
+1. Accuracy: relative error of ``dist``, ``dist0`` and ``logmap0`` against a 60-digit mpmath evaluation of the
+   same float32 inputs, for points at hyperbolic radius r = 1, 2, 4, 6, 8, 10, 12, 15 (c = 1). ``dist`` takes
+   two points at radius r in independent random directions. Reported: the largest error over the points.
+2. Range: the largest distance from the origin a point can have after ``projx`` of a point far outside the ball
+   and after ``expmap0`` of a huge tangent vector, per dtype, measured by mpmath on the returned coordinates.
+3. Speed: forward + backward (``out.sum().backward()``) of mobius_add, expmap, expmap0, logmap0 and dist on
+   262,144 x 64 float32 points, hypgeo.PoincareBall and geoopt.PoincareBall alternating in one process; median
+   of ``--repeats`` runs after one warm-up, and the ratio geoopt / hypgeo.
+
+Usage::
+
+    python benchmarks/geometry.py [--out runs/demo/geometry.md] [--quick] [--repeats N]
+
+``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import geoopt
+import mpmath
+import torch
+
+import hypgeo
+
+# The radii the accuracy table reports (hyperbolic distance from the origin, c = 1).
+RADII = (1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0)
+SPEED_OPS = ("mobius_add", "expmap", "expmap0", "logmap0", "dist")
+LIBRARIES = ("geoopt", "hypgeo")
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """Sizes of one benchmark run."""
+
+    accuracy_points: int = 200  # points per radius evaluated with mpmath
+    accuracy_dim: int = 16
+    range_directions: int = 16  # random directions whose worst case the range table reports
+    speed_rows: int = 262_144
+    speed_dim: int = 64
+    repeats: int = 5
+    seed: int = 0
+    mp_digits: int = 60
+
+
+PRESETS = {
+    "full": BenchConfig(),
+    "quick": BenchConfig(accuracy_points=6, range_directions=2, speed_rows=2048, speed_dim=16, repeats=2),
+}
+
+
+def make_balls(dtype: torch.dtype = torch.float32) -> dict[str, torch.nn.Module]:
+    """Both libraries' balls at c = 1, their parameters cast to ``dtype``."""
+    return {"geoopt": geoopt.PoincareBall(c=1.0).to(dtype), "hypgeo": hypgeo.PoincareBall(c=1.0).to(dtype)}
+
+
+# ----------------------------------------------------------------------------------------------------- accuracy
+def points_at_radius(radius: float, n: int, dim: int, gen: torch.Generator) -> torch.Tensor:
+    """``n`` float32 points at hyperbolic distance ``radius`` from the origin (c = 1), random directions.
+
+    The direction and the norm ``tanh(r / 2)`` are formed in float64, then rounded to float32; the references
+    are computed from the rounded values, so every library sees exactly the inputs mpmath sees."""
+    v = torch.randn(n, dim, generator=gen, dtype=torch.float64)
+    v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    return (v * torch.tanh(torch.tensor(radius / 2, dtype=torch.float64))).to(torch.float32)
+
+
+def _mp_vec(row: torch.Tensor) -> list:
+    return [mpmath.mpf(float(t)) for t in row.tolist()]
+
+
+def _mp_sq(v: list):
+    return mpmath.fsum(t * t for t in v)
+
+
+def mp_dist(x: torch.Tensor, y: torch.Tensor) -> list:
+    """Reference ``d(x, y) = arcosh(1 + 2|x - y|^2 / ((1 - |x|^2)(1 - |y|^2)))`` per row (c = 1)."""
+    out = []
+    for a, b in zip(x, y):
+        va, vb = _mp_vec(a), _mp_vec(b)
+        diff = _mp_sq([s - t for s, t in zip(va, vb)])
+        out.append(mpmath.acosh(1 + 2 * diff / ((1 - _mp_sq(va)) * (1 - _mp_sq(vb)))))
+    return out
+
+
+def mp_dist0(x: torch.Tensor) -> list:
+    """Reference ``d(0, x) = 2 artanh |x|`` per row (c = 1)."""
+    return [2 * mpmath.atanh(mpmath.sqrt(_mp_sq(_mp_vec(a)))) for a in x]
+
+
+def mp_logmap0(x: torch.Tensor) -> list:
+    """Reference ``log_0(x) = artanh(|x|) x / |x|`` per row (c = 1), as lists of mpf."""
+    out = []
+    for a in x:
+        v = _mp_vec(a)
+        n = mpmath.sqrt(_mp_sq(v))
+        out.append([mpmath.atanh(n) / n * t for t in v])
+    return out
+
+
+def _rel_err_scalar(got: torch.Tensor, ref: list) -> float:
+    return max(float(abs(mpmath.mpf(float(g)) - r) / abs(r)) for g, r in zip(got.tolist(), ref))
+
+
+def _rel_err_vector(got: torch.Tensor, ref: list) -> float:
+    worst = 0.0
+    for g, r in zip(got.tolist(), ref):
+        num = mpmath.sqrt(mpmath.fsum((mpmath.mpf(float(s)) - t) ** 2 for s, t in zip(g, r)))
+        worst = max(worst, float(num / mpmath.sqrt(mpmath.fsum(t * t for t in r))))
+    return worst
+
+
+def accuracy_table(cfg: BenchConfig) -> list[dict]:
+    """Per radius: the largest relative error of each library's dist, dist0 and logmap0 (float32 inputs)."""
+    gen = torch.Generator().manual_seed(cfg.seed)
+    balls = make_balls(torch.float32)
+    rows = []
+    with mpmath.workdps(cfg.mp_digits), torch.no_grad():
+        for r in RADII:
+            x = points_at_radius(r, cfg.accuracy_points, cfg.accuracy_dim, gen)
+            y = points_at_radius(r, cfg.accuracy_points, cfg.accuracy_dim, gen)
+            ref_dist, ref_dist0, ref_log = mp_dist(x, y), mp_dist0(x), mp_logmap0(x)
+            row = {"radius": r}
+            for lib, ball in balls.items():
+                row[("dist", lib)] = _rel_err_scalar(ball.dist(x, y), ref_dist)
+                row[("dist0", lib)] = _rel_err_scalar(ball.dist0(x), ref_dist0)
+                row[("logmap0", lib)] = _rel_err_vector(ball.logmap0(x), ref_log)
+            rows.append(row)
+    return rows
+
+
+# -------------------------------------------------------------------------------------------------------- range
+def _mp_radius(x: torch.Tensor) -> float:
+    """Smallest exact hyperbolic distance from the origin among the rows of ``x`` (c = 1); inf on or outside the
+    sphere."""
+    worst = float("inf")
+    for a in x:
+        n2 = _mp_sq(_mp_vec(a))
+        worst = min(worst, float(2 * mpmath.atanh(mpmath.sqrt(n2))) if n2 < 1 else float("inf"))
+    return worst
+
+
+def range_table(cfg: BenchConfig) -> list[dict]:
+    """Per dtype and library: the distance from the origin reached by ``projx`` of points of norm 10 and by
+    ``expmap0`` of tangent vectors of norm 1e4 (worst over random directions), measured exactly."""
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    v = torch.randn(cfg.range_directions, cfg.accuracy_dim, generator=gen, dtype=torch.float64)
+    v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    rows = []
+    with mpmath.workdps(cfg.mp_digits), torch.no_grad():
+        for dtype in (torch.float32, torch.float64):
+            for lib, ball in make_balls(dtype).items():
+                rows.append(
+                    {
+                        "dtype": str(dtype).removeprefix("torch."),
+                        "library": lib,
+                        "projx": _mp_radius(ball.projx((10.0 * v).to(dtype))),
+                        "expmap0": _mp_radius(ball.expmap0((1e4 * v).to(dtype))),
+                    }
+                )
+    return rows
+
+
+# -------------------------------------------------------------------------------------------------------- speed
+def _speed_inputs(cfg: BenchConfig) -> dict[str, torch.Tensor]:
+    """Float32 points (hyperbolic radii spread over about [0, 5]) and tangent vectors, ``(rows, dim)``."""
+    gen = torch.Generator().manual_seed(cfg.seed + 2)
+    shape = (cfg.speed_rows, cfg.speed_dim)
+
+    def point() -> torch.Tensor:
+        v = torch.randn(*shape, generator=gen)
+        r = torch.rand(cfg.speed_rows, 1, generator=gen) * 5.0
+        return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True) * torch.tanh(r / 2)
+
+    return {"x": point(), "y": point(), "u": torch.randn(*shape, generator=gen) * 0.5}
+
+
+def _speed_call(ball, op: str, t: dict[str, torch.Tensor]) -> Callable[[], torch.Tensor]:
+    calls = {
+        "mobius_add": lambda: ball.mobius_add(t["x"], t["y"]),
+        "expmap": lambda: ball.expmap(t["x"], t["u"]),
+        "expmap0": lambda: ball.expmap0(t["u"]),
+        "logmap0": lambda: ball.logmap0(t["x"]),
+        "dist": lambda: ball.dist(t["x"], t["y"]),
+    }
+    return calls[op]
+
+
+def _time_forward_backward(fn: Callable[[], torch.Tensor], leaves: Sequence[torch.Tensor]) -> float:
+    for leaf in leaves:
+        leaf.grad = None
+    start = time.perf_counter()
+    fn().sum().backward()
+    return time.perf_counter() - start
+
+
+def speed_table(cfg: BenchConfig) -> list[dict]:
+    """Median forward+backward seconds per op and library; the libraries alternate within every repeat so both
+    see the same machine load."""
+    balls = make_balls(torch.float32)
+    inputs = {k: v.requires_grad_(True) for k, v in _speed_inputs(cfg).items()}
+    leaves = list(inputs.values())
+    rows = []
+    for op in SPEED_OPS:
+        calls = {lib: _speed_call(ball, op, inputs) for lib, ball in balls.items()}
+        times: dict[str, list[float]] = {lib: [] for lib in LIBRARIES}
+        for rep in range(cfg.repeats + 1):  # repeat 0 warms up caches and the allocator
+            for lib in LIBRARIES if rep % 2 == 0 else reversed(LIBRARIES):
+                t = _time_forward_backward(calls[lib], leaves)
+                if rep > 0:
+                    times[lib].append(t)
+        med = {lib: statistics.median(ts) for lib, ts in times.items()}
+        rows.append({"op": op, **med, "ratio": med["geoopt"] / med["hypgeo"]})
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------------- report
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return (
+        f"{cpu}, {os.cpu_count()} logical cores, torch {torch.__version__} ({torch.get_num_threads()} threads), "
+        f"geoopt {geoopt.__version__}, hypgeo {hypgeo.__version__}, Python {platform.python_version()}; "
+        f"1-minute load average at the start: {load:.2f}"
+    )
+
+
+def render(cfg: BenchConfig, acc: list[dict], rng: list[dict], speed: list[dict], command: str) -> str:
+    """The three tables as one markdown document."""
+    lines = [
+        "# Poincare ball geometry: hypgeo beside geoopt",
+        "",
+        f"Command: `{command}`  ",
+        f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC  ",
+        f"Machine: {_machine()}",
+        "",
+        f"## Accuracy (float32 inputs, c = 1, D = {cfg.accuracy_dim}, {cfg.accuracy_points} points per radius)",
+        "",
+        f"Largest relative error against {cfg.mp_digits}-digit mpmath on the same float32 inputs; `dist` between "
+        "two points at radius r in independent random directions.",
+        "",
+        "| r | dist hypgeo | dist geoopt | dist0 hypgeo | dist0 geoopt | logmap0 hypgeo | logmap0 geoopt |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in acc:
+        cells = [f"{row[(op, lib)]:.1e}" for op in ("dist", "dist0", "logmap0") for lib in ("hypgeo", "geoopt")]
+        lines.append(f"| {row['radius']:g} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## Range (c = 1)",
+        "",
+        "Distance from the origin (exact, mpmath) of the returned point, worst over "
+        f"{cfg.range_directions} random directions: `projx` of points of norm 10, `expmap0` of tangent vectors "
+        "of norm 1e4.",
+        "",
+        "| dtype | library | after projx | after expmap0 |",
+        "|---|---|---|---|",
+    ]
+    for row in rng:
+        lines.append(f"| {row['dtype']} | {row['library']} | {row['projx']:.2f} | {row['expmap0']:.2f} |")
+    lines += [
+        "",
+        f"## Speed (forward + backward, {cfg.speed_rows:,} x {cfg.speed_dim} float32, "
+        f"median of {cfg.repeats}, same process)",
+        "",
+        "| op | geoopt ms | hypgeo ms | geoopt / hypgeo |",
+        "|---|---|---|---|",
+    ]
+    for row in speed:
+        lines.append(
+            f"| {row['op']} | {1e3 * row['geoopt']:.1f} | {1e3 * row['hypgeo']:.1f} | {row['ratio']:.2f}x |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run(cfg: BenchConfig, command: str) -> str:
+    """Measure all three tables and return the markdown report."""
+    return render(cfg, accuracy_table(cfg), range_table(cfg), speed_table(cfg), command)
+
+
+def main(argv: Sequence[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
+    parser.add_argument("--repeats", type=int, help="speed repeats (median reported); default 5 (2 with --quick)")
+    args = parser.parse_args(argv)
+    cfg = PRESETS["quick" if args.quick else "full"]
+    if args.repeats is not None:
+        if args.repeats < 1:
+            parser.error(f"--repeats must be >= 1, got {args.repeats}")
+        cfg = dataclasses.replace(cfg, repeats=args.repeats)
+    command = "python benchmarks/geometry.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    report = run(cfg, command.strip())
+    print(report, end="")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report)
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""Smoke test of benchmarks/geometry.py: the CLI runs at --quick sizes and its tables hold the targets."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "geometry.py"
+
+
+def _load():
+    """Import the script as a module (registered first: its dataclasses look their module up)."""
+    if "geometry_benchmark" in sys.modules:
+        return sys.modules["geometry_benchmark"]
+    spec = importlib.util.spec_from_file_location("geometry_benchmark", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _table(report: str, header: str) -> list[list[str]]:
+    """Body rows (as cells) of the markdown table in the section that starts with ``header``."""
+    section = report.split(header, 1)[1].split("\n## ", 1)[0]
+    lines = [line for line in section.splitlines() if line.startswith("|")]
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[2:]]
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "sub" / "geometry.md"
+    printed = _load().main(["--quick", "--out", str(out)])
+    assert out.read_text() == printed
+    return printed
+
+
+def test_quick_report_has_every_table_and_row(report):
+    acc = _table(report, "## Accuracy")
+    assert [row[0] for row in acc] == ["1", "2", "4", "6", "8", "10", "12", "15"]
+    assert all(len(row) == 7 for row in acc)
+    rng = _table(report, "## Range")
+    assert [(row[0], row[1]) for row in rng] == [
+        ("float32", "geoopt"), ("float32", "hypgeo"), ("float64", "geoopt"), ("float64", "hypgeo")
+    ]
+    speed = _table(report, "## Speed")
+    assert [row[0] for row in speed] == ["mobius_add", "expmap", "expmap0", "logmap0", "dist"]
+    for row in speed:
+        geo, hyp, ratio = float(row[1]), float(row[2]), float(row[3].rstrip("x"))
+        # Times are printed to 0.1 ms, the ratio from the unrounded times.
+        assert geo > 0 and hyp > 0
+        assert (geo - 0.05) / (hyp + 0.05) - 0.01 <= ratio <= (geo + 0.05) / max(hyp - 0.05, 1e-9) + 0.01
+
+
+def test_quick_report_meets_the_accuracy_and_range_targets(report):
+    for row in _table(report, "## Accuracy"):
+        hypgeo_errors = [float(row[i]) for i in (1, 3, 5)]
+        assert max(hypgeo_errors) <= 1e-5, row
+    reach = {(row[0], row[1]): (float(row[2]), float(row[3])) for row in _table(report, "## Range")}
+    assert min(reach[("float32", "hypgeo")]) >= 16.0
+    assert min(reach[("float64", "hypgeo")]) >= 36.0
+
+
+def test_bad_repeats_is_rejected(capsys):
+    with pytest.raises(SystemExit):
+        _load().main(["--quick", "--repeats", "0"])
+    assert "--repeats must be >= 1, got 0" in capsys.readouterr().err
