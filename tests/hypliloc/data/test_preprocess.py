@@ -48,6 +48,12 @@ def test_sim_splits_json_errors(tmp_path):
     (tmp_path / "splits.json").write_text('{"train": ["a"], "test": ["b"]}')
     with pytest.raises(ValueError, match="splits.json: expected"):
         get_dataset("sim").splits(tmp_path)
+    (tmp_path / "splits.json").write_text('{"train": ["a"], "val": [], "test": ["b"]}')
+    (tmp_path / "simulation.json").write_text('{"seed": 0, "complete": false}')
+    with pytest.raises(ValueError, match="simulation did not complete"):
+        get_dataset("sim").splits(tmp_path)
+    (tmp_path / "simulation.json").write_text('{"seed": 0, "complete": true}')
+    assert get_dataset("sim").splits(tmp_path)["test"] == (RunPart("b"),)
 
 
 def test_preprocess_scan_arrays(write):

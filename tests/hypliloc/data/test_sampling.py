@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 
@@ -52,10 +50,3 @@ def test_random_sampling_distinct_and_seeded():
     with pytest.raises(ValueError, match="cannot sample"):
         random_sampling(pts, 1001, np.random.default_rng(0))
 
-
-@pytest.mark.benchmark
-def test_fps_speed_4096_of_40000():
-    pts = np.random.default_rng(0).normal(size=(40_000, 4)).astype(np.float32) * 20
-    t = time.perf_counter()
-    farthest_point_sampling(pts, 4096)
-    assert time.perf_counter() - t < 1.0

@@ -108,6 +108,15 @@ class DatasetSpec:
 
 
 def _splits_from_json(path: Path) -> dict[str, tuple[RunPart, ...]]:
+    """Splits of a simulated root; its ``simulation.json``, when present, must say the simulation completed."""
+    sim = path.with_name("simulation.json")
+    if sim.is_file():
+        try:
+            complete = json.loads(sim.read_text()).get("complete", True)
+        except (json.JSONDecodeError, AttributeError) as err:
+            raise ValueError(f"{sim}: not a simulation settings object ({err})") from None
+        if complete is not True:
+            raise ValueError(f"{sim}: the simulation did not complete (\"complete\": {complete!r}); rerun it")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file (the simulated dataset's splits)")
     try:
