@@ -1,0 +1,130 @@
+"""The assembled HypLiLoc network: shapes, every variant's gradients, parameter count, precision, overfitting."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from hypliloc.loss import PoseLoss
+from hypliloc.model import ABLATIONS, MODEL_PRESETS, HypLiLoc, build_model
+from hypliloc.model.fusion import GridInteraction, PointInteraction
+
+# the tiny preset shrunk further so that every variant runs forward + backward in a fraction of a second
+SMALL = dict(num_points=256, image_shape=(1, 32, 64), sa_centroids=(32, 8), sa_neighbours=(8, 8))
+BEV = (1, 32, 32)
+
+
+def small_model(variant: str | None = None, **extra) -> HypLiLoc:
+    cfg = MODEL_PRESETS["tiny"] if variant is None else MODEL_PRESETS["tiny"].variant(variant)
+    fields = {**SMALL, **extra}
+    if cfg.bev_shape is not None:
+        fields["bev_shape"] = BEV
+    return HypLiLoc(dataclasses.replace(cfg, **fields))
+
+
+def inputs(batch: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    points = torch.randn(batch, 256, 3, generator=g) * torch.tensor([30.0, 30.0, 3.0])
+    return points, torch.rand(batch, 1, 32, 64, generator=g), torch.rand(batch, *BEV, generator=g)
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_paper_preset_shapes():
+    """4096 points -> 64 nodes, 1x32x720 -> 23 nodes, fused graph 64 + 23 + 2 = 89 nodes x 512."""
+    torch.manual_seed(0)
+    model = build_model("paper").eval()
+    seen = {}
+    for name, head in model.heads.items():
+        head.register_forward_pre_hook(lambda mod, args, name=name: seen.__setitem__(name, tuple(args[0].shape)))
+    with torch.inference_mode():
+        out = model(torch.randn(1, 4096, 3) * 20, torch.rand(1, 1, 32, 720))
+    assert seen == {"3d": (1, 64, 512), "sph": (1, 23, 512), "fused": (1, 89, 512)}
+    assert out["t"].shape == (1, 3) and out["q"].shape == (1, 3)
+    assert out["t"] is out["heads"]["fused"]["t"]
+    assert model.config.num_points == 4096 and model.config.image_shape == (1, 32, 720)
+
+
+def test_paper_preset_parameter_count():
+    """The published code's layout has about 30 M parameters used in forward; the paper's adds one modal stage."""
+    published = build_model("paper", fusion_layout="published")
+    assert abs(count(published) - 30.0e6) < 0.02 * 30.0e6
+    cfg = published.config
+    extra_stage = count(PointInteraction(cfg)) + count(GridInteraction(cfg.feature_dim))
+    assert count(build_model("paper")) == count(published) + extra_stage
+    assert abs(count(published.backbones["sph"]) - 21.28e6) < 0.01e6  # ResNet34 trunk, 1-channel conv1
+    assert abs(count(published.backbones["3d"]) - 1.7e6) < 0.1e6
+
+
+@pytest.mark.parametrize("variant", [*sorted(ABLATIONS), "paper_attention", "published_layout"])
+def test_gradients_reach_every_parameter(variant):
+    extra = {"paper_attention": {"attention_style": "paper"}, "published_layout": {"fusion_layout": "published"}}
+    torch.manual_seed(0)
+    model = small_model(variant if variant in ABLATIONS else None, **extra.get(variant, {}))
+    points, image, bev = inputs(3)  # an odd batch: the L1 gradient of an output bias cannot cancel to zero
+    out = model(points, image, bev)
+    mods = model.config.modalities
+    assert set(out["heads"]) == set(mods) | ({"fused"} if len(mods) > 1 else set())
+    for head in out["heads"].values():
+        assert head["t"].shape == (3, 3) and head["q"].shape == (3, 3)
+    loss, _ = PoseLoss()(out, torch.randn(3, 3), torch.randn(3, 3))
+    loss.backward()
+    dead = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not dead
+
+
+def test_single_modality_answers_with_its_own_head():
+    model = small_model("base")
+    out = model(inputs(2)[0], None)
+    assert set(out["heads"]) == {"3d"} and out["t"] is out["heads"]["3d"]["t"]
+
+
+def test_inference_mode_and_bfloat16_autocast():
+    torch.manual_seed(0)
+    model = small_model().eval()
+    points, image, _ = inputs(2)
+    with torch.inference_mode():
+        ref = model(points, image)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            low = model(points, image)
+    for key in ("t", "q"):
+        assert torch.isfinite(low[key]).all()
+        assert torch.allclose(low[key].float(), ref[key], atol=0.1, rtol=0.1)
+
+
+def test_input_errors_name_the_problem():
+    model = small_model()
+    points, image, _ = inputs(2)
+    with pytest.raises(ValueError, match=r"points must have shape \(B, 256, 3\).*\(2, 100, 3\)"):
+        model(points[:, :100], image)
+    with pytest.raises(ValueError, match="uses image"):
+        model(points, None)
+    with pytest.raises(ValueError, match=r"image must have shape \(B, 1, 32, 64\)"):
+        model(points, image[..., :40])
+    with pytest.raises(ValueError, match="batch size"):
+        model(points, image[:1])
+
+
+def test_a_few_scans_overfit():
+    """Four random scans, the tiny architecture: 200 Adam steps take the fused head's error near zero."""
+    torch.manual_seed(0)
+    model = small_model(sa_centroids=(64, 16), sa_neighbours=(16, 16))
+    points, image, _ = inputs(4, seed=1)
+    t, q = torch.randn(4, 3), torch.randn(4, 3) * 0.3
+    loss_fn = PoseLoss()
+    opt = torch.optim.Adam([*model.parameters(), *loss_fn.parameters()], lr=3e-3)
+    with torch.inference_mode():
+        before = (model.eval()(points, image)["t"] - t).abs().mean().item()
+    model.train()
+    for _ in range(200):
+        loss, _ = loss_fn(model(points, image), t, q)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.inference_mode():
+        out = model.eval()(points, image)
+    t_err, q_err = (out["t"] - t).abs().mean().item(), (out["q"] - q).abs().mean().item()
+    assert before > 0.3
+    assert t_err < 0.05 and q_err < 0.03, (t_err, q_err)
