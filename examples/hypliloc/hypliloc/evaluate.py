@@ -32,6 +32,7 @@ from torch.utils.data import DataLoader
 from hypliloc import metrics as M
 from hypliloc.checkpoint import load_checkpoint
 from hypliloc.data import poses
+from hypliloc.train import _model_modalities, model_inputs
 
 
 @torch.inference_mode()
@@ -54,10 +55,9 @@ def predict(
     model.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     out: dict[str, list] = {"t_pred": [], "u_pred": [], "t_gt": [], "u_gt": [], "run": []}
+    modalities = _model_modalities(model)
     for batch in loader:
-        points = batch["points"].to(device)
-        image = batch["image"].to(device) if "image" in batch else None
-        bev = batch["bev"].to(device) if "bev" in batch else None
+        points, image, bev = (x.to(device) if x is not None else None for x in model_inputs(batch, modalities))
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
             y = model(points, image, bev=bev)
         out["t_pred"].append(y["t"].float().cpu().numpy())
@@ -106,17 +106,19 @@ def validate(model: nn.Module, dataset, stats: tuple, config, device) -> dict:
 def dataset_poses(dataset, stats: tuple) -> tuple[np.ndarray, np.ndarray]:
     """All poses of a dataset split in metres / unit quaternions: ``(t (N, 3), q (N, 4))``.
 
-    Uses the split's pose arrays when it exposes them (``dataset.poses_normalized() -> (t (N,3), u (N,3))``),
-    else reads every item.
+    Uses the split's ground-truth pose matrices when it has them (``dataset.poses: (N, 4, 4)``, metres), else
+    reads every item's normalised ``t`` and log-quaternion ``q``.
     """
-    if hasattr(dataset, "poses_normalized"):
-        t, u = dataset.poses_normalized()
-    else:
-        items = [dataset[i] for i in range(len(dataset))]
-        if not items:
+    mats = getattr(dataset, "poses", None)
+    if isinstance(mats, np.ndarray) and mats.ndim == 3 and mats.shape[1:] == (4, 4):
+        if mats.shape[0] == 0:
             raise ValueError("the training split is empty: no baseline pose")
-        t = np.stack([np.asarray(it["t"], dtype=np.float64) for it in items])
-        u = np.stack([np.asarray(it["q"], dtype=np.float64) for it in items])
+        return mats[:, :3, 3].astype(np.float64), poses.matrix_to_quaternion(mats[:, :3, :3])
+    items = [dataset[i] for i in range(len(dataset))]
+    if not items:
+        raise ValueError("the training split is empty: no baseline pose")
+    t = np.stack([np.asarray(it["t"], dtype=np.float64) for it in items])
+    u = np.stack([np.asarray(it["q"], dtype=np.float64) for it in items])
     return denormalize(t, stats), poses.qexp(u)
 
 

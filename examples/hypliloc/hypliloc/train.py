@@ -108,7 +108,7 @@ class TrainStep(nn.Module):
         self.amp = amp
 
     def forward(self, points, image, bev, t, q):
-        with torch.autocast(points.device.type, dtype=torch.bfloat16, enabled=self.amp == "bf16"):
+        with torch.autocast(t.device.type, dtype=torch.bfloat16, enabled=self.amp == "bf16"):
             out = self.model(points, image, bev=bev)
         out = _to_float(out)
         return self.loss_fn(out, t, q)
@@ -156,17 +156,28 @@ def load_datasets(cache_dir: str | os.PathLike, config: TrainConfig, modalities=
     }
 
 
-def model_modalities(model: nn.Module) -> tuple[str, ...] | None:
-    """The dataset modalities a model's config asks for (None: the dataset's default)."""
-    cfg = getattr(model, "config", None)
-    if cfg is None:
-        return None
-    mods = ["points"]
-    if getattr(cfg, "use_sph", True):
-        mods.append("sph")
-    if getattr(cfg, "use_bev", False) or getattr(cfg, "bev_shape", None):
-        mods.append("bev")
-    return tuple(mods)
+def _model_modalities(model: nn.Module) -> tuple[str, ...]:
+    """The model's inputs among ("3d", "sph", "bev") (``model.config.modalities``; default 3d + sph)."""
+    return tuple(getattr(getattr(model, "config", None), "modalities", ("3d", "sph")))
+
+
+def model_modalities(model: nn.Module) -> tuple[str, ...]:
+    """The dataset modalities ("points", "sph", "bev") that feed a model."""
+    return tuple({"3d": "points", "sph": "sph", "bev": "bev"}[m] for m in _model_modalities(model))
+
+
+def model_inputs(batch: dict, modalities: tuple[str, ...]) -> tuple:
+    """``(points, image, bev)`` for ``model(points, image, bev=bev)`` from a dataset batch.
+
+    The dataset stores the first image modality under "image" (the BEV image when there is no spherical one) and
+    a second one under "bev"; the model takes the spherical image as ``image`` and the BEV image as ``bev``.
+    """
+    points = batch.get("points")
+    if "bev" in batch:
+        return points, batch.get("image"), batch["bev"]
+    if "bev" in modalities and "sph" not in modalities:
+        return points, None, batch.get("image")
+    return points, batch.get("image"), None
 
 
 def translation_stats(dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -255,6 +266,7 @@ def train(
     if len(train_ds) < per_rank_batch * info.world_size:
         raise ValueError(f"the training split has {len(train_ds)} samples, fewer than one batch of {config.batch_size}")
     stats = translation_stats(train_ds)
+    modalities = _model_modalities(model)
     if validate is None:
         from hypliloc.evaluate import validate
 
@@ -323,7 +335,7 @@ def train(
         )
         for i, batch in enumerate(bar):
             batch = batch_to(batch, device)
-            loss, logs = net(batch["points"], batch.get("image"), batch.get("bev"), batch["t"], batch["q"])
+            loss, logs = net(*model_inputs(batch, modalities), batch["t"], batch["q"])
             finite = torch.isfinite(loss.detach()).to(torch.float32)
             if info.enabled:  # every rank takes the same decision
                 dist.all_reduce(finite, op=dist.ReduceOp.MIN)
@@ -351,7 +363,7 @@ def train(
             optimizer.step()
             global_step += 1
             n_batches += 1
-            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+            logs = {"loss": float(loss.detach()), **logs}
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + float(v)
             elapsed = time.perf_counter() - t0
@@ -464,10 +476,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def prepare_data(dataset: str, root: str, config: TrainConfig, cache: str | None = None, progress: bool = True):
     """Preprocess ``dataset`` at ``root`` to match the configured model (point count, image size)."""
     from hypliloc.data.preprocess import PreprocessConfig, preprocess
-    from hypliloc.model import build_model
+    from hypliloc.model import get_config
 
-    mcfg = build_model(config.model, **config.model_overrides).config
-    fields = dict(num_points=mcfg.num_points, height=mcfg.image_shape[1], width=mcfg.image_shape[2])
+    mcfg = get_config(config.model, **config.model_overrides)
+    # the published crop: a range image of twice the model's height, bottom half kept
+    fields = dict(
+        num_points=mcfg.num_points,
+        height=2 * mcfg.image_shape[1],
+        width=mcfg.image_shape[2],
+        crop_bottom_half=True,
+        projection="+".join(m for m in mcfg.modalities if m != "3d") or "sph",
+    )
     fields.update(config.preprocess)
     return preprocess(dataset, root, cache_dir=cache, config=PreprocessConfig(**fields), progress=progress)
 

@@ -1,0 +1,295 @@
+"""``hypliloc bench``: batch-1 inference latency, FPS and peak memory of a model preset and of its base model.
+
+The paper reports 48 FPS and 6 GB of runtime memory on an RTX 3090 (Table "Runtime and memory"). Here each model
+is measured in a fresh subprocess (so one measurement's allocations and threads do not leak into the other):
+
+* inputs: one scan of the preset's shape, points drawn around the sensor in metres, a random range image;
+* ``warmup`` forward passes, then ``runs`` timed ones under ``torch.inference_mode()`` (optionally bfloat16
+  autocast and channels-last images); latency = the median, FPS = 1000 / median latency;
+* peak memory: on CPU the kernel's peak resident set size ``VmHWM`` of the subprocess (``/proc/self/status``),
+  reset just before the timed loop by writing 5 to ``/proc/self/clear_refs``; ``peak_memory_mb`` is that peak
+  (weights, interpreter and torch libraries included, as a GPU's "runtime memory" includes its context) and
+  ``inference_memory_mb`` the peak above the resident size just before the loop. On CUDA:
+  ``torch.cuda.max_memory_allocated``.
+
+The base model is the preset's ``base`` ablation (PointNet++ only, no graph attention, no projection branch: the
+first row of the paper's Table 3). ``--profile`` adds, on stderr, the time per top-level module and the top
+operators by self CPU time (``torch.profiler``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+
+def _status_kb(field: str) -> int | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def build_bench_model(preset: str, variant: str | None = None):
+    from hypliloc.model import HypLiLoc, get_config
+
+    cfg = get_config(preset)
+    if variant:
+        cfg = cfg.variant(variant)
+    return HypLiLoc(cfg)
+
+
+def make_inputs(config, device: torch.device, channels_last: bool = False, seed: int = 0) -> tuple:
+    """One scan ``(points (1, N, 3), image (1, C, H, W) or None, bev or None)`` of the model's input shapes.
+
+    Points lie around the sensor out to about 50 m (as in a street scan, metres), images are uniform in [0, 1].
+    """
+    g = torch.Generator().manual_seed(seed)
+    n = config.num_points
+    xy = torch.randn(n, 2, generator=g) * 20.0
+    z = torch.rand(n, 1, generator=g) * 6.0 - 2.0
+    points = torch.cat([xy, z], dim=1)[None].to(device)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+
+    def image(shape):
+        return torch.rand(1, *shape, generator=g).to(device).contiguous(memory_format=fmt)
+
+    return (
+        points if config.use_3d else None,
+        image(config.image_shape) if config.use_sph else None,
+        image(config.bev_shape) if config.use_bev else None,
+    )
+
+
+def measure(
+    preset: str,
+    variant: str | None = None,
+    *,
+    runs: int = 50,
+    warmup: int = 10,
+    bf16: bool = False,
+    channels_last: bool = False,
+    threads: int | None = None,
+    device: str = "cpu",
+) -> dict:
+    """Latency / FPS / memory of one model in *this* process (call :func:`bench` for fresh subprocesses)."""
+    if runs < 1 or warmup < 0:
+        raise ValueError(f"runs must be >= 1 and warmup >= 0, got runs={runs}, warmup={warmup}")
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        torch.set_num_threads(threads)
+    dev = torch.device(device)
+    torch.manual_seed(0)
+    model = build_bench_model(preset, variant).eval().to(dev)
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    points, image, bev = make_inputs(model.config, dev, channels_last)
+    params = sum(p.numel() for p in model.parameters())
+    cuda = dev.type == "cuda"
+
+    def forward():
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=bf16):
+            return model(points, image, bev=bev)
+
+    times = []
+    with torch.inference_mode():
+        for _ in range(warmup):
+            forward()
+        if cuda:
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+        rss_before = _status_kb("VmRSS")
+        reset = _reset_peak_rss()
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            forward()
+            if cuda:
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - t0)
+    if cuda:
+        peak_mb = torch.cuda.max_memory_allocated() / 2**20
+        method = "torch.cuda.max_memory_allocated"
+        extra_mb = None
+    else:
+        hwm = _status_kb("VmHWM")
+        peak_mb = None if hwm is None else hwm / 1024
+        extra_mb = None if hwm is None or rss_before is None else (hwm - rss_before) / 1024
+        method = "VmHWM after clear_refs reset" if reset else "VmHWM of the process (no reset possible)"
+    latency = statistics.median(times) * 1000
+    return {
+        "preset": preset,
+        "variant": variant or "full",
+        "latency_ms": latency,
+        "latency_p90_ms": sorted(times)[int(0.9 * (len(times) - 1))] * 1000,
+        "fps": 1000.0 / latency,
+        "peak_memory_mb": peak_mb,
+        "inference_memory_mb": extra_mb,
+        "memory_method": method,
+        "params_m": params / 1e6,
+        "threads": torch.get_num_threads(),
+        "device": str(dev) if cuda else f"cpu ({os.cpu_count()} cores)",
+    }
+
+
+def _measure_in_subprocess(preset: str, variant: str | None, opts: dict) -> dict:
+    cmd = [sys.executable, "-m", "hypliloc.bench", "--worker", "--preset", preset, "--runs", str(opts["runs"]),
+           "--warmup", str(opts["warmup"]), "--device", opts["device"]]
+    if variant:
+        cmd += ["--variant", variant]
+    if opts["bf16"]:
+        cmd.append("--bf16")
+    if opts["channels_last"]:
+        cmd.append("--channels-last")
+    if opts["threads"]:
+        cmd += ["--threads", str(opts["threads"])]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark subprocess failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench(
+    preset: str = "paper",
+    *,
+    runs: int = 50,
+    warmup: int = 10,
+    bf16: bool = False,
+    channels_last: bool = False,
+    threads: int | None = None,
+    device: str = "cpu",
+    base_variant: str = "base",
+) -> dict:
+    """The preset and its base model, each in a fresh subprocess; one flat result dict (see the module doc)."""
+    opts = dict(runs=runs, warmup=warmup, bf16=bf16, channels_last=channels_last, threads=threads, device=device)
+    full = _measure_in_subprocess(preset, None, opts)
+    base = _measure_in_subprocess(preset, base_variant, opts)
+    result = dict(full)
+    result.update({f"base_{k}": base[k] for k in ("fps", "latency_ms", "peak_memory_mb", "params_m")})
+    result.update({"bf16": bf16, "channels_last": channels_last, "runs": runs, "warmup": warmup})
+    return result
+
+
+def module_times(model, inputs: tuple, runs: int = 10, bf16: bool = False) -> list[tuple[str, float]]:
+    """Mean wall time (ms) per call of each module two levels below the root (``backbones.3d``, ``blocks.0``, ...),
+    measured with forward hooks, largest first."""
+    totals: dict[str, float] = {}
+    starts: dict[str, float] = {}
+    hooks = []
+    targets = []
+    for name, child in model.named_children():
+        kids = list(child.named_children()) if isinstance(child, (torch.nn.ModuleDict, torch.nn.ModuleList)) else []
+        targets += [(f"{name}.{k}", m) for k, m in kids] if kids else [(name, child)]
+    for name, mod in targets:
+        hooks.append(mod.register_forward_pre_hook(lambda m, a, n=name: starts.__setitem__(n, time.perf_counter())))
+        hooks.append(
+            mod.register_forward_hook(
+                lambda m, a, o, n=name: totals.__setitem__(n, totals.get(n, 0.0) + time.perf_counter() - starts[n])
+            )
+        )
+    points, image, bev = inputs
+    try:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            model(points, image, bev=bev)
+            totals.clear()
+            t0 = time.perf_counter()
+            for _ in range(runs):
+                model(points, image, bev=bev)
+            whole = (time.perf_counter() - t0) / runs * 1000
+    finally:
+        for h in hooks:
+            h.remove()
+    rows = sorted(((n, v / runs * 1000) for n, v in totals.items()), key=lambda r: -r[1])
+    return [("(whole forward)", whole), *rows]
+
+
+def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_last: bool = False,
+                   threads: int | None = None, row_limit: int = 15) -> str:
+    """Markdown: time per top-level module, then torch.profiler's top operators by self CPU time."""
+    from torch.profiler import ProfilerActivity, profile
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = build_bench_model(preset).eval()
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    inputs = make_inputs(model.config, torch.device("cpu"), channels_last)
+    rows = module_times(model, inputs, runs=runs, bf16=bf16)
+    whole = rows[0][1]
+    lines = [f"### Time per module ({preset}, batch 1, mean of {runs})", "", "| module | ms | share |", "|---|---:|---:|"]
+    lines += [f"| {n} | {ms:.2f} | {100 * ms / whole:.0f}% |" for n, ms in rows]
+    points, image, bev = inputs
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(runs):
+                model(points, image, bev=bev)
+    table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=row_limit)
+    lines += ["", f"### Top operators by self CPU time ({runs} forwards)", "", "```", table, "```"]
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", default="paper", help="model preset (default: paper)")
+    parser.add_argument("--runs", type=int, default=50, help="timed forward passes (default: 50)")
+    parser.add_argument("--warmup", type=int, default=10, help="untimed forward passes first (default: 10)")
+    parser.add_argument("--bf16", action="store_true", help="torch.autocast bfloat16 (AMX on this CPU)")
+    parser.add_argument("--channels-last", action="store_true", help="channels-last weights and images")
+    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's, the core count)")
+    parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    parser.add_argument("--profile", action="store_true", help="also print where the time goes (stderr)")
+    parser.add_argument("--variant", help=argparse.SUPPRESS)
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+
+
+def run(args: argparse.Namespace) -> int:
+    common = dict(runs=args.runs, warmup=args.warmup, bf16=args.bf16, channels_last=args.channels_last,
+                  threads=args.threads, device=args.device)
+    if args.worker:
+        print(json.dumps(measure(args.preset, args.variant, **common)))
+        return 0
+    result = bench(args.preset, **common)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{args.preset}: {result['fps']:.1f} FPS ({result['latency_ms']:.2f} ms median), peak memory "
+            f"{result['peak_memory_mb']:.0f} MB, {result['params_m']:.2f} M parameters, on {result['device']}\n"
+            f"base model: {result['base_fps']:.1f} FPS ({result['base_latency_ms']:.2f} ms), "
+            f"{result['base_params_m']:.2f} M parameters"
+        )
+    if args.profile:
+        print(profile_report(args.preset, bf16=args.bf16, channels_last=args.channels_last, threads=args.threads),
+              file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hypliloc bench", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

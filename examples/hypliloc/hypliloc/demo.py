@@ -1,0 +1,120 @@
+"""The main job (``make demo``): simulate the default city, preprocess it, train the ``tiny`` preset, evaluate.
+
+Steps, each reused when already done (so a second run only re-evaluates):
+
+1. ``hypliloc.data.simulator.simulate``: the default city and its runs (4 train, 1 val, 2 test) into ``data``;
+2. preprocessing for the tiny model (1024 points, a 32 x 360 range image) into ``data/hypliloc_cache``;
+3. ``hypliloc.train.train`` with the ``tiny`` training preset into ``out/train`` (resumed from ``last.pt`` if an
+   earlier demo was interrupted; best epoch by the *validation* run);
+4. ``hypliloc.evaluate.evaluate`` of ``best.pt`` on the two held-out test runs: ``out/metrics.json`` and
+   ``out/trajectory.png``;
+
+then prints the model's mean errors beside the constant-mean-pose baseline's.
+
+``python -m hypliloc.demo [--out runs/demo] [--data data/sim] [--epochs N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from hypliloc.config import TrainConfig, get_preset
+
+
+def _log(msg: str) -> None:
+    print(f"[demo] {msg}", file=sys.stderr, flush=True)
+
+
+def _train_state(train_dir: Path, config: TrainConfig) -> str:
+    """"done", "partial" (resume) or "fresh" for the training directory."""
+    last = train_dir / "last.pt"
+    if not last.exists():
+        return "fresh"
+    from hypliloc.checkpoint import load_checkpoint
+
+    state = load_checkpoint(last)
+    if state["config"] != config.to_dict():
+        raise ValueError(
+            f"{train_dir} holds a run with another configuration; remove it or pass another --out "
+            f"(saved {state['config']}, wanted {config.to_dict()})"
+        )
+    return "done" if state["epoch"] >= config.epochs else "partial"
+
+
+def run_demo(
+    out: str = "runs/demo",
+    data: str = "data/sim",
+    *,
+    epochs: int | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run the demo (see the module docstring); returns the metrics dict written to ``out/metrics.json``."""
+    from hypliloc.data.simulator import simulate
+    from hypliloc.evaluate import evaluate
+    from hypliloc.train import prepare_data, train
+
+    out_dir, data_dir = Path(out), Path(data)
+    config = get_preset("tiny")
+    if epochs is not None:
+        config = dataclasses.replace(config, epochs=epochs)
+    timings = {}
+
+    t0 = time.perf_counter()
+    _log(f"1/4 simulating the default city into {data_dir} (reused when complete)")
+    simulate(data_dir, workers=workers, progress=progress)
+    timings["simulate_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    _log("2/4 preprocessing (1024 points, 32 x 360 range image; reused when cached)")
+    cache = prepare_data("sim", str(data_dir), config, cache=str(data_dir / "hypliloc_cache"), progress=progress)
+    timings["preprocess_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    train_dir = out_dir / "train"
+    state = _train_state(train_dir, config)
+    if state == "done":
+        _log(f"3/4 training: {train_dir / 'last.pt'} is complete, reused")
+    else:
+        _log(f"3/4 training the tiny preset for {config.epochs} epochs into {train_dir}"
+             + (" (resuming)" if state == "partial" else ""))
+        train(config, cache, train_dir, resume=state == "partial", progress=progress)
+    timings["train_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    _log("4/4 evaluating best.pt (chosen on the validation run) on the test runs")
+    result = evaluate(train_dir / "best.pt", cache, out_dir, split="test", batch_size=config.eval_batch_size)
+    timings["evaluate_s"] = time.perf_counter() - t0
+    (out_dir / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+
+    m, b = result["mean"], result["baseline"]
+    print()
+    print(f"model    (mean over test runs): {m['t_mean']:.2f} m / {m['r_mean']:.2f} deg "
+          f"(median {m['t_median']:.2f} m / {m['r_median']:.2f} deg)")
+    print(f"baseline (constant mean pose):  {b['t_mean']:.2f} m / {b['r_mean']:.2f} deg "
+          f"(median {b['t_median']:.2f} m / {b['r_median']:.2f} deg)")
+    print(f"translation error: {m['t_mean'] / b['t_mean']:.1%} of the baseline's; "
+          f"wrote {out_dir / 'metrics.json'} and {out_dir / 'trajectory.png'}")
+    print("time: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in timings.items()))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hypliloc.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/demo", help="output directory (default: runs/demo)")
+    parser.add_argument("--data", default="data/sim", help="simulated dataset directory (default: data/sim)")
+    parser.add_argument("--epochs", type=int, help="training epochs (default: the tiny preset's)")
+    parser.add_argument("--workers", type=int, help="simulator processes (default: all cores)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    run_demo(args.out, args.data, epochs=args.epochs, workers=args.workers, progress=not args.no_progress)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
