@@ -189,8 +189,66 @@ def test_cli_arguments(sim_root, tmp_path):
     assert (cfg.num_points, cfg.sampling, cfg.height, cfg.fov_deg, cfg.projection) == (24, "random", 8, (15, -25), "sph+bev")
     assert cfg.width == 32 and cfg.crop_bottom_half is False
     assert pp.run(args) == 0
+    assert pp.run(args) == 0  # resumes: the same settings (with a tuple field) match the stored config.json
     cache = tmp_path / "c" / f"sim-{cfg.key()}"
+    (cache / "run-a" / ".123.9.tmp.npz").write_bytes(b"partial")
+    assert pp.run(args) == 0 and not (cache / "run-a" / ".123.9.tmp.npz").exists()
     with np.load(next(cache.glob("run-a/*.npz"))) as data:
         assert data["points"].shape == (24, 3) and data["bev"].shape == (16, 16)
     bad = parser.parse_args(["--dataset", "sim", "--root", str(tmp_path / "none")])
     assert pp.run(bad) == 2
+
+
+def test_preprocess_oxford_names_suffixes_and_raw_png(tmp_path, write):
+    from hypliloc.data.datasets import OXFORD_TEST, OXFORD_TRAIN
+
+    root = tmp_path / "oxford"
+    rng = np.random.default_rng(4)
+    for k, run in enumerate(OXFORD_TRAIN + OXFORD_TEST):
+        write.oxford_run(root / f"{run}-radar-oxford-10k", rng, n_scans=10, n_points=80, t0=10**12 + k * 10**8)
+    # One test run has raw PNG scans instead of .bin: 32 lasers x 40 columns at 10 m.
+    run_dir = root / f"{OXFORD_TEST[0]}-radar-oxford-10k"
+    for scan in sorted((run_dir / "velodyne_left").glob("*.bin")):
+        write.raw_png(scan.with_suffix(".png"), np.full((32, 40), 5000), np.full((32, 40), 9), 900 * np.arange(40),
+                      np.zeros(40))  # fmt: skip
+        scan.unlink()
+    cfg = pp.PreprocessConfig(num_points=16, height=8, width=32)
+    cache = pp.preprocess("oxford", root, config=cfg, workers=1, progress=False)
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["splits"] == {"train": 36, "val": 4, "test": 40}
+    assert manifest["runs"][:4] == list(OXFORD_TRAIN)
+    with np.load(next((cache / OXFORD_TEST[0]).glob("*.npz"))) as data:
+        np.testing.assert_allclose(np.hypot(data["points"][:, 0], data["points"][:, 1]).max(), 10.0, atol=1e-3)
+    with np.load(cache / "val.npz") as val, np.load(cache / "train.npz") as train:
+        # Val is the time-ordered tail of each training run: after every train scan of the same run.
+        for r in range(4):
+            assert val["timestamp"][val["run"] == r].min() > train["timestamp"][train["run"] == r].max()
+
+
+def test_preprocess_nclt(tmp_path):
+    import struct
+
+    from hypliloc.data.datasets import DATASETS
+
+    root = tmp_path / "nclt"
+    spec = DATASETS["nclt"]
+    rng = np.random.default_rng(5)
+    for session in spec.train_runs + spec.test_runs:
+        scans = root / session / "velodyne_sync"
+        scans.mkdir(parents=True)
+        # Ground truth from 1 s to 3 s at 10 Hz along x (one NaN row); scans at 0.5 s (outside) and 1.05 .. 2.85 s.
+        gt = [f"{1_000_000 + 100_000 * i},{0.5 * i!r},0.0,0.0,0.0,0.0,0.0" for i in range(21)]
+        gt[7] = "1700000,nan,nan,nan,nan,nan,nan"
+        (root / session / f"groundtruth_{session}.csv").write_text("\n".join(gt) + "\n")
+        for t in [500_000] + [1_050_000 + 200_000 * i for i in range(10)]:
+            raw = rng.integers(19000, 21000, size=(50, 3))
+            (scans / f"{t}.bin").write_bytes(b"".join(struct.pack("<HHHBB", *p, 7, 1) for p in raw))
+    cache = pp.preprocess("nclt", root, config=pp.PreprocessConfig(num_points=8, height=8, width=16), workers=1,
+                          progress=False)  # fmt: skip
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["splits"] == {"train": 36, "val": 4, "test": 40}
+    assert sum("NaN" in n for n in manifest["notes"]) == 8 and sum("outside" in n for n in manifest["notes"]) == 8
+    with np.load(cache / "test.npz") as data:
+        # 1.05 s: halfway between the 1.0 s (x = 0) and 1.1 s (x = 0.5) samples.
+        np.testing.assert_allclose(data["pose"][0, :3, 3], [0.25, 0, 0], atol=1e-12)
+        assert data["timestamp"][0] == 1_050_000

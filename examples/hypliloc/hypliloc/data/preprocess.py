@@ -196,6 +196,7 @@ def translation_stats(spec: DatasetSpec, train_translations: np.ndarray) -> dict
 
 def _check_cache_identity(cache: Path, identity: dict) -> None:
     path = cache / "config.json"
+    identity = json.loads(json.dumps(identity))  # tuples -> lists, as they read back
     if path.is_file():
         existing = json.loads(path.read_text())
         if existing != identity:
@@ -270,6 +271,8 @@ def preprocess(
     for run, rows in selected.items():
         index = indexes[run]
         (cache / run).mkdir(parents=True, exist_ok=True)
+        for stale in (cache / run).glob(".*.tmp.npz"):  # left by an interrupted run
+            stale.unlink()
         for i in sorted(set(rows)):
             out = cache / run / f"{index.timestamps[i]}.npz"
             if out.is_file():
