@@ -98,6 +98,9 @@ def test_read_timestamps_and_errors(tmp_path):
     p.write_text("100 1\n2x0 1\n")
     with pytest.raises(ValueError, match="line 2: not an integer"):
         oxford.read_timestamps(p)
+    p.write_text("100 1\n200 1\n100 1\n")
+    with pytest.raises(ValueError, match="timestamp 100 is listed 2 times"):
+        oxford.read_timestamps(p)
 
 
 def test_read_ins_errors(tmp_path, write):

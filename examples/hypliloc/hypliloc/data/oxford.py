@@ -132,7 +132,8 @@ def read_velodyne_raw(path) -> np.ndarray:
 
 
 def read_timestamps(path) -> np.ndarray:
-    """``<sensor>.timestamps`` -> ``(M,)`` int64 microseconds, in file order (the chunk column is checked, unused)."""
+    """``<sensor>.timestamps`` -> ``(M,)`` int64 microseconds, in file order, each once (the chunk column is checked,
+    unused)."""
     lines = read_text_lines(path)
     out = []
     for n, line in enumerate(lines, start=1):
@@ -148,7 +149,11 @@ def read_timestamps(path) -> np.ndarray:
             raise ValueError(f"{path}: line {n}: not an integer in {line.strip()!r}") from None
     if not out:
         raise ValueError(f"{path}: no timestamps")
-    return np.asarray(out, dtype=np.int64)
+    out = np.asarray(out, dtype=np.int64)
+    values, counts = np.unique(out, return_counts=True)
+    if (counts > 1).any():
+        raise ValueError(f"{path}: timestamp {values[counts > 1][0]} is listed {counts[counts > 1][0]} times")
+    return out
 
 
 def read_ins(path) -> tuple[np.ndarray, np.ndarray]:

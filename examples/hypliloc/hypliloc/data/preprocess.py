@@ -181,8 +181,7 @@ def translation_stats(spec: DatasetSpec, train_translations: np.ndarray) -> dict
     """``{"mean": [3], "std": [3]}`` of the training translations ``(M, 3)`` (population std).
 
     A coordinate that varies by less than a micrometre (a flat simulated road) keeps std 1 so normalising never
-    divides by zero;
-    datasets that are not normalised (vReLoc) get mean 0 and std 1.
+    divides by zero; datasets that are not normalised (vReLoc) get mean 0 and std 1.
     """
     if not spec.normalise_translation:
         return {"mean": [0.0, 0.0, 0.0], "std": [1.0, 1.0, 1.0], "normalised": False}
@@ -234,6 +233,10 @@ def preprocess(
     for s in splits:
         if s not in SPLITS:
             raise ValueError(f"unknown split {s!r}; known: {SPLITS}")
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"workers must be positive; got {workers}")
     base = Path(cache_dir) if cache_dir is not None else root / "hypliloc_cache"
     cache = base / f"{dataset}-{config.key()}"
     _check_cache_identity(
@@ -281,10 +284,6 @@ def preprocess(
             tasks.append((out, index.paths[i], index.read_scan, config, spec.sensor,
                           _scan_seed(config.seed, run, index.timestamps[i])))
 
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if workers < 1:
-        raise ValueError(f"workers must be positive; got {workers}")
     before = len(skipped)
     _run_tasks(tasks, workers, skip_bad, progress, skipped, desc=f"preprocess {dataset}")
     done_now = len(tasks) - (len(skipped) - before)
