@@ -1,0 +1,145 @@
+r"""Train one embedding of a tree: points in the Poincare ball (hypgeo or geoopt) or in Euclidean space.
+
+Objective (a relative stress, in the spirit of Sala et al., ICML 2018): over the tree's edges and a fresh batch of
+random node pairs each step,
+
+.. math::
+    L = \operatorname{mean}_{(u,v)} \Big(\frac{d(x_u, x_v)}{\tau\, d_T(u, v)} - 1\Big)^2,
+
+with a learnable scale :math:`\tau = \exp(\log\tau)`. A Euclidean embedding is scale free; a hyperbolic one
+becomes more tree-like as :math:`\tau` grows, which pushes points towards the boundary: a deep tree asks for
+hyperbolic radii beyond what a float32 ball that stops early can hold. Every geometry uses the same
+``geoopt.optim.RiemannianAdam`` (on a plain parameter it is Adam), the same initialisation and the same pairs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import geoopt
+import numpy as np
+import torch
+
+from hypgeo import poincare
+from hypgeo.manifold import PoincareBall
+from tree_embedding.trees import Tree
+
+__all__ = ["GEOMETRIES", "PRESETS", "EmbedConfig", "Embedding", "embed_tree", "embedded_distances"]
+
+GEOMETRIES = ("hypgeo", "geoopt", "euclidean")
+
+
+@dataclass(frozen=True)
+class EmbedConfig:
+    """Knobs of one training run (float32 throughout)."""
+
+    dim: int = 2
+    loss: str = "ranking"
+    steps: int = 3000
+    lr: float = 0.05
+    random_pairs: int = 4096
+    edge_batch: int = 512
+    negatives: int = 10
+    init_norm: float = 1e-3
+    seed: int = 0
+
+
+PRESETS = {
+    "full": EmbedConfig(),
+    "tiny": EmbedConfig(steps=80, random_pairs=256),
+}
+
+
+@dataclass(frozen=True)
+class Embedding:
+    """A trained embedding: ``points: (n, dim)`` float32, the learned scale ``tau``, the loss history."""
+
+    geometry: str
+    points: torch.Tensor
+    tau: float
+    seconds: float
+    losses: list[float] = field(repr=False)
+
+
+def _distance_fn(geometry: str):
+    if geometry == "hypgeo":
+        ball = PoincareBall(1.0)
+        return ball, ball.dist
+    if geometry == "geoopt":
+        ball = geoopt.PoincareBall(c=1.0)
+        return ball, ball.dist
+    return None, lambda x, y: torch.linalg.vector_norm(x - y, dim=-1)
+
+
+def _stress_loss(dist, points, log_tau, tree_dist, edges, gen, config):
+    """Relative stress over all edges and ``config.random_pairs`` random pairs ``u != v``."""
+    n = tree_dist.shape[0]
+    u = torch.randint(n, (config.random_pairs,), generator=gen)
+    v = (u + torch.randint(1, n, (config.random_pairs,), generator=gen)) % n  # never u itself
+    u = torch.cat([edges[:, 0], u])
+    v = torch.cat([edges[:, 1], v])
+    ratio = dist(points[u], points[v]) / (torch.exp(log_tau) * tree_dist[u, v])
+    return (ratio - 1.0).square().mean()
+
+
+def _ranking_loss(dist, points, log_tau, tree_dist, edges, gen, config):
+    """Nickel-Kiela softmax ranking: each sampled (directed) edge against ``config.negatives`` non-neighbours."""
+    n = tree_dist.shape[0]
+    pick = torch.randint(edges.shape[0], (config.edge_batch,), generator=gen)
+    flip = torch.rand(config.edge_batch, generator=gen) < 0.5
+    u = torch.where(flip, edges[pick, 1], edges[pick, 0])
+    v = torch.where(flip, edges[pick, 0], edges[pick, 1])
+    w = torch.randint(n, (config.edge_batch, config.negatives), generator=gen)
+    candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
+    d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
+    negative_ok = tree_dist[u[:, None], w] > 1  # drop sampled neighbours and u itself
+    logits = torch.cat([-d[:, :1], (-d[:, 1:]).masked_fill(~negative_ok, float("-inf"))], dim=1)
+    return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
+
+
+LOSSES = {"stress": _stress_loss, "ranking": _ranking_loss}
+
+
+def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedConfig = PRESETS["full"]) -> Embedding:
+    """Embed ``tree`` (path lengths ``tree_dist: (n, n)``) in ``geometry``, one of ``GEOMETRIES``."""
+    if geometry not in GEOMETRIES:
+        raise ValueError(f"unknown geometry {geometry!r}; expected one of {list(GEOMETRIES)}")
+    if config.loss not in LOSSES:
+        raise ValueError(f"unknown loss {config.loss!r}; expected one of {sorted(LOSSES)}")
+    if tree_dist.shape != (tree.n, tree.n):
+        raise ValueError(f"tree_dist must be ({tree.n}, {tree.n}) for {tree.name!r}, got {tree_dist.shape}")
+    gen = torch.Generator().manual_seed(config.seed)
+    init = config.init_norm * (2 * torch.rand(tree.n, config.dim, generator=gen) - 1)
+    manifold, dist = _distance_fn(geometry)
+    if manifold is None:
+        points = torch.nn.Parameter(init)
+    else:
+        points = geoopt.ManifoldParameter(manifold.projx(init), manifold=manifold)
+    log_tau = torch.nn.Parameter(torch.zeros(()))
+    params = [points, log_tau] if config.loss == "stress" else [points]
+    opt = geoopt.optim.RiemannianAdam(params, lr=config.lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.steps)
+    td = torch.as_tensor(tree_dist, dtype=torch.float32)
+    edges = torch.as_tensor(tree.edges)
+    loss_fn = LOSSES[config.loss]
+    losses = []
+    start = time.perf_counter()
+    for _ in range(config.steps):
+        opt.zero_grad()
+        loss = loss_fn(dist, points, log_tau, td, edges, gen, config)
+        loss.backward()
+        opt.step()
+        schedule.step()
+        losses.append(float(loss.detach()))
+    seconds = time.perf_counter() - start
+    tau = float(torch.exp(log_tau.detach())) if config.loss == "stress" else float("nan")
+    return Embedding(geometry, points.detach().clone(), tau, seconds, losses)
+
+
+def embedded_distances(emb: Embedding) -> torch.Tensor:
+    """All-pairs distances ``(n, n)`` of the stored float32 points, evaluated in float64 (``c = 1`` balls)."""
+    x = emb.points.double()
+    if emb.geometry == "euclidean":
+        return torch.cdist(x, x)
+    return poincare.cdist(x, x, c=1.0)

@@ -1,0 +1,135 @@
+"""examples/tree_embedding: trees, metrics, one tiny training run per geometry, the report table."""
+
+import sys
+from collections import deque
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "tree_embedding"
+sys.path.insert(0, str(EXAMPLE))
+
+from tree_embedding.embed import GEOMETRIES, PRESETS, embed_tree, embedded_distances  # noqa: E402
+from tree_embedding.metrics import distortion, mean_average_precision  # noqa: E402
+from tree_embedding.report import default_trees, markdown_table, run_comparison  # noqa: E402
+from tree_embedding.trees import Tree, balanced_tree, random_taxonomy  # noqa: E402
+
+
+def _bfs_distances(tree):
+    adj = [[] for _ in range(tree.n)]
+    for a, b in tree.edges:
+        adj[a].append(b)
+        adj[b].append(a)
+    out = np.full((tree.n, tree.n), -1)
+    for s in range(tree.n):
+        out[s, s] = 0
+        queue = deque([s])
+        while queue:
+            a = queue.popleft()
+            for b in adj[a]:
+                if out[s, b] < 0:
+                    out[s, b] = out[s, a] + 1
+                    queue.append(b)
+    return out
+
+
+def test_balanced_tree_shape():
+    t = balanced_tree(3, 4)
+    assert t.n == 1 + 3 + 9 + 27 + 81
+    assert t.depth.max() == 4
+    assert np.bincount(t.parent[1:]).max() == 3
+
+
+@pytest.mark.parametrize("tree", [balanced_tree(2, 5), random_taxonomy(120, seed=3)], ids=["balanced", "taxonomy"])
+def test_distances_match_breadth_first_search(tree):
+    np.testing.assert_array_equal(tree.distances(), _bfs_distances(tree))
+
+
+def test_random_taxonomy_has_exact_size_and_is_deep_with_heavy_branching():
+    t = random_taxonomy(2000, seed=2)
+    assert t.n == 2000
+    assert t.depth.max() >= 10
+    children = np.bincount(t.parent[1:], minlength=t.n)
+    assert children.max() >= 15 and (children == 1).sum() > 0
+
+
+def test_tree_validation_errors():
+    with pytest.raises(ValueError, match="node 0 must be the root"):
+        Tree("bad", np.array([0, 0]))
+    with pytest.raises(ValueError, match=r"parent\[2\] = 2 is not an earlier node"):
+        Tree("bad", np.array([-1, 0, 2]))
+    with pytest.raises(ValueError, match="branching must be"):
+        balanced_tree(0, 3)
+    with pytest.raises(ValueError, match="n_nodes must be"):
+        random_taxonomy(1)
+
+
+def test_metrics_of_the_tree_metric_itself_are_perfect():
+    t = balanced_tree(2, 4)
+    d = torch.as_tensor(t.distances(), dtype=torch.float64)
+    assert mean_average_precision(d, t) == pytest.approx(1.0)
+    mean, worst = distortion(3.0 * d, t.distances())  # any global scale is free
+    assert mean == pytest.approx(0.0, abs=1e-12) and worst == pytest.approx(1.0)
+
+
+def test_metrics_of_a_bad_embedding_are_bad():
+    t = balanced_tree(2, 5)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(t.n, 2, generator=g, dtype=torch.float64)
+    d = torch.cdist(x, x)
+    assert mean_average_precision(d, t) < 0.3
+    mean, worst = distortion(d, t.distances())
+    assert mean > 0.2 and worst > 10
+
+
+def test_metric_shape_errors():
+    t = balanced_tree(2, 3)
+    with pytest.raises(ValueError, match=r"dist must be \(15, 15\)"):
+        mean_average_precision(torch.zeros(4, 4), t)
+    with pytest.raises(ValueError, match=r"dist must be \(15, 15\)"):
+        distortion(torch.zeros(4, 4), t.distances())
+
+
+@pytest.mark.parametrize("geometry", GEOMETRIES)
+@pytest.mark.parametrize("loss", ["ranking", "stress"])
+def test_tiny_training_lowers_the_loss_and_keeps_points_valid(geometry, loss):
+    t = balanced_tree(2, 4)
+    config = replace(PRESETS["tiny"], loss=loss)
+    emb = embed_tree(t, t.distances(), geometry, config)
+    assert emb.points.dtype == torch.float32 and emb.points.shape == (t.n, config.dim)
+    assert np.mean(emb.losses[-10:]) < np.mean(emb.losses[:10])
+    if geometry != "euclidean":
+        assert (emb.points.double().norm(dim=-1) < 1).all()
+    assert torch.isfinite(embedded_distances(emb)).all()
+
+
+def test_embed_errors():
+    t = balanced_tree(2, 3)
+    with pytest.raises(ValueError, match="unknown geometry 'lorentz'"):
+        embed_tree(t, t.distances(), "lorentz", PRESETS["tiny"])
+    with pytest.raises(ValueError, match="unknown loss 'hinge'"):
+        embed_tree(t, t.distances(), "hypgeo", replace(PRESETS["tiny"], loss="hinge"))
+    with pytest.raises(ValueError, match=r"tree_dist must be \(15, 15\)"):
+        embed_tree(t, np.zeros((3, 3)), "hypgeo", PRESETS["tiny"])
+
+
+def test_report_table_has_a_row_per_run():
+    config = replace(PRESETS["tiny"], steps=5)
+    rows = run_comparison(default_trees(tiny=True), (2,), config)
+    assert len(rows) == 2 * len(GEOMETRIES)
+    table = markdown_table(rows, config)
+    assert table.count("\n| ") == 2 + len(rows) - 1  # header + separator lines start with "|"
+    for geometry in GEOMETRIES:
+        assert f"| {geometry} |" in table
+
+
+@pytest.mark.benchmark
+def test_full_benchmark_writes_the_table(tmp_path):
+    import bench
+
+    out = tmp_path / "results.md"
+    assert bench.main(["--out", str(out)]) == 0
+    assert "| hypgeo |" in out.read_text()
