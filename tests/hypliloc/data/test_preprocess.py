@@ -186,7 +186,8 @@ def test_cli_arguments(sim_root, tmp_path):
          "--bev-width", "16", "--workers", "1", "--no-progress", "--fov", "15", "-25"]
     )  # fmt: skip
     cfg = pp.config_from_args(args)
-    assert (cfg.num_points, cfg.sampling, cfg.height, cfg.fov_deg, cfg.projection) == (24, "random", 8, (15, -25), "sph+bev")
+    got = (cfg.num_points, cfg.sampling, cfg.height, cfg.fov_deg, cfg.projection)
+    assert got == (24, "random", 8, (15, -25), "sph+bev")
     assert cfg.width == 32 and cfg.crop_bottom_half is False
     assert pp.run(args) == 0
     assert pp.run(args) == 0  # resumes: the same settings (with a tuple field) match the stored config.json

@@ -77,7 +77,9 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         projected = config["projection"].split("+")
         missing = [m for m in self.modalities if m != "points" and m not in projected]
         if missing:
-            raise ValueError(f"{self.cache_dir}: images {missing} were not cached (projection {config['projection']!r})")
+            raise ValueError(
+                f"{self.cache_dir}: images {missing} were not cached (projection {config['projection']!r})"
+            )
         split_path = self.cache_dir / f"{split}.npz"
         if not split_path.is_file():
             raise FileNotFoundError(f"{split_path}: split {split!r} was not preprocessed into this cache")

@@ -31,8 +31,9 @@ def _homogeneous(rows: np.ndarray) -> np.ndarray:
 def read_poses(path) -> np.ndarray:
     """``poses/XX.txt`` -> ``(M, 4, 4)`` float64, one pose per line (12 numbers, row-major 3x4)."""
     rows = parse_number_rows(path, read_text_lines(path), 12)
-    if not np.isfinite(rows).all():
-        raise ValueError(f"{path}: non-finite pose value in line {int(np.flatnonzero(~np.isfinite(rows).all(1))[0]) + 1}")
+    bad = ~np.isfinite(rows).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{path}: non-finite pose value in data row {int(np.flatnonzero(bad)[0]) + 1}")
     return _homogeneous(rows)
 
 

@@ -84,7 +84,8 @@ def rpy_from_rotation(R) -> np.ndarray:
 
 
 def xyzrpy_from_se3(T) -> np.ndarray:
-    """``(..., 6)`` = (x, y, z, roll, pitch, yaw) of poses ``T: (..., 4, 4)``; the inverse of :func:`se3_from_xyzrpy`."""
+    """``(..., 6)`` = (x, y, z, roll, pitch, yaw) of poses ``T: (..., 4, 4)``: the inverse of
+    :func:`se3_from_xyzrpy`."""
     T = _f64(T)
     return np.concatenate([T[..., :3, 3], rpy_from_rotation(T[..., :3, :3])], axis=-1)
 

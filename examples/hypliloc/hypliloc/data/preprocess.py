@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .datasets import DATASETS, SPLITS, DatasetSpec, ScanIndex, SensorSpec, get_dataset, resolve_run_dir
+from .datasets import DATASETS, SPLITS, DatasetSpec, ScanIndex, SensorSpec, get_dataset
 from .projection import bev_projection, spherical_projection
 from .sampling import farthest_point_sampling, random_sampling
 
