@@ -38,6 +38,10 @@ def test_items_shapes_and_targets(cache):
         np.testing.assert_array_equal(item["points"].numpy(), data["points"])
         np.testing.assert_allclose(item["image"][0].numpy(), data["sph"] / 65535.0, rtol=1e-6)
     assert matrix_to_quaternion(ds.poses[:, :3, :3])[:, 0].min() >= 0
+    # The split file's targets are what the items carry.
+    with np.load(cache / "train.npz") as split:
+        np.testing.assert_allclose(split["t"], ds.stats.normalise(ds.poses[:, :3, 3]), rtol=1e-12)
+        np.testing.assert_allclose(split["q"][2], item["q"].numpy(), rtol=1e-6)
 
 
 def test_denormalise_torch_and_stats(cache):

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .poses import matrix_to_quaternion, qlog
 from .preprocess import SPH_SCALE
 
 __all__ = ["LidarPoseDataset", "TranslationStats", "MODALITIES"]
@@ -87,11 +86,11 @@ class LidarPoseDataset(torch.utils.data.Dataset):
             self._run_ids = data["run"]
             self.timestamps = data["timestamp"]
             self.poses = data["pose"]
+            self._t = data["t"].astype(np.float32)
+            self._q = data["q"].astype(np.float32)
         self._all_runs = manifest["runs"]
         self.runs = tuple(dict.fromkeys(self._all_runs[i] for i in self._run_ids))
         self.stats = TranslationStats.load(self.cache_dir / "stats.json")
-        self._t = self.stats.normalise(self.poses[:, :3, 3]).astype(np.float32)
-        self._q = qlog(matrix_to_quaternion(self.poses[:, :3, :3])).astype(np.float32)
 
     def __len__(self) -> int:
         return len(self.timestamps)

@@ -7,7 +7,8 @@ Cache layout (``preprocess`` returns ``<base>/<dataset>-<config key>``; ``<base>
     <run>/<ts>.npz       one scan: points (K, 3) float32 (sensor frame, metres);
                          sph (H, W) uint16 = round(65535 * min(r / max_range, 1)), 0 = empty (when projected);
                          bev (H', W') float32 heights in metres, 0 = empty (when projected)
-    <split>.npz          run (M,) int32 index into manifest["runs"], timestamp (M,) int64, pose (M, 4, 4) float64
+    <split>.npz          run (M,) int32 index into manifest["runs"], timestamp (M,) int64, pose (M, 4, 4) float64,
+                         targets t (M, 3) normalised translation and q (M, 3) log-quaternion (w >= 0), float64
     stats.json           translation mean and std (3 each) of the training split
     manifest.json        runs, per-split counts, bad files skipped, and the protocol's notes
 
@@ -32,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .datasets import DATASETS, SPLITS, DatasetSpec, ScanIndex, SensorSpec, get_dataset
+from .poses import matrix_to_quaternion, qlog
 from .projection import bev_projection, spherical_projection
 from .sampling import farthest_point_sampling, random_sampling
 
@@ -290,7 +292,7 @@ def preprocess(
 
     stats = translation_stats(spec, _part_translations(parts["train"], indexes))
     (cache / "stats.json").write_text(json.dumps(stats, indent=2))
-    counts = _write_splits(cache, parts, splits, indexes, runs)
+    counts = _write_splits(cache, parts, splits, indexes, runs, stats)
     manifest = {
         "dataset": dataset,
         "description": spec.description,
@@ -342,8 +344,9 @@ def _part_translations(parts, indexes) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 3))
 
 
-def _write_splits(cache: Path, parts, splits, indexes, runs) -> dict:
-    """Write ``<split>.npz`` for each requested split, listing only scans whose cache file exists."""
+def _write_splits(cache: Path, parts, splits, indexes, runs, stats: dict) -> dict:
+    """Write ``<split>.npz`` for each requested split, listing only scans whose cache file exists, with the
+    targets: ``t`` the normalised translation and ``q`` the log-quaternion (``w >= 0``), both float64."""
     counts = {}
     for s in splits:
         run_ids, stamps, poses = [], [], []
@@ -356,11 +359,14 @@ def _write_splits(cache: Path, parts, splits, indexes, runs) -> dict:
                     run_ids.append(runs.index(part.run))
                     stamps.append(index.timestamps[i])
                     poses.append(index.poses[i])
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         np.savez(
             cache / f"{s}.npz",
             run=np.asarray(run_ids, dtype=np.int32),
             timestamp=np.asarray(stamps, dtype=np.int64),
-            pose=np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4),
+            pose=poses,
+            t=(poses[:, :3, 3] - np.asarray(stats["mean"])) / np.asarray(stats["std"]),
+            q=qlog(matrix_to_quaternion(poses[:, :3, :3])) if len(poses) else np.zeros((0, 3)),
         )
         counts[s] = len(stamps)
     return counts
