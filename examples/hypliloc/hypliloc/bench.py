@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -141,7 +142,7 @@ def measure(
         "preset": preset,
         "variant": variant or "full",
         "latency_ms": latency,
-        "latency_p90_ms": sorted(times)[int(0.9 * (len(times) - 1))] * 1000,
+        "latency_p90_ms": sorted(times)[math.ceil(0.9 * len(times)) - 1] * 1000,  # nearest-rank percentile
         "fps": 1000.0 / latency,
         "peak_memory_mb": peak_mb,
         "inference_memory_mb": extra_mb,

@@ -53,21 +53,27 @@ def run_demo(
     epochs: int | None = None,
     workers: int | None = None,
     progress: bool = True,
+    sim_config=None,
+    overrides: dict | None = None,
 ) -> dict:
-    """Run the demo (see the module docstring); returns the metrics dict written to ``out/metrics.json``."""
+    """Run the demo (see the module docstring); returns the metrics dict written to ``out/metrics.json``.
+
+    ``sim_config`` (a ``SimConfig``; default: the default city) and ``overrides`` (TrainConfig fields on top of the
+    tiny preset) exist for tests and experiments; ``make demo`` uses neither.
+    """
     from hypliloc.data.simulator import simulate
     from hypliloc.evaluate import evaluate
     from hypliloc.train import prepare_data, train
 
     out_dir, data_dir = Path(out), Path(data)
-    config = get_preset("tiny")
+    config = get_preset("tiny", **(overrides or {}))
     if epochs is not None:
         config = dataclasses.replace(config, epochs=epochs)
     timings = {}
 
     t0 = time.perf_counter()
     _log(f"1/4 simulating the default city into {data_dir} (reused when complete)")
-    simulate(data_dir, workers=workers, progress=progress)
+    simulate(data_dir, config=sim_config, workers=workers, progress=progress)
     timings["simulate_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -459,10 +459,12 @@ def _truncate_log(log_path: Path, epochs_done: int) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from hypliloc.data.datasets import DATASETS
+
     parser.add_argument("--data", help="preprocessed cache directory (from `hypliloc preprocess`)")
     parser.add_argument(
         "--dataset",
-        choices=("sim", "oxford", "vreloc", "nclt"),
+        choices=sorted(DATASETS),
         help="preprocess this raw dataset first (with --root); the cache is reused when present",
     )
     parser.add_argument("--root", help="raw dataset root for --dataset")

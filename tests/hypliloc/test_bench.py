@@ -1,0 +1,55 @@
+"""hypliloc bench: the JSON it prints, the memory reading, the per-module timing (tiny preset, few runs)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from hypliloc import bench as B
+
+
+def test_measure_in_process_reports_consistent_numbers():
+    r = B.measure("tiny", runs=2, warmup=1, threads=1)
+    assert r["fps"] == pytest.approx(1000.0 / r["latency_ms"])
+    assert r["latency_p90_ms"] >= r["latency_ms"] > 0
+    assert r["peak_memory_mb"] > 50  # the interpreter + torch + weights
+    assert r["inference_memory_mb"] >= 0 and r["memory_method"].startswith("VmHWM")
+    assert r["threads"] == 1 and r["device"].startswith("cpu")
+    base = B.measure("tiny", "base", runs=1, warmup=0, threads=1)
+    assert base["variant"] == "base" and base["params_m"] < r["params_m"]
+
+
+def test_cli_json_runs_both_models_in_subprocesses():
+    proc = subprocess.run(
+        [sys.executable, "-m", "hypliloc", "bench", "--preset", "tiny", "--json", "--runs", "1", "--warmup", "0",
+         "--threads", "1"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(proc.stdout)
+    for key in ("fps", "latency_ms", "peak_memory_mb", "base_fps", "device"):
+        assert key in r and r[key] is not None
+    assert r["base_params_m"] < r["params_m"] and r["preset"] == "tiny"
+
+
+def test_module_times_cover_the_forward():
+    torch.manual_seed(0)
+    model = B.build_bench_model("tiny").eval()
+    rows = B.module_times(model, B.make_inputs(model.config, torch.device("cpu")), runs=1)
+    names = [n for n, _ in rows]
+    assert names[0] == "(whole forward)" and "backbones.3d" in names and "blocks.0" in names
+    whole = rows[0][1]
+    assert 0 < sum(ms for _, ms in rows[1:]) <= whole * 1.05
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="runs"):
+        B.measure("tiny", runs=0)
+    with pytest.raises(ValueError, match="threads"):
+        B.measure("tiny", runs=1, threads=0)
+    with pytest.raises(ValueError, match="preset"):
+        B.measure("nope", runs=1)

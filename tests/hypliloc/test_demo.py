@@ -1,0 +1,35 @@
+"""The demo pipeline end to end on the simulator's tiny city (one short epoch), and its reuse of finished steps."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hypliloc.data.simulator import SimConfig
+from hypliloc.demo import run_demo
+
+FAST = {"epochs": 1, "batch_size": 2, "num_workers": 0, "eval_batch_size": 4}
+
+
+def test_demo_pipeline_and_rerun(tmp_path, capsys):
+    out, data = tmp_path / "demo", tmp_path / "sim"
+    res = run_demo(str(out), str(data), workers=1, progress=False, sim_config=SimConfig.tiny(), overrides=FAST)
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["mean"] == res["mean"] and on_disk["split"] == "test"
+    assert set(on_disk["baseline"]) == {"t_mean", "t_median", "r_mean", "r_median", "n"}
+    assert (out / "trajectory.png").stat().st_size > 10_000
+    assert (out / "train" / "best.pt").exists()
+    printed = capsys.readouterr().out
+    assert "baseline (constant mean pose)" in printed and "of the baseline's" in printed
+
+    # a rerun reuses the simulation, the cache and the finished training
+    mtime = (out / "train" / "last.pt").stat().st_mtime_ns
+    run_demo(str(out), str(data), workers=1, progress=False, sim_config=SimConfig.tiny(), overrides=FAST)
+    assert (out / "train" / "last.pt").stat().st_mtime_ns == mtime
+    assert "reused" in capsys.readouterr().err
+
+    # a different configuration over an existing run is refused, not silently mixed
+    with pytest.raises(ValueError, match="another configuration"):
+        run_demo(str(out), str(data), workers=1, progress=False, sim_config=SimConfig.tiny(),
+                 overrides={**FAST, "lr": 0.5})
