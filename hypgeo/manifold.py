@@ -119,7 +119,9 @@ class PoincareBall(Manifold):
             bad = ~(scaled < 1.0)
             if not bool(bad.any()):
                 return None
-            worst = n[bad].max() if bool(torch.isfinite(n[bad]).all()) else n[bad][~torch.isfinite(n[bad])][0]
+            bad_norms = n[bad]
+            non_finite = bad_norms[~torch.isfinite(bad_norms)]
+            worst = non_finite[0] if non_finite.numel() else bad_norms.max()
             return (
                 f"point has norm {worst.item()!r}, not inside the ball of radius 1/sqrt(c) = "
                 f"{self.radius.item()!r} ({int(bad.sum())} of {bad.numel()} points); map it in with projx"

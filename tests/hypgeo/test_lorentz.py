@@ -7,7 +7,7 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hypgeo import lorentz
+from hypgeo import lorentz, poincare
 
 F64_EPS = torch.finfo(torch.float64).eps
 
@@ -176,3 +176,26 @@ def test_lorentz_inputs_off_the_upper_sheet_are_rejected():
         lorentz.lorentz_to_poincare(torch.tensor([1.0, float("inf")]))
     with pytest.raises(ValueError, match=r"at least 2 coordinates.*\(3, 1\)"):
         lorentz.lorentz_to_poincare(torch.ones(3, 1))
+
+
+@given(direction_pairs, st.floats(0.0, 6.0), st.floats(0.0, 6.0), curvatures, st.floats(0.05, 0.95))
+def test_klein_images_of_a_geodesic_are_collinear(dirs, s_x, s_y, c, t):
+    """Geodesics of the Klein model are straight chords: the image of a Poincare geodesic point lies on the
+    segment between the images of its ends."""
+    x, y = ball_point(dirs[0], s_x, c), ball_point(dirs[1], s_y, c)
+    m = poincare.geodesic(t, x, y, c=c)
+    kx, ky, km = (lorentz.poincare_to_klein(p, c=c) for p in (x, y, m))
+    chord = ky - kx
+    along = torch.dot(km - kx, chord) / torch.dot(chord, chord).clamp_min(1e-300)
+    off_line = (km - kx - along * chord).norm()
+    assert off_line <= 1e-9 * (1 + chord.norm())
+    assert -1e-9 <= along <= 1 + 1e-9
+
+
+@given(direction_pairs, st.floats(0.0, 8.0), st.floats(0.0, 8.0), curvatures)
+def test_lorentz_distance_equals_hypgeo_poincare_distance(dirs, s_x, s_y, c):
+    x, y = ball_point(dirs[0], s_x, c), ball_point(dirs[1], s_y, c)
+    got = lorentz.lorentz_dist(lorentz.poincare_to_lorentz(x, c=c), lorentz.poincare_to_lorentz(y, c=c), c=c)
+    want = poincare.dist(x, y, c=c)
+    scale = math.cosh(s_x) ** 2 + math.cosh(s_y) ** 2
+    assert abs(got - want).item() <= 1e-10 * want.item() + 4 * math.sqrt(16 * F64_EPS * scale) / math.sqrt(c)
