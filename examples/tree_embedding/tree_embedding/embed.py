@@ -141,5 +141,5 @@ def embedded_distances(emb: Embedding) -> torch.Tensor:
     """All-pairs distances ``(n, n)`` of the stored float32 points, evaluated in float64 (``c = 1`` balls)."""
     x = emb.points.double()
     if emb.geometry == "euclidean":
-        return torch.cdist(x, x)
+        return torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist")
     return poincare.cdist(x, x, c=1.0)
