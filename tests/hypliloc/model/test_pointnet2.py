@@ -7,6 +7,7 @@ import torch
 from hypliloc.model.pointnet2 import (
     GroupAll,
     SetAbstraction,
+    SharedMLP,
     ball_query,
     farthest_point_sample,
     gather_points,
@@ -143,3 +144,16 @@ def test_prefix_sampling_equals_fps_on_ordered_points():
 def test_group_all_shape():
     out = GroupAll(5, (8, 12))(torch.randn(3, 7, 3), torch.randn(3, 7, 5))
     assert out.shape == (3, 7, 12)
+
+
+def test_shared_mlp_eval_folds_batch_norm_exactly():
+    torch.manual_seed(0)
+    mlp = SharedMLP(5, (8, 6))
+    for _ in range(3):
+        mlp(torch.randn(4, 7, 5) * 3 + 1)  # train mode: running statistics move away from (0, 1)
+    mlp.eval()
+    x = torch.randn(2, 7, 5)
+    want = x.reshape(-1, 5)
+    for linear, norm in zip(mlp.linears, mlp.norms):
+        want = torch.relu(norm(linear(want)))
+    assert torch.allclose(mlp(x), want.view(2, 7, 6), atol=1e-5)

@@ -22,8 +22,8 @@ __all__ = ["ModelConfig", "MODEL_PRESETS", "ABLATIONS", "MODALITIES", "DEFAULT_B
 
 #: the input modalities, in the order their nodes are merged (eq. merge)
 MODALITIES = ("3d", "sph", "bev")
-#: BEV image used when "bev" is switched on and no shape is given (the paper does not state one)
-DEFAULT_BEV_SHAPE = (1, 128, 128)
+#: BEV image used when "bev" is switched on and no shape is given (the paper states none; the data default)
+DEFAULT_BEV_SHAPE = (1, 256, 256)
 _METRICS = ("free", "symmetric", "positive_definite", "riemannian", None)
 _TUPLE_FIELDS = (
     "image_shape", "bev_shape", "modalities", "sa_centroids", "sa_radii", "sa_neighbours", "sa_mlps",

@@ -1,8 +1,8 @@
 """PointNet++ building blocks in pure PyTorch: sampling, grouping and set abstraction.
 
 No compiled extension: farthest point sampling is a loop over the K centroids of one batched distance update
-(no per-point Python loop), and the ball query is one batched distance matrix followed by a ``topk`` over
-index keys. Both run on CPU and GPU, on any batch size, and never call ``.item()``.
+(no per-point Python loop), and the ball query is one batched distance matrix, a running count of the points
+inside each ball and a binary search for the first ``nsample`` of them. Both run on CPU and GPU, on any batch size, and never call ``.item()``.
 
 Point sets are batch-first and channels-last: coordinates ``xyz: (B, N, 3)``, features ``feats: (B, N, C)``.
 Neighbourhood search always runs in float32 with autocast disabled, so a bfloat16 autocast region around the
@@ -90,15 +90,22 @@ def ball_query(xyz: torch.Tensor, centroids: torch.Tensor, radius: float, nsampl
     if not 1 <= nsample <= n:
         raise ValueError(f"ball_query needs 1 <= nsample <= N = {n}, got nsample = {nsample}")
     with torch.autocast(xyz.device.type, enabled=False):
-        # Exact differences (no |a|^2 - 2ab + |b|^2 expansion): far points in metres would lose the boundary.
-        dist = torch.cdist(
-            centroids.detach().float(), xyz.detach().float(), compute_mode="donot_use_mm_for_euclid_dist"
-        )  # (B, K, N)
-        index = torch.arange(n, device=xyz.device)
-        # Points inside get their own index as key, points outside the sentinel n: the nsample smallest keys
-        # are the first nsample points inside, in increasing index order.
-        keys = torch.where(dist < radius, index, n)
-        first = keys.topk(nsample, dim=-1, largest=False, sorted=True).values
+        # Exact squared distances, one coordinate at a time on (B, K, N) planes: the |c|^2 + |x|^2 - 2 c.x
+        # expansion is faster but its rounding (about 1e-3 m^2 at 100 m from the origin) can lose a
+        # centroid's own point from a small ball.
+        x = xyz.detach().float().transpose(1, 2).contiguous()  # (B, 3, N)
+        c = centroids.detach().float().transpose(1, 2).contiguous()  # (B, 3, K)
+        dist2 = torch.sub(c[:, 0, :, None], x[:, 0, None, :]).square_()
+        for k in (1, 2):
+            diff = torch.sub(c[:, k, :, None], x[:, k, None, :])
+            dist2.addcmul_(diff, diff)
+        inside = dist2 < radius * radius  # (B, K, N)
+        # rank[i] = number of points inside up to and including i; the j-th point inside is the first i with
+        # rank[i] >= j (a binary search per j), and n when fewer than j are inside.
+        count_dtype = torch.int16 if n < 2**15 else torch.int32
+        rank = inside.cumsum(-1, dtype=count_dtype)
+        wanted = torch.arange(1, nsample + 1, dtype=count_dtype, device=xyz.device)
+        first = torch.searchsorted(rank, wanted.expand(*rank.shape[:-1], nsample).contiguous())
         pad = torch.where(first[..., :1] == n, 0, first[..., :1])
         return torch.where(first == n, pad, first)
 
@@ -125,7 +132,8 @@ class SharedMLP(nn.Module):
     """Point-wise MLP: ``x -> ReLU(BN(x W_1)) -> ... -> ReLU(BN(x W_L))`` on the last axis.
 
     The 1x1 convolutions of PointNet++ written as linear layers on channels-last tensors (one matmul each);
-    the batch norm statistics run over every leading position.
+    the batch norm statistics run over every leading position. In eval mode the batch norm is folded into the
+    linear map.
 
     Args:
         in_dim: input channels C_in.
@@ -147,7 +155,14 @@ class SharedMLP(nn.Module):
         lead = x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])
         for linear, norm in zip(self.linears, self.norms):
-            x = torch.relu(norm(linear(x)))
+            if self.training:
+                x = torch.relu_(norm(linear(x)))
+            else:
+                # BN with running statistics is affine, gamma (y - mu) / sqrt(var + eps) + beta: fold it into
+                # the linear map, one matmul pass instead of two (same result up to rounding)
+                scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+                shift = norm.bias - norm.running_mean * scale
+                x = torch.relu_(nn.functional.linear(x, linear.weight * scale[:, None], shift))
         return x.view(*lead, self.out_dim)
 
 
