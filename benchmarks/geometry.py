@@ -64,8 +64,9 @@ PRESETS = {
 
 
 def make_balls(dtype: torch.dtype = torch.float32) -> dict[str, torch.nn.Module]:
-    """Both libraries' balls at c = 1, their parameters cast to ``dtype``."""
-    return {"geoopt": geoopt.PoincareBall(c=1.0).to(dtype), "hypgeo": hypgeo.PoincareBall(c=1.0).to(dtype)}
+    """Both libraries' balls at c = 1, geoopt's curvature parameter cast to ``dtype`` (hypgeo keeps a fixed c in
+    float64 whatever the dtype)."""
+    return {"geoopt": geoopt.PoincareBall(c=1.0).to(dtype), "hypgeo": hypgeo.PoincareBall(c=1.0)}
 
 
 # ----------------------------------------------------------------------------------------------------- accuracy

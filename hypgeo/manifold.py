@@ -8,8 +8,8 @@ interface; code written for geoopt's ball runs on this one.
 
 Curvature: the ball :math:`\{x : c\|x\|^2 < 1\}` has sectional curvature :math:`k = -c`, ``c > 0``.
 
-* ``learnable=False`` (default): ``c`` is a float64 buffer (moves with ``.to(device)``, saved in the
-  ``state_dict`` as ``fixed_c``, never trained).
+* ``learnable=False`` (default): ``c`` is a float64 buffer (follows ``.to(device)``, keeps float64 through
+  ``.to(dtype)``/``.half()``, saved in the ``state_dict`` as ``fixed_c``, never trained).
 * ``learnable=True``: ``c = softplus(isp_c)`` with ``isp_c`` an ``nn.Parameter`` of the default dtype (the same
   parametrisation and parameter name as geoopt), so any gradient step keeps ``c`` positive.
 
@@ -91,6 +91,15 @@ class PoincareBall(Manifold):
             # float64 whatever the default dtype: the ops do their per-row scalars in float64, and a float32
             # c = 0.7 would already move the boundary 1/sqrt(c) by 9e-9, beyond a float64 point's precision.
             self.register_buffer("fixed_c", torch.tensor(c, dtype=torch.float64))
+
+    def _apply(self, fn, recurse=True):
+        # Module.to()/half()/double() would round a fixed c to the new dtype (0.7 in float16 is 0.7002); keep
+        # the float64 value and follow only the device change.
+        fixed = None if self.learnable else self.fixed_c
+        super()._apply(fn, recurse)
+        if fixed is not None:
+            self.fixed_c = fixed.to(device=self.fixed_c.device)
+        return self
 
     @property
     def c(self) -> torch.Tensor:

@@ -175,6 +175,10 @@ def test_curvature_attributes():
     assert fixed.radius.item() == pytest.approx(2**0.5)
     assert fixed.c.dtype == torch.float64 and fixed.device == torch.device("cpu")
     assert PoincareBall(c=0.7).c.item() == 0.7  # exact, not the float32 neighbour of 0.7
+    # Casting a model that holds the ball does not round a fixed c.
+    for cast in (torch.nn.Module.half, torch.nn.Module.float, lambda m: m.to(torch.bfloat16)):
+        casted = cast(torch.nn.Sequential(PoincareBall(c=0.7)))[0]
+        assert casted.c.dtype == torch.float64 and casted.c.item() == 0.7
     learn = PoincareBall(c=2.0, learnable=True)
     assert [n for n, _ in learn.named_parameters()] == ["isp_c"]
     assert learn.c.item() == pytest.approx(2.0, rel=1e-6)
@@ -263,7 +267,8 @@ def test_projx_maps_outside_points_onto_the_dtype_boundary(dtype):
 def test_points_built_by_the_ball_stay_inside_it():
     ball = PoincareBall()
     huge = torch.full((4, 8), 1e6)
-    for p in (ball.expmap0(huge), ball.expmap(torch.zeros(4, 8), huge), ball.mobius_add(ball.projx(huge), ball.projx(huge))):
+    far = ball.projx(huge)
+    for p in (ball.expmap0(huge), ball.expmap(torch.zeros(4, 8), huge), ball.mobius_add(far, far)):
         assert torch.isfinite(p).all()
         assert ball.check_point(p) is True
 
@@ -383,3 +388,5 @@ def test_manifold_delegates_to_the_functional_ops():
     assert torch.equal(ball.dist(x32, y32), poincare.dist(x32, y32, c=ball.c))
     assert torch.equal(ball.expmap(x32, u32), poincare.expmap(x32, u32, c=ball.c))
     assert torch.equal(ball.logmap0(x32), poincare.logmap0(x32, c=ball.c))
+    for out in (ball.mobius_add(x32, y32), ball.dist(x32, y32), ball.egrad2rgrad(x32, u32)):
+        assert out.dtype == torch.float32
