@@ -150,10 +150,35 @@ def check_same_size(dim: int, **tensors: Tensor) -> None:
         raise ValueError(f"vector dimension (dim={dim}) differs between inputs: {shapes}")
 
 
+class _Norm64(torch.autograd.Function):
+    """Euclidean norm accumulated in float64, with a backward that stays in the input dtype.
+
+    Autograd's own backward of ``vector_norm(..., dtype=float64)`` upcasts the whole ``(..., D)`` tensor; this
+    one forms ``x * (g / |x|)`` with the per-row factor cast down first (0 where ``|x| = 0``: a subgradient;
+    capped at the dtype's largest float, which only matters for norms below its smallest normal number).
+    """
+
+    @staticmethod
+    def forward(x: Tensor, dim: int) -> Tensor:
+        return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        x, _ = inputs
+        ctx.save_for_backward(x, output)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        x, n = ctx.saved_tensors
+        big = torch.finfo(x.dtype).max
+        coef = torch.where(n > 0, g / torch.where(n > 0, n, 1.0), 0.0).clamp(-big, big)
+        return x * coef.to(x.dtype), None
+
+
 def norm64(x: Tensor, dim: int) -> Tensor:
     """Euclidean norm over ``dim`` accumulated in float64: ``x: (..., D) -> (..., 1)`` float64.
     Its gradient at 0 is 0 (a subgradient), not NaN."""
-    return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+    return _Norm64.apply(x, dim)
 
 
 def sq_norm64(x: Tensor, dim: int) -> Tensor:
