@@ -214,3 +214,18 @@ def test_cli_simulate_and_rerun(tmp_path, capsys):
     with pytest.raises(ValueError, match="not empty"):
         cli_main(args[:-2] + ["--max-range", "31"])
     assert set(PRESETS) >= {"default", "tiny"}
+
+
+def test_the_sim_dataset_definition_reads_the_output(tiny):
+    """The data side's ``sim`` dataset (splits.json + the Oxford reader) indexes every simulated scan."""
+    from hypliloc.data.datasets import get_dataset
+
+    root, config = tiny
+    spec = get_dataset("sim")
+    splits = spec.splits(root)
+    assert [p.run for p in splits["test"]] == ["sim-test-01"]
+    meta = json.loads((root / "simulation.json").read_text())
+    for part in sum(map(list, splits.values()), []):
+        index = spec.index(root, part.run)
+        assert len(index.timestamps) == meta["runs"][part.run]["scans"]
+        assert index.read_scan(index.paths[0]).shape[1] == 4 and not index.notes

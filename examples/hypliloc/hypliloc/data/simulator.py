@@ -64,6 +64,8 @@ __all__ = [
 
 #: Range quantum of the written scans (m), as the Oxford raw format's.
 RANGE_QUANTUM = RANGE_RESOLUTION
+#: Names the generator's version: change it whenever the same config would give other files, so a finished
+#: simulation made by older code is not taken for a current one.
 FORMAT = "hypliloc-sim/1"
 SPLITS = ("train", "val", "test")
 
@@ -353,7 +355,7 @@ def _finished(root: Path, config: SimConfig) -> bool:
         data = json.loads(meta.read_text())
     except (OSError, json.JSONDecodeError):
         return False
-    if not data.get("complete") or data.get("config") != config.to_dict():
+    if data.get("format") != FORMAT or not data.get("complete") or data.get("config") != config.to_dict():
         return False
     for name in data.get("runs", {}):
         stamps = root / name / "velodyne_left.timestamps"
@@ -451,6 +453,8 @@ def simulate(root, config: SimConfig | None = None, workers: int | None = None, 
             for _ in pool.imap_unordered(_scan_job, jobs, chunksize=4):
                 if bar:
                     bar.update()
+            pool.close()
+            pool.join()
     if bar:
         bar.close()
     splits = {split: [name for name, s, _ in _run_names(config) if s == split] for split in SPLITS}
