@@ -5,6 +5,8 @@ import math
 import geoopt
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import hypgeo.manifold
 from hypgeo import PoincareBall, poincare
@@ -390,3 +392,47 @@ def test_manifold_delegates_to_the_functional_ops():
     assert torch.equal(ball.logmap0(x32), poincare.logmap0(x32, c=ball.c))
     for out in (ball.mobius_add(x32, y32), ball.dist(x32, y32), ball.egrad2rgrad(x32, u32)):
         assert out.dtype == torch.float32
+
+
+def _geoopt_ball64(c: float) -> geoopt.PoincareBall:
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        return geoopt.PoincareBall(c=c)
+    finally:
+        torch.set_default_dtype(old)
+
+
+@settings(max_examples=25)
+@given(st.integers(0, 2**31 - 1), st.floats(0.1, 5.0), st.floats(0.05, 0.95), st.integers(1, 6))
+def test_random_inputs_match_geoopt(seed, c, max_scaled_norm, d):
+    """Across curvatures, dimensions and radii (up to sqrt(c)|x| = 0.95, where geoopt's float64 is accurate),
+    the main operations agree with geoopt's."""
+    ours, ref = PoincareBall(c=c), _geoopt_ball64(c)
+    gen = torch.Generator().manual_seed(seed)
+
+    def pts():
+        v = torch.randn(4, d, generator=gen, dtype=torch.float64)
+        r = torch.rand(4, 1, generator=gen, dtype=torch.float64) * max_scaled_norm
+        return v / v.norm(dim=-1, keepdim=True) * r / math.sqrt(c)
+
+    x, y, z = pts(), pts(), pts()
+    # Tangent vectors of Riemannian norm about 1, so expmap stays well inside geoopt's float64 boundary
+    # (radius 12.2/sqrt(c)), where the two libraries compute the same point.
+    u = torch.randn(4, d, generator=gen, dtype=torch.float64) / ours.lambda_x(x, keepdim=True)
+    m = torch.randn(3, d, generator=gen, dtype=torch.float64)
+    calls = {
+        "mobius_add": (x, y),
+        "expmap": (x, u),
+        "logmap": (x, y),
+        "dist": (x, y),
+        "transp": (x, y, u),
+        "gyration": (x, y, z),
+        "mobius_scalar_mul": (torch.tensor(1.7, dtype=torch.float64), x),
+        "mobius_matvec": (m, x),
+        "egrad2rgrad": (x, u),
+        "dist2plane": (x, y, u),
+    }
+    for name, args in calls.items():
+        got, want = getattr(ours, name)(*args), getattr(ref, name)(*args)
+        torch.testing.assert_close(got, want, rtol=1e-8, atol=1e-10, msg=lambda msg: f"{name}: {msg}")
