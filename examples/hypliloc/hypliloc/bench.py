@@ -51,10 +51,11 @@ def _reset_peak_rss() -> bool:
         return False
 
 
-def build_bench_model(preset: str, variant: str | None = None):
+def build_bench_model(preset: str, variant: str | None = None, overrides: dict | None = None):
+    """The preset's model with ModelConfig field ``overrides`` and then the ablation ``variant`` applied."""
     from hypliloc.model import HypLiLoc, get_config
 
-    cfg = get_config(preset)
+    cfg = get_config(preset, **(overrides or {}))
     if variant:
         cfg = cfg.variant(variant)
     return HypLiLoc(cfg)
@@ -92,8 +93,13 @@ def measure(
     channels_last: bool = False,
     threads: int | None = None,
     device: str = "cpu",
+    overrides: dict | None = None,
 ) -> dict:
-    """Latency / FPS / memory of one model in *this* process (call :func:`bench` for fresh subprocesses)."""
+    """Latency / FPS / memory of one model in *this* process (call :func:`bench` for fresh subprocesses).
+
+    Besides wall-clock latency it reports ``cpu_time_ms``, the process CPU time per forward: with one thread it is
+    the work itself and stays meaningful on a machine that other jobs share (wall time does not).
+    """
     if runs < 1 or warmup < 0:
         raise ValueError(f"runs must be >= 1 and warmup >= 0, got runs={runs}, warmup={warmup}")
     if threads is not None:
@@ -102,7 +108,7 @@ def measure(
         torch.set_num_threads(threads)
     dev = torch.device(device)
     torch.manual_seed(0)
-    model = build_bench_model(preset, variant).eval().to(dev)
+    model = build_bench_model(preset, variant, overrides).eval().to(dev)
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
     points, image, bev = make_inputs(model.config, dev, channels_last)
@@ -122,12 +128,14 @@ def measure(
             torch.cuda.reset_peak_memory_stats()
         rss_before = _status_kb("VmRSS")
         reset = _reset_peak_rss()
+        cpu0 = time.process_time()
         for _ in range(runs):
             t0 = time.perf_counter()
             forward()
             if cuda:
                 torch.cuda.synchronize()
             times.append(time.perf_counter() - t0)
+        cpu_ms = (time.process_time() - cpu0) / runs * 1000
     if cuda:
         peak_mb = torch.cuda.max_memory_allocated() / 2**20
         method = "torch.cuda.max_memory_allocated"
@@ -144,6 +152,7 @@ def measure(
         "latency_ms": latency,
         "latency_p90_ms": sorted(times)[math.ceil(0.9 * len(times)) - 1] * 1000,  # nearest-rank percentile
         "fps": 1000.0 / latency,
+        "cpu_time_ms": cpu_ms,
         "peak_memory_mb": peak_mb,
         "inference_memory_mb": extra_mb,
         "memory_method": method,
@@ -164,6 +173,8 @@ def _measure_in_subprocess(preset: str, variant: str | None, opts: dict) -> dict
         cmd.append("--channels-last")
     if opts["threads"]:
         cmd += ["--threads", str(opts["threads"])]
+    for key, value in (opts["overrides"] or {}).items():
+        cmd += ["--override", f"{key}={value!r}"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark subprocess failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
@@ -179,15 +190,18 @@ def bench(
     channels_last: bool = False,
     threads: int | None = None,
     device: str = "cpu",
+    overrides: dict | None = None,
     base_variant: str = "base",
 ) -> dict:
     """The preset and its base model, each in a fresh subprocess; one flat result dict (see the module doc)."""
-    opts = dict(runs=runs, warmup=warmup, bf16=bf16, channels_last=channels_last, threads=threads, device=device)
+    opts = dict(runs=runs, warmup=warmup, bf16=bf16, channels_last=channels_last, threads=threads, device=device,
+                overrides=overrides)
     full = _measure_in_subprocess(preset, None, opts)
     base = _measure_in_subprocess(preset, base_variant, opts)
     result = dict(full)
-    result.update({f"base_{k}": base[k] for k in ("fps", "latency_ms", "peak_memory_mb", "params_m")})
-    result.update({"bf16": bf16, "channels_last": channels_last, "runs": runs, "warmup": warmup})
+    result.update({f"base_{k}": base[k] for k in ("fps", "latency_ms", "cpu_time_ms", "peak_memory_mb", "params_m")})
+    result.update({"bf16": bf16, "channels_last": channels_last, "overrides": overrides or {}, "runs": runs,
+                   "warmup": warmup})
     return result
 
 
@@ -225,14 +239,14 @@ def module_times(model, inputs: tuple, runs: int = 10, bf16: bool = False) -> li
 
 
 def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_last: bool = False,
-                   threads: int | None = None, row_limit: int = 15) -> str:
+                   threads: int | None = None, overrides: dict | None = None, row_limit: int = 15) -> str:
     """Markdown: time per top-level module, then torch.profiler's top operators by self CPU time."""
     from torch.profiler import ProfilerActivity, profile
 
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
-    model = build_bench_model(preset).eval()
+    model = build_bench_model(preset, overrides=overrides).eval()
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
     inputs = make_inputs(model.config, torch.device("cpu"), channels_last)
@@ -258,6 +272,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channels-last", action="store_true", help="channels-last weights and images")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's, the core count)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--override", action="append", metavar="KEY=VALUE",
+                        help="ModelConfig field override, repeatable (e.g. sampling='prefix')")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     parser.add_argument("--profile", action="store_true", help="also print where the time goes (stderr)")
     parser.add_argument("--variant", help=argparse.SUPPRESS)
@@ -265,8 +281,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hypliloc.config import parse_key_values
+
     common = dict(runs=args.runs, warmup=args.warmup, bf16=args.bf16, channels_last=args.channels_last,
-                  threads=args.threads, device=args.device)
+                  threads=args.threads, device=args.device, overrides=parse_key_values(args.override, "--override"))
     if args.worker:
         print(json.dumps(measure(args.preset, args.variant, **common)))
         return 0
@@ -281,8 +299,8 @@ def run(args: argparse.Namespace) -> int:
             f"{result['base_params_m']:.2f} M parameters"
         )
     if args.profile:
-        print(profile_report(args.preset, bf16=args.bf16, channels_last=args.channels_last, threads=args.threads),
-              file=sys.stderr)
+        print(profile_report(args.preset, bf16=args.bf16, channels_last=args.channels_last, threads=args.threads,
+                             overrides=common["overrides"]), file=sys.stderr)
     return 0
 
 
