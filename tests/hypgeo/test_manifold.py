@@ -436,3 +436,11 @@ def test_random_inputs_match_geoopt(seed, c, max_scaled_norm, d):
     for name, args in calls.items():
         got, want = getattr(ours, name)(*args), getattr(ref, name)(*args)
         torch.testing.assert_close(got, want, rtol=1e-8, atol=1e-10, msg=lambda msg: f"{name}: {msg}")
+
+
+def test_geoopt_scaled_wraps_the_ball_like_geoopts(balls):
+    """geoopt.Scaled reads the ScalingInfo registered on dist0/expmap0/logmap0/...: the same rules as geoopt's."""
+    ours, ref = (geoopt.Scaled(b, scale=2.0) for b in balls)
+    _, x, y, _, u, _ = _inputs()
+    for name, args in {"dist": (x, y), "dist0": (x,), "expmap0": (u,), "logmap0": (x,), "expmap": (x, u)}.items():
+        torch.testing.assert_close(getattr(ours, name)(*args), getattr(ref, name)(*args), rtol=1e-9, atol=1e-12)
