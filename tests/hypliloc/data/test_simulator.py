@@ -229,3 +229,20 @@ def test_the_sim_dataset_definition_reads_the_output(tiny):
         index = spec.index(root, part.run)
         assert len(index.timestamps) == meta["runs"][part.run]["scans"]
         assert index.read_scan(index.paths[0]).shape[1] == 4 and not index.notes
+
+
+def test_output_path_that_is_a_file_or_unfinished_is_refused(tmp_path):
+    target = tmp_path / "file"
+    target.write_text("x")
+    with pytest.raises(ValueError, match="not a directory"):
+        simulate(target, SimConfig.tiny(), workers=1, progress=False)
+    unfinished = tmp_path / "unfinished"
+    simulate(unfinished, SimConfig.tiny(), workers=1, progress=False)
+    meta = json.loads((unfinished / "simulation.json").read_text())
+    meta["complete"] = False
+    (unfinished / "simulation.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="unfinished"):
+        simulate(unfinished, SimConfig.tiny(), workers=1, progress=False)
+    (unfinished / "sim-test-01" / "velodyne_left.timestamps").unlink()
+    simulate(unfinished, SimConfig.tiny(), workers=1, progress=False, overwrite=True)
+    assert json.loads((unfinished / "simulation.json").read_text())["complete"] is True

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hypliloc.data.poses import rotation_from_rpy
 from hypliloc.data.sim_raycast import (
@@ -149,3 +151,52 @@ def test_scene_and_scan_errors():
         cast_scan(scene, np.zeros(3), d, np.radians(2.0), 50.0)
     with pytest.raises(ValueError, match=r"\(A, E, 3\)"):
         cast_scan(scene, np.zeros(3), d[:, 0], np.radians(1.0), 50.0)
+
+
+def _inside_box(p, b, tol=0.0):
+    c, s = np.cos(b[4]), np.sin(b[4])
+    lx = c * (p[..., 0] - b[0]) + s * (p[..., 1] - b[1])
+    ly = -s * (p[..., 0] - b[0]) + c * (p[..., 1] - b[1])
+    return (np.abs(lx) <= b[2] + tol) & (np.abs(ly) <= b[3] + tol) & (p[..., 2] >= b[5] - tol) & (p[..., 2] <= b[6] + tol)
+
+
+def _inside_cylinder(p, c, tol=0.0):
+    return (np.hypot(p[..., 0] - c[0], p[..., 1] - c[1]) <= c[2] + tol) & (p[..., 2] >= c[3] - tol) & (
+        p[..., 2] <= c[4] + tol)
+
+
+def _inside_sphere(p, s, tol=0.0):
+    return np.linalg.norm(p - s[:3], axis=-1) <= s[3] + tol
+
+
+@settings(max_examples=40)
+@given(seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["box", "cylinder", "sphere"]))
+def test_hits_agree_with_marching_along_the_ray(seed, kind):
+    """Against an independent point-in-solid test: the hit point is on the solid, and marching along the ray in
+    1 cm steps finds no inside point before it (so no earlier entry, and no missed hit longer than a step)."""
+    rng = np.random.default_rng(seed)
+    if kind == "box":
+        prim = np.array([*rng.uniform(-3, 3, 2), *rng.uniform(0.3, 3, 2), rng.uniform(-np.pi, np.pi),
+                         -rng.uniform(0.5, 4), rng.uniform(-0.2, 0.5), 0.5])
+        fn, inside = intersect_boxes, _inside_box
+    elif kind == "cylinder":
+        prim = np.array([*rng.uniform(-3, 3, 2), rng.uniform(0.1, 2), -rng.uniform(0.5, 4), rng.uniform(-0.2, 0.5), 0.5])
+        fn, inside = intersect_cylinders, _inside_cylinder
+    else:
+        prim = np.array([*rng.uniform(-3, 3, 2), -rng.uniform(0, 3), rng.uniform(0.3, 2.5), 0.5])
+        fn, inside = intersect_spheres, _inside_sphere
+    origin = np.array([*rng.uniform(-8, 8, 2), rng.uniform(-5, 1)])
+    if inside(origin, prim):
+        return
+    # Rays aimed near the solid, so most of them hit.
+    target = np.array([prim[0], prim[1], -1.0]) + rng.normal(0, 2.0, (150, 3))
+    d = target - origin
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t, cos_inc = fn(origin, d, prim[None, :])
+    hit = np.isfinite(t)
+    assert np.all(inside(origin + t[hit, None] * d[hit], prim, tol=1e-9))
+    assert np.all((cos_inc[hit] >= 0) & (cos_inc[hit] <= 1 + 1e-12))
+    steps = np.arange(0.0, 30.0, 0.01)
+    marched = inside(origin + steps[None, :, None] * d[:, None, :], prim)
+    first = np.where(marched.any(1), steps[np.argmax(marched, 1)], np.inf)
+    assert np.all(t <= first + 1e-9)

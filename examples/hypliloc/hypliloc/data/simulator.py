@@ -339,7 +339,7 @@ def _scan_job(job: tuple[int, int]) -> int:
     if r not in scenes:
         scenes[r] = _WORKER["city"].scene.with_boxes(run.cars)
     ts = int(run.scan_times_us[k])
-    rng = np.random.default_rng([config.seed, 1, r, k])
+    rng = np.random.default_rng([config.seed, 1, run.index, k])
     points = simulate_scan(scenes[r], config.sensor, _sensor_pose(config, run, ts)[0], rng, run.dropout)
     points.tofile(_WORKER["root"] / run.name / "velodyne_left" / f"{ts}.bin")
     return points.shape[1]
@@ -372,7 +372,10 @@ def _prepare_root(root: Path, overwrite: bool) -> None:
         raise ValueError(f"output {root} exists and is not a directory")
     if root.is_dir() and any(root.iterdir()):
         if not overwrite:
-            raise ValueError(f"output directory {root} is not empty (pass overwrite=True / --overwrite to replace it)")
+            what = ("an unfinished simulation or one with other settings" if (root / "simulation.json").is_file()
+                    else "other files")
+            raise ValueError(f"output directory {root} is not empty: it holds {what} "
+                             "(pass overwrite=True / --overwrite to replace it)")
         if not (root / "simulation.json").is_file():
             raise ValueError(f"refusing to overwrite {root}: it holds no simulation.json, so it is not a simulator "
                              "output; remove it yourself")
