@@ -9,7 +9,7 @@ One run measures three tables and prints them as markdown (and writes them with 
    and after ``expmap0`` of a huge tangent vector, per dtype, measured by mpmath on the returned coordinates.
 3. Speed: forward + backward (``out.sum().backward()``) of mobius_add, expmap, expmap0, logmap0 and dist on
    262,144 x 64 float32 points, hypgeo.PoincareBall and geoopt.PoincareBall alternating in one process; median
-   of ``--repeats`` runs after one warm-up, and the ratio geoopt / hypgeo.
+   of ``--repeats`` runs after two warm-up calls, and the ratio geoopt / hypgeo.
 
 Usage::
 
@@ -41,6 +41,9 @@ import hypgeo
 RADII = (1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0)
 SPEED_OPS = ("mobius_add", "expmap", "expmap0", "logmap0", "dist")
 LIBRARIES = ("geoopt", "hypgeo")
+# Untimed calls before the timed repeats: geoopt's TorchScript functions are profiled on the first call and
+# optimised on the second; both libraries also warm the allocator.
+WARMUP = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,10 +222,10 @@ def speed_table(cfg: BenchConfig) -> list[dict]:
     for op in SPEED_OPS:
         calls = {lib: _speed_call(ball, op, inputs) for lib, ball in balls.items()}
         times: dict[str, list[float]] = {lib: [] for lib in LIBRARIES}
-        for rep in range(cfg.repeats + 1):  # repeat 0 warms up caches and the allocator
+        for rep in range(WARMUP + cfg.repeats):
             for lib in LIBRARIES if rep % 2 == 0 else reversed(LIBRARIES):
                 t = _time_forward_backward(calls[lib], leaves)
-                if rep > 0:
+                if rep >= WARMUP:
                     times[lib].append(t)
         med = {lib: statistics.median(ts) for lib, ts in times.items()}
         rows.append({"op": op, **med, "ratio": med["geoopt"] / med["hypgeo"]})
@@ -281,7 +284,7 @@ def render(cfg: BenchConfig, acc: list[dict], rng: list[dict], speed: list[dict]
     lines += [
         "",
         f"## Speed (forward + backward, {cfg.speed_rows:,} x {cfg.speed_dim} float32, "
-        f"median of {cfg.repeats}, same process)",
+        f"median of {cfg.repeats} after {WARMUP} warm-up calls, same process)",
         "",
         "| op | geoopt ms | hypgeo ms | geoopt / hypgeo |",
         "|---|---|---|---|",
