@@ -33,7 +33,7 @@ __all__ = ["CityConfig", "City", "build_city", "parked_cars"]
 class CityConfig:
     """Knobs of the procedural city (lengths in metres)."""
 
-    blocks: tuple[int, int] = (6, 6)  #: blocks along north and east (street lines = blocks + 1 per axis)
+    blocks: tuple[int, int] = (7, 6)  #: blocks along north and east (street lines = blocks + 1 per axis)
     block_pitch: tuple[float, float] = (55.0, 85.0)  #: min, max distance between neighbouring street lines
     node_jitter: float = 5.0  #: max displacement of a street crossing from its grid position, per axis
     road_half_width: float = 6.5  #: centreline to curb

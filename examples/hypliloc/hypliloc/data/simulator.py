@@ -146,10 +146,12 @@ class SimConfig:
 
     @classmethod
     def default(cls) -> "SimConfig":
+        """The embedded default dataset (the field defaults): see ``PRESETS``."""
         return PRESETS["default"]
 
     @classmethod
     def tiny(cls) -> "SimConfig":
+        """A handful of scans in a one-block city, for tests."""
         return PRESETS["tiny"]
 
     def to_dict(self) -> dict:
@@ -158,6 +160,7 @@ class SimConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "SimConfig":
+        """The inverse of :meth:`to_dict` (e.g. the ``config`` of a ``simulation.json``)."""
         d = dict(d)
         city = CityConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.pop("city").items()})
         sensor = SensorConfig(**d.pop("sensor"))
@@ -165,8 +168,8 @@ class SimConfig:
 
 
 PRESETS: dict[str, SimConfig] = {
-    # About 500 x 450 m; the loop through the inner 6 x 5 crossings is about 2 km.
-    "default": SimConfig(city=CityConfig(blocks=(7, 6))),
+    # About 490 x 450 m; the loop through the inner 6 x 5 crossings is about 2.1 km; 1687 scans in 7 runs.
+    "default": SimConfig(),
     # One block ringed by streets; a few scans per run, for tests.
     "tiny": SimConfig(
         city=CityConfig(blocks=(3, 3), block_pitch=(45.0, 55.0), node_jitter=2.0),
