@@ -102,7 +102,7 @@ PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
     "tiny": TrainConfig(
         model="tiny",
-        epochs=12,
+        epochs=30,
         batch_size=16,
         lr=2e-3,
         weight_decay=5e-4,
