@@ -48,9 +48,9 @@ def _check_inside(sq_norm: torch.Tensor, cv: Curvature, what: str) -> torch.Tens
         c_all = torch.as_tensor(cv.c, dtype=torch.float64).detach().expand_as(cx2)
         c_val = c_all[bad].flatten()[0].item()
         norm = (cx2.detach()[bad].flatten()[0] / c_val).sqrt().item()
+        hint = "; project it first (hypgeo.poincare.project)" if what == "Poincare" else ""
         raise ValueError(
-            f"{what} point has norm {norm!r}, outside the open ball of radius 1/sqrt(c) = {c_val ** -0.5!r}; "
-            "project it first (hypgeo.poincare.project)"
+            f"{what} point has norm {norm!r}, outside the open ball of radius 1/sqrt(c) = {c_val ** -0.5!r}{hint}"
         )
     return cx2
 
