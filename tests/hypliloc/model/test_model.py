@@ -81,6 +81,15 @@ def test_single_modality_answers_with_its_own_head():
     assert set(out["heads"]) == {"3d"} and out["t"] is out["heads"]["3d"]["t"]
 
 
+def test_bev_only_variant_takes_the_bev_image_as_image_or_bev():
+    torch.manual_seed(0)
+    model = small_model("bev").eval()
+    _, _, bev = inputs(2)
+    with torch.inference_mode():
+        assert torch.equal(model(None, bev)["t"], model(None, None, bev)["t"])
+        assert torch.equal(model(None, torch.zeros_like(bev), bev)["t"], model(None, bev)["t"])
+
+
 def test_inference_mode_and_bfloat16_autocast():
     torch.manual_seed(0)
     model = small_model().eval()

@@ -26,7 +26,7 @@ def fps_reference(xyz: np.ndarray, k: int) -> list[int]:
 
 def ball_reference(xyz: np.ndarray, centre: np.ndarray, radius: float, nsample: int) -> list[int]:
     """The CUDA kernel's rule, one centroid: scan in index order, keep the first nsample inside, pad."""
-    found = [i for i in range(len(xyz)) if np.linalg.norm(xyz[i] - centre) < radius][:nsample]
+    found = np.flatnonzero(np.linalg.norm(xyz.astype(np.float64) - centre, axis=1) < radius)[:nsample].tolist()
     if not found:
         return [0] * nsample
     return found + [found[0]] * (nsample - len(found))
@@ -65,6 +65,15 @@ def test_ball_query_matches_reference(radius, nsample):
         for j in range(15):
             want = ball_reference(xyz[b].numpy(), centroids[b, j].numpy(), radius, nsample)
             assert got[b, j].tolist() == want, (b, j)
+
+
+def test_ball_query_in_cache_sized_chunks_matches_reference():
+    # 4096 points: the CPU path cuts the 100 centroids into chunks of 32
+    g = torch.Generator().manual_seed(3)
+    xyz = torch.randn(1, 4096, 3, generator=g) * 20.0
+    got = ball_query(xyz, xyz[:, :100], 4.0, 24)
+    for j in range(100):
+        assert got[0, j].tolist() == ball_reference(xyz[0].numpy(), xyz[0, j].numpy(), 4.0, 24), j
 
 
 def test_ball_query_takes_first_not_nearest():

@@ -31,7 +31,9 @@ class HypLiLoc(nn.Module):
     ``forward(points (B, N, 3), image (B, C, H, W), bev=None)`` returns ``{"t": (B, 3), "q": (B, 3),
     "heads": {name: {"t", "q"}}}``: ``t`` the translation, ``q`` the log-quaternion, from the fused head (or
     the only head of a single-modality variant); ``heads`` holds "3d", "sph", "bev" for the modalities in use
-    and "fused" when there are two or more. Inputs of modalities the variant does not use may be None.
+    and "fused" when there are two or more. Inputs of modalities the variant does not use may be None. A variant
+    with a BEV but no spherical branch takes its BEV image from ``bev``, or when that is None, from ``image`` (as
+    the dataset delivers it).
     """
 
     def __init__(self, config: ModelConfig):
@@ -70,6 +72,8 @@ class HypLiLoc(nn.Module):
         self, points: torch.Tensor | None, image: torch.Tensor | None, bev: torch.Tensor | None = None
     ) -> dict[str, Any]:
         c = self.config
+        if c.use_bev and not c.use_sph and bev is None:
+            bev = image  # the dataset's convention: "image" holds the BEV image when it is the only image
         inputs = {"3d": points, "sph": image, "bev": bev}
         shapes = {"3d": (c.num_points, 3), "sph": c.image_shape, "bev": c.bev_shape}
         batch = None

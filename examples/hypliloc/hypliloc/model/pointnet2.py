@@ -49,18 +49,19 @@ def farthest_point_sample(xyz: torch.Tensor, k: int) -> torch.Tensor:
         raise ValueError(f"farthest_point_sample needs 1 <= k <= N = {n}, got k = {k}")
     with torch.autocast(xyz.device.type, enabled=False):
         planar = xyz.detach().float().transpose(1, 2).contiguous()  # (B, 3, N): reductions over a short axis
-        nearest = torch.full((batch, n), float("inf"), device=xyz.device)
-        diff = torch.empty_like(planar)
-        current = torch.zeros(batch, 1, dtype=torch.long, device=xyz.device)
+        nearest = torch.full((batch, 1, n), float("inf"), device=xyz.device)
+        diff, dist = torch.empty_like(planar), torch.empty_like(nearest)
+        current = torch.zeros(batch, 1, 1, dtype=torch.long, device=xyz.device)
         chosen = [current]
+        # six ops per centroid, into preallocated buffers: the loop is bound by dispatch, not arithmetic
         for _ in range(k - 1):
-            centre = torch.gather(planar, 2, current.unsqueeze(1).expand(batch, 3, 1))  # (B, 3, 1)
-            torch.sub(planar, centre, out=diff)
+            torch.sub(planar, planar.gather(2, current.expand(batch, 3, 1)), out=diff)
             diff.square_()
-            torch.minimum(nearest, diff.sum(1), out=nearest)
+            torch.sum(diff, 1, keepdim=True, out=dist)
+            torch.minimum(nearest, dist, out=nearest)
             current = nearest.argmax(-1, keepdim=True)
             chosen.append(current)
-        return torch.cat(chosen, dim=1)
+        return torch.cat(chosen, dim=2).view(batch, k)
 
 
 def ball_query(xyz: torch.Tensor, centroids: torch.Tensor, radius: float, nsample: int) -> torch.Tensor:
@@ -90,24 +91,38 @@ def ball_query(xyz: torch.Tensor, centroids: torch.Tensor, radius: float, nsampl
     if not 1 <= nsample <= n:
         raise ValueError(f"ball_query needs 1 <= nsample <= N = {n}, got nsample = {nsample}")
     with torch.autocast(xyz.device.type, enabled=False):
-        # Exact squared distances, one coordinate at a time on (B, K, N) planes: the |c|^2 + |x|^2 - 2 c.x
-        # expansion is faster but its rounding (about 1e-3 m^2 at 100 m from the origin) can lose a
-        # centroid's own point from a small ball.
         x = xyz.detach().float().transpose(1, 2).contiguous()  # (B, 3, N)
         c = centroids.detach().float().transpose(1, 2).contiguous()  # (B, 3, K)
-        dist2 = torch.sub(c[:, 0, :, None], x[:, 0, None, :]).square_()
-        for k in (1, 2):
-            diff = torch.sub(c[:, k, :, None], x[:, k, None, :])
-            dist2.addcmul_(diff, diff)
-        inside = dist2 < radius * radius  # (B, K, N)
-        # rank[i] = number of points inside up to and including i; the j-th point inside is the first i with
-        # rank[i] >= j (a binary search per j), and n when fewer than j are inside.
-        count_dtype = torch.int16 if n < 2**15 else torch.int32
-        rank = inside.cumsum(-1, dtype=count_dtype)
-        wanted = torch.arange(1, nsample + 1, dtype=count_dtype, device=xyz.device)
-        first = torch.searchsorted(rank, wanted.expand(*rank.shape[:-1], nsample).contiguous())
+        # On CPU the (B, K, N) planes are memory-bound: cut the centroids into chunks whose planes stay in
+        # cache (about 2x faster for 384 x 4096); a GPU takes them in one piece.
+        chunk = c.shape[2] if xyz.device.type != "cpu" else max(1, _CACHE_ELEMENTS // (x.shape[0] * n))
+        parts = [_first_inside(x, c[:, :, i : i + chunk], radius, nsample) for i in range(0, c.shape[2], chunk)]
+        first = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
         pad = torch.where(first[..., :1] == n, 0, first[..., :1])
         return torch.where(first == n, pad, first)
+
+
+#: elements of one (B, K_chunk, N) distance plane in the CPU ball query (float32: 512 KiB)
+_CACHE_ELEMENTS = 131072
+
+
+def _first_inside(x: torch.Tensor, c: torch.Tensor, radius: float, nsample: int) -> torch.Tensor:
+    """Indices (B, K, nsample) of the first points inside each ball, n where fewer; ``x: (B, 3, N)``, ``c: (B, 3, K)``.
+
+    Squared distances are exact differences, one coordinate at a time: the |c|^2 + |x|^2 - 2 c.x expansion is
+    faster but its rounding (about 1e-3 m^2 at 100 m from the origin) can lose a centroid's own point from a
+    small ball. Then rank[i] = the number of points inside up to and including i; the j-th point inside is the
+    first i with rank[i] >= j (a binary search per j), and n when fewer than j are inside.
+    """
+    n = x.shape[2]
+    dist2 = torch.sub(c[:, 0, :, None], x[:, 0, None, :]).square_()  # (B, K, N)
+    for k in (1, 2):
+        diff = torch.sub(c[:, k, :, None], x[:, k, None, :])
+        dist2.addcmul_(diff, diff)
+    count_dtype = torch.int16 if n < 2**15 else torch.int32
+    rank = (dist2 < radius * radius).cumsum(-1, dtype=count_dtype)
+    wanted = torch.arange(1, nsample + 1, dtype=count_dtype, device=x.device)
+    return torch.searchsorted(rank, wanted.expand(*rank.shape[:-1], nsample).contiguous())
 
 
 def gather_points(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
