@@ -124,6 +124,7 @@ def _inside(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def _corners(cx, cy, hx, hy, yaw) -> np.ndarray:
+    """Footprint ``(4, 2)`` of a box with centre ``(cx, cy)``, half extents ``hx, hy`` and heading ``yaw``."""
     c, s = np.cos(yaw), np.sin(yaw)
     local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
     return np.stack([cx + c * local[:, 0] - s * local[:, 1], cy + s * local[:, 0] + c * local[:, 1]], 1)
@@ -141,15 +142,19 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def _height(cfg: CityConfig, rng, centre_dist: float) -> float:
+    """A building height: ``(9 + downtown_height exp(-d^2 / (2 150^2))) exp(N(0, 0.4^2))`` clipped to
+    ``height_range``, with ``d`` the distance to the downtown centre."""
     mean = 9.0 + cfg.downtown_height * np.exp(-0.5 * (centre_dist / 150.0) ** 2)
     return float(np.clip(mean * np.exp(rng.normal(0.0, 0.4)), *cfg.height_range))
 
 
 def _albedo(rng) -> float:
+    """A facade albedo."""
     return float(rng.uniform(0.25, 0.75))
 
 
 def _block_buildings(cfg, rng, quad, downtown, boxes):
+    """Append to ``boxes`` the buildings of a regular block ``quad: (4, 2)`` (see the module docstring)."""
     footprints = []  # this block's; lots of different blocks are disjoint
     lot = _inset(quad, cfg.road_half_width + cfg.sidewalk)
     centre_dist = float(np.linalg.norm(lot.mean(0) - downtown))
