@@ -462,7 +462,7 @@ def weighted_midpoint(
     z = num * (1.0 / den).to(dtype)
     # 1/2 (x) z, with sqrt(c)|z| <= 1 enforced and the result capped at the default boundary.
     rz = torch.clamp(cv.sqrt_c * norm64(z, dim), max=1.0)
-    half = 1.0 / (1.0 + torch.sqrt(1.0 - rz.square()))
+    half = 1.0 / (1.0 + torch.sqrt(torch.clamp_min(1.0 - rz.square(), gap_floor(dtype))))
     f = half * _saturation_clip(rz * half, dtype)
     out = z * f.to(dtype)
     return out if keepdim else out.squeeze(red_p)

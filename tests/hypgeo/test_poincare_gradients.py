@@ -1,0 +1,74 @@
+"""torch.autograd.gradcheck of every hypgeo.poincare op in float64, the curvature tensor included."""
+
+import pytest
+import torch
+
+from hypgeo import poincare as P
+from tests.hypgeo.strategies import ball_points, directions
+
+F64 = torch.float64
+
+
+def _pt(seed, shape=(3, 4), r=(0.0, 0.4, 2.5)):
+    radii = torch.tensor(r, dtype=F64).reshape(-1, 1).expand(shape[0], 1)
+    return ball_points(radii, directions(shape, seed, F64), 1.5)
+
+
+def _vec(seed, shape=(3, 4)):
+    return torch.randn(shape, generator=torch.Generator().manual_seed(seed), dtype=F64)
+
+
+# each entry: (function of (*tensors, c), tensors); c is a leaf tensor so its gradient is checked too
+CASES = {
+    "mobius_add": (lambda x, y, c: P.mobius_add(x, y, c=c), (_pt(0), _pt(1))),
+    "mobius_add_near_inverse": (lambda x, y, c: P.mobius_add(x, y, c=c), (_pt(0), -_pt(0) + 1e-3)),
+    "mobius_sub": (lambda x, y, c: P.mobius_sub(x, y, c=c), (_pt(0), _pt(1))),
+    "mobius_scalar_mul": (lambda r, x, c: P.mobius_scalar_mul(r, x, c=c), (torch.tensor([[0.7], [-1.3], [2.0]], dtype=F64), _pt(2))),
+    "mobius_matvec": (lambda m, x, c: P.mobius_matvec(m, x, c=c), (_vec(3, (5, 4)) / 3, _pt(4))),
+    "gyration": (lambda u, v, w, c: P.gyration(u, v, w, c=c), (_pt(5), _pt(6), _vec(7))),
+    "conformal_factor": (lambda x, c: P.conformal_factor(x, c=c), (_pt(8),)),
+    "expmap": (lambda x, v, c: P.expmap(x, v, c=c), (_pt(9), _vec(10))),
+    "logmap": (lambda x, y, c: P.logmap(x, y, c=c), (_pt(11), _pt(12))),
+    "expmap0": (lambda v, c: P.expmap0(v, c=c), (_vec(13),)),
+    "logmap0": (lambda y, c: P.logmap0(y, c=c), (_pt(14),)),
+    "dist": (lambda x, y, c: P.dist(x, y, c=c), (_pt(15), _pt(16))),
+    "dist0": (lambda x, c: P.dist0(x, c=c), (_pt(17),)),
+    "cdist": (lambda x, y, c: P.cdist(x, y, c=c), (_pt(18), _pt(19, (2, 4), (0.3, 1.0)))),
+    "parallel_transport": (lambda x, y, v, c: P.parallel_transport(x, y, v, c=c), (_pt(20), _pt(21), _vec(22))),
+    "transp0": (lambda y, v, c: P.transp0(y, v, c=c), (_pt(23), _vec(24))),
+    "inner": (lambda x, u, v, c: P.inner(x, u, v, c=c), (_pt(25), _vec(26), _vec(27))),
+    "norm": (lambda x, u, c: P.norm(x, u, c=c), (_pt(28), _vec(29))),
+    "project": (lambda x, c: P.project(x, c=c, max_radius=1.0), (_pt(30) * 0.9,)),
+    "geodesic": (lambda t, x, y, c: P.geodesic(t, x, y, c=c), (torch.tensor([[0.2], [0.5], [1.4]], dtype=F64), _pt(31), _pt(32))),
+    "weighted_midpoint": (lambda x, w, c: P.weighted_midpoint(x, w, c=c), (_pt(33), torch.tensor([0.2, 1.0, 0.5], dtype=F64))),
+    "dist2plane": (lambda x, p, a, c: P.dist2plane(x, p, a, c=c, signed=True), (_pt(34), _pt(35), _vec(36))),
+}
+
+
+def test_every_public_op_is_covered():
+    assert {k.split("_near")[0] for k in CASES} == set(P.__all__)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("c_shape", [(), (3, 1)])
+def test_gradcheck(name, c_shape):
+    fn, tensors = CASES[name]
+    c = torch.full(c_shape, 1.5, dtype=F64)
+    if name == "cdist" and c_shape:
+        c = c.unsqueeze(-1)[:1]  # broadcasts against (..., N, M)
+    inputs = tuple(t.clone().requires_grad_(True) for t in tensors) + (c.requires_grad_(True),)
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-7, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["expmap0", "logmap0", "dist0", "norm"])
+def test_gradient_at_the_origin_is_finite_and_right(name):
+    zero = torch.zeros(2, 4, dtype=F64, requires_grad=True)
+    fn, tensors = CASES[name]
+    args = (zero,) if len(tensors) == 1 else (zero, tensors[1][:2])
+    out = fn(*args, 1.0).sum()
+    (g,) = torch.autograd.grad(out, zero)
+    assert torch.isfinite(g).all()
+    if name in ("expmap0", "logmap0"):  # the maps are the identity to first order at 0
+        torch.testing.assert_close(g, torch.ones_like(g))
+    if name == "dist0":  # a norm: subgradient 0 at 0
+        assert g.abs().max() == 0
