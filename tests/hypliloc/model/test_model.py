@@ -137,3 +137,19 @@ def test_a_few_scans_overfit():
     t_err, q_err = (out["t"] - t).abs().mean().item(), (out["q"] - q).abs().mean().item()
     assert before > 0.3
     assert t_err < 0.05 and q_err < 0.03, (t_err, q_err)
+
+
+def test_build_model_loads_pretrained_resnet_weights(tmp_path):
+    from hypliloc.model.resnet import ResNet
+
+    torch.manual_seed(0)
+    cfg = MODEL_PRESETS["tiny"]
+    source = ResNet(cfg.resnet_blocks, in_channels=3, width=cfg.resnet_width)
+    path = tmp_path / "imagenet.pth"
+    torch.save(source.state_dict(), path)
+    model = build_model("tiny", pretrained=str(path))
+    trunk = model.backbones["sph"].resnet
+    assert torch.allclose(trunk.conv1.weight, source.conv1.weight.sum(1, keepdim=True))
+    assert torch.equal(trunk.layer4[0].conv1.weight, source.layer4[0].conv1.weight)
+    with pytest.raises(FileNotFoundError, match="nowhere.pth"):
+        build_model("tiny", pretrained=str(tmp_path / "nowhere.pth"))

@@ -129,7 +129,8 @@ class ModelConfig:
                 fail(name, f"expected {length} entries")
 
         mods = self.modalities
-        if not isinstance(mods, tuple) or not mods or any(m not in MODALITIES for m in mods) or len(set(mods)) != len(mods):
+        if (not isinstance(mods, tuple) or not mods or any(m not in MODALITIES for m in mods)
+                or len(set(mods)) != len(mods)):
             fail("modalities", f"expected a non-empty subset of {MODALITIES} without repeats")
         if not isinstance(self.num_points, int) or self.num_points < 1:
             fail("num_points", "expected a positive int")
@@ -172,7 +173,7 @@ class ModelConfig:
         if not isinstance(self.feature_dim, int) or self.feature_dim < 1:
             fail("feature_dim", "expected a positive int")
         if ("sph" in mods or "bev" in mods) and 8 * self.resnet_width != self.feature_dim:
-            fail("resnet_width", f"the ResNet outputs 8 * resnet_width channels, which must equal feature_dim = {self.feature_dim}")
+            fail("resnet_width", f"the ResNet outputs 8 * resnet_width channels; feature_dim is {self.feature_dim}")
         if self.pretrained is not None and not isinstance(self.pretrained, str):
             fail("pretrained", "expected a file path or None")
         if not isinstance(self.heads, int) or self.heads < 1 or self.feature_dim % self.heads:

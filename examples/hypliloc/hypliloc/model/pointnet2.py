@@ -2,7 +2,8 @@
 
 No compiled extension: farthest point sampling is a loop over the K centroids of one batched distance update
 (no per-point Python loop), and the ball query is one batched distance matrix, a running count of the points
-inside each ball and a binary search for the first ``nsample`` of them. Both run on CPU and GPU, on any batch size, and never call ``.item()``.
+inside each ball and a binary search for the first ``nsample`` of them. Both run on CPU and GPU, on any batch
+size, and never call ``.item()``.
 
 Point sets are batch-first and channels-last: coordinates ``xyz: (B, N, 3)``, features ``feats: (B, N, C)``.
 Neighbourhood search always runs in float32 with autocast disabled, so a bfloat16 autocast region around the
