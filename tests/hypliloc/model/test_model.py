@@ -114,6 +114,8 @@ def test_input_errors_name_the_problem():
         model(points, image[..., :40])
     with pytest.raises(ValueError, match="batch size"):
         model(points, image[:1])
+    with pytest.raises(ValueError, match="points has dtype torch.float64"):
+        model(points.double(), image)
 
 
 def test_a_few_scans_overfit():

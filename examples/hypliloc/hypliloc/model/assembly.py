@@ -60,13 +60,15 @@ class HypLiLoc(nn.Module):
         names = [*c.modalities, "fused"] if c.fused else list(c.modalities)
         self.heads = nn.ModuleDict({n: PoseHead(c.feature_dim, c.head_hidden, c.head_slope) for n in names})
 
-    def _check(self, name: str, x: torch.Tensor | None, shape: tuple[int, ...]) -> None:
+    def _check(self, name: str, x: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dtype) -> None:
         if x is None:
             raise ValueError(f"this HypLiLoc variant uses {name}, expected a tensor (B, {', '.join(map(str, shape))})")
         if x.dim() != len(shape) + 1 or tuple(x.shape[1:]) != tuple(shape):
             raise ValueError(
                 f"{name} must have shape (B, {', '.join(map(str, shape))}) for this model, got {tuple(x.shape)}"
             )
+        if x.dtype != dtype:
+            raise ValueError(f"{name} has dtype {x.dtype}; the model's parameters are {dtype} (use autocast for bf16)")
 
     def forward(
         self, points: torch.Tensor | None, image: torch.Tensor | None, bev: torch.Tensor | None = None
@@ -76,11 +78,12 @@ class HypLiLoc(nn.Module):
             bev = image  # the dataset's convention: "image" holds the BEV image when it is the only image
         inputs = {"3d": points, "sph": image, "bev": bev}
         shapes = {"3d": (c.num_points, 3), "sph": c.image_shape, "bev": c.bev_shape}
+        dtype = next(self.heads.parameters()).dtype
         batch = None
         nodes, grids = [], []
         for m in c.modalities:
             x = inputs[m]
-            self._check({"3d": "points", "sph": "image", "bev": "bev"}[m], x, shapes[m])
+            self._check({"3d": "points", "sph": "image", "bev": "bev"}[m], x, shapes[m], dtype)
             if batch is not None and x.shape[0] != batch:
                 raise ValueError(f"inputs disagree on the batch size: {batch} and {x.shape[0]} ({m})")
             batch = x.shape[0]
