@@ -5,8 +5,9 @@ for real nodes. Padded nodes (mask False) receive no attention weight, so they n
 nodes; the outputs at padded nodes are zero (the origin, for the hyperbolic layer). A row whose keys are all padded
 gives zero weights, never NaN.
 
-Each head ``k`` works on its own slice of width ``d = C / heads`` of one shared linear map, as in the paper's
-eq. (FC) ``P_k = P W_k + b_k``; queries, keys and values are all ``P_k``.
+In the Euclidean layers each head ``k`` works on its own slice of width ``d = C / heads`` of one shared linear map,
+as in the paper's eq. (FC) ``P_k = P W_k + b_k``, and queries, keys and values are all ``P_k``. The hyperbolic layer
+has separate query, key and value maps.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ __all__ = [
     "GraphAttention",
     "MetricAttention",
     "HyperbolicAttention",
+    "masked_softmax",
     "resolve_style",
 ]
 

@@ -1,15 +1,18 @@
 r"""Train one embedding of a tree: points in the Poincare ball (hypgeo or geoopt) or in Euclidean space.
 
-Objective (a relative stress, in the spirit of Sala et al., ICML 2018): over the tree's edges and a fresh batch of
-random node pairs each step,
+Two objectives (``EmbedConfig.loss``):
 
-.. math::
-    L = \operatorname{mean}_{(u,v)} \Big(\frac{d(x_u, x_v)}{\tau\, d_T(u, v)} - 1\Big)^2,
+- ``"ranking"`` (default; Nickel and Kiela, NeurIPS 2017): for related pairs ``(u, v)`` of the transitive closure
+  (ancestor and descendant) and random unrelated nodes ``w``,
+  :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)`. It rewards ever larger gaps between
+  related and unrelated distances, so it keeps pushing points outwards: a deep tree runs into the boundary of a
+  float32 ball.
+- ``"stress"`` (in the spirit of Sala et al., ICML 2018): over the tree edges and random pairs,
+  :math:`\operatorname{mean}\,(d(x_u, x_v) / (\tau\, d_T(u, v)) - 1)^2` with a learned scale
+  :math:`\tau = \exp(\log\tau)`.
 
-with a learnable scale :math:`\tau = \exp(\log\tau)`. A Euclidean embedding is scale free; a hyperbolic one
-becomes more tree-like as :math:`\tau` grows, which pushes points towards the boundary: a deep tree asks for
-hyperbolic radii beyond what a float32 ball that stops early can hold. Every geometry uses the same
-``geoopt.optim.RiemannianAdam`` (on a plain parameter it is Adam), the same initialisation and the same pairs.
+Every geometry uses the same ``geoopt.optim.RiemannianAdam`` (on a plain parameter it is Adam) with a cosine
+learning-rate decay, the same initialisation and the same sampled pairs (one seeded generator), in float32.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ class EmbedConfig:
     dim: int = 2
     loss: str = "ranking"
     steps: int = 3000
-    lr: float = 0.05
+    lr: float = 0.1
     random_pairs: int = 4096
     edge_batch: int = 512
     negatives: int = 10
@@ -72,28 +75,52 @@ def _distance_fn(geometry: str):
     return None, lambda x, y: torch.linalg.vector_norm(x - y, dim=-1)
 
 
-def _stress_loss(dist, points, log_tau, tree_dist, edges, gen, config):
-    """Relative stress over all edges and ``config.random_pairs`` random pairs ``u != v``."""
-    n = tree_dist.shape[0]
+@dataclass(frozen=True)
+class _Targets:
+    """What the losses read: path lengths ``(n, n)``, tree edges ``(n-1, 2)``, closure pairs ``(P, 2)`` and the
+    closure as a bool ``(n, n)``."""
+
+    tree_dist: torch.Tensor
+    edges: torch.Tensor
+    pairs: torch.Tensor
+    related: torch.Tensor
+
+    @classmethod
+    def of(cls, tree: Tree, tree_dist: np.ndarray) -> "_Targets":
+        related = tree.closure()
+        pairs = np.argwhere(np.triu(related))
+        return cls(
+            torch.as_tensor(tree_dist, dtype=torch.float32),
+            torch.as_tensor(tree.edges),
+            torch.as_tensor(pairs),
+            torch.as_tensor(related),
+        )
+
+
+def _stress_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torch.Tensor:
+    """Relative stress over all tree edges and ``config.random_pairs`` random pairs ``u != v``."""
+    n = targets.tree_dist.shape[0]
     u = torch.randint(n, (config.random_pairs,), generator=gen)
     v = (u + torch.randint(1, n, (config.random_pairs,), generator=gen)) % n  # never u itself
-    u = torch.cat([edges[:, 0], u])
-    v = torch.cat([edges[:, 1], v])
-    ratio = dist(points[u], points[v]) / (torch.exp(log_tau) * tree_dist[u, v])
+    u = torch.cat([targets.edges[:, 0], u])
+    v = torch.cat([targets.edges[:, 1], v])
+    ratio = dist(points[u], points[v]) / (torch.exp(log_tau) * targets.tree_dist[u, v])
     return (ratio - 1.0).square().mean()
 
 
-def _ranking_loss(dist, points, log_tau, tree_dist, edges, gen, config):
-    """Nickel-Kiela softmax ranking: each sampled (directed) edge against ``config.negatives`` non-neighbours."""
-    n = tree_dist.shape[0]
-    pick = torch.randint(edges.shape[0], (config.edge_batch,), generator=gen)
+def _ranking_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torch.Tensor:
+    r"""Nickel-Kiela softmax ranking on the transitive closure: for sampled related pairs ``(u, v)`` (either
+    direction) and ``config.negatives`` random nodes ``w`` unrelated to ``u``,
+    :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)`."""
+    n = targets.tree_dist.shape[0]
+    pick = torch.randint(targets.pairs.shape[0], (config.edge_batch,), generator=gen)
     flip = torch.rand(config.edge_batch, generator=gen) < 0.5
-    u = torch.where(flip, edges[pick, 1], edges[pick, 0])
-    v = torch.where(flip, edges[pick, 0], edges[pick, 1])
+    u = torch.where(flip, targets.pairs[pick, 1], targets.pairs[pick, 0])
+    v = torch.where(flip, targets.pairs[pick, 0], targets.pairs[pick, 1])
     w = torch.randint(n, (config.edge_batch, config.negatives), generator=gen)
     candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
     d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
-    negative_ok = tree_dist[u[:, None], w] > 1  # drop sampled neighbours and u itself
+    negative_ok = ~targets.related[u[:, None], w] & (w != u[:, None])
     logits = torch.cat([-d[:, :1], (-d[:, 1:]).masked_fill(~negative_ok, float("-inf"))], dim=1)
     return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
 
@@ -120,14 +147,13 @@ def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedCo
     params = [points, log_tau] if config.loss == "stress" else [points]
     opt = geoopt.optim.RiemannianAdam(params, lr=config.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.steps)
-    td = torch.as_tensor(tree_dist, dtype=torch.float32)
-    edges = torch.as_tensor(tree.edges)
+    targets = _Targets.of(tree, tree_dist)
     loss_fn = LOSSES[config.loss]
     losses = []
     start = time.perf_counter()
     for _ in range(config.steps):
         opt.zero_grad()
-        loss = loss_fn(dist, points, log_tau, td, edges, gen, config)
+        loss = loss_fn(dist, points, log_tau, targets, gen, config)
         loss.backward()
         opt.step()
         schedule.step()

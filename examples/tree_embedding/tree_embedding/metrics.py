@@ -9,33 +9,32 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from tree_embedding.trees import Tree
-
 __all__ = ["mean_average_precision", "distortion"]
 
 
-def mean_average_precision(dist: torch.Tensor, tree: Tree) -> float:
-    """Mean over nodes ``u`` of the average precision of ``u``'s tree neighbours in the ranking of all nodes by
-    embedded distance from ``u`` (Nickel and Kiela, NeurIPS 2017, "reconstruction" MAP).
+def mean_average_precision(dist: torch.Tensor, related: np.ndarray) -> float:
+    """Mean over nodes ``u`` of the average precision of the nodes related to ``u`` (``related[u]``) in the ranking
+    of all other nodes by embedded distance from ``u`` (Nickel and Kiela, NeurIPS 2017, "reconstruction").
 
-    For a neighbour ``v`` of ``u``: ``precision = #{w in N(u) : d(u,w) <= d(u,v)} / #{w != u : d(u,w) <= d(u,v)}``;
-    ``AP(u)`` averages it over ``v in N(u)``. ``dist: (n, n)``.
+    ``AP(u)`` is the mean, over the related ``v``, of the fraction of related nodes among those ranked up to ``v``.
+    ``dist: (n, n)``; ``related: (n, n)`` bool with a False diagonal, e.g. ``Tree.closure()`` (ancestors and
+    descendants, the usual target for hierarchies) or the tree's adjacency. Ties are broken by node index.
     """
-    n = tree.n
-    if dist.shape != (n, n):
-        raise ValueError(f"dist must be ({n}, {n}) for tree {tree.name!r}, got {tuple(dist.shape)}")
-    edges = torch.as_tensor(tree.edges)
-    u = torch.cat([edges[:, 0], edges[:, 1]])
-    v = torch.cat([edges[:, 1], edges[:, 0]])
-    adj = torch.zeros(n, n, dtype=torch.bool)
-    adj[u, v] = True
+    n = related.shape[0]
+    if related.shape != (n, n) or dist.shape != (n, n):
+        raise ValueError(f"dist {tuple(dist.shape)} and related {related.shape} must both be (n, n) for one tree")
+    rel = torch.as_tensor(related, dtype=torch.bool)
+    if bool(rel.diagonal().any()):
+        raise ValueError("related must have a False diagonal (a node is not its own answer)")
     d = dist.to(torch.float64).clone()
-    d.fill_diagonal_(float("inf"))
-    rows = d[u]  # (2E, n)
-    within = rows <= d[u, v][:, None]
-    precision = (within & adj[u]).sum(1).double() / within.sum(1).double()
-    ap = torch.zeros(n, dtype=torch.float64).index_add_(0, u, precision)
-    return float((ap / adj.sum(1).double()).mean())
+    d.fill_diagonal_(float("inf"))  # u itself ranks last and is never related
+    order = torch.argsort(d, dim=1, stable=True)
+    hits = rel.gather(1, order).double()
+    rank = torch.arange(1, n + 1, dtype=torch.float64)
+    precision_at_hits = torch.cumsum(hits, dim=1) / rank * hits
+    counts = hits.sum(1)
+    has = counts > 0
+    return float((precision_at_hits.sum(1)[has] / counts[has]).mean())
 
 
 def distortion(dist: torch.Tensor, tree_dist: np.ndarray) -> tuple[float, float]:

@@ -44,6 +44,7 @@ def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig
     rows = []
     for tree in trees:
         tree_dist = tree.distances()
+        closure = tree.closure()
         for dim in dims:
             cfg = replace(config, dim=dim)
             for geometry in GEOMETRIES:
@@ -52,7 +53,7 @@ def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig
                 mean_d, worst_d = distortion(dist, tree_dist)
                 radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
                 rows.append(
-                    Row(tree.name, dim, geometry, mean_average_precision(dist, tree), mean_d, worst_d, radius,
+                    Row(tree.name, dim, geometry, mean_average_precision(dist, closure), mean_d, worst_d, radius,
                         emb.tau, emb.losses[-1], emb.seconds)
                 )
     return rows
@@ -63,12 +64,15 @@ def markdown_table(rows: list[Row], config: EmbedConfig) -> str:
     lines = [
         "# Tree embedding: hypgeo vs geoopt Poincare ball vs Euclidean (float32)",
         "",
-        f"Settings: {config.steps} RiemannianAdam steps, lr {config.lr}, all tree edges + {config.random_pairs} random "
-        f"pairs per step, relative-stress loss with a learned scale tau, seed {config.seed}, torch "
-        f"{torch.__version__}. Scores from float64 distances of the stored float32 points. max radius: largest "
-        "hyperbolic distance of a point from the origin (float32 limits: hypgeo 16.6, geoopt 6.2).",
+        f"Settings: loss {config.loss!r}, {config.steps} RiemannianAdam steps (cosine decay from lr {config.lr}), "
+        f"{config.edge_batch} closure pairs x {config.negatives} negatives (ranking) or all edges + "
+        f"{config.random_pairs} random pairs (stress) per step, seed {config.seed}, torch {torch.__version__}, "
+        "float32 parameters. Scores from float64 distances of the stored float32 points. MAP: mean average "
+        "precision of the transitive closure (ancestors and descendants). Distortion of path lengths: mean "
+        "(best global scale) and worst case (max ratio / min ratio). max radius: largest hyperbolic distance of a "
+        "point from the origin (float32 boundaries: hypgeo 16.6, geoopt 6.2). tau: learned scale (stress only).",
         "",
-        "| tree | dim | geometry | MAP | mean distortion | worst distortion | max radius | tau | final loss | s |",
+        "| tree | dim | geometry | MAP (closure) | mean distortion | worst distortion | max radius | tau | final loss | s |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:

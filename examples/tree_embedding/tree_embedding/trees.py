@@ -50,17 +50,29 @@ class Tree:
             d[i] = d[self.parent[i]] + 1
         return d
 
+    def ancestors(self) -> np.ndarray:
+        """``(n, n)`` bool, ``A[u, a]`` True when ``a`` is ``u`` or an ancestor of ``u``."""
+        anc = np.zeros((self.n, self.n), dtype=bool)
+        anc[0, 0] = True
+        for i in range(1, self.n):
+            anc[i] = anc[self.parent[i]]
+            anc[i, i] = True
+        return anc
+
+    def closure(self) -> np.ndarray:
+        """``(n, n)`` bool transitive closure, symmetric: ``u != v`` and one is an ancestor of the other."""
+        anc = self.ancestors()
+        rel = anc | anc.T
+        np.fill_diagonal(rel, False)
+        return rel
+
     def distances(self) -> np.ndarray:
         """``(n, n)`` path lengths ``d(u, v) = depth(u) + depth(v) - 2 depth(lca(u, v))``.
 
         With ``A[u, a] = 1`` when ``a`` is an ancestor of ``u`` (or ``u`` itself), the common ancestors of ``u`` and
         ``v`` are the path from the root to their lowest common ancestor, so ``(A A^T)[u, v] = depth(lca) + 1``.
         """
-        anc = np.zeros((self.n, self.n), dtype=np.float32)
-        anc[0, 0] = 1.0
-        for i in range(1, self.n):
-            anc[i] = anc[self.parent[i]]
-            anc[i, i] = 1.0
+        anc = self.ancestors().astype(np.float32)
         lca_depth = np.rint(anc @ anc.T).astype(np.int64) - 1
         depth = self.depth
         return depth[:, None] + depth[None, :] - 2 * lca_depth

@@ -70,9 +70,21 @@ def test_tree_validation_errors():
 def test_metrics_of_the_tree_metric_itself_are_perfect():
     t = balanced_tree(2, 4)
     d = torch.as_tensor(t.distances(), dtype=torch.float64)
-    assert mean_average_precision(d, t) == pytest.approx(1.0)
+    assert mean_average_precision(d, t.closure()) < 1.0  # path length does not rank descendants first
+    adjacency = d == 1
+    assert mean_average_precision(d, adjacency) == pytest.approx(1.0)
     mean, worst = distortion(3.0 * d, t.distances())  # any global scale is free
     assert mean == pytest.approx(0.0, abs=1e-12) and worst == pytest.approx(1.0)
+
+
+def test_closure_is_ancestor_or_descendant_and_a_separating_embedding_has_map_one():
+    t = random_taxonomy(60, seed=1)
+    dist, depth = t.distances(), t.depth
+    closure = t.closure()
+    # v is an ancestor or descendant of u exactly when the path between them is monotone in depth.
+    np.testing.assert_array_equal(closure, (dist == np.abs(depth[:, None] - depth[None, :])) & (dist > 0))
+    separating = torch.as_tensor(np.where(closure, 1.0, 2.0))
+    assert mean_average_precision(separating, closure) == pytest.approx(1.0)
 
 
 def test_metrics_of_a_bad_embedding_are_bad():
@@ -80,15 +92,17 @@ def test_metrics_of_a_bad_embedding_are_bad():
     g = torch.Generator().manual_seed(0)
     x = torch.randn(t.n, 2, generator=g, dtype=torch.float64)
     d = torch.cdist(x, x)
-    assert mean_average_precision(d, t) < 0.3
+    assert mean_average_precision(d, t.distances() == 1) < 0.3
     mean, worst = distortion(d, t.distances())
     assert mean > 0.2 and worst > 10
 
 
 def test_metric_shape_errors():
     t = balanced_tree(2, 3)
-    with pytest.raises(ValueError, match=r"dist must be \(15, 15\)"):
-        mean_average_precision(torch.zeros(4, 4), t)
+    with pytest.raises(ValueError, match="must both be"):
+        mean_average_precision(torch.zeros(4, 4), t.closure())
+    with pytest.raises(ValueError, match="False diagonal"):
+        mean_average_precision(torch.zeros(15, 15), np.ones((15, 15), dtype=bool))
     with pytest.raises(ValueError, match=r"dist must be \(15, 15\)"):
         distortion(torch.zeros(4, 4), t.distances())
 
