@@ -112,6 +112,11 @@ class Curvature:
         self.c = c
         self.sqrt_c = sqrt_c
 
+    @staticmethod
+    def of(c64: float | Tensor) -> "Curvature":
+        """From an already validated float64 ``c`` (a float or a float64 tensor)."""
+        return Curvature(c64, torch.sqrt(c64) if isinstance(c64, Tensor) else math.sqrt(c64))
+
 
 def as_curvature(c: float | Tensor) -> Curvature:
     """Validate ``c`` and return its float64 form.
@@ -160,7 +165,7 @@ class _Norm64(torch.autograd.Function):
 
     @staticmethod
     def forward(x: Tensor, dim: int) -> Tensor:
-        return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+        return _norm64_eager(x, dim)
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
@@ -170,14 +175,40 @@ class _Norm64(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g: Tensor):
         x, n = ctx.saved_tensors
-        big = torch.finfo(x.dtype).max
-        coef = torch.where(n > 0, g / torch.where(n > 0, n, 1.0), 0.0).clamp(-big, big)
-        return x * coef.to(x.dtype), None
+        return x * _norm_grad_coef(g, n, x.dtype), None
+
+
+def _norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
+    """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|`` (0 where ``|x| = 0``), cast to ``dtype``
+    and capped at its largest float (reached only for norms below the smallest normal number)."""
+    big = torch.finfo(dtype).max
+    return torch.where(n > 0, g / torch.where(n > 0, n, 1.0), 0.0).clamp(-big, big).to(dtype)
+
+
+#: Rows per chunk of the eager float64 norm: about 64K elements, so each float64 temporary stays in cache.
+_CHUNK_ELEMENTS = 1 << 16
+
+
+def _norm64_eager(x: Tensor, dim: int) -> Tensor:
+    """``vector_norm(x, dtype=float64)`` over ``dim``, in row chunks when ``dim`` is the last axis of a contiguous
+    tensor. Unchunked, the reduction upcasts the whole tensor into a fresh float64 buffer, which costs about
+    three times as much (memory traffic and page faults) as the chunked loop."""
+    d = x.shape[dim] if x.dim() else 1
+    if x.dim() == 0 or dim % x.dim() != x.dim() - 1 or not x.is_contiguous() or x.numel() <= 2 * _CHUNK_ELEMENTS:
+        return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+    flat = x.reshape(-1, d)
+    out = torch.empty(flat.shape[0], 1, dtype=torch.float64, device=x.device)
+    step = max(1, _CHUNK_ELEMENTS // max(d, 1))
+    for i in range(0, flat.shape[0], step):
+        torch.linalg.vector_norm(flat[i : i + step], dim=-1, keepdim=True, dtype=torch.float64, out=out[i : i + step])
+    return out.reshape(x.shape[:-1] + (1,))
 
 
 def norm64(x: Tensor, dim: int) -> Tensor:
     """Euclidean norm over ``dim`` accumulated in float64: ``x: (..., D) -> (..., 1)`` float64.
     Its gradient at 0 is 0 (a subgradient), not NaN."""
+    if torch.compiler.is_compiling():
+        return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
     return _Norm64.apply(x, dim)
 
 
@@ -214,3 +245,151 @@ def tanh_ratio(t: Tensor) -> Tensor:
     """``tanh(t)/t`` (even, 1 at 0) in the dtype of ``t``, exact and NaN-free at ``t = 0`` and at large ``|t|``."""
     a = torch.clamp_min(t.abs(), TINY)
     return torch.tanh(a) / a
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Row-wise ops: big tensors combined by per-row float64 factors, with a backward that touches each big tensor a
+# minimal number of times.
+# ---------------------------------------------------------------------------------------------------------------
+
+#: ``combos[j]`` lists the integer coefficients of the inputs ``X_k`` in the vector ``L_j = sum_k combos[j][k] X_k``.
+Combos = tuple[tuple[int, ...], ...]
+
+
+def _combine(bigs: tuple[Tensor, ...], coefs: tuple[int, ...]) -> Tensor:
+    """``sum_k coefs[k] * bigs[k]`` for coefficients in {-1, 0, 1}, formed with as few passes as possible."""
+    terms = [(k, a) for k, a in enumerate(coefs) if a != 0]
+    (k0, a0), rest = terms[0], terms[1:]
+    if not rest:
+        return bigs[k0] if a0 == 1 else -bigs[k0]
+    if len(rest) == 1 and a0 == 1:
+        k1, a1 = rest[0]
+        return torch.add(bigs[k0], bigs[k1], alpha=a1)
+    if len(rest) == 1 and rest[0][1] == 1:
+        return torch.sub(bigs[rest[0][0]], bigs[k0])
+    out = a0 * bigs[k0]
+    for k, a in rest:
+        out = out + a * bigs[k]
+    return out
+
+
+def _rowdot(g: Tensor, v: Tensor, dim: int) -> Tensor:
+    """Per-row inner product ``<g, v>`` over ``dim`` as float64 ``(..., 1)``, accumulated in the input dtype
+    (it only feeds gradients). A batched matmul reads both tensors once and allocates no ``(..., D)`` temporary."""
+    if g.shape == v.shape and g.dim() >= 1 and dim % g.dim() == g.dim() - 1:
+        return torch.matmul(g.unsqueeze(-2), v.unsqueeze(-1)).squeeze(-1).to(torch.float64)
+    return torch.sum(g * v, dim=dim, keepdim=True, dtype=torch.float64)
+
+
+def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:
+    """``out + v * f`` in place when shapes allow (``out`` is a fresh buffer owned by the caller)."""
+    if out is None:
+        return v * f
+    if torch.broadcast_shapes(out.shape, v.shape, f.shape) == out.shape:
+        return out.addcmul_(v, f)
+    return out + v * f
+
+
+def _lincomb(vs: list[Tensor], fs: list[Tensor], dtype: torch.dtype) -> Tensor:
+    """``sum_t fs[t] * vs[t]`` with float64 per-row factors cast to ``dtype``."""
+    out = None
+    for v, f in zip(vs, fs):
+        out = _accumulate(out, v, f.to(dtype))
+    return out
+
+
+class _RowWise(torch.autograd.Function):
+    """``out = sum_t a_t L_{terms[t]}`` (or a per-row result when ``terms`` is None), where
+    ``a = rowfn(|L_0|, ..., |L_{J-1}|, *params)`` is float64 per-row arithmetic and ``L_j`` are fixed signed sums
+    of the inputs. The backward rebuilds the small per-row graph of ``rowfn`` and differentiates it with autograd
+    (cheap: shape ``(..., 1)``), then forms each input's gradient as ``g * (...) + sum_j w_j L_j`` in one buffer.
+    """
+
+    @staticmethod
+    def forward(ctx, rowfn, combos, terms, dim, k, *args):
+        bigs, params = args[:k], args[k:]
+        ls = [_combine(bigs, co) for co in combos]
+        ns = [_norm64_eager(v, dim) for v in ls]
+        vals = rowfn(ns, *params)
+        ctx.rowfn, ctx.combos, ctx.terms, ctx.dim, ctx.k = rowfn, combos, terms, dim, k
+        ctx.shapes = [b.shape for b in bigs]
+        ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
+        ctx.float_params = [None if isinstance(p, Tensor) else p for p in params]
+        ctx.save_for_backward(*ls, *ns, *[p for p in params if isinstance(p, Tensor)])
+        if terms is None:
+            return vals[0]
+        return _lincomb([ls[t] for t in terms], vals, bigs[0].dtype)
+
+    @staticmethod
+    def backward(ctx, g):
+        saved = ctx.saved_tensors
+        nl = len(ctx.combos)
+        ls, ns, tparams = saved[:nl], saved[nl : 2 * nl], list(saved[2 * nl :])
+        dtype, dim = ls[0].dtype, ctx.dim
+        with torch.enable_grad():
+            ns_ = [n.detach().requires_grad_(True) for n in ns]
+            params, leaves = [], []
+            for is_t, fp in zip(ctx.param_is_tensor, ctx.float_params):
+                if is_t:
+                    p = tparams.pop(0).detach().requires_grad_(True)
+                    leaves.append(p)
+                    params.append(p)
+                else:
+                    params.append(fp)
+            vals = ctx.rowfn(ns_, *params)
+            if ctx.terms is None:
+                outs, gouts = [vals[0]], [g]
+            else:
+                outs = vals
+                gouts = [_rowdot(g, ls[t], dim).sum_to_size(v.shape) for t, v in zip(ctx.terms, vals)]
+            grads = torch.autograd.grad(outs, ns_ + leaves, gouts, allow_unused=True)
+        gns, gleaves = grads[:nl], list(grads[nl:])
+        vals = [v.detach() for v in vals]
+        big_grads = []
+        for kk in range(ctx.k):
+            if not ctx.needs_input_grad[5 + kk]:
+                big_grads.append(None)
+                continue
+            out = None
+            if ctx.terms is not None:
+                cg = sum(v * ctx.combos[t][kk] for t, v in zip(ctx.terms, vals) if ctx.combos[t][kk] != 0)
+                if isinstance(cg, Tensor):
+                    out = g * cg.to(dtype)
+            for j, co in enumerate(ctx.combos):
+                if co[kk] != 0 and gns[j] is not None:
+                    out = _accumulate(out, ls[j], _norm_grad_coef(gns[j] * co[kk], ns[j], dtype))
+            if out is None:
+                out = torch.zeros(ctx.shapes[kk], dtype=dtype, device=g.device)
+            big_grads.append(out.sum_to_size(ctx.shapes[kk]))
+        param_grads = [gleaves.pop(0) if is_t else None for is_t in ctx.param_is_tensor]
+        return (None, None, None, None, None, *big_grads, *param_grads)
+
+
+def rowwise(
+    rowfn,
+    bigs: tuple[Tensor, ...],
+    combos: Combos,
+    terms: tuple[int, ...] | None,
+    params: tuple = (),
+    dim: int = -1,
+) -> Tensor:
+    """Evaluate a row-wise op (see :class:`_RowWise`).
+
+    ``bigs``: the ``(..., D)`` inputs (promoted to a common dtype); ``combos``: the vectors whose float64 norms
+    feed ``rowfn(norms, *params) -> list of float64 (..., 1) tensors``; ``terms``: which vectors the factors
+    multiply (``None``: ``rowfn`` returns a per-row result, returned as float64 ``(..., 1)``). ``params``: floats
+    or tensors (differentiable), e.g. the float64 curvature.
+
+    Eager mode uses the hand-written backward; under ``torch.compile`` the same maths is written with ordinary
+    differentiable ops, which the compiler fuses.
+    """
+    dtype = bigs[0].dtype
+    for b in bigs[1:]:
+        dtype = torch.promote_types(dtype, b.dtype)
+    bigs = tuple(b.to(dtype) for b in bigs)
+    if torch.compiler.is_compiling():
+        ls = [_combine(bigs, co) for co in combos]
+        ns = [torch.linalg.vector_norm(v, dim=dim, keepdim=True, dtype=torch.float64) for v in ls]
+        vals = rowfn(ns, *params)
+        return vals[0] if terms is None else _lincomb([ls[t] for t in terms], vals, dtype)
+    return _RowWise.apply(rowfn, combos, terms, dim, len(bigs), *bigs, *params)

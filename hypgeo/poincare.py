@@ -39,6 +39,7 @@ from hypgeo._numerics import (
     min_gap,
     norm64,
     radius_to_norm,
+    rowwise,
     sq_norm64,
     tanh_ratio,
 )
@@ -116,6 +117,20 @@ def _gyro_sum(
     return s * fs + x * fx, g_out
 
 
+def _gyro_factors(gx: Tensor, gy: Tensor, cs2: Tensor, dtype: torch.dtype) -> list[Tensor]:
+    """Factors ``(f_s, f_x)`` of :func:`_gyro_sum`'s result ``f_s s + f_x x``, capped at the boundary."""
+    den = gx * gy + cs2
+    scale = boundary_scale(gx * gy / den, dtype) / den
+    return [gx * scale, cs2 * scale]
+
+
+def _rf_mobius_add(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    """Per-row factors of Mobius addition from ``|x|, |y|, |s|`` (``s = x + y``; ``x - y`` for subtraction)."""
+    nx, ny, n_s = ns
+    cv = Curvature.of(c)
+    return _gyro_factors(gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype), c * n_s.square(), dtype)
+
+
 def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius addition [HNN eq. 2]:
 
@@ -127,30 +142,31 @@ def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) 
     """
     cv = as_curvature(c)
     check_same_size(dim, x=x, y=y)
-    gx = gap(sq_norm64(x, dim), cv, x.dtype)
-    gy = gap(sq_norm64(y, dim), cv, y.dtype)
-    return _gyro_sum(x, x + y, gx, gy, cv, dim=dim)[0]
+    return rowwise(_rf_mobius_add, (x, y), ((1, 0), (0, 1), (1, 1)), (2, 0), (cv.c, x.dtype), dim)
 
 
 def mobius_sub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius subtraction :math:`x \ominus_c y = x \oplus_c (-y)`. ``x, y: (..., D)`` -> ``(..., D)``."""
     cv = as_curvature(c)
     check_same_size(dim, x=x, y=y)
-    gx = gap(sq_norm64(x, dim), cv, x.dtype)
-    gy = gap(sq_norm64(y, dim), cv, y.dtype)
-    return _gyro_sum(x, x - y, gx, gy, cv, dim=dim)[0]
+    return rowwise(_rf_mobius_add, (x, y), ((1, 0), (0, 1), (1, -1)), (2, 0), (cv.c, x.dtype), dim)
 
 
-def _artanh_parts(x: Tensor, cv: Curvature, dim: int) -> tuple[Tensor, Tensor, Tensor]:
-    r"""Per-row float64 ``(n, g, q)`` with ``n = |x|``, ``g = 1 - c|x|^2`` and
-    :math:`q = \operatorname{artanh}(\sqrt c\,n)/(\sqrt c\,n)`, using
+def _artanh_ratio(n: Tensor, cv: Curvature, dtype: torch.dtype) -> Tensor:
+    r"""Per-row float64 :math:`q = \operatorname{artanh}(\sqrt c\,n)/(\sqrt c\,n)` for ``n = |x|``, using
     :math:`\operatorname{artanh}(z) = \operatorname{asinh}(z/\sqrt{1 - z^2})`, well conditioned up to the
-    boundary because ``g`` is exact."""
-    n = norm64(x, dim)
-    g = gap(n.square(), cv, x.dtype)
-    rg = torch.rsqrt(g)
-    q = asinh_ratio(cv.sqrt_c * n * rg) * rg
-    return n, g, q
+    boundary because the gap ``1 - c n^2`` is exact."""
+    rg = torch.rsqrt(gap(n.square(), cv, dtype))
+    return asinh_ratio(cv.sqrt_c * n * rg) * rg
+
+
+def _rf_scalar_mul(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype, r: float | Tensor) -> list[Tensor]:
+    """Per-row factor of ``r (x) x`` from ``|x|``."""
+    (n,) = ns
+    cv = Curvature.of(c)
+    q = _artanh_ratio(n, cv, dtype)
+    t = r * q * (cv.sqrt_c * n)  # r artanh(sqrt(c)|x|)
+    return [r * tanh_ratio(t) * q * _saturation_clip(torch.tanh(t), dtype)]
 
 
 def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -162,12 +178,7 @@ def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, 
     ``r``: a float or a tensor broadcasting against ``(..., 1)``; ``x: (..., D)`` -> ``(..., D)``.
     """
     cv = as_curvature(c)
-    r64 = _scalar64(r)
-    n, _, q = _artanh_parts(x, cv, dim)
-    t = r64 * q * (cv.sqrt_c * n)  # r artanh(sqrt(c)|x|)
-    th = torch.tanh(t)
-    f = r64 * tanh_ratio(t) * q * _saturation_clip(th, x.dtype)
-    return x * f.to(x.dtype)
+    return rowwise(_rf_scalar_mul, (x,), ((1,),), (0,), (cv.c, x.dtype, _scalar64(r)), dim)
 
 
 def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -188,7 +199,8 @@ def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -
             f"but x of shape {tuple(x.shape)} has size {xl.shape[-1]} along dim={dim}"
         )
     mx = xl @ m.transpose(-1, -2)
-    n, _, q = _artanh_parts(xl, cv, -1)
+    n = norm64(xl, -1)
+    q = _artanh_ratio(n, cv, x.dtype)
     nmx = norm64(mx, -1)
     t = nmx * q * cv.sqrt_c  # |Mx|/|x| artanh(sqrt(c)|x|)
     th = torch.tanh(t)
@@ -238,9 +250,12 @@ def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     :math:`\exp^c_0(v) = \tanh(\sqrt c\|v\|)\,v/(\sqrt c\|v\|)`, capped at the default boundary (a huge ``v``
     lands on it). ``v: (..., D)`` -> ``(..., D)``."""
     cv = as_curvature(c)
-    t = cv.sqrt_c * norm64(v, dim)
-    f = tanh_ratio(t) * _saturation_clip(torch.tanh(t), v.dtype)
-    return v * f.to(v.dtype)
+    return rowwise(_rf_expmap0, (v,), ((1,),), (0,), (cv.c, v.dtype), dim)
+
+
+def _rf_expmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    t = Curvature.of(c).sqrt_c * ns[0]
+    return [tanh_ratio(t) * _saturation_clip(torch.tanh(t), dtype)]
 
 
 def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -249,8 +264,11 @@ def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     :math:`\operatorname{artanh}(z) = \operatorname{asinh}(z/\sqrt{1-z^2})` and the exact float64 gap.
     ``y: (..., D)`` -> ``(..., D)``."""
     cv = as_curvature(c)
-    _, _, q = _artanh_parts(y, cv, dim)
-    return y * q.to(y.dtype)
+    return rowwise(_rf_logmap0, (y,), ((1,),), (0,), (cv.c, y.dtype), dim)
+
+
+def _rf_logmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    return [_artanh_ratio(ns[0], Curvature.of(c), dtype)]
 
 
 def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -285,16 +303,18 @@ def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     """
     cv = as_curvature(c)
     check_same_size(dim, x=x, y=y)
-    dtype = x.dtype
-    s = y - x
-    gx = gap(sq_norm64(x, dim), cv, dtype)
-    gy = gap(sq_norm64(y, dim), cv, y.dtype)
-    ns = norm64(s, dim)
-    cs2 = cv.c * ns.square()
-    den = gx * gy + cs2
+    return rowwise(_rf_logmap, (x, y), ((1, 0), (0, 1), (-1, 1)), (2, 0), (cv.c, x.dtype), dim)
+
+
+def _rf_logmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    """Per-row factors ``(f g_x, -f c|s|^2)`` of :func:`logmap` from ``|x|, |y|, |s|``, ``s = y - x``."""
+    nx, ny, n_s = ns
+    cv = Curvature.of(c)
+    gx, gy = gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype)
+    cs2 = c * n_s.square()
     rg = torch.rsqrt(gx * gy)
-    f = gx * asinh_ratio(cv.sqrt_c * ns * rg) * rg * torch.rsqrt(den)
-    return s * (f * gx).to(dtype) - x * (f * cs2).to(dtype)
+    f = gx * asinh_ratio(cv.sqrt_c * n_s * rg) * rg * torch.rsqrt(gx * gy + cs2)
+    return [f * gx, -f * cs2]
 
 
 def _dist_from_parts(sqrt_c: float | Tensor, n_diff: Tensor, g_prod: Tensor) -> Tensor:
@@ -314,10 +334,14 @@ def dist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdi
     """
     cv = as_curvature(c)
     check_same_size(dim, x=x, y=y)
-    gx = gap(sq_norm64(x, dim), cv, x.dtype)
-    gy = gap(sq_norm64(y, dim), cv, y.dtype)
-    d = _dist_from_parts(cv.sqrt_c, norm64(x - y, dim), gx * gy)
+    d = rowwise(_rf_dist, (x, y), ((1, 0), (0, 1), (1, -1)), None, (cv.c, x.dtype), dim)
     return _finish(d, x.dtype, dim, keepdim)
+
+
+def _rf_dist(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    nx, ny, nd = ns
+    cv = Curvature.of(c)
+    return [_dist_from_parts(cv.sqrt_c, nd, gap(nx.square(), cv, dtype) * gap(ny.square(), cv, dtype))]
 
 
 def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
@@ -325,9 +349,13 @@ def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = 
     :math:`d_c(0, x) = \frac{2}{\sqrt c}\operatorname{asinh}\big(\sqrt c\|x\|/\sqrt{1 - c\|x\|^2}\big)`.
     ``x: (..., D)`` -> ``(...)`` (``(..., 1)`` with ``keepdim``)."""
     cv = as_curvature(c)
-    n = norm64(x, dim)
-    d = _dist_from_parts(cv.sqrt_c, n, gap(n.square(), cv, x.dtype))
+    d = rowwise(_rf_dist0, (x,), ((1,),), None, (cv.c, x.dtype), dim)
     return _finish(d, x.dtype, dim, keepdim)
+
+
+def _rf_dist0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    cv = Curvature.of(c)
+    return [_dist_from_parts(cv.sqrt_c, ns[0], gap(ns[0].square(), cv, dtype))]
 
 
 def cdist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0) -> Tensor:
@@ -412,9 +440,12 @@ def project(
             raise ValueError(f"max_radius must be finite and > 0, got max_radius={max_radius!r}")
         rho = cv.sqrt_c * radius_to_norm(float(max_radius), cv.c)  # sqrt(c) * (allowed norm)
         m = torch.clamp_max(rho, m) if isinstance(rho, Tensor) else min(m, rho)
-    n = cv.sqrt_c * norm64(x, dim)
-    f = m / torch.clamp_min(n, m)
-    return x * f.to(x.dtype)
+    return rowwise(_rf_project, (x,), ((1,),), (0,), (cv.c, m), dim)
+
+
+def _rf_project(ns: list[Tensor], c: float | Tensor, m: float | Tensor) -> list[Tensor]:
+    """Factor ``min(1, m / (sqrt(c)|x|))`` of :func:`project`."""
+    return [m / torch.clamp_min(Curvature.of(c).sqrt_c * ns[0], m)]
 
 
 def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:

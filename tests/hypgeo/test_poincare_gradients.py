@@ -72,3 +72,38 @@ def test_gradient_at_the_origin_is_finite_and_right(name):
         torch.testing.assert_close(g, torch.ones_like(g))
     if name == "dist0":  # a norm: subgradient 0 at 0
         assert g.abs().max() == 0
+
+
+def test_eager_backward_on_large_batches_matches_geoopt():
+    """Large contiguous inputs take the chunked float64 norms and the hand-written row-wise backward;
+    geoopt's autograd gradients (float64, moderate radii) are the reference."""
+    import geoopt
+
+    ball = geoopt.PoincareBall(c=torch.tensor(0.7, dtype=F64))
+    n, d = 3000, 64
+    x = ball_points(torch.rand(n, 1, dtype=F64) * 3, directions((n, d), 40, F64), 0.7)
+    y = ball_points(torch.rand(n, 1, dtype=F64) * 3, directions((n, d), 41, F64), 0.7)
+    v = _vec(42, (n, d)) / 8
+    r = torch.rand(n, 1, dtype=F64) * 2
+    pairs = {
+        "mobius_add": (lambda a, b: P.mobius_add(a, b, c=0.7), ball.mobius_add, (x, y)),
+        "mobius_sub": (lambda a, b: P.mobius_sub(a, b, c=0.7), ball.mobius_sub, (x, y)),
+        "logmap": (lambda a, b: P.logmap(a, b, c=0.7), ball.logmap, (x, y)),
+        "expmap": (lambda a, b: P.expmap(a, b, c=0.7), ball.expmap, (x, v)),
+        "dist": (lambda a, b: P.dist(a, b, c=0.7), ball.dist, (x, y)),
+        "expmap0": (lambda a: P.expmap0(a, c=0.7), ball.expmap0, (v,)),
+        "logmap0": (lambda a: P.logmap0(a, c=0.7), ball.logmap0, (x,)),
+        "dist0": (lambda a: P.dist0(a, c=0.7), ball.dist0, (x,)),
+        "mobius_scalar_mul": (lambda s, a: P.mobius_scalar_mul(s, a, c=0.7), ball.mobius_scalar_mul, (r, x)),
+    }
+    w = _vec(43, (n, d))
+    for name, (ours, ref, args) in pairs.items():
+        a1 = [t.clone().requires_grad_(True) for t in args]
+        a2 = [t.clone().requires_grad_(True) for t in args]
+        o1, o2 = ours(*a1), ref(*a2)
+        weight = w if o1.shape == w.shape else w[:, 0]
+        g1 = torch.autograd.grad((o1 * weight).sum(), a1)
+        g2 = torch.autograd.grad((o2 * weight).sum(), a2)
+        torch.testing.assert_close(o1, o2, rtol=1e-8, atol=1e-10, msg=lambda m, name=name: f"{name}: {m}")
+        for k, (p, q) in enumerate(zip(g1, g2)):
+            torch.testing.assert_close(p, q, rtol=1e-7, atol=1e-9, msg=lambda m, name=name, k=k: f"{name} grad {k}: {m}")
