@@ -32,7 +32,7 @@ from torch.utils.data import DataLoader
 from hypliloc import metrics as M
 from hypliloc.checkpoint import load_checkpoint
 from hypliloc.data import poses
-from hypliloc.train import _model_modalities, model_inputs
+from hypliloc.train import model_inputs
 
 
 @torch.inference_mode()
@@ -55,9 +55,8 @@ def predict(
     model.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     out: dict[str, list] = {"t_pred": [], "u_pred": [], "t_gt": [], "u_gt": [], "run": []}
-    modalities = _model_modalities(model)
     for batch in loader:
-        points, image, bev = (x.to(device) if x is not None else None for x in model_inputs(batch, modalities))
+        points, image, bev = (x.to(device) if x is not None else None for x in model_inputs(batch))
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
             y = model(points, image, bev=bev)
         out["t_pred"].append(y["t"].float().cpu().numpy())

@@ -166,18 +166,13 @@ def model_modalities(model: nn.Module) -> tuple[str, ...]:
     return tuple({"3d": "points", "sph": "sph", "bev": "bev"}[m] for m in _model_modalities(model))
 
 
-def model_inputs(batch: dict, modalities: tuple[str, ...]) -> tuple:
-    """``(points, image, bev)`` for ``model(points, image, bev=bev)`` from a dataset batch.
+def model_inputs(batch: dict) -> tuple:
+    """``(points, image, bev)`` for ``model(points, image, bev=bev)`` from a dataset batch (absent ones None).
 
-    The dataset stores the first image modality under "image" (the BEV image when there is no spherical one) and
-    a second one under "bev"; the model takes the spherical image as ``image`` and the BEV image as ``bev``.
+    The dataset stores the first image modality under "image" (the BEV image when there is no spherical one) and a
+    second under "bev"; the model reads its BEV image from ``image`` when it has no spherical branch.
     """
-    points = batch.get("points")
-    if "bev" in batch:
-        return points, batch.get("image"), batch["bev"]
-    if "bev" in modalities and "sph" not in modalities:
-        return points, None, batch.get("image")
-    return points, batch.get("image"), None
+    return batch.get("points"), batch.get("image"), batch.get("bev")
 
 
 def translation_stats(dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -266,7 +261,6 @@ def train(
     if len(train_ds) < per_rank_batch * info.world_size:
         raise ValueError(f"the training split has {len(train_ds)} samples, fewer than one batch of {config.batch_size}")
     stats = translation_stats(train_ds)
-    modalities = _model_modalities(model)
     if validate is None:
         from hypliloc.evaluate import validate
 
@@ -335,7 +329,7 @@ def train(
         )
         for i, batch in enumerate(bar):
             batch = batch_to(batch, device)
-            loss, logs = net(*model_inputs(batch, modalities), batch["t"], batch["q"])
+            loss, logs = net(*model_inputs(batch), batch["t"], batch["q"])
             finite = torch.isfinite(loss.detach()).to(torch.float32)
             if info.enabled:  # every rank takes the same decision
                 dist.all_reduce(finite, op=dist.ReduceOp.MIN)
