@@ -22,6 +22,7 @@ import math
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 __all__ = [
     "TINY",
@@ -301,8 +302,9 @@ def _lincomb(vs: list[Tensor], fs: list[Tensor], dtype: torch.dtype) -> Tensor:
 class _RowWise(torch.autograd.Function):
     """``out = sum_t a_t L_{terms[t]}`` (or a per-row result when ``terms`` is None), where
     ``a = rowfn(|L_0|, ..., |L_{J-1}|, *params)`` is float64 per-row arithmetic and ``L_j`` are fixed signed sums
-    of the inputs. The backward rebuilds the small per-row graph of ``rowfn`` and differentiates it with autograd
-    (cheap: shape ``(..., 1)``), then forms each input's gradient as ``g * (...) + sum_j w_j L_j`` in one buffer.
+    of the inputs. The forward records the small per-row graph of ``rowfn`` (shape ``(..., 1)``); the backward
+    differentiates it with autograd, then forms each input's gradient as ``g * (...) + sum_j w_j L_j`` in one
+    buffer, so each big tensor is read a minimal number of times and few big buffers are allocated.
     """
 
     @staticmethod
@@ -310,41 +312,36 @@ class _RowWise(torch.autograd.Function):
         bigs, params = args[:k], args[k:]
         ls = [_combine(bigs, co) for co in combos]
         ns = [_norm64_eager(v, dim) for v in ls]
-        vals = rowfn(ns, *params)
-        ctx.rowfn, ctx.combos, ctx.terms, ctx.dim, ctx.k = rowfn, combos, terms, dim, k
+        ctx.combos, ctx.terms, ctx.dim, ctx.k = combos, terms, dim, k
         ctx.shapes = [b.shape for b in bigs]
+        with torch.enable_grad():
+            ns_ = [n.requires_grad_(True) for n in ns]
+            params_ = [p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params]
+            vals = rowfn(ns_, *params_)
+        ctx.graph = (ns_, [p for p in params_ if isinstance(p, Tensor)], vals)
         ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
-        ctx.float_params = [None if isinstance(p, Tensor) else p for p in params]
-        ctx.save_for_backward(*ls, *ns, *[p for p in params if isinstance(p, Tensor)])
+        ctx.save_for_backward(*ls)
+        vals = [v.detach() for v in vals]
         if terms is None:
             return vals[0]
         return _lincomb([ls[t] for t in terms], vals, bigs[0].dtype)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, g):
-        saved = ctx.saved_tensors
-        nl = len(ctx.combos)
-        ls, ns, tparams = saved[:nl], saved[nl : 2 * nl], list(saved[2 * nl :])
-        dtype, dim = ls[0].dtype, ctx.dim
-        with torch.enable_grad():
-            ns_ = [n.detach().requires_grad_(True) for n in ns]
-            params, leaves = [], []
-            for is_t, fp in zip(ctx.param_is_tensor, ctx.float_params):
-                if is_t:
-                    p = tparams.pop(0).detach().requires_grad_(True)
-                    leaves.append(p)
-                    params.append(p)
-                else:
-                    params.append(fp)
-            vals = ctx.rowfn(ns_, *params)
-            if ctx.terms is None:
-                outs, gouts = [vals[0]], [g]
-            else:
-                outs = vals
-                gouts = [_rowdot(g, ls[t], dim).sum_to_size(v.shape) for t, v in zip(ctx.terms, vals)]
-            grads = torch.autograd.grad(outs, ns_ + leaves, gouts, allow_unused=True)
+        ls = ctx.saved_tensors
+        ns_, leaves, vals_g = ctx.graph
+        dtype, dim, nl = ls[0].dtype, ctx.dim, len(ctx.combos)
+        if ctx.terms is None:
+            outs, gouts = [vals_g[0]], [g]
+        else:
+            outs = vals_g
+            gouts = [_rowdot(g, ls[t], dim).sum_to_size(v.shape) for t, v in zip(ctx.terms, vals_g)]
+        # retain_graph: the per-row graph is tiny, and a second backward (retain_graph=True upstream) reuses it
+        grads = torch.autograd.grad(outs, ns_ + leaves, gouts, allow_unused=True, retain_graph=True)
         gns, gleaves = grads[:nl], list(grads[nl:])
-        vals = [v.detach() for v in vals]
+        ns = [n.detach() for n in ns_]
+        vals = [v.detach() for v in vals_g]
         big_grads = []
         for kk in range(ctx.k):
             if not ctx.needs_input_grad[5 + kk]:

@@ -107,3 +107,39 @@ def test_eager_backward_on_large_batches_matches_geoopt():
         torch.testing.assert_close(o1, o2, rtol=1e-8, atol=1e-10, msg=lambda m, name=name: f"{name}: {m}")
         for k, (p, q) in enumerate(zip(g1, g2)):
             torch.testing.assert_close(p, q, rtol=1e-7, atol=1e-9, msg=lambda m, name=name, k=k: f"{name} grad {k}: {m}")
+
+
+@pytest.mark.parametrize("radius", [1.0, 8.0, 14.0])
+def test_float32_gradients_agree_with_float64(radius):
+    """The float32 backward (input-dtype dots and buffers, float64 per-row factors) tracks the float64 one,
+    also near the boundary, where the gradients are large. Rows whose result lies beyond the float32 boundary
+    (radius 16.6, where float32 clips and float64 does not) compare different functions and are left out."""
+    n, d = 2000, 32
+    x = ball_points(torch.full((n, 1), radius, dtype=F64) * torch.rand(n, 1, dtype=F64), directions((n, d), 50, F64), 1.0)
+    y = ball_points(torch.full((n, 1), radius, dtype=F64), directions((n, d), 51, F64), 1.0)
+    x, y = x.float().double(), y.float().double()  # the same points in both dtypes
+    w = _vec(52, (n, d)).float().double()
+    ops = {
+        "mobius_add": lambda a, b: P.mobius_add(a, b),
+        "dist": lambda a, b: P.dist(a, b),
+        "logmap": lambda a, b: P.logmap(a, b),
+        "logmap0": lambda a, b: P.logmap0(a) + P.dist0(b)[..., None],
+        "expmap": lambda a, b: P.expmap(a, b * 1e-3),
+    }
+    # artanh near 1 (logmap0) and the cancelling terms of logmap's gradient at a base point near the boundary:
+    # measured 5.6e-5 and 1.2e-3 at radius 14 (1e-6 or better up to radius 4)
+    bounds = {"logmap": 5e-3 if radius > 10 else 2e-4, "logmap0": 2e-4}
+    for name, fn in ops.items():
+        grads, outs = {}, {}
+        for dt in (torch.float32, torch.float64):
+            a, b = x.to(dt).requires_grad_(True), y.to(dt).requires_grad_(True)
+            outs[dt] = out = fn(a, b)
+            weight = w.to(dt) if out.shape == w.shape else w[:, 0].to(dt)
+            grads[dt] = torch.autograd.grad((out * weight).sum(), (a, b))
+        o64 = outs[torch.float64].detach()
+        keep = P.dist0(o64) < 15.0 if name in ("mobius_add", "expmap") else torch.ones(n, dtype=torch.bool)
+        assert keep.sum() > n // 10
+        for g32, g64 in zip(grads[torch.float32], grads[torch.float64]):
+            assert torch.isfinite(g32).all()
+            err = (g32.double() - g64).norm(dim=-1) / g64.norm(dim=-1).clamp_min(1e-30)
+            assert err[keep].max().item() < bounds.get(name, 1e-5), (name, err[keep].max().item())
