@@ -390,3 +390,79 @@ def rowwise(
         vals = rowfn(ns, *params)
         return vals[0] if terms is None else _lincomb([ls[t] for t in terms], vals, dtype)
     return _RowWise.apply(rowfn, combos, terms, dim, len(bigs), *bigs, *params)
+
+
+class _ShiftedRowWise(torch.autograd.Function):
+    """``out = a_0 s + a_1 x`` with ``s = x + phi v``, ``phi = prefn(|x|, |v|, *params)`` and
+    ``(a_0, a_1) = rowfn(|x|, |v|, |s|, *params)`` (float64 per-row). This is the shape of the exponential map
+    ``x (+) (phi v)``; like :class:`_RowWise` it records the per-row graph and forms each gradient in one buffer.
+    """
+
+    @staticmethod
+    def forward(ctx, prefn, rowfn, dim, x, v, *params):
+        nx, nv = _norm64_eager(x, dim), _norm64_eager(v, dim)
+        with torch.enable_grad():
+            nx.requires_grad_(True)
+            nv.requires_grad_(True)
+            params_ = [p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params]
+            phi = prefn([nx, nv], *params_)
+        s = torch.addcmul(x, v, phi.detach().to(x.dtype))
+        ns = _norm64_eager(s, dim)
+        with torch.enable_grad():
+            ns.requires_grad_(True)
+            vals = rowfn([nx, nv, ns], *params_)
+        ctx.graph = (nx, nv, ns, phi, [p for p in params_ if isinstance(p, Tensor)], vals)
+        ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
+        ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
+        ctx.save_for_backward(x, v, s)
+        return _lincomb([s, x], [t.detach() for t in vals], x.dtype)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g):
+        x, v, s = ctx.saved_tensors
+        nx, nv, ns, phi, leaves, vals = ctx.graph
+        dtype, dim = x.dtype, ctx.dim
+        gouts = [_rowdot(g, s, dim).sum_to_size(vals[0].shape), _rowdot(g, x, dim).sum_to_size(vals[1].shape)]
+        g1 = torch.autograd.grad(vals, [nx, nv, ns] + leaves, gouts, allow_unused=True, retain_graph=True)
+        a0, a1 = (t.detach() for t in vals)
+        # gradient w.r.t. s as a big tensor; s = x + phi v passes it on to x, v and phi
+        gs = g * a0.to(dtype)
+        if g1[2] is not None:
+            gs = _accumulate(gs, s, _norm_grad_coef(g1[2], ns.detach(), dtype))
+        gphi = _rowdot(gs, v, dim).sum_to_size(phi.shape)
+        g2 = torch.autograd.grad([phi], [nx, nv] + leaves, [gphi], allow_unused=True, retain_graph=True)
+
+        def add(a, b):
+            return b if a is None else (a if b is None else a + b)
+
+        gnx, gnv = add(g1[0], g2[0]), add(g1[1], g2[1])
+        gv = None
+        if ctx.needs_input_grad[4]:
+            gv = gs * phi.detach().to(dtype)
+            if gnv is not None:
+                gv = _accumulate(gv, v, _norm_grad_coef(gnv, nv.detach(), dtype))
+            gv = gv.sum_to_size(ctx.shapes[1])
+        gx = None
+        if ctx.needs_input_grad[3]:
+            gx = _accumulate(gs, g, a1.to(dtype))  # gs is not needed any more: reuse its buffer
+            if gnx is not None:
+                gx = _accumulate(gx, x, _norm_grad_coef(gnx, nx.detach(), dtype))
+            gx = gx.sum_to_size(ctx.shapes[0])
+        gleaves = [add(a, b) for a, b in zip(g1[3:], g2[2:])]
+        param_grads = [gleaves.pop(0) if is_t else None for is_t in ctx.param_is_tensor]
+        return (None, None, None, gx, gv, *param_grads)
+
+
+def shifted_rowwise(prefn, rowfn, x: Tensor, v: Tensor, params: tuple = (), dim: int = -1) -> Tensor:
+    """Evaluate ``a_0 (x + phi v) + a_1 x`` (see :class:`_ShiftedRowWise`); plain differentiable ops under
+    ``torch.compile``."""
+    dtype = torch.promote_types(x.dtype, v.dtype)
+    x, v = x.to(dtype), v.to(dtype)
+    if torch.compiler.is_compiling():
+        nx = torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+        nv = torch.linalg.vector_norm(v, dim=dim, keepdim=True, dtype=torch.float64)
+        s = x + v * prefn([nx, nv], *params).to(dtype)
+        ns = torch.linalg.vector_norm(s, dim=dim, keepdim=True, dtype=torch.float64)
+        return _lincomb([s, x], rowfn([nx, nv, ns], *params), dtype)
+    return _ShiftedRowWise.apply(prefn, rowfn, dim, x, v, *params)

@@ -40,6 +40,7 @@ from hypgeo._numerics import (
     norm64,
     radius_to_norm,
     rowwise,
+    shifted_rowwise,
     sq_norm64,
     tanh_ratio,
 )
@@ -283,11 +284,25 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     """
     cv = as_curvature(c)
     check_same_size(dim, x=x, v=v)
-    gx = gap(sq_norm64(x, dim), cv, x.dtype)
-    t = cv.sqrt_c * norm64(v, dim) / gx
-    fw = (tanh_ratio(t) / gx).to(v.dtype)
-    gw = torch.clamp_min(_sech2(t), gap_floor(v.dtype))
-    return _gyro_sum(x, x + v * fw, gx, gw, cv, dim=dim)[0]
+    return shifted_rowwise(_rf_expmap_shift, _rf_expmap, x, v, (cv.c, x.dtype), dim)
+
+
+def _rf_expmap_shift(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> Tensor:
+    """``phi`` with ``w = phi v`` the second summand of :func:`expmap`: ``tanh(t)/(sqrt(c)|v|)``,
+    ``t = sqrt(c)|v| / g_x`` (``lambda_x / 2 = 1 / g_x``)."""
+    nx, nv = ns
+    cv = Curvature.of(c)
+    gx = gap(nx.square(), cv, dtype)
+    return tanh_ratio(cv.sqrt_c * nv / gx) / gx
+
+
+def _rf_expmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+    """Factors of ``x (+) w`` from ``|x|, |v|, |x + w|``, with the exact gap ``sech^2(t)`` of ``w``."""
+    nx, nv, n_s = ns
+    cv = Curvature.of(c)
+    gx = gap(nx.square(), cv, dtype)
+    gw = torch.clamp_min(_sech2(cv.sqrt_c * nv / gx), gap_floor(dtype))
+    return _gyro_factors(gx, gw, c * n_s.square(), dtype)
 
 
 def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
