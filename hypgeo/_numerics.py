@@ -10,10 +10,17 @@ Strategy (see ``docs/numerics.md``):
 * The default boundary of the ball of curvature ``-c`` is ``sqrt(c)|x| <= 1 - eps(dtype)``: two float steps
   below the sphere, the largest radius a point can keep after componentwise rounding. It allows a hyperbolic
   distance from the origin of ``ln(2/eps - 1)/sqrt(c)``: 16.6 in float32, 36.7 in float64.
+  In float64 the stored point's own rounding moves its gap by a few ulps, so a point put on the boundary
+  measures 35.8-37 from the origin (36.3 at c = 1); float32 points are resolved exactly.
 * Inputs on or outside the sphere never produce NaN or Inf: the gap is floored at ``eps(dtype)/2`` (a point just
   beyond the last float below the sphere), so such points behave like points at distance ``ln(8/eps)/sqrt(c)``.
 * Ratios such as ``tanh(t)/t`` and ``asinh(t)/t`` are evaluated with ``|t|`` floored at :data:`TINY`; both are
   flat at 0 to float64 precision, so the floor changes no value and gives the right (zero) derivative there.
+* Speed: in eager mode the hot ops run as :func:`rowwise` / :func:`shifted_rowwise` autograd Functions: float64
+  norms in cache-sized chunks, results formed in one buffer, and a backward that differentiates the small per-row
+  graph with autograd and writes each input's gradient into one buffer. Fresh ``(..., D)`` buffers (page faults)
+  and passes over them are what cost time on CPU. Under ``torch.compile`` the same per-row functions run as plain
+  differentiable ops, which the compiler fuses.
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from torch.autograd.function import once_differentiable
 
 __all__ = [
     "TINY",
+    "rowwise",
+    "shifted_rowwise",
     "Curvature",
     "as_curvature",
     "boundary_margin",

@@ -90,39 +90,31 @@ def _sech2(t: Tensor) -> Tensor:
     return 4.0 * e / (1.0 + e).square()
 
 
-def _gyro_sum(
-    x: Tensor, s: Tensor, gx: Tensor, gy: Tensor, cv: Curvature, negate_x: bool = False, dim: int = -1
-) -> tuple[Tensor, Tensor]:
-    r"""Core of Mobius addition ``x (+) y``, given ``s = x + y`` and the gaps ``gx = 1 - c|x|^2``,
-    ``gy = 1 - c|y|^2`` (float64, ``(..., 1)``). With ``negate_x`` it computes ``(-x) (+) y`` from
-    ``s = y - x`` instead.
+def _gyro_factors(gx: Tensor, gy: Tensor, cs2: Tensor, dtype: torch.dtype) -> list[Tensor]:
+    r"""Per-row factors ``(f_s, f_x)`` of Mobius addition ``x (+) y = f_s s + f_x x`` with ``s = x + y``, from the
+    gaps ``gx = 1 - c|x|^2``, ``gy = 1 - c|y|^2`` and ``cs2 = c|s|^2`` (float64, ``(..., 1)``).
 
     Written without cancellation: :math:`1 + 2c\langle x,y\rangle + c\|y\|^2 = g_x + c\|s\|^2` and
     :math:`1 + 2c\langle x,y\rangle + c^2\|x\|^2\|y\|^2 = g_x g_y + c\|s\|^2`, so
 
     .. math:: x \oplus_c y = \frac{g_x s + c\|s\|^2 x}{g_x g_y + c\|s\|^2},\qquad
-              1 - c\|x \oplus_c y\|^2 = \frac{g_x g_y}{g_x g_y + c\|s\|^2}.
+              1 - c\|x \oplus_c y\|^2 = \frac{g_x g_y}{g_x g_y + c\|s\|^2},
 
-    Returns the point (capped at the default boundary) and its float64 gap.
+    and a result beyond the default boundary is scaled back onto it (:func:`hypgeo._numerics.boundary_scale`).
     """
-    dtype = s.dtype
-    cs2 = cv.c * sq_norm64(s, dim)
-    den = gx * gy + cs2
-    g_out = gx * gy / den
-    scale = boundary_scale(g_out, dtype) / den
-    fs = (gx * scale).to(dtype)
-    fx = (cs2 * scale).to(dtype)
-    if negate_x:
-        fx = -fx
-    g_out = torch.clamp_min(g_out, min_gap(dtype))
-    return s * fs + x * fx, g_out
-
-
-def _gyro_factors(gx: Tensor, gy: Tensor, cs2: Tensor, dtype: torch.dtype) -> list[Tensor]:
-    """Factors ``(f_s, f_x)`` of :func:`_gyro_sum`'s result ``f_s s + f_x x``, capped at the boundary."""
     den = gx * gy + cs2
     scale = boundary_scale(gx * gy / den, dtype) / den
     return [gx * scale, cs2 * scale]
+
+
+def _gyro_sum_with_gap(x: Tensor, s: Tensor, gx: Tensor, gy: Tensor, cv: Curvature, dim: int) -> tuple[Tensor, Tensor]:
+    """``x (+) y`` from ``s = x + y`` and the gaps of ``x`` and ``y`` (:func:`_gyro_factors`), with the float64
+    gap of the result, ``max(g_x g_y / (g_x g_y + c|s|^2), min_gap)``: exact, unlike one measured from the
+    rounded point."""
+    cs2 = cv.c * sq_norm64(s, dim)
+    fs, fx = _gyro_factors(gx, gy, cs2, s.dtype)
+    g_out = torch.clamp_min(gx * gy / (gx * gy + cs2), min_gap(s.dtype))
+    return s * fs.to(s.dtype) + x * fx.to(s.dtype), g_out
 
 
 def _rf_mobius_add(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
@@ -138,7 +130,7 @@ def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) 
     .. math:: x \oplus_c y = \frac{(1 + 2c\langle x,y\rangle + c\|y\|^2)\,x + (1 - c\|x\|^2)\,y}
                                   {1 + 2c\langle x,y\rangle + c^2\|x\|^2\|y\|^2}
 
-    evaluated in the cancellation-free form of :func:`_gyro_sum` (exact at ``y = -x``).
+    evaluated in the cancellation-free form of :func:`_gyro_factors` (exact at ``y = -x``).
     ``x, y: (..., D)`` -> ``(..., D)``.
     """
     cv = as_curvature(c)
@@ -530,14 +522,14 @@ def dist2plane(
     .. math:: d_c(x, \tilde H_{a,p}) = \frac{1}{\sqrt c}\operatorname{asinh}\Big(
               \frac{2\sqrt c\,|\langle z, a\rangle|}{(1 - c\|z\|^2)\,\|a\|}\Big),\qquad z = (-p) \oplus_c x,
 
-    the gap of ``z`` coming exactly from :func:`_gyro_sum`. ``signed`` keeps the sign of
+    the gap of ``z`` coming exactly from :func:`_gyro_sum_with_gap`. ``signed`` keeps the sign of
     :math:`\langle z, a\rangle`. ``x, p, a: (..., D)`` -> ``(...)``.
     """
     cv = as_curvature(c)
     check_same_size(dim, x=x, p=p, a=a)
     gp = gap(sq_norm64(p, dim), cv, p.dtype)
     gx = gap(sq_norm64(x, dim), cv, x.dtype)
-    z, gz = _gyro_sum(p, x - p, gp, gx, cv, negate_x=True, dim=dim)
+    z, gz = _gyro_sum_with_gap(-p, x - p, gp, gx, cv, dim)
     za = dot64(z, a, dim)
     na = torch.clamp_min(norm64(a, dim), TINY)
     arg = 2.0 * cv.sqrt_c * za / (gz * na)
