@@ -40,10 +40,16 @@ def test_module_times_cover_the_forward():
     torch.manual_seed(0)
     model = B.build_bench_model("tiny").eval()
     rows = B.module_times(model, B.make_inputs(model.config, torch.device("cpu")), runs=1)
-    names = [n for n, _ in rows]
+    names = [n for n, _, _ in rows]
     assert names[0] == "(whole forward)" and "backbones.3d" in names and "blocks.0" in names
-    whole = rows[0][1]
-    assert 0 < sum(ms for _, ms in rows[1:]) <= whole * 1.05
+    whole_wall, whole_cpu = rows[0][1], rows[0][2]
+    assert 0 < sum(w for _, w, _ in rows[1:]) <= whole_wall * 1.05
+    assert 0 < sum(c for _, _, c in rows[1:]) <= whole_cpu * 1.05 + 1.0
+
+
+def test_profile_report_tables():
+    text = B.profile_report("tiny", runs=1, threads=1, row_limit=5)
+    assert "| backbones.3d |" in text and "Top operators by self CPU time" in text
 
 
 def test_bad_arguments():

@@ -205,37 +205,45 @@ def bench(
     return result
 
 
-def module_times(model, inputs: tuple, runs: int = 10, bf16: bool = False) -> list[tuple[str, float]]:
-    """Mean wall time (ms) per call of each module two levels below the root (``backbones.3d``, ``blocks.0``, ...),
-    measured with forward hooks, largest first."""
-    totals: dict[str, float] = {}
-    starts: dict[str, float] = {}
+def module_times(model, inputs: tuple, runs: int = 10, bf16: bool = False) -> list[tuple[str, float, float]]:
+    """Per forward, the wall time and the process CPU time (ms) of each module two levels below the root
+    (``backbones.3d``, ``blocks.0``, ...), measured with forward hooks: rows ``(name, wall_ms, cpu_ms)``, the whole
+    forward first, then largest wall time first. With one thread the CPU time is the work itself, unaffected by
+    other jobs on the machine."""
+    totals: dict[str, list[float]] = {}
+    starts: dict[str, tuple[float, float]] = {}
+
+    def now() -> tuple[float, float]:
+        return time.perf_counter(), time.process_time()
+
+    def stop(name: str) -> None:
+        (w0, c0), (w1, c1) = starts[name], now()
+        acc = totals.setdefault(name, [0.0, 0.0])
+        acc[0] += w1 - w0
+        acc[1] += c1 - c0
+
     hooks = []
     targets = []
     for name, child in model.named_children():
         kids = list(child.named_children()) if isinstance(child, (torch.nn.ModuleDict, torch.nn.ModuleList)) else []
         targets += [(f"{name}.{k}", m) for k, m in kids] if kids else [(name, child)]
     for name, mod in targets:
-        hooks.append(mod.register_forward_pre_hook(lambda m, a, n=name: starts.__setitem__(n, time.perf_counter())))
-        hooks.append(
-            mod.register_forward_hook(
-                lambda m, a, o, n=name: totals.__setitem__(n, totals.get(n, 0.0) + time.perf_counter() - starts[n])
-            )
-        )
+        hooks.append(mod.register_forward_pre_hook(lambda m, a, n=name: starts.__setitem__(n, now())))
+        hooks.append(mod.register_forward_hook(lambda m, a, o, n=name: stop(n)))
     points, image, bev = inputs
     try:
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             model(points, image, bev=bev)
             totals.clear()
-            t0 = time.perf_counter()
+            w0, c0 = now()
             for _ in range(runs):
                 model(points, image, bev=bev)
-            whole = (time.perf_counter() - t0) / runs * 1000
+            w1, c1 = now()
     finally:
         for h in hooks:
             h.remove()
-    rows = sorted(((n, v / runs * 1000) for n, v in totals.items()), key=lambda r: -r[1])
-    return [("(whole forward)", whole), *rows]
+    rows = sorted(((n, w / runs * 1000, c / runs * 1000) for n, (w, c) in totals.items()), key=lambda r: -r[1])
+    return [("(whole forward)", (w1 - w0) / runs * 1000, (c1 - c0) / runs * 1000), *rows]
 
 
 def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_last: bool = False,
@@ -251,9 +259,14 @@ def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_
         model = model.to(memory_format=torch.channels_last)
     inputs = make_inputs(model.config, torch.device("cpu"), channels_last)
     rows = module_times(model, inputs, runs=runs, bf16=bf16)
-    whole = rows[0][1]
-    lines = [f"### Time per module ({preset}, batch 1, mean of {runs})", "", "| module | ms | share |", "|---|---:|---:|"]
-    lines += [f"| {n} | {ms:.2f} | {100 * ms / whole:.0f}% |" for n, ms in rows]
+    whole_cpu = rows[0][2]
+    lines = [
+        f"### Time per module ({preset}, batch 1, {torch.get_num_threads()} threads, mean of {runs})",
+        "",
+        "| module | wall ms | CPU ms | CPU share |",
+        "|---|---:|---:|---:|",
+    ]
+    lines += [f"| {n} | {w:.2f} | {c:.2f} | {100 * c / whole_cpu:.0f}% |" for n, w, c in rows]
     points, image, bev = inputs
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         with profile(activities=[ProfilerActivity.CPU]) as prof:
