@@ -77,11 +77,12 @@ def test_gyration_is_an_isometry_of_the_euclidean_norm(data, shape, c):
     data=st.data(),
     shape=shapes(),
     c=CURVATURES,
-    r1=st.floats(-3, 3),
-    r2=st.floats(-3, 3),
+    r1=st.floats(-2, 2),
+    r2=st.floats(-2, 2),
 )
 def test_scalar_multiplication_laws(data, shape, c, r1, r2):
-    x = pts(data, shape, c, 3.0)
+    # |r1 r2| <= 4 and radius <= 2.5 keep every result within radius 10 (float64 resolves distance to ~1e-12)
+    x = pts(data, shape, c, 2.5)
     m = lambda r, p: P.mobius_scalar_mul(r, p, c=c)  # noqa: E731
     # distributive: (r1 + r2) x = r1 x (+) r2 x; scalar associative: (r1 r2) x = r1 (r2 x)
     assert_same_point(m(r1 + r2, x), P.mobius_add(m(r1, x), m(r2, x), c=c), c, tol=1e-6)
