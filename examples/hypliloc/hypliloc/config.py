@@ -8,8 +8,10 @@ Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, sized for ``make demo`` (about 8 minutes of training on
-  2 CPU cores); cosine schedule.
+* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 30 epochs, batch 16, Adam lr 1e-3 without
+  weight decay, cosine schedule, ``sq_init = 0``, one intra-op thread plus one loader process. Chosen from short
+  runs on the default city: with lr 2e-3 and weight decay 5e-4 (``sq_init`` -3 or 0) the validation error stayed at
+  the constant-pose baseline's for 4-8 epochs; lr 1e-3 without weight decay had left it by epoch 8.
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ class TrainConfig:
     sx_init: float = 0.0
     sq_init: float = -3.0
     seed: int = 0
+    #: torch intra-op threads per process; 0 keeps torch's default (one per core). On a machine shared with other
+    #: jobs, 1 avoids threads waiting on each other (measured: 8x faster training on a loaded 2-core machine)
+    threads: int = 0
     num_workers: int = 2
     #: "bf16": torch.autocast bfloat16 in forward (CPU AMX or GPU); "none": float32
     amp: str = "none"
@@ -74,8 +79,8 @@ class TrainConfig:
         for name in ("epochs", "batch_size", "eval_every", "eval_batch_size", "step_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.num_workers < 0:
-            raise ValueError(f"num_workers must be >= 0, got {self.num_workers}")
+        if self.num_workers < 0 or self.threads < 0:
+            raise ValueError(f"num_workers and threads must be >= 0, got {self.num_workers}, {self.threads}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.weight_decay < 0 or self.grad_clip < 0:
@@ -104,9 +109,11 @@ PRESETS: dict[str, TrainConfig] = {
         model="tiny",
         epochs=30,
         batch_size=16,
-        lr=2e-3,
-        weight_decay=5e-4,
+        lr=1e-3,
+        weight_decay=0.0,
         schedule="cosine",
+        sq_init=0.0,
+        threads=1,
         num_workers=1,
         eval_every=3,
     ),

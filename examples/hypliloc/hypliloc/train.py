@@ -239,6 +239,8 @@ def train(
     interruption would (for resume tests). Returns ``{"epoch", "best", "out_dir", "last", "best_path"}``.
     """
     out_dir = Path(out_dir)
+    if config.threads:
+        torch.set_num_threads(config.threads)
     device = resolve_device(config.device, int(os.environ.get("LOCAL_RANK", "0")))
     info = setup_distributed(device)
     if config.batch_size % info.world_size:
