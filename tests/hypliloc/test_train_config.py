@@ -51,6 +51,7 @@ def test_every_field_is_a_flag():
         ({"gamma": 1.5}, "gamma"),
         ({"nonfinite": "ignore"}, "nonfinite"),
         ({"num_workers": -1}, "num_workers"),
+        ({"threads": -2}, "threads"),
     ],
 )
 def test_bad_values(bad, match):
