@@ -13,7 +13,7 @@ One run measures three tables and prints them as markdown (and writes them with 
 
 Usage::
 
-    python benchmarks/geometry.py [--out runs/demo/geometry.md] [--quick] [--repeats N]
+    python benchmarks/geometry.py [--out runs/demo/geometry.md] [--quick] [--repeats N] [--threads N]
 
 ``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing).
 """
@@ -306,7 +306,12 @@ def main(argv: Sequence[str] | None = None) -> str:
     parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
     parser.add_argument("--repeats", type=int, help="speed repeats (median reported); default 5 (2 with --quick)")
+    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
     cfg = PRESETS["quick" if args.quick else "full"]
     if args.repeats is not None:
         if args.repeats < 1:

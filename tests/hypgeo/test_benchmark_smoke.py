@@ -61,7 +61,8 @@ def test_quick_report_meets_the_accuracy_and_range_targets(report):
     assert min(reach[("float64", "hypgeo")]) >= 36.0
 
 
-def test_bad_repeats_is_rejected(capsys):
+@pytest.mark.parametrize("flag", ["--repeats", "--threads"])
+def test_bad_counts_are_rejected(capsys, flag):
     with pytest.raises(SystemExit):
-        _load().main(["--quick", "--repeats", "0"])
-    assert "--repeats must be >= 1, got 0" in capsys.readouterr().err
+        _load().main(["--quick", flag, "0"])
+    assert f"{flag} must be >= 1, got 0" in capsys.readouterr().err
