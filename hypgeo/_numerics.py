@@ -195,8 +195,9 @@ def _norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
     return torch.where(n > 0, g / torch.where(n > 0, n, 1.0), 0.0).clamp(-big, big).to(dtype)
 
 
-#: Rows per chunk of the eager float64 norm: about 64K elements, so each float64 temporary stays in cache.
-_CHUNK_ELEMENTS = 1 << 16
+#: Elements per chunk of the eager float64 norm: each float64 temporary stays in cache, and a chunk is below
+#: ATen's parallel grain size, so no thread synchronisation per chunk (it costs more than it saves under load).
+_CHUNK_ELEMENTS = 1 << 15
 
 
 def _norm64_eager(x: Tensor, dim: int) -> Tensor:
