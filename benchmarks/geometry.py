@@ -248,14 +248,16 @@ def _machine() -> str:
     )
 
 
-def render(cfg: BenchConfig, acc: list[dict], rng: list[dict], speed: list[dict], command: str) -> str:
-    """The three tables as one markdown document."""
+def render(
+    cfg: BenchConfig, acc: list[dict], rng: list[dict], speed: list[dict], command: str, started: str, machine: str
+) -> str:
+    """The three tables as one markdown document; ``started`` and ``machine`` are taken before measuring."""
     lines = [
         "# Poincare ball geometry: hypgeo beside geoopt",
         "",
         f"Command: `{command}`  ",
-        f"Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC  ",
-        f"Machine: {_machine()}",
+        f"Started: {started}  ",
+        f"Machine: {machine}",
         "",
         f"## Accuracy (float32 inputs, c = 1, D = {cfg.accuracy_dim}, {cfg.accuracy_points} points per radius)",
         "",
@@ -298,7 +300,9 @@ def render(cfg: BenchConfig, acc: list[dict], rng: list[dict], speed: list[dict]
 
 def run(cfg: BenchConfig, command: str) -> str:
     """Measure all three tables and return the markdown report."""
-    return render(cfg, accuracy_table(cfg), range_table(cfg), speed_table(cfg), command)
+    started = f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
+    machine = _machine()
+    return render(cfg, accuracy_table(cfg), range_table(cfg), speed_table(cfg), command, started, machine)
 
 
 def main(argv: Sequence[str] | None = None) -> str:
