@@ -324,6 +324,9 @@ class _RowWise(torch.autograd.Function):
         ns = [_norm64_eager(v, dim) for v in ls]
         ctx.combos, ctx.terms, ctx.dim, ctx.k = combos, terms, dim, k
         ctx.shapes = [b.shape for b in bigs]
+        if not any(ctx.needs_input_grad):  # no backward will come: skip recording the per-row graph
+            vals = rowfn(ns, *params)
+            return vals[0] if terms is None else _lincomb([ls[t] for t in terms], vals, bigs[0].dtype)
         with torch.enable_grad():
             ns_ = [n.requires_grad_(True) for n in ns]
             params_ = [p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params]
@@ -411,6 +414,9 @@ class _ShiftedRowWise(torch.autograd.Function):
     @staticmethod
     def forward(ctx, prefn, rowfn, dim, x, v, *params):
         nx, nv = _norm64_eager(x, dim), _norm64_eager(v, dim)
+        if not any(ctx.needs_input_grad):  # no backward will come: skip recording the per-row graph
+            s = torch.addcmul(x, v, prefn([nx, nv], *params).to(x.dtype))
+            return _lincomb([s, x], rowfn([nx, nv, _norm64_eager(s, dim)], *params), x.dtype)
         with torch.enable_grad():
             nx.requires_grad_(True)
             nv.requires_grad_(True)

@@ -145,3 +145,23 @@ def test_float32_gradients_agree_with_float64(radius):
             assert torch.isfinite(g32).all()
             err = (g32.double() - g64).norm(dim=-1) / g64.norm(dim=-1).clamp_min(1e-30)
             assert err[keep].max().item() < bounds.get(name, 1e-5), (name, err[keep].max().item())
+
+
+def test_no_grad_and_inference_mode_give_the_same_values():
+    n, d = 3000, 64  # large enough for the chunked eager path
+    x = ball_points(torch.full((n, 1), 3.0, dtype=F64), directions((n, d), 60, F64), 1.0).float()
+    v = _vec(61, (n, d)).float() / 10
+    ops = [
+        lambda: P.mobius_add(x, v),
+        lambda: P.expmap(x, v),
+        lambda: P.logmap(x, v),
+        lambda: P.dist(x, v),
+        lambda: P.logmap0(x),
+        lambda: P.project(x, max_radius=2.0),
+    ]
+    for op in ops:
+        ref = op()
+        with torch.no_grad():
+            torch.testing.assert_close(op(), ref, rtol=0, atol=0)
+        with torch.inference_mode():
+            torch.testing.assert_close(op(), ref, rtol=0, atol=0)
