@@ -122,3 +122,12 @@ def test_max_radius_caps_the_hyperbolic_distance_from_the_origin():
 def test_bad_max_radius_raises(r):
     with pytest.raises(ValueError, match="max_radius must be"):
         ToPoincare(1.0, max_radius=r)
+
+
+def test_learnable_curvature_compiles_fullgraph_and_backpropagates():
+    layer = ToPoincare(0.5, learnable_c=True)
+    x = _x(dtype=torch.float32)
+    compiled = torch.compile(layer, fullgraph=True, backend="aot_eager")
+    torch.testing.assert_close(compiled(x), layer(x))
+    compiled(x).square().sum().backward()
+    assert torch.isfinite(layer.curvature.log_c.grad) and layer.curvature.log_c.grad != 0
