@@ -209,19 +209,26 @@ def gyration(u: Tensor, v: Tensor, w: Tensor, *, c: float | Tensor = 1.0, dim: i
         A = -c^2\langle u,w\rangle\|v\|^2 + c\langle v,w\rangle + 2c^2\langle u,v\rangle\langle v,w\rangle,\quad
         B = -c^2\langle v,w\rangle\|u\|^2 - c\langle u,w\rangle,
 
-    :math:`D = 1 + 2c\langle u,v\rangle + c^2\|u\|^2\|v\|^2 = g_u g_v + c\|u+v\|^2`.
+    :math:`D = 1 + 2c\langle u,v\rangle + c^2\|u\|^2\|v\|^2 = g_u g_v + c\|t\|^2` with ``t = u + v``.
+    Evaluated as :math:`A u + B v = B t + (A - B) u`, :math:`A - B = c(g_v\langle t,w\rangle +
+    c\|t\|^2\langle v,w\rangle)`: near ``v = -u`` (where ``D`` is tiny) the two terms no longer cancel.
     ``u, v, w: (..., D)`` -> ``(..., D)``.
     """
     cv = as_curvature(c)
     check_same_size(dim, u=u, v=v, w=w)
     cc = cv.c
-    u2, v2 = sq_norm64(u, dim), sq_norm64(v, dim)
-    uv, uw, vw = dot64(u, v, dim), dot64(u, w, dim), dot64(v, w, dim)
-    den = gap(u2, cv, u.dtype) * gap(v2, cv, v.dtype) + cc * sq_norm64(u + v, dim)
-    a = cc * (vw + cc * (2.0 * uv * vw - uw * v2))
-    b = -cc * (uw + cc * vw * u2)
     dtype = w.dtype
-    return w + u * (2.0 * a / den).to(dtype) + v * (2.0 * b / den).to(dtype)
+    t = u + v
+    u2, v2, t2 = sq_norm64(u, dim), sq_norm64(v, dim), sq_norm64(t, dim)
+    uw, vw, tw = dot64(u, w, dim), dot64(v, w, dim), dot64(t, w, dim)
+    gu, gv = gap(u2, cv, u.dtype), gap(v2, cv, v.dtype)
+    den = gu * gv + cc * t2
+    b = -cc * (uw + cc * vw * u2)
+    amb = cc * (gv * tw + cc * t2 * vw)
+    big = torch.finfo(dtype).max  # a factor beyond the dtype's range multiplies a vanishing t or u: cap it
+    ft = (2.0 * b / den).clamp(-big, big).to(dtype)
+    fu = (2.0 * amb / den).clamp(-big, big).to(dtype)
+    return w + t * ft + u * fu
 
 
 def conformal_factor(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:

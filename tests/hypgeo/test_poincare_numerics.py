@@ -60,6 +60,8 @@ POINT_TANGENT_OPS = {
     "expmap": lambda x, v, c: P.expmap(x, v, c=c),
     "norm": lambda x, v, c: P.norm(x, v, c=c),
     "transp0": lambda x, v, c: P.transp0(x, v, c=c),
+    "parallel_transport": lambda x, v, c: P.parallel_transport(x, x.flip(0), v, c=c),
+    "gyration": lambda x, v, c: P.gyration(x, x.flip(0), v, c=c),
 }
 POINT_OPS = {
     "logmap0": lambda x, c: P.logmap0(x, c=c),
@@ -84,9 +86,10 @@ def test_no_nan_or_inf_forward_or_backward(dtype, c, d, seed):
         finite_fwd_bwd(lambda a, b, op=op: op(a, b, c), x, y)
     x, v = all_pairs(pts, vec)
     for name, op in POINT_TANGENT_OPS.items():
-        if name == "norm":
-            # lambda_x |v| <= 2^26 * 1e30 is finite in float32, its gradient w.r.t. x (~lambda^2 |v|) is not:
-            # the true value overflows, so only the forward is checked at the largest vectors.
+        if name in ("norm", "parallel_transport", "gyration"):
+            # the value is finite, but its gradient w.r.t. the base point scales like lambda^2 |v| (norm) or
+            # |v| / gap^2 (transport near v = -u): the true value overflows float32 at |v| = 1e30, so only the
+            # forward is checked at the largest vectors.
             assert torch.isfinite(op(x, v, c)).all()
             small = v.norm(dim=-1, dtype=torch.float64) < 1e20
             finite_fwd_bwd(lambda a, b, op=op: op(a, b, c), x[small], v[small])
