@@ -91,3 +91,45 @@ def test_conformal_factor_closed_form(data, shape, c):
     ref = 2 / (1 - c * x.square().sum(-1))
     torch.testing.assert_close(P.conformal_factor(x, c=c), ref, rtol=1e-9, atol=0)
     assert P.conformal_factor(x, c=c, keepdim=True).shape == x.shape[:-1] + (1,)
+
+
+@given(data=st.data(), shape=shapes(max_dim=16), c=CURVATURES)
+def test_dim_argument_matches_the_last_axis(data, shape, c):
+    """Every op with a vector axis other than the last gives the transposed result of the last-axis op."""
+    shape = (2,) + shape  # at least two axes
+    x, y = pts(data, shape, c), pts(data, shape, c)
+    v = data.draw(tangents(shape))
+    m = torch.randn(3, shape[-1], generator=torch.Generator().manual_seed(0), dtype=x.dtype)
+    t = lambda a: a.movedim(-1, 0)  # noqa: E731  vectors along dim 0
+    point_ops = {
+        "mobius_add": lambda a, b, d: P.mobius_add(a, b, c=c, dim=d),
+        "mobius_sub": lambda a, b, d: P.mobius_sub(a, b, c=c, dim=d),
+        "logmap": lambda a, b, d: P.logmap(a, b, c=c, dim=d),
+        "expmap": lambda a, b, d: P.expmap(a, b / 10, c=c, dim=d),
+        "gyration": lambda a, b, d: P.gyration(a, b, a - b, c=c, dim=d),
+        "parallel_transport": lambda a, b, d: P.parallel_transport(a, b, b - a, c=c, dim=d),
+        "transp0": lambda a, b, d: P.transp0(a, b, c=c, dim=d),
+        "geodesic": lambda a, b, d: P.geodesic(0.4, a, b, c=c, dim=d),
+        "expmap0": lambda a, b, d: P.expmap0(b, c=c, dim=d),
+        "logmap0": lambda a, b, d: P.logmap0(a, c=c, dim=d),
+        "project": lambda a, b, d: P.project(b, c=c, max_radius=1.0, dim=d),
+        "mobius_scalar_mul": lambda a, b, d: P.mobius_scalar_mul(1.5, a, c=c, dim=d),
+        "mobius_matvec": lambda a, b, d: P.mobius_matvec(m, a, c=c, dim=d),
+    }
+    for name, op in point_ops.items():
+        torch.testing.assert_close(op(t(x), t(y), 0), t(op(x, y, -1)), msg=lambda s, name=name: f"{name}: {s}")
+    row_ops = {
+        "dist": lambda a, b, d: P.dist(a, b, c=c, dim=d),
+        "dist0": lambda a, b, d: P.dist0(a, c=c, dim=d),
+        "inner": lambda a, b, d: P.inner(a, b, c=c, dim=d),
+        "norm": lambda a, b, d: P.norm(a, b, c=c, dim=d),
+        "conformal_factor": lambda a, b, d: P.conformal_factor(a, c=c, dim=d),
+        "dist2plane": lambda a, b, d: P.dist2plane(a, b, a + 1.0, c=c, dim=d),
+    }
+    for name, op in row_ops.items():
+        b = v if name in ("inner", "norm") else y
+        torch.testing.assert_close(op(t(x), t(b), 0), op(x, b, -1), msg=lambda s, name=name: f"{name}: {s}")
+    # weighted midpoint: points along one axis, vectors along another
+    torch.testing.assert_close(
+        P.weighted_midpoint(t(x), c=c, dim=0, reducedim=1), t(P.weighted_midpoint(x, c=c, dim=-1, reducedim=0))
+    )
