@@ -242,7 +242,8 @@ def _machine() -> str:
         pass
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (
-        f"{cpu}, {os.cpu_count()} logical cores, torch {torch.__version__} (intra-op threads: {torch.get_num_threads()}), "
+        f"{cpu}, {os.cpu_count()} logical cores, torch {torch.__version__} "
+        f"(intra-op threads: {torch.get_num_threads()}), "
         f"geoopt {geoopt.__version__}, hypgeo {hypgeo.__version__}, Python {platform.python_version()}; "
         f"1-minute load average at the start: {load:.2f}"
     )
