@@ -45,6 +45,7 @@ def test_metrics_json_layout_and_values(trained, tmp_path):
     assert res["mean"]["n"] == 12 and res["split"] == "test" and res["epoch"] == 1
     assert [r["threshold"] for r in res["outlier_filter"]["rows"]] == [None, 25, 10, 7, 5, 3, 1]
     assert (tmp_path / "trajectory.png").stat().st_size > 10_000
+    assert res["heads"]["fused"] == res["mean"]  # the fake's only head is the answer
 
     # recompute by hand: de-normalise with the training stats, qexp the log-quaternions
     model = fakes.FakeModel()

@@ -156,7 +156,7 @@ def test_outputs_log_best_and_loss_weights_are_optimised(tmp_path):
     for r in log:
         assert {"loss", "l_t", "l_q"} <= r["train"].keys() and r["samples_per_s"] > 0
         assert {"t_mean", "t_median", "r_mean", "r_median", "n", "runs"} <= r["val"].keys()
-        assert set(r["val"]["runs"]) == {"a", "b"}
+        assert set(r["val"]["runs"]) == {"a", "b"} and set(r["val"]["heads"]) == {"fused"}
     best_epoch = min(log, key=lambda r: r["val"]["t_mean"])["epoch"]
     assert result["best"]["epoch"] == best_epoch
     assert load_checkpoint(tmp_path / "best.pt")["epoch"] == best_epoch

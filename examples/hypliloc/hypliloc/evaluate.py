@@ -5,7 +5,8 @@ rotations recovered from the predicted log-quaternion with ``qexp``; errors as i
 Outputs in ``--out``:
 
 * ``metrics.json``: ``{"runs": {RUN: {t_mean, t_median, r_mean, r_median, n}}, "mean": {...}, "baseline": {...},
-  "baseline_runs": {...}, "outlier_filter": {...}, "error_filter": {...}, "split", "checkpoint", "epoch"}``
+  "baseline_runs": {...}, "outlier_filter": {...}, "error_filter": {...}, "heads": {HEAD: {...}}, "split",
+  "checkpoint", "epoch"}``
   (metres, degrees; ``mean`` is the unweighted mean over runs, ``baseline`` the same for the constant predictor
   of the training runs' mean pose);
 * ``trajectory.png``: ground truth beside prediction per run (hypliloc.plots);
@@ -45,16 +46,18 @@ def predict(
     amp: str = "none",
     num_workers: int = 0,
 ) -> dict:
-    """Run the fused head over ``dataset`` in order.
+    """Run the model over ``dataset`` in order.
 
-    Returns numpy arrays ``t_pred, t_gt: (N, 3)`` (normalised), ``u_pred, u_gt: (N, 3)`` (log-quaternions) and
-    ``run: (N,)`` run names.
+    Returns numpy arrays ``t_pred, t_gt: (N, 3)`` (normalised; the prediction is the model's answer, the fused
+    head), ``u_pred, u_gt: (N, 3)`` (log-quaternions), ``run: (N,)`` run names, and ``heads``: ``{name: {"t_pred",
+    "u_pred"}}`` for every head of the output (diagnostics: which branch learned what).
     """
     device = torch.device(device)
     was_training = model.training
     model.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     out: dict[str, list] = {"t_pred": [], "u_pred": [], "t_gt": [], "u_gt": [], "run": []}
+    heads: dict[str, dict[str, list]] = {}
     for batch in loader:
         points, image, bev = (x.to(device) if x is not None else None for x in model_inputs(batch))
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
@@ -64,11 +67,25 @@ def predict(
         out["t_gt"].append(batch["t"].numpy())
         out["u_gt"].append(batch["q"].numpy())
         out["run"].extend(str(r) for r in batch["run"])
+        for name, h in y.get("heads", {}).items():
+            acc = heads.setdefault(name, {"t_pred": [], "u_pred": []})
+            acc["t_pred"].append(h["t"].float().cpu().numpy())
+            acc["u_pred"].append(h["q"].float().cpu().numpy())
     model.train(was_training)
     if not out["run"]:
         raise ValueError("the dataset to evaluate is empty")
     res = {k: np.concatenate(v).astype(np.float64) for k, v in out.items() if k != "run"}
     res["run"] = np.asarray(out["run"])
+    res["heads"] = {n: {k: np.concatenate(v).astype(np.float64) for k, v in h.items()} for n, h in heads.items()}
+    return res
+
+
+def head_metrics(pred: dict, stats: tuple) -> dict:
+    """``{head: mean-over-runs summary}`` of every head in :func:`predict`'s output."""
+    res = {}
+    for name, h in pred.get("heads", {}).items():
+        e = pose_errors({**pred, **h}, stats)
+        res[name] = M.per_run_metrics(e["t_err"], e["r_err"], e["run"])["mean"]
     return res
 
 
@@ -96,10 +113,11 @@ def pose_errors(pred: dict, stats: tuple) -> dict:
 
 def validate(model: nn.Module, dataset, stats: tuple, config, device) -> dict:
     """The validation summary the training loop logs: the mean over validation runs of the four statistics,
-    plus ``"runs"`` per run."""
-    pred = pose_errors(predict(model, dataset, batch_size=config.eval_batch_size, device=device, amp=config.amp), stats)
+    plus ``"runs"`` per run and ``"heads"`` (the same means for every head of the model)."""
+    raw = predict(model, dataset, batch_size=config.eval_batch_size, device=device, amp=config.amp)
+    pred = pose_errors(raw, stats)
     res = M.per_run_metrics(pred["t_err"], pred["r_err"], pred["run"])
-    return {**res["mean"], "runs": res["runs"]}
+    return {**res["mean"], "runs": res["runs"], "heads": head_metrics(raw, stats)}
 
 
 def dataset_poses(dataset, stats: tuple) -> tuple[np.ndarray, np.ndarray]:
@@ -187,9 +205,11 @@ def evaluate(
         kw = {} if mods is None else {"modalities": mods}
         datasets = {"train": LidarPoseDataset(data, "train", **kw), split: LidarPoseDataset(data, split, **kw)}
     stats = (state["stats"]["t_mean"].numpy(), state["stats"]["t_std"].numpy())
-    pred = pose_errors(predict(model, datasets[split], batch_size=batch_size, device=device, amp=amp), stats)
+    raw = predict(model, datasets[split], batch_size=batch_size, device=device, amp=amp)
+    pred = pose_errors(raw, stats)
     t_train, q_train = dataset_poses(datasets["train"], stats)
     result = compute_metrics(pred, t_train, q_train)
+    result["heads"] = head_metrics(raw, stats)
     result.update({"split": split, "checkpoint": str(checkpoint), "epoch": int(state["epoch"])})
 
     out_dir = Path(out_dir)
@@ -208,6 +228,8 @@ def evaluate(
         print()
         print("Outlier filter (supplement): predictions farther than the threshold from every training pose dropped")
         print(M.outlier_markdown(result["outlier_filter"]["rows"]))
+        heads = ", ".join(f"{n} {h['t_mean']:.2f} m / {h['r_mean']:.2f} deg" for n, h in result["heads"].items())
+        print(f"\nEvery head (mean over runs; the fused one is the answer): {heads}")
     return result
 
 

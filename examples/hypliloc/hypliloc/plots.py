@@ -2,7 +2,8 @@
 
 One row per evaluated run: on the left the ground-truth trajectory (bold blue) with the estimated one (thin red)
 over it, as the paper draws them; on the right the estimated positions coloured by their translation error, so
-where the model fails is visible. Top view (x, y), equal aspect, metres. Rendered with the Agg backend (no display).
+where the model fails is visible. Top view (x, y), equal aspect, metres from a round origin
+below the ground truth (named on the axes). Rendered with the Agg backend (no display).
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ def trajectory_figure(t_gt, t_pred, t_err, runs, path: str | os.PathLike, title:
             f"trajectory_figure needs t_gt, t_pred (N, 3), t_err (N,), runs (N,) with N > 0; got "
             f"{t_gt.shape}, {t_pred.shape}, {t_err.shape}, {runs.shape}"
         )
+    # metre coordinates relative to a round origin, so axes read as metres rather than as UTM offsets
+    origin = np.floor(t_gt.min(axis=0) / 100.0) * 100.0
+    t_gt, t_pred = t_gt - origin, t_pred - origin
     names = list(dict.fromkeys(runs.tolist()))
     vmax = float(np.percentile(t_err, 95)) or 1.0
     fig, axes = plt.subplots(len(names), 2, figsize=(11, 5 * len(names)), squeeze=False)
@@ -46,8 +50,8 @@ def trajectory_figure(t_gt, t_pred, t_err, runs, path: str | os.PathLike, title:
         fig.colorbar(sc, ax=right, label="translation error (m)")
         for ax in row:
             ax.set_aspect("equal", adjustable="datalim")
-            ax.set_xlabel("x (m)")
-            ax.set_ylabel("y (m)")
+            ax.set_xlabel(f"x - {origin[0]:.0f} (m)")
+            ax.set_ylabel(f"y - {origin[1]:.0f} (m)")
             ax.grid(True, linewidth=0.3)
     if title:
         fig.suptitle(title)
