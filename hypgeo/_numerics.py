@@ -189,10 +189,11 @@ class _Norm64(torch.autograd.Function):
 
 
 def _norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
-    """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|`` (0 where ``|x| = 0``), cast to ``dtype``
-    and capped at its largest float (reached only for norms below the smallest normal number)."""
+    """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|``, cast to ``dtype`` and capped at its largest
+    float, so that it stays finite at ``|x| = 0`` (where it multiplies ``x = 0``: the subgradient 0) and for norms
+    below the dtype's smallest normal number."""
     big = torch.finfo(dtype).max
-    return torch.where(n > 0, g / torch.where(n > 0, n, 1.0), 0.0).clamp(-big, big).to(dtype)
+    return (g / torch.clamp_min(n, TINY)).clamp_(-big, big).to(dtype)
 
 
 #: Elements per chunk of the eager float64 norm: each float64 temporary stays in cache, and a chunk is below
