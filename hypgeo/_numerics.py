@@ -302,12 +302,54 @@ def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:
     return out + v * f
 
 
-def _lincomb(vs: list[Tensor], fs: list[Tensor], dtype: torch.dtype) -> Tensor:
-    """``sum_t fs[t] * vs[t]`` with float64 per-row factors cast to ``dtype``."""
+def _lincomb(vs: list[Tensor], fs: list[Tensor]) -> Tensor:
+    """``sum_t fs[t] * vs[t]`` with per-row factors already in the dtype of ``vs``."""
     out = None
     for v, f in zip(vs, fs):
-        out = _accumulate(out, v, f.to(dtype))
+        out = _accumulate(out, v, f)
     return out
+
+
+#: Per-row tensors with at least this many rows are parallelised by ATen; see :class:`_serial`.
+_PARALLEL_ROWS = 1 << 15
+
+
+class _serial:
+    """Run the enclosed per-row float64 arithmetic single-threaded, then restore the thread count.
+
+    Each per-row op (``(..., 1)``, a few MB) takes microseconds of work, but with several threads every op is a
+    parallel region; on a busy machine a descheduled worker makes each of the dozens of such ops wait
+    milliseconds (measured: a 262,144-row multiply, 0.14 ms on one thread, 4-8 ms on two under load). The
+    ``(..., D)`` work outside these sections keeps all threads. Changing the count is a cheap global setting; it
+    is restored even if the body raises.
+    """
+
+    def __init__(self, rows: int) -> None:
+        self.prev = torch.get_num_threads() if rows >= _PARALLEL_ROWS else 1
+
+    def __enter__(self) -> None:
+        if self.prev > 1:
+            torch.set_num_threads(1)
+
+    def __exit__(self, *exc) -> None:
+        if self.prev > 1:
+            torch.set_num_threads(self.prev)
+
+
+def _record(fn, ns: list[Tensor], params: tuple) -> tuple[list[Tensor], list, object]:
+    """Evaluate the per-row ``fn(ns, *params)`` recording its graph: returns the leaves (``ns`` and tensor
+    params, now requiring grad), the params as passed to ``fn``, and ``fn``'s result."""
+    with torch.enable_grad():
+        for n in ns:
+            n.requires_grad_(True)
+        params_ = tuple(p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params)
+        return [p for p in params_ if isinstance(p, Tensor)], params_, fn(ns, *params_)
+
+
+def _param_grads(is_tensor: list[bool], grads: list) -> list:
+    """Gradients for ``params`` in order: the next of ``grads`` for a tensor param, None for a float."""
+    it = iter(grads)
+    return [next(it) if t else None for t in is_tensor]
 
 
 class _RowWise(torch.autograd.Function):
@@ -321,59 +363,69 @@ class _RowWise(torch.autograd.Function):
     @staticmethod
     def forward(ctx, rowfn, combos, terms, dim, k, *args):
         bigs, params = args[:k], args[k:]
+        dtype = bigs[0].dtype
         ls = [_combine(bigs, co) for co in combos]
         ns = [_norm64_eager(v, dim) for v in ls]
+        with _serial(ns[0].numel()):
+            if any(ctx.needs_input_grad):
+                leaves, _, vals = _record(rowfn, ns, params)
+                ctx.graph = (ns, leaves, vals)
+                vals = [v.detach() for v in vals]
+            else:  # no backward will come: skip recording the per-row graph
+                vals = rowfn(ns, *params)
+            fs = None if terms is None else [v.to(dtype) for v in vals]
         ctx.combos, ctx.terms, ctx.dim, ctx.k = combos, terms, dim, k
         ctx.shapes = [b.shape for b in bigs]
-        if not any(ctx.needs_input_grad):  # no backward will come: skip recording the per-row graph
-            vals = rowfn(ns, *params)
-            return vals[0] if terms is None else _lincomb([ls[t] for t in terms], vals, bigs[0].dtype)
-        with torch.enable_grad():
-            ns_ = [n.requires_grad_(True) for n in ns]
-            params_ = [p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params]
-            vals = rowfn(ns_, *params_)
-        ctx.graph = (ns_, [p for p in params_ if isinstance(p, Tensor)], vals)
         ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
         ctx.save_for_backward(*ls)
-        vals = [v.detach() for v in vals]
-        if terms is None:
-            return vals[0]
-        return _lincomb([ls[t] for t in terms], vals, bigs[0].dtype)
+        return vals[0] if terms is None else _lincomb([ls[t] for t in terms], fs)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g):
         ls = ctx.saved_tensors
-        ns_, leaves, vals_g = ctx.graph
-        dtype, dim, nl = ls[0].dtype, ctx.dim, len(ctx.combos)
-        if ctx.terms is None:
+        ns, leaves, vals_g = ctx.graph
+        dtype, dim, nl, combos, terms = ls[0].dtype, ctx.dim, len(ctx.combos), ctx.combos, ctx.terms
+        if terms is None:
             outs, gouts = [vals_g[0]], [g]
         else:
             outs = vals_g
-            gouts = [_rowdot(g, ls[t], dim).sum_to_size(v.shape) for t, v in zip(ctx.terms, vals_g)]
-        # retain_graph: the per-row graph is tiny, and a second backward (retain_graph=True upstream) reuses it
-        grads = torch.autograd.grad(outs, ns_ + leaves, gouts, allow_unused=True, retain_graph=True)
-        gns, gleaves = grads[:nl], list(grads[nl:])
-        ns = [n.detach() for n in ns_]
-        vals = [v.detach() for v in vals_g]
+            gouts = [_rowdot(g, ls[t], dim) for t in terms]
+        # per-row part, single-threaded: the graph's gradient, then every factor of the input gradients
+        with _serial(ns[0].numel()):
+            if terms is not None:
+                gouts = [go.sum_to_size(v.shape) for go, v in zip(gouts, vals_g)]
+            # retain_graph: the per-row graph is tiny, and a second backward (retain_graph=True upstream) reuses it
+            grads = torch.autograd.grad(outs, ns + leaves, gouts, allow_unused=True, retain_graph=True)
+            gns = grads[:nl]
+            plans = []
+            for kk in range(ctx.k):
+                if not ctx.needs_input_grad[5 + kk]:
+                    plans.append(None)
+                    continue
+                cg = None
+                if terms is not None:
+                    parts = [v.detach() * combos[t][kk] for t, v in zip(terms, vals_g) if combos[t][kk] != 0]
+                    cg = sum(parts).to(dtype) if parts else None
+                ws = [
+                    (j, _norm_grad_coef(gns[j] * co[kk], ns[j].detach(), dtype))
+                    for j, co in enumerate(combos)
+                    if co[kk] != 0 and gns[j] is not None
+                ]
+                plans.append((cg, ws))
         big_grads = []
-        for kk in range(ctx.k):
-            if not ctx.needs_input_grad[5 + kk]:
+        for kk, plan in enumerate(plans):
+            if plan is None:
                 big_grads.append(None)
                 continue
-            out = None
-            if ctx.terms is not None:
-                cg = sum(v * ctx.combos[t][kk] for t, v in zip(ctx.terms, vals) if ctx.combos[t][kk] != 0)
-                if isinstance(cg, Tensor):
-                    out = g * cg.to(dtype)
-            for j, co in enumerate(ctx.combos):
-                if co[kk] != 0 and gns[j] is not None:
-                    out = _accumulate(out, ls[j], _norm_grad_coef(gns[j] * co[kk], ns[j], dtype))
+            cg, ws = plan
+            out = None if cg is None else g * cg
+            for j, w in ws:
+                out = _accumulate(out, ls[j], w)
             if out is None:
                 out = torch.zeros(ctx.shapes[kk], dtype=dtype, device=g.device)
             big_grads.append(out.sum_to_size(ctx.shapes[kk]))
-        param_grads = [gleaves.pop(0) if is_t else None for is_t in ctx.param_is_tensor]
-        return (None, None, None, None, None, *big_grads, *param_grads)
+        return (None, None, None, None, None, *big_grads, *_param_grads(ctx.param_is_tensor, grads[nl:]))
 
 
 def rowwise(
@@ -402,7 +454,7 @@ def rowwise(
         ls = [_combine(bigs, co) for co in combos]
         ns = [torch.linalg.vector_norm(v, dim=dim, keepdim=True, dtype=torch.float64) for v in ls]
         vals = rowfn(ns, *params)
-        return vals[0] if terms is None else _lincomb([ls[t] for t in terms], vals, dtype)
+        return vals[0] if terms is None else _lincomb([ls[t] for t in terms], [v.to(dtype) for v in vals])
     return _RowWise.apply(rowfn, combos, terms, dim, len(bigs), *bigs, *params)
 
 
@@ -414,25 +466,31 @@ class _ShiftedRowWise(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, prefn, rowfn, dim, x, v, *params):
+        dtype = x.dtype
         nx, nv = _norm64_eager(x, dim), _norm64_eager(v, dim)
-        if not any(ctx.needs_input_grad):  # no backward will come: skip recording the per-row graph
-            s = torch.addcmul(x, v, prefn([nx, nv], *params).to(x.dtype))
-            return _lincomb([s, x], rowfn([nx, nv, _norm64_eager(s, dim)], *params), x.dtype)
-        with torch.enable_grad():
-            nx.requires_grad_(True)
-            nv.requires_grad_(True)
-            params_ = [p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params]
-            phi = prefn([nx, nv], *params_)
-        s = torch.addcmul(x, v, phi.detach().to(x.dtype))
+        record = any(ctx.needs_input_grad)
+        with _serial(nx.numel()):
+            if record:
+                leaves, params_, phi = _record(prefn, [nx, nv], params)
+            else:  # no backward will come: skip recording the per-row graph
+                params_, phi = params, prefn([nx, nv], *params)
+            phi_d = phi.detach().to(dtype)
+        s = torch.addcmul(x, v, phi_d)
         ns = _norm64_eager(s, dim)
-        with torch.enable_grad():
-            ns.requires_grad_(True)
-            vals = rowfn([nx, nv, ns], *params_)
-        ctx.graph = (nx, nv, ns, phi, [p for p in params_ if isinstance(p, Tensor)], vals)
-        ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
-        ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
-        ctx.save_for_backward(x, v, s)
-        return _lincomb([s, x], [t.detach() for t in vals], x.dtype)
+        with _serial(nx.numel()):
+            if record:
+                with torch.enable_grad():
+                    ns.requires_grad_(True)
+                    vals = rowfn([nx, nv, ns], *params_)
+                ctx.graph = (nx, nv, ns, phi, leaves, vals)
+            else:
+                vals = rowfn([nx, nv, ns], *params_)
+            fs = [t.detach().to(dtype) for t in vals]
+        if record:
+            ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
+            ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
+            ctx.save_for_backward(x, v, s)
+        return _lincomb([s, x], fs)
 
     @staticmethod
     @once_differentiable
@@ -440,35 +498,41 @@ class _ShiftedRowWise(torch.autograd.Function):
         x, v, s = ctx.saved_tensors
         nx, nv, ns, phi, leaves, vals = ctx.graph
         dtype, dim = x.dtype, ctx.dim
-        gouts = [_rowdot(g, s, dim).sum_to_size(vals[0].shape), _rowdot(g, x, dim).sum_to_size(vals[1].shape)]
-        g1 = torch.autograd.grad(vals, [nx, nv, ns] + leaves, gouts, allow_unused=True, retain_graph=True)
-        a0, a1 = (t.detach() for t in vals)
+        gouts = [_rowdot(g, s, dim), _rowdot(g, x, dim)]
+        with _serial(nx.numel()):
+            gouts = [go.sum_to_size(t.shape) for go, t in zip(gouts, vals)]
+            g1 = torch.autograd.grad(vals, [nx, nv, ns] + leaves, gouts, allow_unused=True, retain_graph=True)
+            a0, a1 = (t.detach().to(dtype) for t in vals)
+            ws = None if g1[2] is None else _norm_grad_coef(g1[2], ns.detach(), dtype)
         # gradient w.r.t. s as a big tensor; s = x + phi v passes it on to x, v and phi
-        gs = g * a0.to(dtype)
-        if g1[2] is not None:
-            gs = _accumulate(gs, s, _norm_grad_coef(g1[2], ns.detach(), dtype))
-        gphi = _rowdot(gs, v, dim).sum_to_size(phi.shape)
-        g2 = torch.autograd.grad([phi], [nx, nv] + leaves, [gphi], allow_unused=True, retain_graph=True)
+        gs = g * a0
+        if ws is not None:
+            gs = _accumulate(gs, s, ws)
+        gphi = _rowdot(gs, v, dim)
+        with _serial(nx.numel()):
+            g2 = torch.autograd.grad([phi], [nx, nv] + leaves, [gphi.sum_to_size(phi.shape)], allow_unused=True, retain_graph=True)
 
-        def add(a, b):
-            return b if a is None else (a if b is None else a + b)
+            def add(p, q):
+                return q if p is None else (p if q is None else p + q)
 
-        gnx, gnv = add(g1[0], g2[0]), add(g1[1], g2[1])
+            gnx, gnv = add(g1[0], g2[0]), add(g1[1], g2[1])
+            wv = None if gnv is None else _norm_grad_coef(gnv, nv.detach(), dtype)
+            wx = None if gnx is None else _norm_grad_coef(gnx, nx.detach(), dtype)
+            phi_d = phi.detach().to(dtype)
+            gleaves = [add(p, q) for p, q in zip(g1[3:], g2[2:])]
         gv = None
         if ctx.needs_input_grad[4]:
-            gv = gs * phi.detach().to(dtype)
-            if gnv is not None:
-                gv = _accumulate(gv, v, _norm_grad_coef(gnv, nv.detach(), dtype))
+            gv = gs * phi_d
+            if wv is not None:
+                gv = _accumulate(gv, v, wv)
             gv = gv.sum_to_size(ctx.shapes[1])
         gx = None
         if ctx.needs_input_grad[3]:
-            gx = _accumulate(gs, g, a1.to(dtype))  # gs is not needed any more: reuse its buffer
-            if gnx is not None:
-                gx = _accumulate(gx, x, _norm_grad_coef(gnx, nx.detach(), dtype))
+            gx = _accumulate(gs, g, a1)  # gs is not needed any more: reuse its buffer
+            if wx is not None:
+                gx = _accumulate(gx, x, wx)
             gx = gx.sum_to_size(ctx.shapes[0])
-        gleaves = [add(a, b) for a, b in zip(g1[3:], g2[2:])]
-        param_grads = [gleaves.pop(0) if is_t else None for is_t in ctx.param_is_tensor]
-        return (None, None, None, gx, gv, *param_grads)
+        return (None, None, None, gx, gv, *_param_grads(ctx.param_is_tensor, gleaves))
 
 
 def shifted_rowwise(prefn, rowfn, x: Tensor, v: Tensor, params: tuple = (), dim: int = -1) -> Tensor:
@@ -481,5 +545,5 @@ def shifted_rowwise(prefn, rowfn, x: Tensor, v: Tensor, params: tuple = (), dim:
         nv = torch.linalg.vector_norm(v, dim=dim, keepdim=True, dtype=torch.float64)
         s = x + v * prefn([nx, nv], *params).to(dtype)
         ns = torch.linalg.vector_norm(s, dim=dim, keepdim=True, dtype=torch.float64)
-        return _lincomb([s, x], rowfn([nx, nv, ns], *params), dtype)
+        return _lincomb([s, x], [f.to(dtype) for f in rowfn([nx, nv, ns], *params)])
     return _ShiftedRowWise.apply(prefn, rowfn, dim, x, v, *params)

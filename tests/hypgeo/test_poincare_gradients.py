@@ -165,3 +165,30 @@ def test_no_grad_and_inference_mode_give_the_same_values():
             torch.testing.assert_close(op(), ref, rtol=0, atol=0)
         with torch.inference_mode():
             torch.testing.assert_close(op(), ref, rtol=0, atol=0)
+
+
+def test_per_row_sections_restore_the_thread_count():
+    """The row-wise ops run their per-row arithmetic single-threaded and give the thread count back, also when
+    the per-row function raises; results do not depend on the thread count."""
+    from hypgeo._numerics import _serial
+
+    n, d = 40000, 4  # above the parallel row threshold
+    x = ball_points(torch.full((n, 1), 2.0, dtype=F64), directions((n, d), 70, F64), 1.0).requires_grad_(True)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        out = P.expmap(x, x).sum() + P.dist(x, x.flip(0)).sum() + P.mobius_add(x, x).sum()
+        (g2,) = torch.autograd.grad(out, x)
+        assert torch.get_num_threads() == 2
+        with pytest.raises(ZeroDivisionError):
+            with _serial(n):
+                assert torch.get_num_threads() == 1
+                raise ZeroDivisionError
+        assert torch.get_num_threads() == 2
+        torch.set_num_threads(1)
+        out1 = P.expmap(x, x).sum() + P.dist(x, x.flip(0)).sum() + P.mobius_add(x, x).sum()
+        (g1,) = torch.autograd.grad(out1, x)
+        torch.testing.assert_close(out, out1)
+        torch.testing.assert_close(g2, g1)
+    finally:
+        torch.set_num_threads(before)
