@@ -6,7 +6,7 @@ BIN     := $(VENV)/bin
 TORCH   := torch==2.13.0
 STAMP   := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo geometry test bench clean
 
 $(STAMP): pyproject.toml examples/hypliloc/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,7 +18,10 @@ $(STAMP): pyproject.toml examples/hypliloc/pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python benchmarks/geometry.py --out runs/demo/geometry.md
+	$(BIN)/python -m hypliloc.demo --out runs/demo --data data/sim
+
+geometry: $(STAMP)
+	$(BIN)/python benchmarks/geometry.py --out runs/geometry.md
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
