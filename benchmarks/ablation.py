@@ -1,0 +1,550 @@
+"""The paper's ablation tables (Tables 3, 4, 5 and the supplement's outlier filter) on the simulated city.
+
+Every row of the paper's Table 3 (modules), Table 4 (constraints on the metric M) and Table 5 (input modalities,
+BEV included) is a key of ``hypliloc.model.ABLATIONS``. For each selected row and seed this script trains the
+``tiny`` training preset with that variant on one shared simulated city, evaluates its ``best.pt`` (chosen on the
+validation run) on the test runs, and writes per table a markdown file with the mean +- sample std over seeds of
+the four pose statistics (mean / median translation error in metres, mean / median rotation error in degrees)
+beside the paper's Full-8 mean errors for the same row.
+
+Data: one simulation (``--data``, default ``data/sim``: the demo's city, so its cache is shared) and one
+preprocessing cache per input setting: the spherical image only, or spherical + BEV images for the rows that use a
+BEV (the cache directory name carries the settings' hash, see ``hypliloc.data.preprocess``).
+
+Runs: ``OUT/<variant>/seed<k>/train`` (``hypliloc train`` output) and ``OUT/<variant>/seed<k>/eval/metrics.json``
+(``hypliloc evaluate`` output). Rows whose resolved model configuration is the same network share one run: the
+paper reuses them too (its full model is ``+ learnable metric`` in Table 3, ``no constraint`` in Table 4 and
+``3D + Sph.`` in Table 5; ``+ feature fusion block`` is ``w/o M``; ``+ global graph attention`` is ``3D`` alone).
+The run directory is named after the first of the equal variants in ``VARIANT_ORDER``.
+
+Resumable: a run whose ``metrics.json`` exists is not retrained; a run with a ``last.pt`` short of its epochs
+resumes exactly (``hypliloc.train.train(resume=True)``); a run made with another configuration (other epochs,
+seed, ...) is refused with a ValueError, never mixed in.
+
+Outputs in ``OUT``: ``table3.md``, ``table4.md``, ``table5.md`` (the selected ones), ``outlier.md`` (the
+supplement's table for the full model, when it was run), ``summary.json`` (every run's statistics and the
+aggregates) and ``timings.json`` (wall seconds per finished run, from which the remaining time is estimated).
+
+Usage::
+
+    python benchmarks/ablation.py [--tables table3 table4 table5] [--variants NAME ...] [--seeds 3]
+                                  [--epochs N] [--out runs/ablation] [--data data/sim] [--dry-run]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from hypliloc.config import TrainConfig, get_preset
+from hypliloc.model.config import ABLATIONS, DEFAULT_BEV_SHAPE, MODEL_PRESETS
+
+#: the training preset every run starts from (its model preset is ``tiny``)
+TRAIN_PRESET = "tiny"
+#: epochs per run unless ``--epochs`` is given: chosen so that the whole study (15 distinct networks x 3 seeds)
+#: fits in about 2.5 hours on the 2-core machine (see docs/results.md for the measurement behind it)
+DEFAULT_EPOCHS = 6
+DEFAULT_SEEDS = 3
+STATS = ("t_mean", "t_median", "r_mean", "r_median")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of a paper table: the ``ABLATIONS`` key, the paper's label, and its Full-8 mean errors (m, deg)."""
+
+    variant: str
+    label: str
+    paper_t: float
+    paper_r: float
+
+
+#: Tables 3, 4, 5 of the paper (Oxford Radar, Full-8 test route, mean translation / rotation error)
+TABLES: dict[str, tuple[Row, ...]] = {
+    "table3": (
+        Row("base", "base model", 9.78, 1.99),
+        Row("+ga", "+ global graph attention", 8.91, 1.74),
+        Row("+sph", "+ spherical-projection backbone", 7.26, 1.36),
+        Row("+fusion", "+ feature fusion block", 6.19, 1.13),
+        Row("+metric", "+ learnable metric (full model)", 5.82, 0.97),
+        Row("no_hyperbolic", "full model w/o hyperbolic branch", 6.57, 1.19),
+        Row("no_euclidean", "full model w/o Euclidean branch", 6.24, 1.16),
+    ),
+    "table4": (
+        Row("metric_none", "w/o M", 6.19, 1.13),
+        Row("metric_riemannian", "Riemannian", 6.34, 1.28),
+        Row("metric_positive_definite", "positive definite", 6.18, 1.13),
+        Row("metric_symmetric", "symmetric", 6.02, 1.24),
+        Row("metric_free", "no constraint", 5.82, 0.97),
+    ),
+    "table5": (
+        Row("3d", "3D", 8.91, 1.74),
+        Row("sph", "Sph.", 8.94, 2.18),
+        Row("bev", "BEV", 9.46, 2.33),
+        Row("3d+sph", "3D + Sph.", 5.82, 0.97),
+        Row("3d+bev", "3D + BEV", 9.44, 1.80),
+        Row("sph+bev", "Sph. + BEV", 6.77, 1.02),
+        Row("3d+sph+bev", "3D + Sph. + BEV", 6.32, 1.01),
+    ),
+}
+TABLE_TITLES = {
+    "table3": "Table 3: modules",
+    "table4": "Table 4: constraints on the learnable metric M",
+    "table5": "Table 5: input modalities (one modality: no fusion block)",
+}
+#: the supplement's "Performance After Outlier Filtering" on Full-8: threshold (m, None = unfiltered) ->
+#: (mean translation error m, mean rotation error deg, remaining poses %)
+PAPER_OUTLIER_FULL8: dict[float | None, tuple[float, float, float]] = {
+    None: (5.82, 0.97, 100.0),
+    25.0: (5.37, 0.88, 99.5),
+    10.0: (5.10, 0.82, 98.6),
+    7.0: (5.03, 0.79, 98.1),
+    5.0: (4.96, 0.77, 97.4),
+    3.0: (4.85, 0.75, 95.2),
+    1.0: (4.57, 0.66, 72.4),
+}
+#: the variant whose runs give the outlier-filter table (the full model)
+FULL_MODEL = "+metric"
+#: every variant of the three tables in table order (the first of equal networks names the shared run)
+VARIANT_ORDER: tuple[str, ...] = tuple(dict.fromkeys(r.variant for rows in TABLES.values() for r in rows))
+
+
+def _log(msg: str) -> None:
+    print(f"[ablation] {msg}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# configurations
+
+
+def variant_overrides(variant: str) -> dict:
+    """``ModelConfig`` overrides of the tiny model preset that make ``variant`` (a BEV row gets the BEV shape)."""
+    if variant not in ABLATIONS:
+        raise ValueError(f"unknown variant {variant!r}; choose from {list(VARIANT_ORDER)}")
+    overrides = dict(ABLATIONS[variant])
+    if "bev" in overrides.get("modalities", ()) and MODEL_PRESETS[get_preset(TRAIN_PRESET).model].bev_shape is None:
+        overrides["bev_shape"] = DEFAULT_BEV_SHAPE
+    return overrides
+
+
+def uses_bev(variant: str) -> bool:
+    return "bev" in variant_overrides(variant).get("modalities", ())
+
+
+def variant_config(variant: str, seed: int, epochs: int, device: str = "auto") -> TrainConfig:
+    """The ``TrainConfig`` of one run: the tiny preset, the variant's model overrides, ``seed``, ``epochs``.
+
+    BEV rows preprocess spherical + BEV images (``preprocess={"projection": "sph+bev"}``), the others the spherical
+    image only, so every row of a given input setting reads the same cache.
+    """
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    if not isinstance(epochs, int) or epochs < 1:
+        raise ValueError(f"epochs must be an int >= 1, got {epochs!r}")
+    preprocess = {"projection": "sph+bev"} if uses_bev(variant) else {"projection": "sph"}
+    return get_preset(
+        TRAIN_PRESET,
+        model_overrides=variant_overrides(variant),
+        preprocess=preprocess,
+        seed=seed,
+        epochs=epochs,
+        device=device,
+    )
+
+
+def canonical_variant(variant: str) -> str:
+    """The first variant in ``VARIANT_ORDER`` whose network equals ``variant``'s: the name of their shared run."""
+    model = MODEL_PRESETS[get_preset(TRAIN_PRESET).model]
+    wanted = model.variant(variant)
+    for name in VARIANT_ORDER:
+        if model.variant(name) == wanted:
+            return name
+    return variant
+
+
+def select_variants(tables: list[str], variants: list[str] | None) -> list[str]:
+    """The variants of ``tables`` (all of their rows, or only those in ``variants``), in table order."""
+    for t in tables:
+        if t not in TABLES:
+            raise ValueError(f"unknown table {t!r}; choose from {sorted(TABLES)}")
+    in_tables = [r.variant for t in tables for r in TABLES[t]]
+    if variants:
+        unknown = [v for v in variants if v not in in_tables]
+        if unknown:
+            raise ValueError(f"variant(s) {unknown} are not rows of {tables}; their rows: {in_tables}")
+        return [v for v in dict.fromkeys(in_tables) if v in variants]
+    return list(dict.fromkeys(in_tables))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one run
+
+
+def _jsonable(d: dict) -> dict:
+    return json.loads(json.dumps(d))
+
+
+def run_dir(out: Path, variant: str, seed: int) -> Path:
+    return Path(out) / canonical_variant(variant) / f"seed{seed}"
+
+
+def run_state(directory: Path, config: TrainConfig) -> str:
+    """"done" (metrics.json written), "partial" (last.pt short of its epochs or not yet evaluated) or "fresh".
+
+    Raises:
+        ValueError: the directory holds a run of another configuration (the differing fields are named).
+    """
+    saved_path = directory / "train" / "config.json"
+    if saved_path.is_file():
+        saved, wanted = json.loads(saved_path.read_text()), _jsonable(config.to_dict())
+        differ = sorted(k for k in set(saved) | set(wanted) if k != "device" and saved.get(k) != wanted.get(k))
+        if differ:
+            raise ValueError(
+                f"{directory} holds a run with another configuration (fields {differ}: saved "
+                f"{ {k: saved.get(k) for k in differ} }, wanted { {k: wanted.get(k) for k in differ} }); "
+                "remove it or choose another --out"
+            )
+    if (directory / "eval" / "metrics.json").is_file():
+        return "done"
+    return "partial" if (directory / "train" / "last.pt").is_file() else "fresh"
+
+
+def _trained_epochs(directory: Path) -> int:
+    from hypliloc.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(directory / "train" / "last.pt")["epoch"])
+
+
+def train_and_evaluate(config: TrainConfig, cache: Path, directory: Path, *, progress: bool = False) -> dict:
+    """Train (or resume) one run into ``directory/train`` and evaluate its best.pt on the test runs into
+    ``directory/eval``; returns ``{"metrics": metrics.json content, "train_s", "eval_s", "epochs_trained"}``."""
+    from hypliloc.evaluate import evaluate
+    from hypliloc.train import train
+
+    state = run_state(directory, config)
+    if state == "done":
+        raise ValueError(f"{directory} is already evaluated; nothing to do")
+    t0 = time.perf_counter()
+    trained = 0
+    resume = state == "partial"
+    done_epochs = _trained_epochs(directory) if resume else 0
+    if done_epochs < config.epochs:
+        train(config, cache, directory / "train", resume=resume, progress=progress)
+        trained = config.epochs - done_epochs
+    train_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    metrics = evaluate(
+        directory / "train" / "best.pt", cache, directory / "eval", split="test",
+        batch_size=config.eval_batch_size, device=_eval_device(config), plot=False, verbose=False,
+    )
+    return {"metrics": metrics, "train_s": train_s, "eval_s": time.perf_counter() - t0, "epochs_trained": trained}
+
+
+def _eval_device(config: TrainConfig) -> str:
+    from hypliloc.train import resolve_device
+
+    return str(resolve_device(config.device))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# aggregation and tables
+
+
+def mean_std(values: list[float]) -> tuple[float, float | None]:
+    """Mean and sample standard deviation (ddof 1; None for a single value) of ``values``.
+
+    Raises:
+        ValueError: ``values`` is empty or holds a NaN / None.
+    """
+    if not values:
+        raise ValueError("mean_std of no values")
+    bad = [v for v in values if v is None or not math.isfinite(v)]
+    if bad:
+        raise ValueError(f"mean_std: non-finite values {bad} among {values}")
+    if len(values) == 1:
+        return float(values[0]), None
+    return statistics.fmean(values), statistics.stdev(values)
+
+
+def format_mean_std(values: list[float], digits: int = 2) -> str:
+    """``"m ± s"`` with ``digits`` decimals (``"m"`` alone for one value, ``"not yet run"`` for none)."""
+    if not values:
+        return "not yet run"
+    m, s = mean_std(values)
+    return f"{m:.{digits}f}" if s is None else f"{m:.{digits}f} ± {s:.{digits}f}"
+
+
+def aggregate(per_seed: dict[int, dict]) -> dict:
+    """``{stat: {"mean", "std", "values"}}`` over the seeds' metrics.json ``mean`` dicts (plus the baseline's)."""
+    out: dict = {"seeds": sorted(per_seed)}
+    for key in ("mean", "baseline"):
+        out[key] = {}
+        for stat in STATS:
+            values = [float(per_seed[s][key][stat]) for s in sorted(per_seed)]
+            m, sd = mean_std(values)
+            out[key][stat] = {"mean": m, "std": sd, "values": values}
+    return out
+
+
+def table_markdown(table: str, results: dict[str, dict[int, dict]], seeds: list[int], command: str) -> str:
+    """The markdown of one table: per row the paper's Full-8 mean errors, then mean ± std over seeds of the four
+    statistics on the simulated city's test runs, the seeds done, and the constant-pose baseline's mean errors.
+
+    ``results[variant][seed]`` is that run's metrics.json content (rows without any finished seed read
+    "not yet run").
+    """
+    lines = [
+        f"### {TABLE_TITLES[table]}",
+        "",
+        "Paper: Oxford Radar Full-8, mean errors (m / deg). Here: the simulated city (hypliloc simulate, default "
+        "preset), tiny preset, mean over the 2 test runs; mean ± sample std over seeds.",
+        "",
+        f"Command: `{command}`",
+        "",
+        "| row | variant | paper Full-8 (m / deg) | t mean (m) | t median (m) | r mean (deg) | r median (deg) "
+        "| seeds | baseline t / r mean |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for row in TABLES[table]:
+        runs = results.get(row.variant, {})
+        done = [s for s in seeds if s in runs]
+        cells = [format_mean_std([float(runs[s]["mean"][stat]) for s in done]) for stat in STATS]
+        base = (
+            f"{format_mean_std([float(runs[s]['baseline']['t_mean']) for s in done])} / "
+            f"{format_mean_std([float(runs[s]['baseline']['r_mean']) for s in done])}"
+            if done else "-"
+        )
+        shared = canonical_variant(row.variant)
+        name = f"`{row.variant}`" + (f" (run of `{shared}`)" if shared != row.variant else "")
+        lines.append(
+            f"| {row.label} | {name} | {row.paper_t:.2f} / {row.paper_r:.2f} | " + " | ".join(cells)
+            + f" | {len(done)}/{len(seeds)} | {base} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def outlier_markdown(runs: dict[int, dict], seeds: list[int], command: str) -> str:
+    """The supplement's outlier-filter table for the full model: per threshold the paper's Full-8 numbers beside
+    mean ± std over seeds of the mean errors and the remaining share of the pooled test poses."""
+    done = [s for s in seeds if s in runs]
+    lines = [
+        "### Supplement: performance after outlier filtering (full model)",
+        "",
+        "A prediction farther than the threshold from every training pose is dropped (hypliloc evaluate's "
+        "`outlier_filter`). Paper: Full-8; here: both simulated test runs pooled, mean ± std over seeds.",
+        "",
+        f"Command: `{command}`",
+        "",
+        "| threshold (m) | paper t / r mean | paper remaining (%) | t mean (m) | r mean (deg) | remaining (%) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for thr, (pt, pr, prem) in PAPER_OUTLIER_FULL8.items():
+        t_vals, r_vals, rem_vals, empty = [], [], [], 0
+        for s in done:
+            row = _outlier_row(runs[s], thr)
+            if row["t_mean"] is None:  # every pose dropped at this threshold
+                empty += 1
+            else:
+                t_vals.append(float(row["t_mean"]))
+                r_vals.append(float(row["r_mean"]))
+            rem_vals.append(100.0 * float(row["remaining"]))
+        note = f" ({empty} seed(s): no pose left)" if empty else ""
+        label = "none" if thr is None else f"{thr:g}"
+        t_cell = format_mean_std(t_vals) if t_vals else ("no pose left" if done else "not yet run")
+        r_cell = format_mean_std(r_vals) if r_vals else ("no pose left" if done else "not yet run")
+        lines.append(
+            f"| {label} | {pt:.2f} / {pr:.2f} | {prem:.1f} | {t_cell}{note} | {r_cell} | "
+            f"{format_mean_std(rem_vals, 1)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _outlier_row(metrics: dict, threshold: float | None) -> dict:
+    for row in metrics["outlier_filter"]["rows"]:
+        thr = row["threshold"]
+        if (thr is None and threshold is None) or (thr is not None and threshold is not None
+                                                    and math.isclose(thr, threshold)):
+            return row
+    raise ValueError(f"metrics.json has no outlier-filter row for threshold {threshold!r}")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the study
+
+
+def run_study(
+    out: str | Path = "runs/ablation",
+    data: str | Path = "data/sim",
+    *,
+    tables: list[str] | None = None,
+    variants: list[str] | None = None,
+    seeds: int = DEFAULT_SEEDS,
+    epochs: int = DEFAULT_EPOCHS,
+    device: str = "auto",
+    sim_config=None,
+    overrides: dict | None = None,
+    workers: int | None = None,
+    dry_run: bool = False,
+    progress: bool = False,
+    command: str | None = None,
+) -> dict:
+    """Run (or resume) the study and write its tables; returns the summary written to ``OUT/summary.json``.
+
+    ``sim_config`` (a ``SimConfig``, default the default city) and ``overrides`` (TrainConfig fields on top of each
+    run's configuration, e.g. a small batch) exist for tests. ``dry_run`` only lists what is to be done and the
+    time estimate from the finished runs' timings.
+    """
+    from hypliloc.data.simulator import simulate
+    from hypliloc.train import prepare_data
+
+    tables = list(TABLES) if tables is None else list(tables)
+    selected = select_variants(tables, variants)
+    if not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f"seeds must be an int >= 1, got {seeds!r}")
+    seed_list = list(range(seeds))
+    out = Path(out)
+    command = command or f"python benchmarks/ablation.py --tables {' '.join(tables)} --seeds {seeds} --epochs {epochs}"
+
+    def config_of(variant: str, seed: int) -> TrainConfig:
+        cfg = variant_config(variant, seed, epochs, device)
+        return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+    # one run per distinct network and seed
+    jobs: dict[tuple[str, int], TrainConfig] = {}
+    for v in selected:
+        for s in seed_list:
+            jobs.setdefault((canonical_variant(v), s), config_of(canonical_variant(v), s))
+    states = {key: run_state(run_dir(out, key[0], key[1]), cfg) for key, cfg in jobs.items()}
+    todo = [key for key, st in states.items() if st != "done"]
+    timings_path = out / "timings.json"
+    timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
+    _log(f"{len(selected)} rows, {len(jobs)} distinct runs ({len(jobs) - len(todo)} done, {len(todo)} to do), "
+         f"{epochs} epochs each; estimate: {_estimate(todo, jobs, timings)}")
+    if dry_run:
+        for key in todo:
+            _log(f"to do: {key[0]} seed {key[1]} ({states[key]})")
+        return {"todo": [list(k) for k in todo], "done": len(jobs) - len(todo)}
+
+    if todo:
+        _log(f"simulating the city into {data} (reused when complete)")
+        simulate(Path(data), config=sim_config, workers=workers, progress=progress)
+    caches: dict[str, Path] = {}
+    for n, key in enumerate(todo, 1):
+        cfg = jobs[key]
+        setting = cfg.preprocess["projection"]
+        if setting not in caches:
+            _log(f"preprocessing ({setting}; reused when cached)")
+            caches[setting] = Path(prepare_data("sim", str(data), cfg, cache=str(Path(data) / "hypliloc_cache"),
+                                                progress=progress))
+        directory = run_dir(out, *key)
+        _log(f"[{n}/{len(todo)}] {key[0]} seed {key[1]}: {states[key]}")
+        res = train_and_evaluate(cfg, caches[setting], directory, progress=progress)
+        timings[f"{key[0]}/seed{key[1]}"] = {
+            "train_s": res["train_s"], "eval_s": res["eval_s"], "epochs_trained": res["epochs_trained"],
+            "uses_bev": uses_bev(key[0]), "uses_3d_only": _modalities(key[0]) == ("3d",),
+        }
+        out.mkdir(parents=True, exist_ok=True)
+        timings_path.write_text(json.dumps(timings, indent=2) + "\n")
+        m = res["metrics"]["mean"]
+        _log(f"  {m['t_mean']:.2f} m / {m['r_mean']:.2f} deg (test mean) in {res['train_s']:.0f} s; remaining: "
+             f"{_estimate(todo[n:], jobs, timings)}")
+    return write_reports(out, tables, seed_list, command)
+
+
+def _modalities(variant: str) -> tuple[str, ...]:
+    return MODEL_PRESETS[get_preset(TRAIN_PRESET).model].variant(variant).modalities
+
+
+def _cost_class(variant: str) -> str:
+    """Runs of similar cost per epoch: with a BEV image, 3D branch only, or the rest."""
+    return "bev" if uses_bev(variant) else ("3d" if _modalities(variant) == ("3d",) else "other")
+
+
+def _estimate(todo: list, jobs: dict, timings: dict) -> str:
+    """Remaining wall time from the measured seconds per epoch of finished runs of the same cost class."""
+    if not todo:
+        return "nothing to do"
+    per_epoch: dict[str, list[float]] = {}
+    for name, t in timings.items():
+        if t["epochs_trained"] > 0:
+            variant = name.rsplit("/", 1)[0]
+            per_epoch.setdefault(_cost_class(variant), []).append((t["train_s"] + t["eval_s"]) / t["epochs_trained"])
+    total, unknown = 0.0, 0
+    for key in todo:
+        rates = per_epoch.get(_cost_class(key[0])) or [r for v in per_epoch.values() for r in v]
+        if not rates:
+            unknown += 1
+            continue
+        total += statistics.fmean(rates) * jobs[key].epochs
+    if unknown == len(todo):
+        return "unknown until a run has finished"
+    text = f"about {total / 60:.0f} min"
+    return text + (f" (+{unknown} runs of unmeasured cost)" if unknown else "")
+
+
+def collect(out: Path, seeds: list[int]) -> dict[str, dict[int, dict]]:
+    """``{variant: {seed: metrics.json}}`` for every row of every table with an evaluated run."""
+    results: dict[str, dict[int, dict]] = {}
+    for variant in VARIANT_ORDER:
+        for s in seeds:
+            path = run_dir(out, variant, s) / "eval" / "metrics.json"
+            if path.is_file():
+                results.setdefault(variant, {})[s] = json.loads(path.read_text())
+    return results
+
+
+def write_reports(out: Path, tables: list[str], seeds: list[int], command: str) -> dict:
+    """Write ``OUT/<table>.md``, ``OUT/outlier.md`` (when the full model ran) and ``OUT/summary.json``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = collect(out, seeds)
+    summary: dict = {"seeds": seeds, "command": command, "tables": {}}
+    for t in tables:
+        (out / f"{t}.md").write_text(table_markdown(t, results, seeds, command))
+        summary["tables"][t] = {
+            r.variant: {
+                "label": r.label,
+                "paper_full8": {"t_mean": r.paper_t, "r_mean": r.paper_r},
+                "run": canonical_variant(r.variant),
+                **({"simulated": aggregate(results[r.variant])} if r.variant in results else {}),
+            }
+            for r in TABLES[t]
+        }
+    if FULL_MODEL in results:
+        (out / "outlier.md").write_text(outlier_markdown(results[FULL_MODEL], seeds, command))
+    summary["runs"] = {v: {str(s): m["mean"] for s, m in r.items()} for v, r in results.items()}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tables", nargs="+", default=list(TABLES), choices=list(TABLES), help="tables to run")
+    parser.add_argument("--variants", nargs="+", help="only these rows (ABLATIONS keys) of the chosen tables")
+    parser.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, help=f"seeds 0..N-1 (default {DEFAULT_SEEDS})")
+    parser.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS, help=f"epochs per run (default {DEFAULT_EPOCHS})")
+    parser.add_argument("--out", default="runs/ablation", help="output directory (default runs/ablation)")
+    parser.add_argument("--data", default="data/sim", help="simulated city directory (default data/sim)")
+    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="training device")
+    parser.add_argument("--workers", type=int, help="simulator processes (default: all cores)")
+    parser.add_argument("--dry-run", action="store_true", help="list the runs to do and the time estimate only")
+    parser.add_argument("--progress", action="store_true", help="progress bars")
+    args = parser.parse_args(argv)
+    command = "python benchmarks/ablation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    run_study(args.out, args.data, tables=args.tables, variants=args.variants, seeds=args.seeds, epochs=args.epochs,
+              device=args.device, workers=args.workers, dry_run=args.dry_run, progress=args.progress,
+              command=command.strip())
+    if not args.dry_run:
+        for t in args.tables:
+            print((Path(args.out) / f"{t}.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

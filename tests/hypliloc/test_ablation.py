@@ -1,0 +1,149 @@
+"""benchmarks/ablation.py: the table formatting on known numbers, the variant bookkeeping, and a smoke run of the
+study on the simulator's tiny city (one epoch, two rows, one seed) with its resume and refusal paths."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from hypliloc.data.simulator import SimConfig
+from hypliloc.model.config import ABLATIONS
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "ablation.py"
+FAST = {"batch_size": 2, "num_workers": 0, "eval_batch_size": 4}
+
+
+@pytest.fixture(scope="module")
+def ablation():
+    spec = importlib.util.spec_from_file_location("ablation_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    yield module
+    sys.modules.pop(spec.name, None)
+
+
+def test_mean_std_formatting(ablation):
+    assert ablation.format_mean_std([1.0, 2.0, 3.0]) == "2.00 ± 1.00"
+    assert ablation.format_mean_std([5.0, 7.0], digits=1) == "6.0 ± 1.4"  # sample std: sqrt(2)
+    assert ablation.format_mean_std([4.25]) == "4.25"  # one seed: no spread to report
+    assert ablation.format_mean_std([]) == "not yet run"
+    m, s = ablation.mean_std([10.0, 12.0, 17.0])
+    assert m == pytest.approx(13.0) and s == pytest.approx(((9 + 1 + 16) / 2) ** 0.5)
+    with pytest.raises(ValueError, match="no values"):
+        ablation.mean_std([])
+    with pytest.raises(ValueError, match="non-finite"):
+        ablation.mean_std([1.0, float("nan")])
+
+
+def test_tables_cover_the_ablations_and_share_equal_networks(ablation):
+    variants = [r.variant for rows in ablation.TABLES.values() for r in rows]
+    assert set(variants) <= set(ABLATIONS)
+    assert len(ablation.TABLES["table3"]) == 7 and len(ablation.TABLES["table4"]) == 5
+    assert len(ablation.TABLES["table5"]) == 7
+    # the paper's own shared rows are one network here too
+    assert {ablation.canonical_variant(v) for v in ("+metric", "metric_free", "3d+sph")} == {"+metric"}
+    assert ablation.canonical_variant("metric_none") == "+fusion"
+    assert ablation.canonical_variant("3d") == "+ga"
+    assert ablation.canonical_variant("metric_symmetric") == "metric_symmetric"
+    assert len({ablation.canonical_variant(v) for v in variants}) == 15
+    # BEV rows read the spherical + BEV cache, the others the spherical one
+    assert ablation.variant_config("3d+bev", 0, 2).preprocess == {"projection": "sph+bev"}
+    assert ablation.variant_config("base", 1, 2).preprocess == {"projection": "sph"}
+    assert ablation.variant_config("base", 1, 2).seed == 1
+
+
+def test_bad_selection_is_refused(ablation):
+    with pytest.raises(ValueError, match="table9"):
+        ablation.select_variants(["table9"], None)
+    with pytest.raises(ValueError, match="bev"):
+        ablation.select_variants(["table3"], ["bev"])  # a Table 5 row asked of Table 3
+    with pytest.raises(ValueError, match="nonsense"):
+        ablation.variant_overrides("nonsense")
+    with pytest.raises(ValueError, match="epochs"):
+        ablation.variant_config("base", 0, 0)
+    assert ablation.select_variants(["table5", "table3"], ["base", "bev"]) == ["bev", "base"]
+
+
+def test_table_markdown_on_known_numbers(ablation):
+    def metrics(t):
+        return {"mean": {"t_mean": t, "t_median": t / 2, "r_mean": 10 * t, "r_median": 5 * t},
+                "baseline": {"t_mean": 100.0, "t_median": 90.0, "r_mean": 80.0, "r_median": 70.0}}
+
+    results = {"base": {0: metrics(1.0), 1: metrics(3.0)}, "+metric": {0: metrics(2.0)}}
+    text = ablation.table_markdown("table3", results, [0, 1], "CMD")
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert len(rows) == 7
+    assert rows[0].startswith("| base model | `base` | 9.78 / 1.99 | 2.00 ± 1.41 | 1.00 ± 0.71 | 20.00 ± 14.14")
+    assert "| 2/2 | 100.00 ± 0.00 / 80.00 ± 0.00 |" in rows[0]
+    assert "| 5.82 / 0.97 | 2.00 | 1.00 | 20.00 | 10.00 | 1/2 |" in rows[4]
+    assert rows[1].count("not yet run") == 4 and "| 0/2 | - |" in rows[1]
+    assert "`CMD`" in text
+    # Table 4's "w/o M" is the +fusion network, and says so
+    assert "(run of `+fusion`)" in ablation.table_markdown("table4", results, [0], "CMD")
+
+
+def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
+    out, data = tmp_path / "abl", tmp_path / "sim"
+    kw = dict(tables=["table3"], variants=["base", "+ga"], seeds=1, epochs=1, sim_config=SimConfig.tiny(),
+              overrides=FAST, workers=1, command="CMD")
+    summary = ablation.run_study(out, data, **kw)
+    table = (out / "table3.md").read_text()
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [r.split(" | ")[1] for r in rows] == [f"`{r.variant}`" for r in ablation.TABLES["table3"]]
+    assert "| 1/1 |" in rows[0] and "| 1/1 |" in rows[1]
+    assert all("not yet run" in r for r in rows[2:])
+    metrics = json.loads((out / "base" / "seed0" / "eval" / "metrics.json").read_text())
+    cell = f"{metrics['mean']['t_mean']:.2f} | {metrics['mean']['t_median']:.2f}"
+    assert cell in rows[0]
+    assert summary["tables"]["table3"]["base"]["simulated"]["mean"]["t_mean"]["values"] == [metrics["mean"]["t_mean"]]
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["runs"]["+ga"]["0"] == json.loads((out / "+ga/seed0/eval/metrics.json").read_text())["mean"]
+    assert set(json.loads((out / "timings.json").read_text())) == {"base/seed0", "+ga/seed0"}
+    assert not (out / "outlier.md").exists()  # the full model did not run
+
+    # a second call trains nothing
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/seed0/train/last.pt")}
+    capsys.readouterr()
+    ablation.run_study(out, data, **kw)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert "(2 done, 0 to do)" in capsys.readouterr().err
+
+    # Table 5's "3D" row is the +ga network: reported from the same run, not retrained
+    ablation.run_study(out, data, **{**kw, "tables": ["table5"], "variants": ["3d"]})
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    row_3d = next(line for line in (out / "table5.md").read_text().splitlines() if line.startswith("| 3D | "))
+    assert "| 1/1 |" in row_3d and "(run of `+ga`)" in row_3d
+
+    # another configuration over the finished runs is refused, naming the field
+    with pytest.raises(ValueError, match="epochs"):
+        ablation.run_study(out, data, **{**kw, "epochs": 2})
+
+
+def test_partial_run_resumes(ablation, tmp_path):
+    """An interrupted training (last.pt short of its epochs, nothing evaluated) continues where it stopped."""
+    from hypliloc.train import prepare_data, train
+
+    out, data = tmp_path / "abl", tmp_path / "sim"
+    from hypliloc.data.simulator import simulate
+
+    simulate(data, config=SimConfig.tiny(), workers=1, progress=False)
+    import dataclasses
+
+    cfg = dataclasses.replace(ablation.variant_config("base", 0, 2), **FAST)
+    cache = prepare_data("sim", str(data), cfg, cache=str(data / "hypliloc_cache"), progress=False)
+    directory = ablation.run_dir(out, "base", 0)
+    train(cfg, cache, directory / "train", progress=False, stop_after=1)
+    first = (directory / "train" / "log.jsonl").read_text().splitlines()
+    assert len(first) == 1 and ablation.run_state(directory, cfg) == "partial"
+
+    ablation.run_study(out, data, tables=["table3"], variants=["base"], seeds=1, epochs=2,
+                       sim_config=SimConfig.tiny(), overrides=FAST, workers=1)
+    log = (directory / "train" / "log.jsonl").read_text().splitlines()
+    assert len(log) == 2 and log[0] == first[0]  # epoch 1 kept, epoch 2 added
+    assert json.loads((directory / "eval" / "metrics.json").read_text())["epoch"] in (1, 2)
+    assert json.loads((out / "timings.json").read_text())["base/seed0"]["epochs_trained"] == 1
