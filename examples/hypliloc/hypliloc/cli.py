@@ -23,7 +23,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The argument parser; with ``only`` set, import and add just that subcommand's arguments."""
-    parser = argparse.ArgumentParser(prog="hypliloc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="hypliloc",
+        description="HypLiLoc LiDAR pose regression: simulate, preprocess, train, evaluate, benchmark.",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
