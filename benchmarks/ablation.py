@@ -303,7 +303,8 @@ def table_markdown(table: str, results: dict[str, dict[int, dict]], seeds: list[
         f"### {TABLE_TITLES[table]}",
         "",
         "Paper: Oxford Radar Full-8, mean errors (m / deg). Here: the simulated city (hypliloc simulate, default "
-        "preset), tiny preset, mean over the 2 test runs; mean ± sample std over seeds.",
+        "preset), tiny training preset, mean over the test runs; mean ± sample std over seeds. One row alone: the "
+        "command below with `--variants NAME`.",
         "",
         f"Command: `{command}`",
         "",
@@ -392,7 +393,6 @@ def run_study(
     workers: int | None = None,
     dry_run: bool = False,
     progress: bool = False,
-    command: str | None = None,
 ) -> dict:
     """Run (or resume) the study and write its tables; returns the summary written to ``OUT/summary.json``.
 
@@ -409,7 +409,6 @@ def run_study(
         raise ValueError(f"seeds must be an int >= 1, got {seeds!r}")
     seed_list = list(range(seeds))
     out = Path(out)
-    command = command or f"python benchmarks/ablation.py --tables {' '.join(tables)} --seeds {seeds} --epochs {epochs}"
 
     def config_of(variant: str, seed: int) -> TrainConfig:
         cfg = variant_config(variant, seed, epochs, device)
@@ -454,7 +453,7 @@ def run_study(
         m = res["metrics"]["mean"]
         _log(f"  {m['t_mean']:.2f} m / {m['r_mean']:.2f} deg (test mean) in {res['train_s']:.0f} s; remaining: "
              f"{_estimate(todo[n:], jobs, timings)}")
-    return write_reports(out, tables, seed_list, command)
+    return write_reports(out, tables, seed_list, epochs, Path(data))
 
 
 def _modalities(variant: str) -> tuple[str, ...]:
@@ -499,13 +498,21 @@ def collect(out: Path, seeds: list[int]) -> dict[str, dict[int, dict]]:
     return results
 
 
-def write_reports(out: Path, tables: list[str], seeds: list[int], command: str) -> dict:
+def study_command(table: str, seeds: int, epochs: int, out: Path, data: Path, variants: list[str] | None = None) -> str:
+    """The command line that (re)produces ``table`` (or only ``variants`` of it) in ``out`` from the city ``data``."""
+    text = f"python benchmarks/ablation.py --tables {table} --seeds {seeds} --epochs {epochs} --out {out} --data {data}"
+    return text + (" --variants " + " ".join(variants) if variants else "")
+
+
+def write_reports(out: Path, tables: list[str], seeds: list[int], epochs: int, data: Path) -> dict:
     """Write ``OUT/<table>.md``, ``OUT/outlier.md`` (when the full model ran) and ``OUT/summary.json``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = collect(out, seeds)
-    summary: dict = {"seeds": seeds, "command": command, "tables": {}}
+    summary: dict = {"seeds": seeds, "epochs": epochs, "commands": {}, "tables": {}}
     for t in tables:
+        command = study_command(t, len(seeds), epochs, out, data)
+        summary["commands"][t] = command
         (out / f"{t}.md").write_text(table_markdown(t, results, seeds, command))
         summary["tables"][t] = {
             r.variant: {
@@ -517,6 +524,8 @@ def write_reports(out: Path, tables: list[str], seeds: list[int], command: str) 
             for r in TABLES[t]
         }
     if FULL_MODEL in results:
+        command = study_command("table3", len(seeds), epochs, out, data, [FULL_MODEL])
+        summary["commands"]["outlier"] = command
         (out / "outlier.md").write_text(outlier_markdown(results[FULL_MODEL], seeds, command))
     summary["runs"] = {v: {str(s): m["mean"] for s, m in r.items()} for v, r in results.items()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -536,10 +545,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="list the runs to do and the time estimate only")
     parser.add_argument("--progress", action="store_true", help="progress bars")
     args = parser.parse_args(argv)
-    command = "python benchmarks/ablation.py " + " ".join(argv if argv is not None else sys.argv[1:])
     run_study(args.out, args.data, tables=args.tables, variants=args.variants, seeds=args.seeds, epochs=args.epochs,
-              device=args.device, workers=args.workers, dry_run=args.dry_run, progress=args.progress,
-              command=command.strip())
+              device=args.device, workers=args.workers, dry_run=args.dry_run, progress=args.progress)
     if not args.dry_run:
         for t in args.tables:
             print((Path(args.out) / f"{t}.md").read_text())

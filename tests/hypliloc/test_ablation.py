@@ -90,7 +90,7 @@ def test_table_markdown_on_known_numbers(ablation):
 def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
     out, data = tmp_path / "abl", tmp_path / "sim"
     kw = dict(tables=["table3"], variants=["base", "+ga"], seeds=1, epochs=1, sim_config=SimConfig.tiny(),
-              overrides=FAST, workers=1, command="CMD")
+              overrides=FAST, workers=1)
     summary = ablation.run_study(out, data, **kw)
     table = (out / "table3.md").read_text()
     rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line][1:]
@@ -104,6 +104,7 @@ def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["runs"]["+ga"]["0"] == json.loads((out / "+ga/seed0/eval/metrics.json").read_text())["mean"]
     assert set(json.loads((out / "timings.json").read_text())) == {"base/seed0", "+ga/seed0"}
+    assert f"`python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --out {out} --data {data}`" in table
     assert not (out / "outlier.md").exists()  # the full model did not run
 
     # a second call trains nothing
