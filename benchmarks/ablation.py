@@ -50,7 +50,7 @@ from hypliloc.model.config import ABLATIONS, DEFAULT_BEV_SHAPE, MODEL_PRESETS
 TRAIN_PRESET = "tiny"
 #: epochs per run unless ``--epochs`` is given: chosen so that the whole study (15 distinct networks x 3 seeds)
 #: fits in about 2.5 hours on the 2-core machine (see docs/results.md for the measurement behind it)
-DEFAULT_EPOCHS = 6
+DEFAULT_EPOCHS = 8
 DEFAULT_SEEDS = 3
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
 
@@ -414,10 +414,10 @@ def run_study(
         cfg = variant_config(variant, seed, epochs, device)
         return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
-    # one run per distinct network and seed
+    # one run per distinct network and seed; seed by seed, so a partial study has whole tables for the first seeds
     jobs: dict[tuple[str, int], TrainConfig] = {}
-    for v in selected:
-        for s in seed_list:
+    for s in seed_list:
+        for v in selected:
             jobs.setdefault((canonical_variant(v), s), config_of(canonical_variant(v), s))
     states = {key: run_state(run_dir(out, key[0], key[1]), cfg) for key, cfg in jobs.items()}
     todo = [key for key, st in states.items() if st != "done"]
@@ -450,6 +450,7 @@ def run_study(
         }
         out.mkdir(parents=True, exist_ok=True)
         timings_path.write_text(json.dumps(timings, indent=2) + "\n")
+        write_reports(out, tables, seed_list, epochs, Path(data))  # the tables so far, after every run
         m = res["metrics"]["mean"]
         _log(f"  {m['t_mean']:.2f} m / {m['r_mean']:.2f} deg (test mean) in {res['train_s']:.0f} s; remaining: "
              f"{_estimate(todo[n:], jobs, timings)}")
@@ -483,7 +484,7 @@ def _estimate(todo: list, jobs: dict, timings: dict) -> str:
         total += statistics.fmean(rates) * jobs[key].epochs
     if unknown == len(todo):
         return "unknown until a run has finished"
-    text = f"about {total / 60:.0f} min"
+    text = f"about {total / 60:.0f} min" if total >= 60 else "under a minute"
     return text + (f" (+{unknown} runs of unmeasured cost)" if unknown else "")
 
 
