@@ -65,7 +65,9 @@ class Row:
     paper_r: float
 
 
-#: Tables 3, 4, 5 of the paper (Oxford Radar, Full-8 test route, mean translation / rotation error)
+#: Tables 3, 4, 5 of the issue (Oxford Radar, Full-8 test route, mean translation / rotation error). The names follow
+#: the issue: "table4" is the metric-constraint table and "table5" the modality table; in the paper's printed
+#: numbering (the order of the captions in its source) those are Table 5 (tab:metric) and Table 4 (tab:projection).
 TABLES: dict[str, tuple[Row, ...]] = {
     "table3": (
         Row("base", "base model", 9.78, 1.99),
@@ -95,8 +97,8 @@ TABLES: dict[str, tuple[Row, ...]] = {
 }
 TABLE_TITLES = {
     "table3": "Table 3: modules",
-    "table4": "Table 4: constraints on the learnable metric M",
-    "table5": "Table 5: input modalities (one modality: no fusion block)",
+    "table4": "table4: constraints on the learnable metric M (the paper's tab:metric, its printed Table 5)",
+    "table5": "table5: input modalities, one modality without fusion (the paper's tab:projection, its Table 4)",
 }
 #: the supplement's "Performance After Outlier Filtering" on Full-8: threshold (m, None = unfiltered) ->
 #: (mean translation error m, mean rotation error deg, remaining poses %)
