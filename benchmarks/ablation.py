@@ -508,15 +508,17 @@ def study_command(table: str, seeds: int, epochs: int, out: Path, data: Path, va
 
 
 def write_reports(out: Path, tables: list[str], seeds: list[int], epochs: int, data: Path) -> dict:
-    """Write ``OUT/<table>.md``, ``OUT/outlier.md`` (when the full model ran) and ``OUT/summary.json``."""
+    """Write ``OUT/<table>.md`` for ``tables``, ``OUT/outlier.md`` (when the full model ran) and
+    ``OUT/summary.json`` (every table, with the runs found in ``out``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = collect(out, seeds)
     summary: dict = {"seeds": seeds, "epochs": epochs, "commands": {}, "tables": {}}
-    for t in tables:
+    for t in TABLES:
         command = study_command(t, len(seeds), epochs, out, data)
         summary["commands"][t] = command
-        (out / f"{t}.md").write_text(table_markdown(t, results, seeds, command))
+        if t in tables:
+            (out / f"{t}.md").write_text(table_markdown(t, results, seeds, command))
         summary["tables"][t] = {
             r.variant: {
                 "label": r.label,
@@ -530,6 +532,9 @@ def write_reports(out: Path, tables: list[str], seeds: list[int], epochs: int, d
         command = study_command("table3", len(seeds), epochs, out, data, [FULL_MODEL])
         summary["commands"]["outlier"] = command
         (out / "outlier.md").write_text(outlier_markdown(results[FULL_MODEL], seeds, command))
+        summary["outlier"] = {
+            str(s): metrics["outlier_filter"]["rows"] for s, metrics in sorted(results[FULL_MODEL].items())
+        }
     summary["runs"] = {v: {str(s): m["mean"] for s, m in r.items()} for v, r in results.items()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

@@ -87,6 +87,23 @@ def test_table_markdown_on_known_numbers(ablation):
     assert "(run of `+fusion`)" in ablation.table_markdown("table4", results, [0], "CMD")
 
 
+def test_outlier_markdown_on_known_numbers(ablation):
+    def metrics(t, kept_at_1m):
+        rows = [{"threshold": thr, "t_mean": t, "r_mean": t / 10, "remaining": 1.0}
+                for thr in (None, 25.0, 10.0, 7.0, 5.0, 3.0)]
+        rows.append({"threshold": 1.0, "t_mean": t if kept_at_1m else None, "r_mean": t / 10 if kept_at_1m else None,
+                     "remaining": 0.5 if kept_at_1m else 0.0})
+        return {"outlier_filter": {"rows": rows}}
+
+    text = ablation.outlier_markdown({0: metrics(10.0, True), 1: metrics(20.0, False)}, [0, 1], "CMD")
+    lines = text.splitlines()
+    assert "| none | 5.82 / 0.97 | 100.0 | 15.00 ± 7.07 | 1.50 ± 0.71 | 100.0 ± 0.0 |" in lines
+    assert "| 1 | 4.57 / 0.66 | 72.4 | 10.00 (1 seed(s): no pose left) | 1.00 | 25.0 ± 35.4 |" in lines
+    with pytest.raises(ValueError, match="threshold 1.0"):
+        ablation.outlier_markdown({0: {"outlier_filter": {"rows": metrics(1.0, True)["outlier_filter"]["rows"][:-1]}}},
+                                  [0], "CMD")
+
+
 def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
     out, data = tmp_path / "abl", tmp_path / "sim"
     kw = dict(tables=["table3"], variants=["base", "+ga"], seeds=1, epochs=1, sim_config=SimConfig.tiny(),
@@ -106,6 +123,9 @@ def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
     assert set(json.loads((out / "timings.json").read_text())) == {"base/seed0", "+ga/seed0"}
     assert f"`python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --out {out} --data {data}`" in table
     assert not (out / "outlier.md").exists()  # the full model did not run
+    assert not (out / "table4.md").exists() and set(on_disk["tables"]) == {"table3", "table4", "table5"}
+    assert on_disk["tables"]["table5"]["3d"]["simulated"]["mean"]["t_mean"]["values"] == [
+        on_disk["runs"]["+ga"]["0"]["t_mean"]]  # Table 5's 3D row is the +ga run
 
     # a second call trains nothing
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/seed0/train/last.pt")}
