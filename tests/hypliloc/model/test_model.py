@@ -58,9 +58,9 @@ def test_paper_preset_parameter_count():
     assert abs(count(published.backbones["3d"]) - 1.7e6) < 0.1e6
 
 
-@pytest.mark.parametrize("variant", [*sorted(ABLATIONS), "paper_attention", "published_layout"])
+@pytest.mark.parametrize("variant", [*sorted(ABLATIONS), "paper_attention", "paper_layout"])
 def test_gradients_reach_every_parameter(variant):
-    extra = {"paper_attention": {"attention_style": "paper"}, "published_layout": {"fusion_layout": "published"}}
+    extra = {"paper_attention": {"attention_style": "paper"}, "paper_layout": {"fusion_layout": "paper"}}
     torch.manual_seed(0)
     model = small_model(variant if variant in ABLATIONS else None, **extra.get(variant, {}))
     points, image, bev = inputs(3)  # an odd batch: the L1 gradient of an output bias cannot cancel to zero
@@ -73,6 +73,42 @@ def test_gradients_reach_every_parameter(variant):
     loss.backward()
     dead = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not dead
+
+
+def _pooled_head_inputs(model: HypLiLoc, batch: int = 8) -> dict[str, torch.Tensor]:
+    """The pooled vector ``(B, C)`` every head regresses from, for random scans (train mode: batch statistics)."""
+    pooled = {}
+    hooks = [
+        head.register_forward_pre_hook(lambda _, args, name=name: pooled.__setitem__(name, args[0].mean(dim=1)))
+        for name, head in model.heads.items()
+    ]
+    points, image, _ = inputs(batch)
+    with torch.no_grad():
+        model.train()(points, image)
+    for hook in hooks:
+        hook.remove()
+    return pooled
+
+
+def spread(x: torch.Tensor) -> float:
+    """Root mean square deviation of the pooled vectors from their batch mean: how much the head's input varies."""
+    return (x - x.mean(dim=0)).pow(2).mean().sqrt().item()
+
+
+def test_tiny_fused_head_input_varies_as_much_as_the_branch_heads():
+    """The regression that made the demo's fused head useless: with fusion_layout="paper" the last merge
+    l2-normalises, so the fused head pools unit vectors (norm <= 1, about 1/sqrt(C) per channel) whose spread over
+    scans was ~20x smaller than a branch head's input, and its rotation error did not move in 30 epochs. The tiny
+    preset uses the published layout, whose last stage ends in LayerNorm + ReLU."""
+    torch.manual_seed(0)
+    pooled = _pooled_head_inputs(small_model())
+    weakest_branch = min(spread(pooled["3d"]), spread(pooled["sph"]))
+    assert spread(pooled["fused"]) > 0.5 * weakest_branch, {k: spread(v) for k, v in pooled.items()}
+
+    torch.manual_seed(0)
+    paper = _pooled_head_inputs(small_model(fusion_layout="paper"))
+    assert paper["fused"].norm(dim=-1).max() <= 1 + 1e-5  # a mean of unit vectors: the mechanism, still available
+    assert spread(paper["fused"]) < 0.25 * min(spread(paper["3d"]), spread(paper["sph"]))
 
 
 def test_single_modality_answers_with_its_own_head():

@@ -254,7 +254,11 @@ class ModelConfig:
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(),
-    # CPU-sized: about 1.4 M parameters; 1024 points, a 32 x 360 image (12 nodes), a ResNet18 of width 16.
+    # CPU-sized: about 0.93 M parameters; 1024 points, a 32 x 360 image (12 nodes), a ResNet18 of width 16.
+    # The published fusion layout: with the paper layout the last merge l2-normalises, so the fused head pools unit
+    # vectors (about 1/sqrt(C) per channel, ~20x less spread over scans than a branch head's input) and on the
+    # simulated city its rotation error stayed at the constant predictor's for 30 epochs; the published layout's
+    # last stage ends in LayerNorm + ReLU and its fused head learns rotation faster than the branch heads.
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
@@ -268,6 +272,7 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         feature_dim=128,
         heads=4,
         attention_style="published",
+        fusion_layout="published",
         head_hidden=(64, 32),
     ),
 }
