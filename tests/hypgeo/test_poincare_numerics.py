@@ -177,3 +177,24 @@ def test_ops_on_points_outside_the_ball_stay_finite():
     x = torch.tensor([[2.0, 0.0], [0.0, -5.0]])
     for out in (P.dist0(x), P.logmap0(x), P.mobius_add(x, x), P.dist(x, x.flip(0)), P.expmap(x, x)):
         assert torch.isfinite(out).all()
+
+
+@pytest.mark.parametrize("radius", [8.0, 12.0, 16.0])
+def test_float32_parallel_transport_is_an_isometry_near_the_boundary(radius):
+    """lambda_y |P_{x->y} v| = lambda_x |v| for float32 points at large radius (Riemannian Adam transports its
+    momentum with this op every step; a float32 gyration with cancelling terms once broke this by factors up to
+    1e6 at radius 16.5)."""
+    g = torch.Generator().manual_seed(0)
+    n = 500
+    dirs = torch.nn.functional.normalize(torch.randn(n, 3, generator=g, dtype=torch.float64), dim=-1)
+    x = P.project((dirs * math.tanh(radius / 2)).float())
+    step = 1e-3 * torch.randn(n, 3, generator=g) / P.conformal_factor(x, keepdim=True)
+    y = P.project(x + step)
+    v = torch.randn(n, 3, generator=g)
+    pv = P.parallel_transport(x, y, v).double()
+    ratio = (
+        P.conformal_factor(y.double()) * pv.norm(dim=-1)
+        / (P.conformal_factor(x.double()) * v.double().norm(dim=-1))
+    )
+    assert torch.isfinite(ratio).all()
+    assert (ratio - 1).abs().max() < 1e-3, (ratio.min(), ratio.max())
