@@ -25,6 +25,7 @@ Strategy (see ``docs/numerics.md``):
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -352,6 +353,27 @@ def _param_grads(is_tensor: list[bool], grads: list) -> list:
     return [next(it) if t else None for t in is_tensor]
 
 
+def _first_order(backward):
+    """``once_differentiable``, plus a clear error when a second derivative is asked for.
+
+    Without the check, ``torch.autograd.grad(..., create_graph=True)`` would return gradients silently detached
+    from the graph (so a gradient penalty would contribute nothing). During a backward pass grad mode is on
+    exactly when ``create_graph=True``.
+    """
+    first = once_differentiable(backward)
+
+    @functools.wraps(backward)
+    def checked(ctx, *grads):
+        if torch.is_grad_enabled():
+            raise RuntimeError(
+                "hypgeo's Poincare-ball ops have a hand-written first-order backward: create_graph=True "
+                "(double backward, e.g. a gradient penalty or Hessian-vector products) is not supported"
+            )
+        return first(ctx, *grads)
+
+    return checked
+
+
 class _RowWise(torch.autograd.Function):
     """``out = sum_t a_t L_{terms[t]}`` (or a per-row result when ``terms`` is None), where
     ``a = rowfn(|L_0|, ..., |L_{J-1}|, *params)`` is float64 per-row arithmetic and ``L_j`` are fixed signed sums
@@ -381,7 +403,7 @@ class _RowWise(torch.autograd.Function):
         return vals[0] if terms is None else _lincomb([ls[t] for t in terms], fs)
 
     @staticmethod
-    @once_differentiable
+    @_first_order
     def backward(ctx, g):
         ls = ctx.saved_tensors
         ns, leaves, vals_g = ctx.graph
@@ -493,7 +515,7 @@ class _ShiftedRowWise(torch.autograd.Function):
         return _lincomb([s, x], fs)
 
     @staticmethod
-    @once_differentiable
+    @_first_order
     def backward(ctx, g):
         x, v, s = ctx.saved_tensors
         nx, nv, ns, phi, leaves, vals = ctx.graph

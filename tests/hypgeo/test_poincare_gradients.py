@@ -192,3 +192,11 @@ def test_per_row_sections_restore_the_thread_count():
         torch.testing.assert_close(g2, g1)
     finally:
         torch.set_num_threads(before)
+
+
+def test_double_backward_is_refused_loudly():
+    """create_graph=True must not return gradients silently detached from the graph."""
+    x = torch.randn(4, 3, dtype=torch.float64, requires_grad=True)
+    d = P.dist0(P.expmap0(x)).sum()
+    with pytest.raises(RuntimeError, match="double backward"):
+        torch.autograd.grad(d, x, create_graph=True)
