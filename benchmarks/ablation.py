@@ -196,19 +196,29 @@ def run_dir(out: Path, variant: str, seed: int) -> Path:
     return Path(out) / canonical_variant(variant) / f"seed{seed}"
 
 
+def resolved_model(config: TrainConfig) -> dict:
+    """The run's whole ``ModelConfig`` as JSON: config.json names only the model preset and its overrides, so a
+    later change of the preset itself is caught by comparing this (``OUT/<run>/seed<k>/model.json``)."""
+    from hypliloc.model import get_config
+
+    return _jsonable(get_config(config.model, **config.model_overrides).to_dict())
+
+
 def run_state(directory: Path, config: TrainConfig) -> str:
     """"done" (metrics.json written), "partial" (last.pt short of its epochs or not yet evaluated) or "fresh".
 
     Raises:
-        ValueError: the directory holds a run of another configuration (the differing fields are named).
+        ValueError: the directory holds a run of another training or model configuration (fields named).
     """
-    saved_path = directory / "train" / "config.json"
-    if saved_path.is_file():
-        saved, wanted = json.loads(saved_path.read_text()), _jsonable(config.to_dict())
+    for name, wanted in (("train/config.json", _jsonable(config.to_dict())), ("model.json", resolved_model(config))):
+        saved_path = directory / name
+        if not saved_path.is_file():
+            continue
+        saved = json.loads(saved_path.read_text())
         differ = sorted(k for k in set(saved) | set(wanted) if k != "device" and saved.get(k) != wanted.get(k))
         if differ:
             raise ValueError(
-                f"{directory} holds a run with another configuration (fields {differ}: saved "
+                f"{directory} holds a run with another configuration ({name} fields {differ}: saved "
                 f"{ {k: saved.get(k) for k in differ} }, wanted { {k: wanted.get(k) for k in differ} }); "
                 "remove it or choose another --out"
             )
@@ -236,6 +246,8 @@ def train_and_evaluate(config: TrainConfig, cache: Path, directory: Path, *, pro
     trained = 0
     resume = state == "partial"
     done_epochs = _trained_epochs(directory) if resume else 0
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "model.json").write_text(json.dumps(resolved_model(config), indent=2) + "\n")
     if done_epochs < config.epochs:
         train(config, cache, directory / "train", resume=resume, progress=progress)
         trained = config.epochs - done_epochs

@@ -143,6 +143,12 @@ def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
     # another configuration over the finished runs is refused, naming the field
     with pytest.raises(ValueError, match="epochs"):
         ablation.run_study(out, data, **{**kw, "epochs": 2})
+    # so is a changed model preset (config.json names only the preset): model.json records the whole ModelConfig
+    record = out / "base" / "seed0" / "model.json"
+    assert json.loads(record.read_text())["graph_attention_3d"] is False
+    record.write_text(json.dumps({**json.loads(record.read_text()), "fusion_layout": "other"}))
+    with pytest.raises(ValueError, match="fusion_layout"):
+        ablation.run_study(out, data, **kw)
 
 
 def test_partial_run_resumes(ablation, tmp_path):
