@@ -7,7 +7,6 @@ global batch (same samples per step, same order), up to float summation order.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -16,14 +15,11 @@ from pathlib import Path
 
 import torch
 
+from tests.hypliloc import test_train as fakes  # the fake model, scans and run helpers
+
 HERE = Path(__file__).resolve().parent
 
 
-def load_fakes():
-    spec = importlib.util.spec_from_file_location("hypliloc_train_fakes", HERE / "test_train.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 CHILD = textwrap.dedent(
@@ -67,7 +63,6 @@ def test_two_process_gloo_replicas_in_sync(tmp_path):
     # only rank 0 wrote the run's files; it wrote a checkpoint per epoch and a log line per epoch
     assert (out / "last.pt").exists() and len((out / "log.jsonl").read_text().splitlines()) == 2
 
-    fakes = load_fakes()
     _, single, single_loss = fakes.run_fake(fakes.fake_config(epochs=2, batch_size=8), tmp_path / "single", dropout=0.0)
     for k, v in single.state_dict().items():
         torch.testing.assert_close(r0["model"][k], v, rtol=1e-4, atol=1e-5)

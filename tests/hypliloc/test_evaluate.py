@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,18 +11,12 @@ import torch
 from hypliloc import evaluate as E
 from hypliloc import metrics as M
 from hypliloc.data import poses
-
-HERE = Path(__file__).resolve().parent
-
-
-def load_fakes():
-    spec = importlib.util.spec_from_file_location("hypliloc_train_fakes_eval", HERE / "test_train.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.hypliloc import test_train as fakes  # the fake model, scans and run helpers
 
 
-fakes = load_fakes()
+
+
+
 
 
 @pytest.fixture(scope="module")
