@@ -284,7 +284,8 @@ class HyperbolicAttention(nn.Module):
 
     Scores are negative hyperbolic distances with a learnable inverse temperature :math:`\beta > 0`
     (Gulcehre et al., ICLR 2019, "Hyperbolic Attention Networks"), and each output is the gyromidpoint
-    (Ungar's weighted midpoint, ``poincare.weighted_midpoint``) of the values:
+    (Ungar's weighted midpoint, ``poincare.weighted_midpoint``, computed by ``poincare.attention_midpoint`` with
+    matrix products) of the values:
 
     .. math::
         \alpha_{ij} = \mathrm{softmax}_j\big(-\beta\, d_c(q_i, k_j)\big), \qquad
@@ -331,10 +332,10 @@ class HyperbolicAttention(nn.Module):
         scores = -self.beta * poincare.cdist(q, k, c=c)  # (B, H, N, N)
         weights = masked_softmax(scores, mask)
         if mask is not None:
-            # A row with no real key has all-zero weights; give it ones so the midpoint stays finite (its output
-            # is zeroed below, being a padded-only batch element).
+            # A row with no real key has all-zero weights, where the midpoint's gradient with respect to the weights
+            # is unbounded; give it ones (its output is zeroed below, being a padded-only batch element).
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
-        mid = poincare.weighted_midpoint(v.unsqueeze(-3), weights, c=c)  # (B, H, N, d)
+        mid = poincare.attention_midpoint(v, weights, c=c)  # (B, H, N, d)
         joined = poincare.logmap0(mid, c=c).transpose(1, 2).reshape(b, n, self.dim)
         y = poincare.project(poincare.expmap0(self.out(joined), c=c), c=c)
         return _zero_padded(y, mask)

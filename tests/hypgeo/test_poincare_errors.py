@@ -32,6 +32,7 @@ CALLS = {
     "project": lambda c: P.project(X, c=c),
     "geodesic": lambda c: P.geodesic(0.5, X, Y, c=c),
     "weighted_midpoint": lambda c: P.weighted_midpoint(X, c=c),
+    "attention_midpoint": lambda c: P.attention_midpoint(X, torch.ones(4, 2), c=c),
     "dist2plane": lambda c: P.dist2plane(X, Y, X, c=c),
 }
 
@@ -102,6 +103,8 @@ def test_other_shape_errors():
         P.cdist(torch.zeros(3), X)
     with pytest.raises(ValueError, match=r"same axis"):
         P.weighted_midpoint(X, dim=-1, reducedim=1)
+    with pytest.raises(ValueError, match=r"attention_midpoint needs .*\(2, 3\).*\(4, 3\)"):
+        P.attention_midpoint(X, torch.ones(4, 3))
     with pytest.raises(ValueError, match=r"dim=5 is out of range"):
         P.dist(X, Y, dim=5)
 

@@ -42,6 +42,10 @@ CASES = {
     "geodesic": (lambda t, x, y, c: P.geodesic(t, x, y, c=c), (torch.tensor([[0.2], [0.5], [1.4]], dtype=F64), _pt(31), _pt(32))),
     "weighted_midpoint": (lambda x, w, c: P.weighted_midpoint(x, w, c=c), (_pt(33), torch.tensor([0.2, 1.0, 0.5], dtype=F64))),
     "dist2plane": (lambda x, p, a, c: P.dist2plane(x, p, a, c=c, signed=True), (_pt(34), _pt(35), _vec(36))),
+    "attention_midpoint": (
+        lambda x, w, c: P.attention_midpoint(x, w, c=c),
+        (torch.stack([_pt(37), _pt(38)]), torch.rand(2, 2, 3, generator=torch.Generator().manual_seed(39), dtype=F64) + 0.1),
+    ),
 }
 
 
@@ -56,6 +60,8 @@ def test_gradcheck(name, c_shape):
     c = torch.full(c_shape, 1.5, dtype=F64)
     if name == "cdist" and c_shape:
         c = c.unsqueeze(-1)[:1]  # broadcasts against (..., N, M)
+    if name == "attention_midpoint" and c_shape:
+        c = c.unsqueeze(-1)[:2]  # one curvature per batch element, (2, 1, 1)
     inputs = tuple(t.clone().requires_grad_(True) for t in tensors) + (c.requires_grad_(True),)
     assert torch.autograd.gradcheck(fn, inputs, eps=1e-7, atol=1e-6, rtol=1e-5)
 

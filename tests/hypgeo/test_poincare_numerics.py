@@ -55,6 +55,9 @@ POINT_PAIR_OPS = {
     "geodesic": lambda x, y, c: P.geodesic(0.3, x, y, c=c),
     "dist2plane": lambda x, y, c: P.dist2plane(x, y, x + 1.0, c=c),
     "midpoint": lambda x, y, c: P.weighted_midpoint(torch.stack([x, y], dim=-2), c=c),
+    "attention_midpoint": lambda x, y, c: P.attention_midpoint(
+        torch.stack([x, y], dim=-2), torch.tensor([[1.0, 1.0], [1.0, 0.0], [0.2, 3.0]], dtype=x.dtype), c=c
+    ),
 }
 POINT_TANGENT_OPS = {
     "expmap": lambda x, v, c: P.expmap(x, v, c=c),

@@ -7,6 +7,7 @@ import torch
 
 from hypgeo import poincare
 from hypgeo.nn import HyperbolicAttention
+from hypgeo.nn.attention import masked_softmax
 
 B, N, C, H = 2, 6, 8, 2
 
@@ -49,6 +50,50 @@ def _explicit(layer, x, c):
             heads.append(poincare.logmap0(torch.stack(rows), c=c))
         outs.append(poincare.expmap0(layer.out(torch.cat(heads, dim=-1)), c=c))
     return torch.stack(outs)
+
+
+def _old_forward(layer, x, mask):
+    """The layer's forward as it was before poincare.attention_midpoint: the gyromidpoint by broadcasting the values
+    against the weights in weighted_midpoint, a (B, H, N, N, d) product."""
+    c = layer.curvature()
+    b, n, _ = x.shape
+    tangent = layer.qkv(poincare.logmap0(x, c=c)).view(b, n, 3, layer.heads, layer.head_dim)
+    q, k, v = poincare.expmap0(tangent, c=c).permute(2, 0, 3, 1, 4).unbind(0)
+    weights = masked_softmax(-layer.beta * poincare.cdist(q, k, c=c), mask)
+    if mask is not None:
+        weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
+    mid = poincare.weighted_midpoint(v.unsqueeze(-3), weights, c=c)
+    joined = poincare.logmap0(mid, c=c).transpose(1, 2).reshape(b, n, layer.dim)
+    y = poincare.project(poincare.expmap0(layer.out(joined), c=c), c=c)
+    return y if mask is None else y * mask[..., None]
+
+
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-10), (torch.float32, 2e-6)])
+@pytest.mark.parametrize("masking", ["none", "partial", "all_padded"])
+@pytest.mark.parametrize("scale", [1.0, 2.5])
+def test_outputs_and_gradients_are_those_of_the_old_formula(dtype, tol, masking, scale):
+    """The matmul midpoint changes nothing but the summation order: outputs and every gradient agree to rounding,
+    measured relative to each tensor's largest entry (``scale=2.5`` puts inputs near the boundary, where the
+    gradients with respect to them reach 1e4)."""
+    c = 0.7
+    layer = _layer(c, dtype, seed=3)
+    x0 = _ball_nodes(c, seed=5, dtype=dtype, scale=scale)
+    mask = None if masking == "none" else _mask()
+    if masking == "all_padded":
+        mask[1] = False
+    probe = torch.randn(B, N, C, generator=torch.Generator().manual_seed(6), dtype=dtype)
+    results = []
+    for forward in (lambda x: layer(x, mask=mask), lambda x: _old_forward(layer, x, mask)):
+        layer.zero_grad()
+        x = x0.clone().requires_grad_(True)
+        out = forward(x)
+        (out * probe).sum().backward()
+        results.append([out.detach(), x.grad] + [p.grad.clone() for p in layer.parameters()])
+    for k, (new, old) in enumerate(zip(*results)):
+        assert torch.isfinite(new).all(), k
+        err = (new - old).abs().max().item() / old.abs().max().clamp_min(1e-30).item()
+        assert err < tol, (k, err)
+    assert torch.count_nonzero(results[0][1]) > 0
 
 
 @pytest.mark.parametrize("c", [0.3, 1.0])
