@@ -66,6 +66,9 @@ class TrainConfig:
     nonfinite: str = "raise"
     #: the data team's training augmentation (random point permutation etc.)
     augment: bool = True
+    #: with ``augment``: turn each training scan about the sensor's vertical axis by up to this many degrees, with
+    #: the pose updated to match (``LidarPoseDataset(yaw_jitter_deg=...)``); 0 turns nothing
+    yaw_jitter_deg: float = 0.0
     device: str = "auto"
 
     def __post_init__(self) -> None:

@@ -151,7 +151,9 @@ def load_datasets(cache_dir: str | os.PathLike, config: TrainConfig, modalities=
         raise FileNotFoundError(f"preprocessed cache not found: {cache_dir}")
     kw = {} if modalities is None else {"modalities": modalities}
     return {
-        "train": LidarPoseDataset(cache_dir, "train", augment=config.augment, **kw),
+        "train": LidarPoseDataset(
+            cache_dir, "train", augment=config.augment, yaw_jitter_deg=config.yaw_jitter_deg, **kw
+        ),
         "val": LidarPoseDataset(cache_dir, "val", augment=False, **kw),
     }
 

@@ -69,6 +69,45 @@ def test_modalities_and_augment(cache):
     torch.testing.assert_close(aug[torch.argsort(aug[:, 0])], plain[torch.argsort(plain[:, 0])])
 
 
+def test_yaw_jitter_keeps_the_world_fixed(cache):
+    """A turned scan, placed by its new pose, lands where the original did; its image is the rolled original."""
+    from hypliloc.data.projection import spherical_projection
+
+    plain = LidarPoseDataset(cache, "train")
+    turned = LidarPoseDataset(cache, "train", augment=True, yaw_jitter_deg=90)
+    sensor = json.loads((cache / "manifest.json").read_text())["sensor"]
+    torch.manual_seed(3)
+    seen = set()
+    for i in range(len(plain)):
+        a, b = plain[i], turned[i]
+        Ra = quaternion_to_matrix(qexp(a["q"].numpy().astype(np.float64)))
+        Rb = quaternion_to_matrix(qexp(b["q"].numpy().astype(np.float64)))
+        pa, pb = a["points"].numpy().astype(np.float64), b["points"].numpy().astype(np.float64)
+        wa = np.sort((pa @ Ra.T).round(3), axis=0)  # order-free: the points are also permuted
+        wb = np.sort((pb @ Rb.T).round(3), axis=0)
+        np.testing.assert_allclose(wa, wb, atol=2e-3)
+        torch.testing.assert_close(a["t"], b["t"])
+        # The turn is a whole number of columns: the image is the original rolled, as projecting the turned points.
+        angle = np.degrees(np.arctan2(Rb[1, 0], Rb[0, 0]) - np.arctan2(Ra[1, 0], Ra[0, 0]))
+        cols = int(round(((angle + 180) % 360 - 180) / turned.column_deg))
+        seen.add(cols)
+        roll = [k for k in range(64) if torch.equal(torch.roll(a["image"], k, dims=-1), b["image"])]
+        assert roll, f"item {i}: the turned image is not a roll of the original"
+        kw = dict(fov_up_deg=sensor["fov_up_deg"], fov_down_deg=sensor["fov_down_deg"], max_range=sensor["max_range"],
+                  z_up=sensor["z_up"])
+        img_a = spherical_projection(pa, 16, 64, **kw) > 0
+        img_b = spherical_projection(pb, 16, 64, **kw) > 0
+        assert (np.roll(img_a, roll[0], axis=-1) == img_b).mean() > 0.97
+    assert len(seen) > 1 and all(abs(c) <= 16 for c in seen)  # 90 deg = 16 columns of 5.625 deg
+
+
+def test_yaw_jitter_rejects_bad_values(cache):
+    with pytest.raises(ValueError, match="yaw_jitter_deg"):
+        LidarPoseDataset(cache, "train", yaw_jitter_deg=200)
+    with pytest.raises(ValueError, match="BEV"):
+        LidarPoseDataset(cache, "train", modalities=("points", "bev"), yaw_jitter_deg=10)
+
+
 def test_dataloader_batches(cache):
     loader = torch.utils.data.DataLoader(LidarPoseDataset(cache, "train"), batch_size=4)
     batch = next(iter(loader))

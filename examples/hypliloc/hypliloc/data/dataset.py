@@ -56,14 +56,22 @@ class LidarPoseDataset(torch.utils.data.Dataset):
     "image" is spherical and "bev" holds the BEV image. ``modalities`` picks among "points", "sph", "bev".
 
     augment: a fresh random permutation of the point order per item (the published code's only augmentation).
+    yaw_jitter_deg: with ``augment``, also turn each scan about the sensor's vertical axis by a random angle
+    ``delta`` uniform in ``[-yaw_jitter_deg, yaw_jitter_deg]``, rounded to whole image columns, and give it the pose
+    the turned scan was seen from, so every modality and the target stay consistent (see :meth:`_turn`).
     ``.stats`` holds the translation mean and std, ``.runs`` the run names, ``.poses`` the ground-truth poses
     ``(M, 4, 4)`` float64 and ``translation(i)`` / ``stats.denormalise`` give metres back for metrics.
     """
 
-    def __init__(self, cache_dir, split: str, *, augment: bool = False, modalities=("points", "sph")):
+    def __init__(
+        self, cache_dir, split: str, *, augment: bool = False, modalities=("points", "sph"), yaw_jitter_deg: float = 0.0
+    ):
         self.cache_dir = Path(cache_dir)
         self.split = split
         self.augment = augment
+        if not 0 <= yaw_jitter_deg <= 180:
+            raise ValueError(f"yaw_jitter_deg must be in [0, 180] degrees; got {yaw_jitter_deg}")
+        self.yaw_jitter_deg = float(yaw_jitter_deg)
         self.modalities = tuple(modalities)
         bad = [m for m in self.modalities if m not in MODALITIES]
         if bad or not self.modalities:
@@ -91,6 +99,12 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         self._all_runs = manifest["runs"]
         self.runs = tuple(dict.fromkeys(self._all_runs[i] for i in self._run_ids))
         self.stats = TranslationStats.load(self.cache_dir / "stats.json")
+        self.z_up = bool(manifest["sensor"]["z_up"])
+        #: degrees per column of the cached images: turns are whole multiples of it
+        self.column_deg = 360.0 / int(config["width"])
+        if self.yaw_jitter_deg and "bev" in self.modalities:
+            raise ValueError("yaw_jitter_deg > 0 turns the scan, which the BEV image cannot follow exactly; "
+                             "use yaw_jitter_deg = 0 with the 'bev' modality")
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -112,9 +126,15 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         path = self.scan_file(i)
         with np.load(path) as data:
             arrays = {k: data[k] for k in self.modalities}
+        q = self._q[i]
+        columns = 0
+        if self.augment and self.yaw_jitter_deg:
+            steps = int(self.yaw_jitter_deg // self.column_deg)
+            columns = int(torch.randint(-steps, steps + 1, ()).item())
+            arrays, q = self._turn(arrays, self.poses[i], columns)
         item = {
             "t": torch.from_numpy(self._t[i].copy()),
-            "q": torch.from_numpy(self._q[i].copy()),
+            "q": torch.from_numpy(np.array(q, dtype=np.float32)),
             "timestamp": torch.tensor(int(self.timestamps[i]), dtype=torch.int64),
             "run": self.run_of(i),
             "index": i,
@@ -132,3 +152,24 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         for key, image in images:
             item[key] = torch.from_numpy(np.ascontiguousarray(image[None]))
         return item
+
+    def _turn(self, arrays: dict, pose: np.ndarray, columns: int) -> tuple[dict, np.ndarray]:
+        """The scan turned by ``delta = columns * column_deg`` about the sensor's z axis, and its log-quaternion.
+
+        Points ``p' = A p`` with ``A = Rz(delta)``; a world point ``w = R p + t = (R A^T) p' + t``, so the turned scan
+        was seen from rotation ``R' = R A^T`` at the same ``t``. The spherical image's azimuth is measured in the
+        z-up frame (``(x, -y, -z)`` for a z-down sensor), so its columns roll by ``-columns`` (z down) or
+        ``+columns`` (z up); rolling by whole columns moves every pixel exactly.
+        """
+        from .poses import matrix_to_quaternion, qlog
+
+        delta = np.radians(columns * self.column_deg)
+        c, s = np.cos(delta), np.sin(delta)
+        A = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        out = dict(arrays)
+        if "points" in out:
+            out["points"] = (out["points"].astype(np.float64) @ A.T).astype(np.float32)
+        if "sph" in out:
+            out["sph"] = np.roll(out["sph"], columns if self.z_up else -columns, axis=-1)
+        q = qlog(matrix_to_quaternion(pose[:3, :3] @ A.T))
+        return out, q
