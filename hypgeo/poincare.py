@@ -504,21 +504,23 @@ def weighted_midpoint(
         w = torch.ones((), dtype=_F64, device=x.device)
     else:
         w = weights.to(_F64).unsqueeze(dim)
-    den = torch.clamp_min(torch.sum(w * (lam - 1.0), dim=red_p, keepdim=True), TINY)
-    z = torch.sum(x * (w * lam / den).to(dtype), dim=red_p, keepdim=True)
-    out = _half_of_klein_mean(z, cv, dim)
+    num = torch.sum(x * (w * lam).to(dtype), dim=red_p, keepdim=True)
+    den = torch.sum(w * (lam - 1.0), dim=red_p, keepdim=True)
+    out = _midpoint_from_sums(num, den, cv, dim)
     return out if keepdim else out.squeeze(red_p)
 
 
-def _half_of_klein_mean(z: Tensor, cv: Curvature, dim: int) -> Tensor:
-    r"""The shared last step of the gyromidpoints: :math:`\tfrac12 \otimes_c z = z / (1 + \sqrt{1 - c\|z\|^2})`
-    for ``z: (..., D)``, with :math:`\sqrt c\|z\| \le 1` enforced and the result capped at the default boundary.
+def _midpoint_from_sums(num: Tensor, den: Tensor, cv: Curvature, dim: int) -> Tensor:
+    r"""The shared last step of the gyromidpoints: :math:`\tfrac12 \otimes_c z`, :math:`z = \text{num}/\text{den}`.
 
-    The callers form ``z`` with float64 factors :math:`w_i \lambda_i / \max(\sum_i w_i (\lambda_i - 1),
-    \text{TINY})`, each at most 2, before casting them to the input dtype: nothing overflows, and weights that
-    are all zero give the origin, not NaN.
+    ``num: (..., D)`` (input dtype) is :math:`\sum_i w_i \lambda_i x_i`, ``den: (..., 1)`` (float64)
+    :math:`\sum_i w_i (\lambda_i - 1)`. ``den`` is floored at ``TINY`` and ``1/den`` capped at the dtype's largest
+    float, so that weights that are all zero give the origin, not NaN (their gradient is unbounded there).
+    :math:`\tfrac12 \otimes_c z = z / (1 + \sqrt{1 - c\|z\|^2})`, with :math:`\sqrt c\|z\| \le 1` enforced and
+    the result capped at the default boundary.
     """
-    dtype = z.dtype
+    dtype = num.dtype
+    z = num * (1.0 / torch.clamp_min(den, TINY)).clamp_max(torch.finfo(dtype).max).to(dtype)
     rz = torch.clamp(cv.sqrt_c * norm64(z, dim), max=1.0)
     half = 1.0 / (1.0 + torch.sqrt(torch.clamp_min(1.0 - rz.square(), gap_floor(dtype))))
     f = half * _saturation_clip(rz * half, dtype)
@@ -529,19 +531,18 @@ def attention_midpoint(x: Tensor, weights: Tensor, *, c: float | Tensor = 1.0) -
     r"""``M`` weighted gyromidpoints of the same ``N`` points, one per row of ``weights``, by matrix products:
 
     .. math:: m_j = \tfrac12 \otimes_c \frac{\sum_i w_{ji} \lambda^c_{x_i} x_i}{\sum_i w_{ji} (\lambda^c_{x_i} - 1)}
-              = \tfrac12 \otimes_c \big(F X\big)_j,\qquad
-              F_{ji} = \frac{w_{ji} \lambda^c_{x_i}}{\big(W (\lambda - \mathbf 1)\big)_j},
+              = \tfrac12 \otimes_c \frac{\big(W (\lambda \circ X)\big)_j}{\big(W (\lambda - \mathbf 1)\big)_j},
 
-    the formula of :func:`weighted_midpoint`: equal to ``weighted_midpoint(x.unsqueeze(-3), weights)``, without
-    its ``(..., M, N, D)`` intermediate. The conformal factors :math:`\lambda`, the denominators (a float64
-    ``(M, N) @ (N, 1)`` product) and the factors ``F`` (an ``(..., M, N)`` tensor) are float64; ``F`` is cast
-    to the input dtype for the one ``(M, N) @ (N, D)`` product per batch element, and the result is capped at the
+    the formula of :func:`weighted_midpoint`: equal to ``weighted_midpoint(x.unsqueeze(-3), weights)`` to
+    rounding, without its ``(..., M, N, D)`` intermediate. The conformal factors :math:`\lambda` are float64
+    per-row scalars, cast to the input dtype to scale the points; the numerator is one ``(M, N) @ (N, D)`` product
+    in the input dtype, the denominator a float64 ``(M, N) @ (N, 1)`` product; the result is capped at the
     default boundary. This is the aggregation step of :class:`hypgeo.nn.HyperbolicAttention`.
 
     ``x: (..., N, D)`` points; ``weights: (..., M, N)`` non-negative, batch dims broadcasting against those of
     ``x``; a tensor ``c`` broadcasts against ``(..., 1, 1)``. Returns ``(..., M, D)``. A row of zero weights
-    gives the origin, but its gradient with respect to those weights is unbounded (about ``1e150``, ``inf`` in
-    float32) wherever the output there is differentiated: mask such rows out or give them weights.
+    gives the origin, but the gradient with respect to those weights is unbounded (``1e150``, ``inf`` in float32)
+    wherever the output there is differentiated: mask such rows out or give them weights.
     """
     cv = as_curvature(c)
     if x.dim() < 2 or weights.dim() < 2 or weights.shape[-1] != x.shape[-2]:
@@ -549,11 +550,11 @@ def attention_midpoint(x: Tensor, weights: Tensor, *, c: float | Tensor = 1.0) -
             f"attention_midpoint needs x: (..., N, D) and weights: (..., M, N) with the same N, got shapes "
             f"{tuple(x.shape)} and {tuple(weights.shape)}"
         )
-    lam = 2.0 / gap(sq_norm64(x, -1), cv, x.dtype)  # (..., N, 1)
-    w = weights.to(_F64)
-    den = torch.clamp_min(w @ (lam - 1.0), TINY)  # (..., M, 1)
-    z = (w * lam.transpose(-1, -2) / den).to(x.dtype) @ x
-    return _half_of_klein_mean(z, cv, -1)
+    dtype = x.dtype
+    lam = 2.0 / gap(sq_norm64(x, -1), cv, dtype)  # (..., N, 1)
+    num = weights.to(dtype) @ (x * lam.to(dtype))
+    den = weights.to(_F64) @ (lam - 1.0)  # (..., M, 1)
+    return _midpoint_from_sums(num, den, cv, -1)
 
 
 def dist2plane(

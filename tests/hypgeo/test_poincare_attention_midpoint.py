@@ -66,7 +66,7 @@ def test_float32_is_as_accurate_as_weighted_midpoint(radius):
         scale = ref.norm(dim=-1).clamp_min(1e-30)
         err_new = ((new.double() - ref).norm(dim=-1) / scale).max().item()
         err_old = ((old.double() - ref).norm(dim=-1) / scale).max().item()
-        assert err_new <= 4.0 * err_old + 1e-7, (err_new, err_old)  # 2.4x seen (clustered, radius 8)
+        assert err_new <= 3.0 * err_old + 1e-7, (err_new, err_old)  # up to 1.7x seen
         assert err_new < 3e-5, err_new
         assert (torch.linalg.vector_norm(new.double(), dim=-1) < 1.0).all()
 
@@ -101,7 +101,7 @@ def test_batch_dimensions_broadcast():
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_a_row_of_zero_weights_gives_the_origin(dtype):
     """Zero weights give the origin, NaN-free, with finite gradients for the points; the weights' gradient is
-    finite too where that output is not used (as in masked attention)."""
+    finite too where that output is not used (masked attention gives such rows weights anyway)."""
     x = _spread(2, 5, 3, 1.0, 10.0, 60).to(dtype).requires_grad_(True)
     w = _weights((2, 3, 5), 61, dtype)
     w[1, 2] = 0.0
@@ -115,6 +115,9 @@ def test_a_row_of_zero_weights_gives_the_origin(dtype):
     gx, gw = torch.autograd.grad((out * keep).sum(), (x, w))
     assert torch.isfinite(gx).all() and torch.isfinite(gw).all()
     assert torch.count_nonzero(gw[1, 2]) == 0
+    # the shared tail gives weighted_midpoint the same behaviour (in float32 it used to overflow to NaN)
+    zero = P.weighted_midpoint(x.detach(), torch.zeros(2, 5, dtype=dtype))
+    assert torch.isfinite(zero).all() and torch.count_nonzero(zero) == 0
 
 
 def _re_shape(shape):

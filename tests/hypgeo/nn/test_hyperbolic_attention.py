@@ -1,5 +1,6 @@
 """HyperbolicAttention: stays in the ball, matches its formula, reduces to Euclidean attention as c -> 0."""
 
+import copy
 import math
 
 import pytest
@@ -68,32 +69,49 @@ def _old_forward(layer, x, mask):
     return y if mask is None else y * mask[..., None]
 
 
-@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-10), (torch.float32, 2e-6)])
+def _new_forward(layer, x, mask):
+    return layer(x, mask=mask)
+
+
+def _outputs_and_grads(layer, forward, x0, mask, probe):
+    """Output, input gradient and parameter gradients (float64) of ``(forward(layer, x) * probe).sum()``."""
+    layer.zero_grad()
+    x = x0.clone().requires_grad_(True)
+    out = forward(layer, x, mask)
+    (out * probe).sum().backward()
+    return [t.detach().double() for t in [out, x.grad] + [p.grad for p in layer.parameters()]]
+
+
+def _rel_err(a, b):
+    return (a - b).abs().max().item() / b.abs().max().clamp_min(1e-30).item()
+
+
 @pytest.mark.parametrize("masking", ["none", "partial", "all_padded"])
 @pytest.mark.parametrize("scale", [1.0, 2.5])
-def test_outputs_and_gradients_are_those_of_the_old_formula(dtype, tol, masking, scale):
-    """The matmul midpoint changes nothing but the summation order: outputs and every gradient agree to rounding,
-    measured relative to each tensor's largest entry (``scale=2.5`` puts inputs near the boundary, where the
-    gradients with respect to them reach 1e4)."""
+def test_outputs_and_gradients_are_those_of_the_old_formula(masking, scale):
+    """The matmul midpoint changes only roundings. Float64: outputs and every gradient agree with the old
+    broadcast formula to 1e-10 of each tensor's largest entry. Float32: against the float64 values of the same
+    layer and inputs, it errs no more than the old float32 formula (``scale=2.5`` puts inputs near the boundary,
+    where gradients reach 1e5 and both float32 paths err by up to 2e-4)."""
     c = 0.7
-    layer = _layer(c, dtype, seed=3)
-    x0 = _ball_nodes(c, seed=5, dtype=dtype, scale=scale)
     mask = None if masking == "none" else _mask()
     if masking == "all_padded":
         mask[1] = False
-    probe = torch.randn(B, N, C, generator=torch.Generator().manual_seed(6), dtype=dtype)
-    results = []
-    for forward in (lambda x: layer(x, mask=mask), lambda x: _old_forward(layer, x, mask)):
-        layer.zero_grad()
-        x = x0.clone().requires_grad_(True)
-        out = forward(x)
-        (out * probe).sum().backward()
-        results.append([out.detach(), x.grad] + [p.grad.clone() for p in layer.parameters()])
-    for k, (new, old) in enumerate(zip(*results)):
+    layer64 = _layer(c, torch.float64, seed=3)
+    layer32 = copy.deepcopy(layer64).float()
+    x64 = _ball_nodes(c, seed=5, dtype=torch.float32, scale=scale).double()  # float32 values, exact in both
+    probe = torch.randn(B, N, C, generator=torch.Generator().manual_seed(6), dtype=torch.float64).float().double()
+    new64 = _outputs_and_grads(layer64, _new_forward, x64, mask, probe)
+    old64 = _outputs_and_grads(layer64, _old_forward, x64, mask, probe)
+    for k, (new, old) in enumerate(zip(new64, old64)):
         assert torch.isfinite(new).all(), k
-        err = (new - old).abs().max().item() / old.abs().max().clamp_min(1e-30).item()
-        assert err < tol, (k, err)
-    assert torch.count_nonzero(results[0][1]) > 0
+        assert _rel_err(new, old) < 1e-10, (k, _rel_err(new, old))
+    new32 = _outputs_and_grads(layer32, _new_forward, x64.float(), mask, probe.float())
+    old32 = _outputs_and_grads(layer32, _old_forward, x64.float(), mask, probe.float())
+    for k, (new, old, ref) in enumerate(zip(new32, old32, old64)):
+        assert torch.isfinite(new).all(), k
+        assert _rel_err(new, ref) <= 2.0 * _rel_err(old, ref) + 3e-6, (k, _rel_err(new, ref), _rel_err(old, ref))
+    assert torch.count_nonzero(new64[1]) > 0
 
 
 @pytest.mark.parametrize("c", [0.3, 1.0])
