@@ -1,0 +1,47 @@
+"""Smoke test of benchmarks/attention_midpoint.py: the CLI runs at --quick sizes, its table is consistent, and the
+old formula it times is the function the layer computes."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from hypgeo import poincare
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "attention_midpoint.py"
+
+
+def _load():
+    """Import the script as a module (registered first: its dataclasses look their module up)."""
+    if "attention_midpoint_benchmark" in sys.modules:
+        return sys.modules["attention_midpoint_benchmark"]
+    spec = importlib.util.spec_from_file_location("attention_midpoint_benchmark", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_quick_report(tmp_path):
+    out = tmp_path / "sub" / "attention_midpoint.md"
+    bench = _load()
+    printed = bench.main(["--quick", "--out", str(out)])
+    assert out.read_text() == printed
+    assert poincare.attention_midpoint is not bench._old_midpoint  # the swap is undone
+    rows = [line for line in printed.splitlines() if line.startswith("| quick")]
+    assert len(rows) == 1
+    cells = [cell.strip() for cell in rows[0].strip("|").split("|")]
+    paper, old, new = (float(v) for v in cells[5:8])
+    assert min(paper, old, new) > 0
+    # ratios come from the unrounded times, the times are printed to 0.1 ms
+    for ratio, a, b in ((cells[8], old, paper), (cells[9], new, paper), (cells[10], old, new)):
+        assert (a - 0.05) / (b + 0.05) - 0.01 <= float(ratio.rstrip("x")) <= (a + 0.05) / max(b - 0.05, 1e-9) + 0.01
+    assert float(cells[11]) < 1e-5
+
+
+@pytest.mark.parametrize("argv, message", [(["--repeats", "0"], "--repeats"), (["--threads", "0"], "--threads")])
+def test_bad_arguments_are_refused(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        _load().main(argv)
+    assert message in capsys.readouterr().err
