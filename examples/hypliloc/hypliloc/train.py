@@ -474,17 +474,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def prepare_data(dataset: str, root: str, config: TrainConfig, cache: str | None = None, progress: bool = True):
-    """Preprocess ``dataset`` at ``root`` to match the configured model (point count, image size)."""
+    """Preprocess ``dataset`` at ``root`` to match the configured model (point count, image size).
+
+    The range image has the model's height with its rows spanning the sensor's whole vertical field of view. The
+    published code instead feeds the bottom half of a 64-row image made by projection code it does not include; with
+    the rows over the sensor's field of view that half sees only the ground within about 11 m of an HDL-32E (on the
+    simulated city, nearest-neighbour retrieval on it places test scans worse than the constant mean pose, against a
+    1.7 m median error on the full field of view), so it is an option: ``preprocess={"height": 64,
+    "crop_bottom_half": True}`` for a 32-row model. The default equals a 64-row image over twice the field of view,
+    extended upwards, with its empty upper half cropped.
+    """
     from hypliloc.data.preprocess import PreprocessConfig, preprocess
     from hypliloc.model import get_config
 
     mcfg = get_config(config.model, **config.model_overrides)
-    # the published crop: a range image of twice the model's height, bottom half kept
     fields = dict(
         num_points=mcfg.num_points,
-        height=2 * mcfg.image_shape[1],
+        height=mcfg.image_shape[1],
         width=mcfg.image_shape[2],
-        crop_bottom_half=True,
         projection="+".join(m for m in mcfg.modalities if m != "3d") or "sph",
     )
     fields.update(config.preprocess)

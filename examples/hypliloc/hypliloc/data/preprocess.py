@@ -108,10 +108,13 @@ class PreprocessConfig:
         return hashlib.sha1(text.encode()).hexdigest()[:10]
 
 
-#: Named settings. "paper": 4096 FPS points and a 64 x 720 range image; "published": as the authors' code feeds the
-#: network (the bottom half, 32 x 720); "tiny": small inputs for quick runs on the simulated city.
+#: Named settings, each the input of a model preset. "paper": 4096 FPS points and the 32 x 720 range image the paper's
+#: network takes, its rows over the sensor's whole vertical field of view (what ``hypliloc train --dataset`` makes
+#: for the ``paper`` model); "published": the bottom half of a 64 x 720 image over that field of view, our reading of
+#: the authors' crop (it keeps only the downward-looking beams: see ``hypliloc.train.prepare_data``); "tiny": the
+#: ``tiny`` model's 1024 points and 32 x 360 image.
 PRESETS: dict[str, PreprocessConfig] = {
-    "paper": PreprocessConfig(),
+    "paper": PreprocessConfig(height=32),
     "published": PreprocessConfig(crop_bottom_half=True),
     "tiny": PreprocessConfig(num_points=1024, height=32, width=360, crop_bottom_half=False),
 }

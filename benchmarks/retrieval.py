@@ -1,0 +1,69 @@
+"""How much place information each cached input carries: nearest-neighbour retrieval on a preprocessing cache.
+
+Every test scan is given the pose of the training scan whose input is closest (squared L2), for two inputs:
+
+* ``sph``: the spherical range image, averaged over 4 x 4 pixel blocks;
+* ``points``: a 16 x 16 occupancy histogram of the cached points over +-40 m in the sensor's x-y plane.
+
+It prints, per input, the mean / median translation error of the retrieved poses and the share within 10 m, beside
+the constant mean-pose baseline and the oracle (the nearest training position). An input whose retrieval is no better
+than the baseline gives the network nothing to localise with (docs/data.md, "The range image crop").
+
+``python benchmarks/retrieval.py --cache data/sim/hypliloc_cache/sim-<key> [--split test]``
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from hypliloc.data.dataset import LidarPoseDataset
+
+
+def descriptors(cache: str, split: str) -> dict[str, np.ndarray]:
+    """``{"sph": (M, h*w/16), "points": (M, 256), "t": (M, 3)}`` for the scans of ``split``."""
+    ds = LidarPoseDataset(cache, split, modalities=("points", "sph"))
+    sph, occ, t = [], [], []
+    for i in range(len(ds)):
+        item = ds[i]
+        image = item["image"][0].numpy()
+        h, w = (image.shape[0] // 4) * 4, (image.shape[1] // 4) * 4
+        sph.append(image[:h, :w].reshape(h // 4, 4, w // 4, 4).mean(axis=(1, 3)).ravel())
+        points = item["points"].numpy()
+        hist, _, _ = np.histogram2d(points[:, 0], points[:, 1], bins=16, range=[[-40, 40], [-40, 40]])
+        occ.append(hist.ravel() / len(points))
+        t.append(ds.translation(i))
+    return {"sph": np.array(sph), "points": np.array(occ), "t": np.array(t)}
+
+
+def nearest(train: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Index of the nearest row of ``train (M, D)`` for each row of ``query (K, D)``."""
+    d = (query**2).sum(1)[:, None] - 2 * query @ train.T + (train**2).sum(1)[None, :]
+    return d.argmin(axis=1)
+
+
+def summary(err: np.ndarray) -> str:
+    return f"{err.mean():7.1f} | {np.median(err):7.1f} | {100 * (err < 10).mean():5.1f} %"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cache", required=True, help="a preprocessing cache directory (hypliloc preprocess)")
+    parser.add_argument("--split", default="test", choices=("val", "test"), help="query split (default: test)")
+    args = parser.parse_args()
+    train, query = descriptors(args.cache, "train"), descriptors(args.cache, args.split)
+    print(f"{args.cache}: {len(train['t'])} training scans, {len(query['t'])} {args.split} scans\n")
+    print("| poses from | mean (m) | median (m) | within 10 m |")
+    print("|---|---|---|---|")
+    for name in ("sph", "points"):
+        err = np.linalg.norm(train["t"][nearest(train[name], query[name])] - query["t"], axis=1)
+        print(f"| nearest {name} input | {summary(err)} |")
+    baseline = np.linalg.norm(query["t"] - train["t"].mean(axis=0), axis=1)
+    print(f"| constant mean pose | {summary(baseline)} |")
+    oracle = np.linalg.norm(train["t"][nearest(train["t"], query["t"])] - query["t"], axis=1)
+    print(f"| nearest training position (oracle) | {summary(oracle)} |")
+
+
+if __name__ == "__main__":
+    main()
