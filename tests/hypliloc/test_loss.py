@@ -69,3 +69,32 @@ def test_bfloat16_predictions_are_accumulated_in_float32():
 def test_errors(output, t_shape, match):
     with pytest.raises(ValueError, match=match):
         PoseLoss()(output, torch.zeros(t_shape), torch.zeros(2, 3))
+
+
+def test_antipodal_log_is_the_same_rotation():
+    from hypliloc.data.poses import qexp, quaternion_to_matrix
+    from hypliloc.loss import antipodal_log
+
+    u = torch.tensor([[0.0, 0.0, 1.5], [0.3, -0.2, 0.9], [1e-3, 0.0, 0.0]], dtype=torch.float64)
+    alt = antipodal_log(u)
+    torch.testing.assert_close(alt.norm(dim=-1), math.pi - u.norm(dim=-1))
+    for a, b in zip(u.numpy(), alt.numpy()):
+        assert abs(quaternion_to_matrix(qexp(a)) - quaternion_to_matrix(qexp(b))).max() < 1e-12
+    torch.testing.assert_close(antipodal_log(torch.zeros(1, 3)), torch.zeros(1, 3))
+
+
+def test_antipodal_loss_removes_the_half_turn_cut():
+    # Headings of +179 and -179 deg about z: targets +-(pi/2 - 1 deg / 2) on z, 2 deg apart as rotations.
+    half = math.radians(179) / 2
+    target = torch.tensor([[0.0, 0.0, -half]])
+    pred = torch.tensor([[0.0, 0.0, half]])  # the other side of the cut
+    out = {"heads": {"fused": {"t": torch.zeros(1, 3), "q": pred}}}
+    plain, logs = PoseLoss(sq_init=0.0)(out, torch.zeros(1, 3), target)
+    near, logs_near = PoseLoss(sq_init=0.0, antipodal=True)(out, torch.zeros(1, 3), target)
+    assert logs["q_l1/fused"] == pytest.approx(2 * half / 3, rel=1e-6)
+    assert logs_near["q_l1/fused"] == pytest.approx((math.pi - 2 * half) / 3, rel=1e-5)
+    # Away from the cut both losses agree.
+    out["heads"]["fused"]["q"] = torch.tensor([[0.0, 0.1, 0.2]])
+    a, _ = PoseLoss()(out, torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 0.3]]))
+    b, _ = PoseLoss(antipodal=True)(out, torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 0.3]]))
+    assert a.item() == pytest.approx(b.item())

@@ -50,6 +50,9 @@ class TrainConfig:
     #: initial values of the loss's learnable weights s_x, s_q (the PoseLoss of the paper's Eq. for L)
     sx_init: float = 0.0
     sq_init: float = -3.0
+    #: score each predicted log-quaternion against the nearer of log q* and log(-q*) (``PoseLoss(antipodal=True)``,
+    #: no cut at a half turn); False is the paper's loss
+    antipodal_rotation: bool = False
     seed: int = 0
     #: torch intra-op threads per process; 0 keeps torch's default (one per core). On a machine shared with other
     #: jobs, 1 avoids threads waiting on each other (measured: 8x faster training on a loaded 2-core machine)

@@ -139,7 +139,7 @@ def build_model_from_config(config: TrainConfig) -> nn.Module:
 def build_loss_from_config(config: TrainConfig) -> nn.Module:
     from hypliloc.loss import PoseLoss
 
-    return PoseLoss(sx_init=config.sx_init, sq_init=config.sq_init)
+    return PoseLoss(sx_init=config.sx_init, sq_init=config.sq_init, antipodal=config.antipodal_rotation)
 
 
 def load_datasets(cache_dir: str | os.PathLike, config: TrainConfig, modalities=None) -> dict[str, Dataset]:
