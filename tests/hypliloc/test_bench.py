@@ -59,3 +59,34 @@ def test_bad_arguments():
         B.measure("tiny", runs=1, threads=0)
     with pytest.raises(ValueError, match="preset"):
         B.measure("nope", runs=1)
+
+
+def _casts(fn) -> int:
+    from torch.profiler import profile
+
+    with profile() as prof:
+        fn()
+    return sum(e.count for e in prof.key_averages() if e.key == "aten::_to_copy")
+
+
+def test_bf16_region_casts_the_weights_once():
+    layer = torch.nn.Linear(8, 4)
+    x = torch.randn(2, 8)
+    with B.inference_context("cpu", bf16=True):
+        first = layer(x)
+        assert _casts(lambda: layer(x)) == 1  # the input only: weight and bias reuse the first forward's copies
+        assert first.dtype == torch.bfloat16
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        layer(x)
+        assert _casts(lambda: layer(x)) == 3  # inference_mode: autocast casts the weight and bias every time
+        torch.testing.assert_close(layer(x), first, rtol=0, atol=0)
+    with B.inference_context("cpu", bf16=False):
+        assert torch.is_inference_mode_enabled() and layer(x).dtype == torch.float32
+
+
+@pytest.mark.benchmark  # inductor compiles the tiny model: about a minute on two cores
+def test_measure_compiled_reports_the_compile_time():
+    eager = B.measure("tiny", runs=1, warmup=0, threads=1, overrides={"sampling": "prefix"})
+    compiled = B.measure("tiny", runs=2, warmup=1, threads=1, overrides={"sampling": "prefix"}, compile=True)
+    assert eager["compile_s"] is None and compiled["compile_s"] > 0
+    assert compiled["params_m"] == eager["params_m"] and compiled["fps"] > 0

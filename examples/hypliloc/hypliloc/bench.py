@@ -5,7 +5,10 @@ is measured in a fresh subprocess (so one measurement's allocations and threads 
 
 * inputs: one scan of the preset's shape, points drawn around the sensor in metres, a random range image;
 * ``warmup`` forward passes, then ``runs`` timed ones under ``torch.inference_mode()`` (optionally bfloat16
-  autocast and channels-last images); latency = the median, FPS = 1000 / median latency;
+  autocast and channels-last images); latency = the median, FPS = 1000 / median latency. With bfloat16 all the
+  forwards run in one autocast region under ``torch.no_grad()`` instead: autocast then casts each weight to
+  bfloat16 once and reuses the copy (its weight cache, which ``inference_mode`` switches off), as a deployment
+  holds its weights in bfloat16 (the copies count in the peak memory); the outputs are the same;
 * peak memory: on CPU the kernel's peak resident set size ``VmHWM`` of the subprocess (``/proc/self/status``),
   reset just before the timed loop by writing 5 to ``/proc/self/clear_refs``; ``peak_memory_mb`` is that peak
   (weights, interpreter and torch libraries included, as a GPU's "runtime memory" includes its context) and
@@ -13,13 +16,16 @@ is measured in a fresh subprocess (so one measurement's allocations and threads 
   ``torch.cuda.max_memory_allocated``.
 
 The base model is the preset's ``base`` ablation (PointNet++ only, no graph attention, no projection branch: the
-first row of the paper's Table 3). ``--profile`` adds, on stderr, the time per top-level module and the top
-operators by self CPU time (``torch.profiler``).
+first row of the paper's Table 3). ``--compile`` runs both through ``torch.compile`` (inductor, weights frozen)
+and reports the compile time; with ``sampling="fps"`` the unrolled sampling loops make that compile long.
+``--profile`` adds, on stderr, the time per top-level module and the top operators by self CPU time
+(``torch.profiler``) of the eager model.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -49,6 +55,19 @@ def _reset_peak_rss() -> bool:
         return True
     except OSError:
         return False
+
+
+def inference_context(device_type: str, bf16: bool) -> contextlib.ExitStack:
+    """The region the timed forwards run in: ``inference_mode``, or for bfloat16 ``no_grad`` + one autocast region.
+
+    Autocast keeps its bfloat16 copies of the weights until its outermost region exits, and only outside
+    ``inference_mode``; so with ``bf16`` every forward inside the region reuses the weights cast by the first.
+    """
+    stack = contextlib.ExitStack()
+    stack.enter_context(torch.no_grad() if bf16 else torch.inference_mode())
+    if bf16:
+        stack.enter_context(torch.autocast(device_type, dtype=torch.bfloat16))
+    return stack
 
 
 def build_bench_model(preset: str, variant: str | None = None, overrides: dict | None = None):
@@ -94,11 +113,16 @@ def measure(
     threads: int | None = None,
     device: str = "cpu",
     overrides: dict | None = None,
+    compile: bool = False,
 ) -> dict:
     """Latency / FPS / memory of one model in *this* process (call :func:`bench` for fresh subprocesses).
 
     Besides wall-clock latency it reports ``cpu_time_ms``, the process CPU time per forward: with one thread it is
     the work itself and stays meaningful on a machine that other jobs share (wall time does not).
+
+    ``compile``: ``torch.compile`` (inductor) with inductor's weight freezing (parameters folded in as constants,
+    convolution weights prepacked); ``compile_s`` is the wall time of the first, compiling forward, which is not
+    among the warmup or timed ones. None without ``compile``.
     """
     if runs < 1 or warmup < 0:
         raise ValueError(f"runs must be >= 1 and warmup >= 0, got runs={runs}, warmup={warmup}")
@@ -114,13 +138,23 @@ def measure(
     points, image, bev = make_inputs(model.config, dev, channels_last)
     params = sum(p.numel() for p in model.parameters())
     cuda = dev.type == "cuda"
+    run_model = torch.compile(model) if compile else model
 
     def forward():
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=bf16):
-            return model(points, image, bev=bev)
+        return run_model(points, image, bev=bev)
 
     times = []
-    with torch.inference_mode():
+    compile_s = None
+    with inference_context(dev.type, bf16), contextlib.ExitStack() as options:
+        if compile:
+            import torch._inductor.config as inductor_config
+
+            options.enter_context(inductor_config.patch(freezing=True))
+            t0 = time.perf_counter()
+            forward()
+            if cuda:
+                torch.cuda.synchronize()
+            compile_s = time.perf_counter() - t0
         for _ in range(warmup):
             forward()
         if cuda:
@@ -157,6 +191,7 @@ def measure(
         "inference_memory_mb": extra_mb,
         "memory_method": method,
         "params_m": params / 1e6,
+        "compile_s": compile_s,
         "threads": torch.get_num_threads(),
         "device": str(dev) if cuda else f"cpu ({os.cpu_count()} cores)",
     }
@@ -171,6 +206,8 @@ def _measure_in_subprocess(preset: str, variant: str | None, opts: dict) -> dict
         cmd.append("--bf16")
     if opts["channels_last"]:
         cmd.append("--channels-last")
+    if opts["compile"]:
+        cmd.append("--compile")
     if opts["threads"]:
         cmd += ["--threads", str(opts["threads"])]
     for key, value in (opts["overrides"] or {}).items():
@@ -191,17 +228,19 @@ def bench(
     threads: int | None = None,
     device: str = "cpu",
     overrides: dict | None = None,
+    compile: bool = False,
     base_variant: str = "base",
 ) -> dict:
     """The preset and its base model, each in a fresh subprocess; one flat result dict (see the module doc)."""
     opts = dict(runs=runs, warmup=warmup, bf16=bf16, channels_last=channels_last, threads=threads, device=device,
-                overrides=overrides)
+                overrides=overrides, compile=compile)
     full = _measure_in_subprocess(preset, None, opts)
     base = _measure_in_subprocess(preset, base_variant, opts)
     result = dict(full)
-    result.update({f"base_{k}": base[k] for k in ("fps", "latency_ms", "cpu_time_ms", "peak_memory_mb", "params_m")})
-    result.update({"bf16": bf16, "channels_last": channels_last, "overrides": overrides or {}, "runs": runs,
-                   "warmup": warmup})
+    result.update({f"base_{k}": base[k] for k in ("fps", "latency_ms", "cpu_time_ms", "peak_memory_mb", "params_m",
+                                                  "compile_s")})
+    result.update({"bf16": bf16, "channels_last": channels_last, "compile": compile, "overrides": overrides or {},
+                   "runs": runs, "warmup": warmup})
     return result
 
 
@@ -232,7 +271,7 @@ def module_times(model, inputs: tuple, runs: int = 10, bf16: bool = False) -> li
         hooks.append(mod.register_forward_hook(lambda m, a, o, n=name: stop(n)))
     points, image, bev = inputs
     try:
-        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with inference_context("cpu", bf16):
             model(points, image, bev=bev)
             totals.clear()
             w0, c0 = now()
@@ -268,7 +307,8 @@ def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_
     ]
     lines += [f"| {n} | {w:.2f} | {c:.2f} | {100 * c / whole_cpu:.0f}% |" for n, w, c in rows]
     points, image, bev = inputs
-    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with inference_context("cpu", bf16):
+        model(points, image, bev=bev)  # the weights' bfloat16 copies are made outside the profile, as in measure
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             for _ in range(runs):
                 model(points, image, bev=bev)
@@ -283,6 +323,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=10, help="untimed forward passes first (default: 10)")
     parser.add_argument("--bf16", action="store_true", help="torch.autocast bfloat16 (AMX on this CPU)")
     parser.add_argument("--channels-last", action="store_true", help="channels-last weights and images")
+    parser.add_argument("--compile", action="store_true",
+                        help="torch.compile (inductor, weights frozen); the JSON gives the compile time compile_s")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's, the core count)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     parser.add_argument("--override", action="append", metavar="KEY=VALUE",
@@ -297,7 +339,8 @@ def run(args: argparse.Namespace) -> int:
     from hypliloc.config import parse_key_values
 
     common = dict(runs=args.runs, warmup=args.warmup, bf16=args.bf16, channels_last=args.channels_last,
-                  threads=args.threads, device=args.device, overrides=parse_key_values(args.override, "--override"))
+                  threads=args.threads, device=args.device, overrides=parse_key_values(args.override, "--override"),
+                  compile=args.compile)
     if args.worker:
         print(json.dumps(measure(args.preset, args.variant, **common)))
         return 0
@@ -311,7 +354,7 @@ def run(args: argparse.Namespace) -> int:
             f"base model: {result['base_fps']:.1f} FPS ({result['base_latency_ms']:.2f} ms), "
             f"{result['base_params_m']:.2f} M parameters"
         )
-    if args.profile:
+    if args.profile:  # the eager model (a compiled one's operators are inductor's kernels)
         print(profile_report(args.preset, bf16=args.bf16, channels_last=args.channels_last, threads=args.threads,
                              overrides=common["overrides"]), file=sys.stderr)
     return 0

@@ -155,14 +155,15 @@ def test_group_all_shape():
     assert out.shape == (3, 7, 12)
 
 
-def test_shared_mlp_eval_folds_batch_norm_exactly():
+@pytest.mark.parametrize("lead", [(2, 7), (1, 6), (1, 3)])  # 14 rows: both layers folded; 6: the first; 3: none
+def test_shared_mlp_eval_folds_batch_norm_exactly(lead):
     torch.manual_seed(0)
     mlp = SharedMLP(5, (8, 6))
     for _ in range(3):
         mlp(torch.randn(4, 7, 5) * 3 + 1)  # train mode: running statistics move away from (0, 1)
     mlp.eval()
-    x = torch.randn(2, 7, 5)
+    x = torch.randn(*lead, 5)
     want = x.reshape(-1, 5)
     for linear, norm in zip(mlp.linears, mlp.norms):
         want = torch.relu(norm(linear(want)))
-    assert torch.allclose(mlp(x), want.view(2, 7, 6), atol=1e-5)
+    assert torch.allclose(mlp(x), want.view(*lead, 6), atol=1e-5)

@@ -149,7 +149,8 @@ class SharedMLP(nn.Module):
 
     The 1x1 convolutions of PointNet++ written as linear layers on channels-last tensors (one matmul each);
     the batch norm statistics run over every leading position. In eval mode the batch norm is folded into the
-    linear map.
+    linear map where there are more positions than input channels (folding costs a pass over the weight, the
+    batch norm one over the output: the group-all and node MLPs of 64 nodes keep the batch norm).
 
     Args:
         in_dim: input channels C_in.
@@ -171,7 +172,7 @@ class SharedMLP(nn.Module):
         lead = x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])
         for linear, norm in zip(self.linears, self.norms):
-            if self.training:
+            if self.training or x.shape[0] <= linear.in_features:
                 x = torch.relu_(norm(linear(x)))
             else:
                 # BN with running statistics is affine, gamma (y - mu) / sqrt(var + eps) + beta: fold it into
