@@ -1,26 +1,14 @@
 """Smoke test of benchmarks/attention_midpoint.py: the CLI runs at --quick sizes, its table is consistent, and the
 old formula it times is the function the layer computes."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
 from hypgeo import poincare
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "attention_midpoint.py"
+from tests.hypgeo.test_benchmark_smoke import load_benchmark
 
 
 def _load():
-    """Import the script as a module (registered first: its dataclasses look their module up)."""
-    if "attention_midpoint_benchmark" in sys.modules:
-        return sys.modules["attention_midpoint_benchmark"]
-    spec = importlib.util.spec_from_file_location("attention_midpoint_benchmark", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("attention_midpoint")
 
 
 def test_quick_report(tmp_path):

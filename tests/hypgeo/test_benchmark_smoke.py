@@ -6,18 +6,23 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "geometry.py"
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
-def _load():
-    """Import the script as a module (registered first: its dataclasses look their module up)."""
-    if "geometry_benchmark" in sys.modules:
-        return sys.modules["geometry_benchmark"]
-    spec = importlib.util.spec_from_file_location("geometry_benchmark", SCRIPT)
+def load_benchmark(stem: str):
+    """Import ``benchmarks/<stem>.py`` as a module (registered first: its dataclasses look their module up)."""
+    name = f"{stem}_benchmark"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{stem}.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
+
+
+def _load():
+    return load_benchmark("geometry")
 
 
 def _table(report: str, header: str) -> list[list[str]]:
