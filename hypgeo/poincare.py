@@ -541,7 +541,7 @@ def attention_midpoint(x: Tensor, weights: Tensor, *, c: float | Tensor = 1.0) -
 
     ``x: (..., N, D)`` points; ``weights: (..., M, N)`` non-negative, batch dims broadcasting against those of
     ``x``; a tensor ``c`` broadcasts against ``(..., 1, 1)``. Returns ``(..., M, D)``. A row of zero weights
-    gives the origin, but the gradient with respect to those weights is unbounded (``1e150``, ``inf`` in float32)
+    gives the origin, but the gradient with respect to those weights is unbounded (of order 1e150; inf in float32)
     wherever the output there is differentiated: mask such rows out or give them weights.
     """
     cv = as_curvature(c)
