@@ -8,12 +8,14 @@ Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 20 epochs (validated every 2), batch 16,
+* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 16 epochs (validated every 2), batch 16,
   Adam lr 1e-3 without weight decay, cosine schedule, ``sq_init = 0``, one intra-op thread plus one loader process.
   Chosen from short runs on the default city: with lr 2e-3 and weight decay 5e-4 (``sq_init`` -3 or 0) the
   validation error stayed at the constant-pose baseline's for 4-8 epochs; lr 1e-3 without weight decay had left it
-  by epoch 8; lr 3e-3 (no decay) had not left it after 10. 20 epochs keep the whole demo within 15 minutes on the
-  shared 2-core machine (30 took 580 s of training alone); the validation error was lowest by epoch 12 anyway.
+  by epoch 8; lr 3e-3 (no decay) had not left it after 10. On the 8-training-run city (1911 scans) 12 epochs
+  reached a validation error of 51 m and 16 of 20 epochs went on improving (on a denser city); 16 keep the demo
+  within 15 minutes on 2 cores. Weight decay 5e-4, ``yaw_jitter_deg`` 30 or 180 and ``antipodal_rotation``
+  did not help in 12-epoch runs (docs/hypliloc.md, "The demo").
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
     "tiny": TrainConfig(
         model="tiny",
-        epochs=20,
+        epochs=16,
         batch_size=16,
         lr=1e-3,
         weight_decay=0.0,

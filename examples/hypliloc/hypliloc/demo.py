@@ -2,7 +2,7 @@
 
 Steps, each reused when already done (so a second run only re-evaluates):
 
-1. ``hypliloc.data.simulator.simulate``: the default city and its runs (4 train, 1 val, 2 test) into ``data``;
+1. ``hypliloc.data.simulator.simulate``: the default city and its runs (8 train, 1 val, 2 test) into ``data``;
 2. preprocessing for the tiny model (1024 points, a 32 x 360 range image) into ``data/hypliloc_cache``;
 3. ``hypliloc.train.train`` with the ``tiny`` training preset into ``out/train`` (resumed from ``last.pt`` if an
    earlier demo was interrupted; best epoch by the *validation* run);

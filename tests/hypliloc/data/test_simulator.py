@@ -110,13 +110,13 @@ def test_runs_differ_and_test_positions_are_covered():
     runs = _plan_runs(config, city)
     train = [r for r in runs if r.info["split"] == "train"]
     test = [r for r in runs if r.info["split"] == "test"]
-    assert len(train) == 4 and len(test) == 2
+    assert len(train) == 8 and len(test) == 2
     assert len({r.info["lane_offset_m"] for r in runs}) == len(runs)
     assert len({r.info["mean_speed_mps"] for r in runs}) == len(runs)
     assert not np.array_equal(train[0].cars[:10], test[0].cars[:10])
     assert {r.info["direction"] for r in train} == {"forward", "backward"}
     total = sum(len(r.scan_times_us) for r in runs)
-    assert 1500 <= total <= 2500
+    assert 2300 <= total <= 3000  # 2643 when written
 
     def positions(run):
         return _sensor_pose(config, run, run.scan_times_us)[:, :2, 3]

@@ -109,7 +109,9 @@ class SimConfig:
     seed: int = 0
     city: CityConfig = field(default_factory=CityConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
-    runs: tuple[int, int, int] = (4, 1, 2)  #: number of train, val and test runs
+    #: number of train, val and test runs. 8 training runs: with 4 (955 scans) the tiny model's test error stayed
+    #: at 62 % of the constant pose's after 12 epochs, with 8 it reached 36 % (docs/hypliloc.md, "The demo")
+    runs: tuple[int, int, int] = (8, 1, 2)
     laps: float = 1.0  #: loops driven per run
     scan_interval_s: float = 1.0  #: time between written scans (the sensor spins at 20 Hz; one in 20 is kept)
     ins_rate_hz: float = 50.0
@@ -168,7 +170,7 @@ class SimConfig:
 
 
 PRESETS: dict[str, SimConfig] = {
-    # About 490 x 450 m; the loop through the inner 6 x 5 crossings is about 2.1 km; 1687 scans in 7 runs.
+    # About 490 x 450 m; the loop through the inner 6 x 5 crossings is about 2.1 km; 2643 scans in 11 runs.
     "default": SimConfig(),
     # One block ringed by streets; a few scans per run, for tests.
     "tiny": SimConfig(
