@@ -12,7 +12,7 @@ Presets:
   Adam lr 1e-3 without weight decay, cosine schedule, ``sq_init = 0``, one intra-op thread plus one loader process.
   Chosen from short runs on the default city: with lr 2e-3 and weight decay 5e-4 (``sq_init`` -3 or 0) the
   validation error stayed at the constant-pose baseline's for 4-8 epochs; lr 1e-3 without weight decay had left it
-  by epoch 8; lr 3e-3 (no decay) had not left it after 10. On the 8-training-run city (1911 scans) 12 epochs
+  by epoch 8; lr 3e-3 (no decay) had not left it after 10. On the 8-training-run city (1907 scans) 12 epochs
   reached a validation error of 51 m and 16 of 20 epochs went on improving (on a denser city); 16 keep the demo
   within 15 minutes on 2 cores. Weight decay 5e-4, ``yaw_jitter_deg`` 30 or 180 and ``antipodal_rotation``
   did not help in 12-epoch runs (docs/hypliloc.md, "The demo").

@@ -116,7 +116,7 @@ def test_runs_differ_and_test_positions_are_covered():
     assert not np.array_equal(train[0].cars[:10], test[0].cars[:10])
     assert {r.info["direction"] for r in train} == {"forward", "backward"}
     total = sum(len(r.scan_times_us) for r in runs)
-    assert 2300 <= total <= 3000  # 2643 when written
+    assert 2300 <= total <= 3000  # 2552 when written
 
     def positions(run):
         return _sensor_pose(config, run, run.scan_times_us)[:, :2, 3]

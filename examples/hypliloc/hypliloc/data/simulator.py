@@ -170,7 +170,7 @@ class SimConfig:
 
 
 PRESETS: dict[str, SimConfig] = {
-    # About 490 x 450 m; the loop through the inner 6 x 5 crossings is about 2.1 km; 2643 scans in 11 runs.
+    # About 490 x 450 m; the loop through the inner 6 x 5 crossings is about 2.1 km; 2552 scans in 11 runs.
     "default": SimConfig(),
     # One block ringed by streets; a few scans per run, for tests.
     "tiny": SimConfig(
