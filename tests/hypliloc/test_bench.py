@@ -84,7 +84,7 @@ def test_bf16_region_casts_the_weights_once():
         assert torch.is_inference_mode_enabled() and layer(x).dtype == torch.float32
 
 
-@pytest.mark.benchmark  # inductor compiles the tiny model: about a minute on two cores
+@pytest.mark.benchmark  # inductor compiles the tiny model: 20 s with its disk cache warm, minutes cold
 def test_measure_compiled_reports_the_compile_time():
     eager = B.measure("tiny", runs=1, warmup=0, threads=1, overrides={"sampling": "prefix"})
     compiled = B.measure("tiny", runs=2, warmup=1, threads=1, overrides={"sampling": "prefix"}, compile=True)
