@@ -1,0 +1,47 @@
+"""hypliloc.train.prepare_data: the cache is sized for the model, its range image over the whole field of view."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hypliloc.config import get_preset
+from hypliloc.data.dataset import LidarPoseDataset
+from hypliloc.data.simulator import SimConfig, simulate
+from hypliloc.train import prepare_data
+
+
+@pytest.fixture(scope="module")
+def city(tmp_path_factory):
+    root = tmp_path_factory.mktemp("city")
+    simulate(root, config=SimConfig.tiny(), workers=1, progress=False)
+    return root
+
+
+def _cache(city, **preprocess):
+    config = get_preset("tiny", preprocess=preprocess)
+    return prepare_data("sim", str(city), config, cache=str(city / "cache"), progress=False)
+
+
+def test_range_image_spans_the_field_of_view(city):
+    cache = _cache(city)
+    settings = json.loads((cache / "config.json").read_text())["config"]
+    assert settings["num_points"] == 1024 and (settings["height"], settings["width"]) == (32, 360)
+    assert settings["crop_bottom_half"] is False
+    ds = LidarPoseDataset(cache, "train")
+    image = np.stack([ds[i]["image"][0].numpy() for i in range(len(ds))])
+    max_range = json.loads((cache / "manifest.json").read_text())["sensor"]["max_range"]
+    # The upper rows look above the horizon, out to the buildings; the lower rows meet the ground near the car.
+    assert image[:, :8].max() * max_range > 30
+    assert (image[:, -8:][image[:, -8:] > 0] * max_range).max() < 16
+
+
+def test_published_crop_is_an_option(city):
+    cache = _cache(city, height=64, crop_bottom_half=True)
+    settings = json.loads((cache / "config.json").read_text())["config"]
+    assert settings["height"] == 64 and settings["crop_bottom_half"] is True
+    ds = LidarPoseDataset(cache, "train")
+    image = np.stack([ds[i]["image"][0].numpy() for i in range(len(ds))])
+    assert image.shape[1:] == (32, 360)
+    max_range = json.loads((cache / "manifest.json").read_text())["sensor"]["max_range"]
+    assert (image[image > 0] * max_range).max() < 16  # only beams below -10 deg: the ground (and cars) near the car
