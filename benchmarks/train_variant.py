@@ -3,7 +3,8 @@
 Simulates the city (``--train-runs``, ``--scan-interval``; reused when already there), preprocesses it for the model
 (``--preprocess KEY=VALUE`` overrides of ``PreprocessConfig``), trains the ``tiny`` training preset with
 ``--override KEY=VALUE`` (``TrainConfig`` fields) and ``--model KEY=VALUE`` (``ModelConfig`` fields), evaluates
-``best.pt`` (chosen on the validation run) on the test runs, and prints the per-epoch log and one line::
+``best.pt`` (chosen on the validation run) on the test runs: the demo's pipeline (``hypliloc.demo.run_demo``) with
+that recipe, so a finished step is reused. Then prints the per-epoch log and one line::
 
     RESULT NAME: test t MEAN/MEDIAN m r MEAN/MEDIAN deg; baseline B m; ratio MEAN/B; ...
 
@@ -20,14 +21,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 from hypliloc.config import get_preset, parse_key_values
 from hypliloc.data.simulator import PRESETS as SIM_PRESETS
-from hypliloc.data.simulator import SimConfig, simulate
-from hypliloc.evaluate import evaluate
-from hypliloc.train import prepare_data, train
+from hypliloc.data.simulator import SimConfig
+from hypliloc.demo import run_demo
 
 
 def main() -> None:
@@ -49,22 +48,16 @@ def main() -> None:
         sim = dataclasses.replace(sim, runs=(args.train_runs, *sim.runs[1:]))
     if args.scan_interval is not None:
         sim = dataclasses.replace(sim, scan_interval_s=args.scan_interval)
-    config = get_preset(
-        "tiny",
+    overrides = dict(
         epochs=args.epochs,
         preprocess=parse_key_values(args.preprocess, "--preprocess"),
         model_overrides=parse_key_values(args.model, "--model"),
         **parse_key_values(args.override, "--override"),
     )
     out = Path(args.out) / args.name
-    t0 = time.perf_counter()
-    simulate(args.data, config=sim, progress=False)
-    t1 = time.perf_counter()
-    cache = prepare_data("sim", args.data, config, cache=str(Path(args.data) / "hypliloc_cache"), progress=False)
-    t2 = time.perf_counter()
-    train(config, cache, out / "train", progress=False)
-    t3 = time.perf_counter()
-    result = evaluate(out / "train" / "best.pt", cache, out, split="test", verbose=False)
+    # the demo's pipeline (simulate, preprocess, train, evaluate; finished steps reused) with this recipe
+    result = run_demo(str(out), args.data, sim_config=sim, overrides=overrides, progress=False)
+    timings = json.loads((out / "timings.json").read_text())
     for line in (out / "train" / "log.jsonl").read_text().splitlines():
         record = json.loads(line)
         fused = {k: v for k, v in record["train"].items() if k.endswith("/fused")}
@@ -75,7 +68,8 @@ def main() -> None:
     print(
         f"RESULT {args.name}: test t {m['t_mean']:.1f}/{m['t_median']:.1f} m r {m['r_mean']:.1f}/{m['r_median']:.1f} deg;"
         f" baseline {b['t_mean']:.1f} m; ratio {m['t_mean'] / b['t_mean']:.2f};"
-        f" simulate {t1 - t0:.0f} s, preprocess {t2 - t1:.0f} s, train {t3 - t2:.0f} s"
+        f" simulate {timings['simulate_s']:.0f} s, preprocess {timings['preprocess_s']:.0f} s,"
+        f" train {timings['train_s']:.0f} s"
     )
 
 

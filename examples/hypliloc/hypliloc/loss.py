@@ -81,8 +81,9 @@ class PoseLoss(nn.Module):
             if q_alt is None:
                 q_err.append(nn.functional.l1_loss(q.float(), q_target.float()))
             else:  # per sample the nearer target, then the mean over batch and coordinates as l1_loss
-                near = (q.float() - q_target.float()).abs().mean(-1)
-                far = (q.float() - q_alt).abs().mean(-1)
+                q32 = q.float()
+                near = (q32 - q_target.float()).abs().mean(-1)
+                far = (q32 - q_alt).abs().mean(-1)
                 q_err.append(torch.minimum(near, far).mean())
         t_sum, q_sum = torch.stack(t_err).sum(), torch.stack(q_err).sum()
         loss = t_sum * torch.exp(-self.sx) + self.sx + q_sum * torch.exp(-self.sq) + self.sq

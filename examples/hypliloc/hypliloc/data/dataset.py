@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .poses import matrix_to_quaternion, qlog
 from .preprocess import SPH_SCALE
 
 __all__ = ["LidarPoseDataset", "TranslationStats", "MODALITIES"]
@@ -127,7 +128,6 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         with np.load(path) as data:
             arrays = {k: data[k] for k in self.modalities}
         q = self._q[i]
-        columns = 0
         if self.augment and self.yaw_jitter_deg:
             steps = int(self.yaw_jitter_deg // self.column_deg)
             columns = int(torch.randint(-steps, steps + 1, ()).item())
@@ -161,8 +161,6 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         z-up frame (``(x, -y, -z)`` for a z-down sensor), so its columns roll by ``-columns`` (z down) or
         ``+columns`` (z up); rolling by whole columns moves every pixel exactly.
         """
-        from .poses import matrix_to_quaternion, qlog
-
         delta = np.radians(columns * self.column_deg)
         c, s = np.cos(delta), np.sin(delta)
         A = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
