@@ -58,9 +58,13 @@ def test_paper_preset_parameter_count():
     assert abs(count(published.backbones["3d"]) - 1.7e6) < 0.1e6
 
 
-@pytest.mark.parametrize("variant", [*sorted(ABLATIONS), "paper_attention", "paper_layout"])
+@pytest.mark.parametrize("variant", [*sorted(ABLATIONS), "paper_attention", "transformer_attention", "paper_layout"])
 def test_gradients_reach_every_parameter(variant):
-    extra = {"paper_attention": {"attention_style": "paper"}, "paper_layout": {"fusion_layout": "paper"}}
+    extra = {
+        "paper_attention": {"attention_style": "paper"},
+        "transformer_attention": {"attention_style": "transformer"},
+        "paper_layout": {"fusion_layout": "paper"},
+    }
     torch.manual_seed(0)
     model = small_model(variant if variant in ABLATIONS else None, **extra.get(variant, {}))
     points, image, bev = inputs(3)  # an odd batch: the L1 gradient of an output bias cannot cancel to zero

@@ -62,8 +62,9 @@ class ModelConfig:
     Fusion (Sec. 3.4):
         feature_dim: node width C of both modalities (512).
         heads: attention heads of every GA layer (8).
-        attention_style: "paper" (eqs. Ak/AMk as printed) or "published" (the code: LayerNorm + ReLU after
-            each attention), see ``hypgeo.nn.ATTENTION_STYLES``.
+        attention_style: "paper" (eqs. Ak/AMk as printed), "published" (the code: LayerNorm + ReLU after
+            each attention) or "transformer" (not HypLiLoc's: scaled scores, a residual and LayerNorm around
+            each attention, for experiments), see ``hypgeo.nn.ATTENTION_STYLES``.
         fusion_blocks: L, the number of feature fusion blocks (2); 0 merges the modalities (eq. merge) and
             pools them without any interaction (the "+ spherical-projection backbone" row of Table 3).
         fusion_layout: "paper" (each block: space-specific + modal-specific interaction + merge, l2-normalised
@@ -183,8 +184,8 @@ class ModelConfig:
             for i, widths in enumerate(self.sa_mlps):
                 if widths[-1] % self.heads:
                     fail("heads", f"must divide the SA layer {i} width {widths[-1]} (graph attention heads)")
-        if self.attention_style not in ("paper", "published"):
-            fail("attention_style", "expected 'paper' or 'published'")
+        if self.attention_style not in ("paper", "published", "transformer"):
+            fail("attention_style", "expected 'paper', 'published' or 'transformer'")
         if not isinstance(self.fusion_blocks, int) or self.fusion_blocks < 0:
             fail("fusion_blocks", "expected an int >= 0")
         if self.fusion_layout not in ("paper", "published"):
