@@ -48,9 +48,9 @@ from hypliloc.model.config import ABLATIONS, DEFAULT_BEV_SHAPE, MODEL_PRESETS
 
 #: the training preset every run starts from (its model preset is ``tiny``)
 TRAIN_PRESET = "tiny"
-#: epochs per run unless ``--epochs`` is given: on the 8-training-run default city the 30 runs of Table 3 and table4
-#: took 6,125 s on the 2-core machine, so the whole study (15 distinct networks x 3 seeds) takes about 2.7 hours
-#: (docs/results.md, "Cost"); the models are still improving at epoch 8
+#: epochs per run unless ``--epochs`` is given: on the 8-training-run default city the whole study (15 distinct
+#: networks x 3 seeds, 45 runs) took 11,835 s of run time on the 2-core machine, about 3.3 hours, two runs at a time
+#: (docs/results.md, "Cost"; table5's BEV networks are the dearest); the models are still improving at epoch 8
 DEFAULT_EPOCHS = 8
 DEFAULT_SEEDS = 3
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
