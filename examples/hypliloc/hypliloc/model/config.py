@@ -261,6 +261,10 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # vectors (about 1/sqrt(C) per channel, ~20x less spread over scans than a branch head's input) and on the
     # simulated city its rotation error stayed at the constant predictor's for 30 epochs; the published layout's
     # last stage ends in LayerNorm + ReLU and its fused head learns rotation faster than the branch heads.
+    # Known weak spot, kept so the committed ablation tables stay reproducible: the radii are the paper preset's
+    # although 1024 points are 4x sparser (the SA2 balls hold ~2 points), and the published GA (no residual) slows
+    # the 3D branch; radii 8 / 16 m and attention_style="transformer" train it much better (docs/results.md,
+    # "The 3D branch at this preset").
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
