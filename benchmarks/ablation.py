@@ -25,10 +25,16 @@ Outputs in ``OUT``: ``table3.md``, ``table4.md``, ``table5.md`` (the selected on
 supplement's table for the full model, when it was run), ``summary.json`` (every run's statistics and the
 aggregates) and ``timings.json`` (wall seconds per finished run, from which the remaining time is estimated).
 
+A study of another base network: ``--model KEY=VALUE ...`` (``ModelConfig`` fields, e.g. ``"sa_radii=(8.0,16.0)"``)
+changes the tiny model preset under every row (each row's own overrides still apply on top; ``modalities`` and
+``bev_shape`` are the rows' business and refused). Give it its own ``--out``: the runs record their whole model
+configuration, so a directory of the plain preset's runs refuses them.
+
 Usage::
 
     python benchmarks/ablation.py [--tables table3 table4 table5] [--variants NAME ...] [--seeds 3]
-                                  [--epochs N] [--out runs/ablation] [--data data/sim] [--dry-run]
+                                  [--epochs N] [--model KEY=VALUE ...] [--out runs/ablation] [--data data/sim]
+                                  [--dry-run]
 """
 
 from __future__ import annotations
@@ -37,13 +43,14 @@ import argparse
 import dataclasses
 import json
 import math
+import shlex
 import statistics
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hypliloc.config import TrainConfig, get_preset
+from hypliloc.config import TrainConfig, get_preset, parse_key_values
 from hypliloc.model.config import ABLATIONS, DEFAULT_BEV_SHAPE, MODEL_PRESETS
 
 #: the training preset every run starts from (its model preset is ``tiny``)
@@ -126,11 +133,35 @@ def _log(msg: str) -> None:
 # configurations
 
 
-def variant_overrides(variant: str) -> dict:
-    """``ModelConfig`` overrides of the tiny model preset that make ``variant`` (a BEV row gets the BEV shape)."""
+#: ModelConfig fields the rows themselves set, so a study's base ``model`` overrides may not
+ROW_FIELDS = ("modalities", "bev_shape")
+
+
+def check_base_model(model: dict | None) -> dict:
+    """The study's base ``ModelConfig`` overrides (``--model``), checked: known fields, not ``ROW_FIELDS``, and a
+    valid configuration once applied to the tiny model preset."""
+    model = dict(model or {})
+    taken = sorted(set(model) & set(ROW_FIELDS))
+    if taken:
+        raise ValueError(f"--model may not set {taken}: every row of the tables sets its own modalities")
+    fields = {f.name for f in dataclasses.fields(MODEL_PRESETS[get_preset(TRAIN_PRESET).model])}
+    unknown = sorted(set(model) - fields)
+    if unknown:
+        raise ValueError(f"--model: unknown ModelConfig field(s) {unknown}; fields: {sorted(fields)}")
+    dataclasses.replace(MODEL_PRESETS[get_preset(TRAIN_PRESET).model], **model)  # validates the values
+    return model
+
+
+def _base_model(model: dict | None):
+    return dataclasses.replace(MODEL_PRESETS[get_preset(TRAIN_PRESET).model], **check_base_model(model))
+
+
+def variant_overrides(variant: str, model: dict | None = None) -> dict:
+    """``ModelConfig`` overrides of the tiny model preset that make ``variant`` on the study's base ``model``
+    overrides (the row's own on top; a BEV row gets the BEV shape)."""
     if variant not in ABLATIONS:
         raise ValueError(f"unknown variant {variant!r}; choose from {list(VARIANT_ORDER)}")
-    overrides = dict(ABLATIONS[variant])
+    overrides = {**check_base_model(model), **ABLATIONS[variant]}
     if "bev" in overrides.get("modalities", ()) and MODEL_PRESETS[get_preset(TRAIN_PRESET).model].bev_shape is None:
         overrides["bev_shape"] = DEFAULT_BEV_SHAPE
     return overrides
@@ -140,8 +171,11 @@ def uses_bev(variant: str) -> bool:
     return "bev" in variant_overrides(variant).get("modalities", ())
 
 
-def variant_config(variant: str, seed: int, epochs: int, device: str = "auto") -> TrainConfig:
-    """The ``TrainConfig`` of one run: the tiny preset, the variant's model overrides, ``seed``, ``epochs``.
+def variant_config(
+    variant: str, seed: int, epochs: int, device: str = "auto", model: dict | None = None
+) -> TrainConfig:
+    """The ``TrainConfig`` of one run: the tiny preset, the study's base ``model`` overrides and the variant's,
+    ``seed``, ``epochs``.
 
     BEV rows preprocess spherical + BEV images (``preprocess={"projection": "sph+bev"}``), the others the spherical
     image only, so every row of a given input setting reads the same cache.
@@ -153,7 +187,7 @@ def variant_config(variant: str, seed: int, epochs: int, device: str = "auto") -
     preprocess = {"projection": "sph+bev"} if uses_bev(variant) else {"projection": "sph"}
     return get_preset(
         TRAIN_PRESET,
-        model_overrides=variant_overrides(variant),
+        model_overrides=variant_overrides(variant, model),
         preprocess=preprocess,
         seed=seed,
         epochs=epochs,
@@ -161,12 +195,13 @@ def variant_config(variant: str, seed: int, epochs: int, device: str = "auto") -
     )
 
 
-def canonical_variant(variant: str) -> str:
-    """The first variant in ``VARIANT_ORDER`` whose network equals ``variant``'s: the name of their shared run."""
-    model = MODEL_PRESETS[get_preset(TRAIN_PRESET).model]
-    wanted = model.variant(variant)
+def canonical_variant(variant: str, model: dict | None = None) -> str:
+    """The first variant in ``VARIANT_ORDER`` whose network (on the base ``model`` overrides) equals
+    ``variant``'s: the name of their shared run."""
+    base = _base_model(model)
+    wanted = base.variant(variant)
     for name in VARIANT_ORDER:
-        if model.variant(name) == wanted:
+        if base.variant(name) == wanted:
             return name
     return variant
 
@@ -193,8 +228,8 @@ def _jsonable(d: dict) -> dict:
     return json.loads(json.dumps(d))
 
 
-def run_dir(out: Path, variant: str, seed: int) -> Path:
-    return Path(out) / canonical_variant(variant) / f"seed{seed}"
+def run_dir(out: Path, variant: str, seed: int, model: dict | None = None) -> Path:
+    return Path(out) / canonical_variant(variant, model) / f"seed{seed}"
 
 
 def resolved_model(config: TrainConfig) -> dict:
@@ -307,19 +342,22 @@ def aggregate(per_seed: dict[int, dict]) -> dict:
     return out
 
 
-def table_markdown(table: str, results: dict[str, dict[int, dict]], seeds: list[int], command: str) -> str:
+def table_markdown(
+    table: str, results: dict[str, dict[int, dict]], seeds: list[int], command: str, model: dict | None = None
+) -> str:
     """The markdown of one table: per row the paper's Full-8 mean errors, then mean ± std over seeds of the four
     statistics on the simulated city's test runs, the seeds done, and the constant-pose baseline's mean errors.
 
     ``results[variant][seed]`` is that run's metrics.json content (rows without any finished seed read
-    "not yet run").
+    "not yet run"); ``model`` is the study's base model overrides (named in the text when there are any).
     """
+    base_text = f" Base model: the tiny preset with {model}." if model else ""
     lines = [
         f"### {TABLE_TITLES[table]}",
         "",
         "Paper: Oxford Radar Full-8, mean errors (m / deg). Here: the simulated city (hypliloc simulate, default "
         "preset), tiny training preset, mean over the test runs; mean ± sample std over seeds. One row alone: the "
-        "command below with `--variants NAME`.",
+        "command below with `--variants NAME`." + base_text,
         "",
         f"Command: `{command}`",
         "",
@@ -336,7 +374,7 @@ def table_markdown(table: str, results: dict[str, dict[int, dict]], seeds: list[
             f"{format_mean_std([float(runs[s]['baseline']['r_mean']) for s in done])}"
             if done else "-"
         )
-        shared = canonical_variant(row.variant)
+        shared = canonical_variant(row.variant, model)
         name = f"`{row.variant}`" + (f" (run of `{shared}`)" if shared != row.variant else "")
         lines.append(
             f"| {row.label} | {name} | {row.paper_t:.2f} / {row.paper_r:.2f} | " + " | ".join(cells)
@@ -405,6 +443,7 @@ def run_study(
     device: str = "auto",
     sim_config=None,
     overrides: dict | None = None,
+    model: dict | None = None,
     workers: int | None = None,
     dry_run: bool = False,
     progress: bool = False,
@@ -412,8 +451,9 @@ def run_study(
     """Run (or resume) the study and write its tables; returns the summary written to ``OUT/summary.json``.
 
     ``sim_config`` (a ``SimConfig``, default the default city) and ``overrides`` (TrainConfig fields on top of each
-    run's configuration, e.g. a small batch) exist for tests. ``dry_run`` only lists what is to be done and the
-    time estimate from the finished runs' timings.
+    run's configuration, e.g. a small batch) exist for tests. ``model``: the study's base ``ModelConfig`` overrides
+    (``--model``; see the module docstring). ``dry_run`` only lists what is to be done and the time estimate from the
+    finished runs' timings.
     """
     from hypliloc.data.simulator import simulate
     from hypliloc.train import prepare_data
@@ -424,17 +464,18 @@ def run_study(
         raise ValueError(f"seeds must be an int >= 1, got {seeds!r}")
     seed_list = list(range(seeds))
     out = Path(out)
+    model = check_base_model(model)
 
     def config_of(variant: str, seed: int) -> TrainConfig:
-        cfg = variant_config(variant, seed, epochs, device)
+        cfg = variant_config(variant, seed, epochs, device, model)
         return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
     # one run per distinct network and seed; seed by seed, so a partial study has whole tables for the first seeds
     jobs: dict[tuple[str, int], TrainConfig] = {}
     for s in seed_list:
         for v in selected:
-            jobs.setdefault((canonical_variant(v), s), config_of(canonical_variant(v), s))
-    states = {key: run_state(run_dir(out, key[0], key[1]), cfg) for key, cfg in jobs.items()}
+            jobs.setdefault((canonical_variant(v, model), s), config_of(canonical_variant(v, model), s))
+    states = {key: run_state(run_dir(out, key[0], key[1], model), cfg) for key, cfg in jobs.items()}
     todo = [key for key, st in states.items() if st != "done"]
     timings_path = out / "timings.json"
     timings = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
@@ -456,7 +497,7 @@ def run_study(
             _log(f"preprocessing ({setting}; reused when cached)")
             caches[setting] = Path(prepare_data("sim", str(data), cfg, cache=str(Path(data) / "hypliloc_cache"),
                                                 progress=progress))
-        directory = run_dir(out, *key)
+        directory = run_dir(out, *key, model)
         _log(f"[{n}/{len(todo)}] {key[0]} seed {key[1]}: {states[key]}")
         res = train_and_evaluate(cfg, caches[setting], directory, progress=progress)
         timings[f"{key[0]}/seed{key[1]}"] = {
@@ -465,11 +506,11 @@ def run_study(
         }
         out.mkdir(parents=True, exist_ok=True)
         timings_path.write_text(json.dumps(timings, indent=2) + "\n")
-        write_reports(out, tables, seed_list, epochs, Path(data))  # the tables so far, after every run
+        write_reports(out, tables, seed_list, epochs, Path(data), model)  # the tables so far, after every run
         m = res["metrics"]["mean"]
         _log(f"  {m['t_mean']:.2f} m / {m['r_mean']:.2f} deg (test mean) in {res['train_s']:.0f} s; remaining: "
              f"{_estimate(todo[n:], jobs, timings)}")
-    return write_reports(out, tables, seed_list, epochs, Path(data))
+    return write_reports(out, tables, seed_list, epochs, Path(data), model)
 
 
 def _modalities(variant: str) -> tuple[str, ...]:
@@ -503,46 +544,60 @@ def _estimate(todo: list, jobs: dict, timings: dict) -> str:
     return text + (f" (+{unknown} runs of unmeasured cost)" if unknown else "")
 
 
-def collect(out: Path, seeds: list[int]) -> dict[str, dict[int, dict]]:
+def collect(out: Path, seeds: list[int], model: dict | None = None) -> dict[str, dict[int, dict]]:
     """``{variant: {seed: metrics.json}}`` for every row of every table with an evaluated run."""
     results: dict[str, dict[int, dict]] = {}
     for variant in VARIANT_ORDER:
         for s in seeds:
-            path = run_dir(out, variant, s) / "eval" / "metrics.json"
+            path = run_dir(out, variant, s, model) / "eval" / "metrics.json"
             if path.is_file():
                 results.setdefault(variant, {})[s] = json.loads(path.read_text())
     return results
 
 
-def study_command(table: str, seeds: int, epochs: int, out: Path, data: Path, variants: list[str] | None = None) -> str:
-    """The command line that (re)produces ``table`` (or only ``variants`` of it) in ``out`` from the city ``data``."""
+def study_command(
+    table: str,
+    seeds: int,
+    epochs: int,
+    out: Path,
+    data: Path,
+    variants: list[str] | None = None,
+    model: dict | None = None,
+) -> str:
+    """The command line that (re)produces ``table`` (or only ``variants`` of it) in ``out`` from the city ``data``
+    on the base ``model`` overrides."""
     text = f"python benchmarks/ablation.py --tables {table} --seeds {seeds} --epochs {epochs} --out {out} --data {data}"
+    if model:
+        text += " --model " + " ".join(shlex.quote(f"{k}={v!r}") for k, v in model.items())
     return text + (" --variants " + " ".join(variants) if variants else "")
 
 
-def write_reports(out: Path, tables: list[str], seeds: list[int], epochs: int, data: Path) -> dict:
+def write_reports(
+    out: Path, tables: list[str], seeds: list[int], epochs: int, data: Path, model: dict | None = None
+) -> dict:
     """Write ``OUT/<table>.md`` for ``tables``, ``OUT/outlier.md`` (when the full model ran) and
-    ``OUT/summary.json`` (every table, with the runs found in ``out``)."""
+    ``OUT/summary.json`` (every table, with the runs found in ``out``) of the study on the base ``model``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results = collect(out, seeds)
-    summary: dict = {"seeds": seeds, "epochs": epochs, "commands": {}, "tables": {}}
+    model = check_base_model(model)
+    results = collect(out, seeds, model)
+    summary: dict = {"seeds": seeds, "epochs": epochs, "model": model, "commands": {}, "tables": {}}
     for t in TABLES:
-        command = study_command(t, len(seeds), epochs, out, data)
+        command = study_command(t, len(seeds), epochs, out, data, model=model)
         summary["commands"][t] = command
         if t in tables:
-            (out / f"{t}.md").write_text(table_markdown(t, results, seeds, command))
+            (out / f"{t}.md").write_text(table_markdown(t, results, seeds, command, model))
         summary["tables"][t] = {
             r.variant: {
                 "label": r.label,
                 "paper_full8": {"t_mean": r.paper_t, "r_mean": r.paper_r},
-                "run": canonical_variant(r.variant),
+                "run": canonical_variant(r.variant, model),
                 **({"simulated": aggregate(results[r.variant])} if r.variant in results else {}),
             }
             for r in TABLES[t]
         }
     if FULL_MODEL in results:
-        command = study_command("table3", len(seeds), epochs, out, data, [FULL_MODEL])
+        command = study_command("table3", len(seeds), epochs, out, data, [FULL_MODEL], model)
         summary["commands"]["outlier"] = command
         (out / "outlier.md").write_text(outlier_markdown(results[FULL_MODEL], seeds, command))
         summary["outlier"] = {
@@ -563,11 +618,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", default="data/sim", help="simulated city directory (default data/sim)")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="training device")
     parser.add_argument("--workers", type=int, help="simulator processes (default: all cores)")
+    parser.add_argument("--model", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="ModelConfig overrides of the tiny preset under every row (a study of another base network)")
     parser.add_argument("--dry-run", action="store_true", help="list the runs to do and the time estimate only")
     parser.add_argument("--progress", action="store_true", help="progress bars")
     args = parser.parse_args(argv)
     run_study(args.out, args.data, tables=args.tables, variants=args.variants, seeds=args.seeds, epochs=args.epochs,
-              device=args.device, workers=args.workers, dry_run=args.dry_run, progress=args.progress)
+              device=args.device, workers=args.workers, dry_run=args.dry_run, progress=args.progress,
+              model=parse_key_values(args.model, "--model"))
     if not args.dry_run:
         for t in args.tables:
             print((Path(args.out) / f"{t}.md").read_text())

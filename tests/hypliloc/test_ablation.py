@@ -174,3 +174,32 @@ def test_partial_run_resumes(ablation, tmp_path):
     assert len(log) == 2 and log[0] == first[0]  # epoch 1 kept, epoch 2 added
     assert json.loads((directory / "eval" / "metrics.json").read_text())["epoch"] in (1, 2)
     assert json.loads((out / "timings.json").read_text())["base/seed0"]["epochs_trained"] == 1
+
+
+def test_base_model_overrides(ablation):
+    """--model changes the network under every row: rows keep their own overrides, equal networks share a run,
+    and the command written into the tables reproduces the overrides."""
+    from hypliloc.config import parse_key_values
+
+    no_ga = {"graph_attention_3d": False}
+    assert ablation.canonical_variant("+ga") == "+ga"
+    assert ablation.canonical_variant("+ga", no_ga) == "base"  # without GA the two rows are one network
+    cfg = ablation.variant_config("+metric", 0, 2, model={"sa_radii": (8.0, 16.0)})
+    assert cfg.model_overrides["sa_radii"] == (8.0, 16.0)
+    assert ablation.variant_config("base", 0, 2, model={"graph_attention_3d": True}).model_overrides[
+        "graph_attention_3d"] is False  # the row's own override wins
+    for bad, match in (({"modalities": ("3d",)}, "modalities"), ({"sa_radi": (1.0, 2.0)}, "sa_radi"),
+                       ({"attention_style": "nonsense"}, "attention_style")):
+        with pytest.raises(ValueError, match=match):
+            ablation.check_base_model(bad)
+
+    model = {"sa_radii": (8.0, 16.0), "attention_style": "transformer"}
+    command = ablation.study_command("table3", 3, 8, Path("runs/x"), Path("data/sim"), model=model)
+    import shlex
+
+    words = shlex.split(command)
+    given = words[words.index("--model") + 1:]
+    assert parse_key_values(given, "--model") == model
+    text = ablation.table_markdown("table3", {}, [0], command, model)
+    assert "Base model: the tiny preset with" in text and "sa_radii" in text
+    assert "Base model" not in ablation.table_markdown("table3", {}, [0], "CMD")
