@@ -144,16 +144,21 @@ def check_base_model(model: dict | None) -> dict:
     taken = sorted(set(model) & set(ROW_FIELDS))
     if taken:
         raise ValueError(f"--model may not set {taken}: every row of the tables sets its own modalities")
-    fields = {f.name for f in dataclasses.fields(MODEL_PRESETS[get_preset(TRAIN_PRESET).model])}
+    fields = {f.name for f in dataclasses.fields(_tiny_model())}
     unknown = sorted(set(model) - fields)
     if unknown:
         raise ValueError(f"--model: unknown ModelConfig field(s) {unknown}; fields: {sorted(fields)}")
-    dataclasses.replace(MODEL_PRESETS[get_preset(TRAIN_PRESET).model], **model)  # validates the values
+    _base_model(model)  # ModelConfig validates the values
     return model
 
 
+def _tiny_model():
+    return MODEL_PRESETS[get_preset(TRAIN_PRESET).model]
+
+
 def _base_model(model: dict | None):
-    return dataclasses.replace(MODEL_PRESETS[get_preset(TRAIN_PRESET).model], **check_base_model(model))
+    """The tiny model preset with the study's base overrides (unchecked: callers pass checked ones)."""
+    return dataclasses.replace(_tiny_model(), **(model or {}))
 
 
 def variant_overrides(variant: str, model: dict | None = None) -> dict:
@@ -162,7 +167,7 @@ def variant_overrides(variant: str, model: dict | None = None) -> dict:
     if variant not in ABLATIONS:
         raise ValueError(f"unknown variant {variant!r}; choose from {list(VARIANT_ORDER)}")
     overrides = {**check_base_model(model), **ABLATIONS[variant]}
-    if "bev" in overrides.get("modalities", ()) and MODEL_PRESETS[get_preset(TRAIN_PRESET).model].bev_shape is None:
+    if "bev" in overrides.get("modalities", ()) and _tiny_model().bev_shape is None:
         overrides["bev_shape"] = DEFAULT_BEV_SHAPE
     return overrides
 
@@ -198,7 +203,7 @@ def variant_config(
 def canonical_variant(variant: str, model: dict | None = None) -> str:
     """The first variant in ``VARIANT_ORDER`` whose network (on the base ``model`` overrides) equals
     ``variant``'s: the name of their shared run."""
-    base = _base_model(model)
+    base = _base_model(check_base_model(model))
     wanted = base.variant(variant)
     for name in VARIANT_ORDER:
         if base.variant(name) == wanted:
@@ -514,7 +519,7 @@ def run_study(
 
 
 def _modalities(variant: str) -> tuple[str, ...]:
-    return MODEL_PRESETS[get_preset(TRAIN_PRESET).model].variant(variant).modalities
+    return _tiny_model().variant(variant).modalities
 
 
 def _cost_class(variant: str) -> str:
