@@ -16,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from hypgeo.nn import ATTENTION_STYLES
 from hypliloc.model.resnet import output_size
 
 __all__ = ["ModelConfig", "MODEL_PRESETS", "ABLATIONS", "MODALITIES", "DEFAULT_BEV_SHAPE", "get_config"]
@@ -184,8 +185,8 @@ class ModelConfig:
             for i, widths in enumerate(self.sa_mlps):
                 if widths[-1] % self.heads:
                     fail("heads", f"must divide the SA layer {i} width {widths[-1]} (graph attention heads)")
-        if self.attention_style not in ("paper", "published", "transformer"):
-            fail("attention_style", "expected 'paper', 'published' or 'transformer'")
+        if self.attention_style not in ATTENTION_STYLES:
+            fail("attention_style", f"expected one of {sorted(ATTENTION_STYLES)}")
         if not isinstance(self.fusion_blocks, int) or self.fusion_blocks < 0:
             fail("fusion_blocks", "expected an int >= 0")
         if self.fusion_layout not in ("paper", "published"):
