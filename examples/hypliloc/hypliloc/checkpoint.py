@@ -5,7 +5,8 @@ A checkpoint is a plain dict of tensors, dicts, lists, numbers and strings (no p
 
     {"format": 1, "epoch": int (epochs finished), "step": int, "config": TrainConfig as a dict,
      "model": state_dict, "loss": state_dict, "optimizer": state_dict, "scheduler": state_dict,
-     "rng": rng_state(), "best": {"epoch", "t_mean"} or {}, "stats": {"t_mean": [3], "t_std": [3]},
+     "rng": rng_state(), "best": {"epoch", "t_mean"} or {}, "stats": {"t_mean": [3], "t_std": [3],
+     "rotation_ref": [4]} (``PoseStats.to_state``; checkpoints from before the rotation reference lack it: identity),
      "data": {"cache": str or None, "cache_key": str or None}}
 
 ``best.pt`` leaves out ``optimizer``, ``scheduler`` and ``rng`` (weights, configs and data only: it is for evaluating);

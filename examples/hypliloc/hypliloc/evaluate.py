@@ -1,7 +1,8 @@
 """``hypliloc evaluate``: a checkpoint's pose errors per test run, the constant-pose baseline, the outlier table.
 
-Predictions are de-normalised with the translation statistics the checkpoint was trained with
-(``t = t_norm * std + mean``) and rotations recovered from the predicted log-quaternion with ``qexp``; the ground
+Predictions are de-normalised with the target statistics the checkpoint was trained with
+(``hypliloc.data.dataset.PoseStats``: ``t = t_norm * std + mean``, rotation ``q_ref exp(u)`` from the predicted
+log-quaternion ``u``); the ground
 truth is the evaluated cache's own poses; errors as in :mod:`hypliloc.metrics`.
 Outputs in ``--out``:
 
@@ -40,6 +41,7 @@ from hypliloc import metrics as M
 from hypliloc import checkpoint as ckpt_io
 from hypliloc.checkpoint import load_checkpoint, other_data_message
 from hypliloc.data import poses
+from hypliloc.data.dataset import PoseStats
 from hypliloc.provenance import run_record, write_run_json
 from hypliloc.retrieval import RANGE_IMAGE_DESCRIPTOR, retrieve
 from hypliloc.train import check_cache_fits, model_inputs, model_modalities, resolve_device
@@ -91,7 +93,7 @@ def predict(
     return res
 
 
-def head_metrics(pred: dict, stats: tuple, truth: tuple) -> dict:
+def head_metrics(pred: dict, stats: PoseStats, truth: tuple) -> dict:
     """``{head: mean-over-runs summary}`` of every head in :func:`predict`'s output (``truth`` as in
     :func:`pose_errors`)."""
     res = {}
@@ -101,13 +103,7 @@ def head_metrics(pred: dict, stats: tuple, truth: tuple) -> dict:
     return res
 
 
-def denormalize(t_norm, stats: tuple) -> np.ndarray:
-    """``t = t_norm * std + mean`` with the training statistics ``stats = (mean (3,), std (3,))``."""
-    mean, std = (np.asarray(a, dtype=np.float64) for a in stats)
-    return np.asarray(t_norm, dtype=np.float64) * std + mean
-
-
-def pose_errors(pred: dict, stats: tuple, truth: tuple) -> dict:
+def pose_errors(pred: dict, stats: PoseStats, truth: tuple) -> dict:
     """Metric poses and per-pose errors from :func:`predict`'s output.
 
     The prediction is de-normalised with the statistics the model was trained with (``stats``, the checkpoint's);
@@ -115,7 +111,7 @@ def pose_errors(pred: dict, stats: tuple, truth: tuple) -> dict:
     (:func:`ground_truth`), never from the model's statistics. Adds ``t_pred_m, t_gt_m: (N, 3)``,
     ``q_pred, q_gt: (N, 4)``, ``t_err, r_err: (N,)``.
     """
-    t_pred, q_pred = denormalize(pred["t_pred"], stats), poses.qexp(pred["u_pred"])
+    t_pred, q_pred = stats.denormalise(pred["t_pred"]), stats.rotation(pred["u_pred"])
     t_gt, q_gt = (np.asarray(a, dtype=np.float64) for a in truth)
     if t_gt.shape != t_pred.shape:
         raise ValueError(f"{len(t_gt)} ground-truth poses for {len(t_pred)} predictions")
@@ -130,7 +126,7 @@ def pose_errors(pred: dict, stats: tuple, truth: tuple) -> dict:
     }
 
 
-def validate(model: nn.Module, dataset, stats: tuple, config, device) -> dict:
+def validate(model: nn.Module, dataset, stats: PoseStats, config, device) -> dict:
     """The validation summary the training loop logs: the mean over validation runs of the four statistics,
     plus ``"runs"`` per run and ``"heads"`` (the same means for every head of the model)."""
     raw = predict(model, dataset, batch_size=config.eval_batch_size, device=device, amp=config.amp)
@@ -143,12 +139,10 @@ def validate(model: nn.Module, dataset, stats: tuple, config, device) -> dict:
 def ground_truth(dataset) -> tuple[np.ndarray, np.ndarray]:
     """The split's own poses ``(t (N, 3) metres, q (N, 4))`` in item order (see :func:`dataset_poses`), its
     normalised targets read back with *its own* statistics when it has no pose matrices."""
-    from hypliloc.train import translation_stats
-
-    return dataset_poses(dataset, translation_stats(dataset))
+    return dataset_poses(dataset, PoseStats.of(dataset.stats))
 
 
-def dataset_poses(dataset, stats: tuple) -> tuple[np.ndarray, np.ndarray]:
+def dataset_poses(dataset, stats: PoseStats) -> tuple[np.ndarray, np.ndarray]:
     """All poses of a dataset split in metres / unit quaternions: ``(t (N, 3), q (N, 4))``.
 
     Uses the split's ground-truth pose matrices when it has them (``dataset.poses: (N, 4, 4)``, metres), else
@@ -164,7 +158,7 @@ def dataset_poses(dataset, stats: tuple) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError("the split is empty: no poses")
     t = np.stack([np.asarray(it["t"], dtype=np.float64) for it in items])
     u = np.stack([np.asarray(it["q"], dtype=np.float64) for it in items])
-    return denormalize(t, stats), poses.qexp(u)
+    return stats.denormalise(t), stats.rotation(u)
 
 
 def compute_metrics(
@@ -258,7 +252,7 @@ def evaluate(
         raise ValueError(f"{mismatch}; pass --other-data to evaluate it on this data anyway (ground truth from its poses)")
     if mismatch and verbose:
         print(f"note: {mismatch}; evaluating anyway (--other-data): ground truth and baseline from this data")
-    stats = (state["stats"]["t_mean"].numpy(), state["stats"]["t_std"].numpy())
+    stats = PoseStats.of(state["stats"])
     raw = predict(model, datasets[split], batch_size=batch_size, device=device, amp=amp, progress=progress)
     truth = ground_truth(datasets[split])
     pred = pose_errors(raw, stats, truth)

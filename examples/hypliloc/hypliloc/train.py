@@ -53,6 +53,7 @@ from tqdm import tqdm
 
 from hypliloc import checkpoint as ckpt_io
 from hypliloc.config import TrainConfig, add_config_arguments, config_from_args
+from hypliloc.data.dataset import PoseStats
 from hypliloc.scalars import ScalarLog
 
 #: TrainConfig fields that may differ between a run and its --resume (they do not change what is computed)
@@ -238,18 +239,10 @@ def model_inputs(batch: dict) -> tuple:
     return batch.get("points"), batch.get("image"), batch.get("bev")
 
 
-def translation_stats(dataset) -> tuple[np.ndarray, np.ndarray]:
-    """``(mean (3,), std (3,))`` of the training translations, as the dataset normalised them."""
-    stats = dataset.stats
-    if isinstance(stats, dict):
-        for mk, sk in (("t_mean", "t_std"), ("mean", "std"), ("translation_mean", "translation_std")):
-            if mk in stats and sk in stats:
-                return np.asarray(stats[mk], dtype=np.float64), np.asarray(stats[sk], dtype=np.float64)
-        raise ValueError(f"dataset.stats has no translation mean/std keys: {sorted(stats)}")
-    for mk, sk in (("t_mean", "t_std"), ("mean", "std"), ("translation_mean", "translation_std")):
-        if hasattr(stats, mk) and hasattr(stats, sk):
-            return np.asarray(getattr(stats, mk), dtype=np.float64), np.asarray(getattr(stats, sk), dtype=np.float64)
-    raise ValueError(f"cannot read the translation mean/std from dataset.stats={stats!r}")
+def pose_stats(dataset) -> PoseStats:
+    """The target normalisation of a training split (``dataset.stats``: a ``PoseStats`` or the dict form that
+    ``PoseStats.of`` reads)."""
+    return PoseStats.of(dataset.stats)
 
 
 def make_optimizer(params, config: TrainConfig) -> torch.optim.Optimizer:
@@ -344,7 +337,7 @@ def train(
         print(f"note: the training split has {len(train_ds)} samples, fewer than batch_size={config.batch_size}: "
               f"batches of {batch_size} this run", file=sys.stderr, flush=True)
     per_rank_batch = batch_size // info.world_size
-    stats = translation_stats(train_ds)
+    stats = pose_stats(train_ds)
     if validate is None:
         from hypliloc.evaluate import validate
 
@@ -399,7 +392,7 @@ def train(
             "model": step_module.model.state_dict(),
             "loss": step_module.loss_fn.state_dict(),
             "best": best,
-            "stats": {"t_mean": torch.from_numpy(stats[0]), "t_std": torch.from_numpy(stats[1])},
+            "stats": stats.to_state(),
             "data": identity,
         }
         if full:  # what a resume needs beyond the weights (best.pt leaves it out)
@@ -704,9 +697,9 @@ def claim_run_dir(out_dir: Path, overwrite: bool) -> None:
                 (out_dir / name).unlink()
 
 
-def check_resume(state: dict, config: TrainConfig, last_path: Path, train_ds, stats: tuple) -> None:
+def check_resume(state: dict, config: TrainConfig, last_path: Path, train_ds, stats: PoseStats) -> None:
     """Refuse a resume that would not continue the same run: other configuration fields (beyond
-    ``RESUMABLE_CHANGES``), other data (another cache key, or other translation statistics), or a change of
+    ``RESUMABLE_CHANGES``), other data (another cache key, or other target statistics), or a change of
     ``epochs`` under the cosine schedule."""
     changed = [k for k in _diff_config(state["config"], config.to_dict()) if k not in RESUMABLE_CHANGES]
     if changed:
@@ -715,13 +708,12 @@ def check_resume(state: dict, config: TrainConfig, last_path: Path, train_ds, st
     if mismatch:
         raise ValueError(f"--resume on other data: {mismatch}; resume with the same --data, or start a new --out")
     saved = state.get("stats")
-    if saved is not None and not (
-        np.allclose(saved["t_mean"].numpy(), stats[0], rtol=0, atol=1e-9)
-        and np.allclose(saved["t_std"].numpy(), stats[1], rtol=0, atol=1e-9)
-    ):
+    if saved is not None and not PoseStats.of(saved).same_as(stats):
+        saved = PoseStats.of(saved)
         raise ValueError(
-            f"--resume on other data: {last_path} was trained with translation mean {saved['t_mean'].tolist()} / "
-            f"std {saved['t_std'].tolist()}, the data given has {stats[0].tolist()} / {stats[1].tolist()}"
+            f"--resume on other data: {last_path} was trained with translation mean {saved.mean.tolist()} / "
+            f"std {saved.std.tolist()} / rotation reference {saved.rotation_ref.tolist()}, the data given has "
+            f"{stats.mean.tolist()} / {stats.std.tolist()} / {stats.rotation_ref.tolist()}"
         )
     if config.schedule == "cosine" and state["config"]["epochs"] != config.epochs:
         raise ValueError(f"cannot change epochs ({state['config']['epochs']} -> {config.epochs}) with the cosine schedule")

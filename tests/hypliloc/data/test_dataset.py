@@ -6,7 +6,7 @@ import torch
 
 from hypliloc.data import preprocess as pp
 from hypliloc.data.dataset import LidarPoseDataset
-from hypliloc.data.poses import matrix_to_quaternion, qexp, quaternion_to_matrix
+from hypliloc.data.poses import matrix_to_quaternion, quaternion_to_matrix
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +30,10 @@ def test_items_shapes_and_targets(cache):
     assert "bev" not in item
     assert item["timestamp"].dtype == torch.int64 and item["timestamp"].ndim == 0
     assert int(item["timestamp"]) == int(ds.timestamps[2]) and item["run"] == "run-a"
-    # Targets: normalised translation and log-quaternion of the pose; both invert to the ground truth.
+    # Targets: normalised translation and log-quaternion of the pose relative to the reference; both invert to the
+    # ground truth.
     np.testing.assert_allclose(ds.stats.denormalise(item["t"].numpy()), ds.translation(2), atol=1e-3)
-    R = quaternion_to_matrix(qexp(item["q"].numpy().astype(np.float64)))
+    R = quaternion_to_matrix(ds.stats.rotation(item["q"].numpy().astype(np.float64)))
     np.testing.assert_allclose(R, ds.poses[2, :3, :3], atol=1e-6)
     with np.load(ds.scan_file(2)) as data:
         np.testing.assert_array_equal(item["points"].numpy(), data["points"])
@@ -80,8 +81,8 @@ def test_yaw_jitter_keeps_the_world_fixed(cache):
     seen = set()
     for i in range(len(plain)):
         a, b = plain[i], turned[i]
-        Ra = quaternion_to_matrix(qexp(a["q"].numpy().astype(np.float64)))
-        Rb = quaternion_to_matrix(qexp(b["q"].numpy().astype(np.float64)))
+        Ra = quaternion_to_matrix(plain.stats.rotation(a["q"].numpy().astype(np.float64)))
+        Rb = quaternion_to_matrix(plain.stats.rotation(b["q"].numpy().astype(np.float64)))
         pa, pb = a["points"].numpy().astype(np.float64), b["points"].numpy().astype(np.float64)
         wa = np.sort((pa @ Ra.T).round(3), axis=0)  # order-free: the points are also permuted
         wb = np.sort((pb @ Rb.T).round(3), axis=0)
@@ -110,8 +111,8 @@ def test_view_shift_keeps_the_world_fixed(cache):
         moved = LidarPoseDataset(cache, "train", augment=True, **kw)
         for i in range(len(plain)):
             a, b = plain[i], moved[i]
-            Ra = quaternion_to_matrix(qexp(a["q"].numpy().astype(np.float64)))
-            Rb = quaternion_to_matrix(qexp(b["q"].numpy().astype(np.float64)))
+            Ra = quaternion_to_matrix(plain.stats.rotation(a["q"].numpy().astype(np.float64)))
+            Rb = quaternion_to_matrix(plain.stats.rotation(b["q"].numpy().astype(np.float64)))
             ta = ds_t(plain, a)
             tb = ds_t(plain, b)
             d = Rb.T @ (tb - ta)  # the move in the (turned) sensor frame

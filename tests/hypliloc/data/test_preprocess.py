@@ -312,7 +312,7 @@ def test_preprocess_nclt(tmp_path):
 
 def test_fps_pool_samples_spread_points_from_a_seeded_subset():
     """FPS over a random pool: distinct points of the scan, the same for the same seed, FPS-ordered within the pool;
-    the key of a config without a pool is what it was before the field existed."""
+    the key of a config without a pool (in the world rotation frame) is what it was before either field existed."""
     rng = np.random.default_rng(0)
     points = rng.normal(size=(5000, 4)) * 20
     config = pp.PreprocessConfig(num_points=200, height=8, width=32, fps_pool=1000)
@@ -333,4 +333,5 @@ def test_fps_pool_samples_spread_points_from_a_seeded_subset():
         pp.PreprocessConfig(num_points=200, fps_pool=100)
     with pytest.raises(ValueError, match="fps_pool needs an rng"):
         pp.preprocess_scan(points, config, spec)
-    assert pp.PreprocessConfig(num_points=1024, height=32, width=360).key() == "329ca34341"
+    assert pp.PreprocessConfig(num_points=1024, height=32, width=360, rotation_frame="world").key() == "329ca34341"
+    assert pp.PreprocessConfig(num_points=1024, height=32, width=360).key() != "329ca34341"

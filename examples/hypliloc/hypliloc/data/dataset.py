@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -9,24 +10,27 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .poses import matrix_to_quaternion, qlog
+from .poses import rotation_from_target, rotation_target
 from .preprocess import SPH_SCALE, cache_key
 from .viewpoint import RangeImageGeometry, shift_points, shift_range_image
 
-__all__ = ["LidarPoseDataset", "TranslationStats", "MODALITIES"]
+__all__ = ["LidarPoseDataset", "PoseStats", "MODALITIES"]
 
 MODALITIES = ("points", "sph", "bev")
 
 
 @dataclass(frozen=True)
-class TranslationStats:
-    """Translation normalisation ``t_n = (t - mean) / std``: ``mean, std: (3,)`` float64."""
+class PoseStats:
+    """How the targets were normalised: ``t_n = (t - mean) / std`` with ``mean, std: (3,)`` float64, and the
+    rotation target ``log(rotation_ref^-1 q)`` with ``rotation_ref: (4,)`` ``(w, x, y, z)`` (the identity for caches
+    made before it existed; see ``PreprocessConfig.rotation_frame``)."""
 
     mean: np.ndarray
     std: np.ndarray
+    rotation_ref: np.ndarray = dataclasses.field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
 
     @classmethod
-    def load(cls, path) -> "TranslationStats":
+    def load(cls, path) -> "PoseStats":
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such file (run hypliloc preprocess first)")
@@ -34,7 +38,43 @@ class TranslationStats:
         mean, std = np.asarray(data["mean"], dtype=np.float64), np.asarray(data["std"], dtype=np.float64)
         if mean.shape != (3,) or std.shape != (3,) or not (std > 0).all():
             raise ValueError(f"{path}: expected mean and positive std of 3 values each; got {data}")
-        return cls(mean, std)
+        ref = np.asarray(data.get("rotation_ref", [1.0, 0.0, 0.0, 0.0]), dtype=np.float64)
+        if ref.shape != (4,) or not abs(np.linalg.norm(ref) - 1) < 1e-6:
+            raise ValueError(f"{path}: rotation_ref must be a unit quaternion (w, x, y, z); got {data.get('rotation_ref')}")
+        return cls(mean, std, ref)
+
+    @classmethod
+    def of(cls, stats) -> "PoseStats":
+        """``stats`` as a PoseStats: one already, or a checkpoint's / dataset's dict ``{"t_mean": (3,), "t_std": (3,)}``
+        with an optional ``"rotation_ref": (4,)`` (tensors, arrays or lists; the identity when absent)."""
+        if isinstance(stats, cls):
+            return stats
+        if not isinstance(stats, dict) or "t_mean" not in stats or "t_std" not in stats:
+            raise ValueError(f"expected PoseStats or a dict with t_mean and t_std (and rotation_ref); got {stats!r}")
+
+        def f64(v):
+            return np.asarray(v.numpy() if isinstance(v, torch.Tensor) else v, dtype=np.float64)
+
+        ref = stats.get("rotation_ref")
+        return cls(f64(stats["t_mean"]), f64(stats["t_std"]), *(() if ref is None else (f64(ref),)))
+
+    def to_state(self) -> dict:
+        """The checkpoint's ``"stats"`` entry: ``{"t_mean", "t_std", "rotation_ref"}`` as float64 tensors."""
+        return {"t_mean": torch.from_numpy(np.array(self.mean, dtype=np.float64)),
+                "t_std": torch.from_numpy(np.array(self.std, dtype=np.float64)),
+                "rotation_ref": torch.from_numpy(np.array(self.rotation_ref, dtype=np.float64))}
+
+    def same_as(self, other: "PoseStats", atol: float = 1e-9) -> bool:
+        return all(np.allclose(a, b, rtol=0, atol=atol) for a, b in (
+            (self.mean, other.mean), (self.std, other.std), (self.rotation_ref, other.rotation_ref)))
+
+    def rotation_target(self, R: np.ndarray) -> np.ndarray:
+        """The log-quaternion target ``(..., 3)`` of world rotations ``R: (..., 3, 3)``."""
+        return rotation_target(R, self.rotation_ref)
+
+    def rotation(self, u) -> np.ndarray:
+        """World quaternions ``(..., 4)`` of targets or predictions ``u: (..., 3)``."""
+        return rotation_from_target(u, self.rotation_ref)
 
     def normalise(self, t: np.ndarray) -> np.ndarray:
         return (np.asarray(t, dtype=np.float64) - self.mean) / self.std
@@ -53,7 +93,7 @@ class LidarPoseDataset(torch.utils.data.Dataset):
 
     ``{"points": (N, 3) float32, "image": (C, H, W) float32, "t": (3,) float32, "q": (3,) float32,
     "timestamp": int64 scalar, "run": str, "index": int}`` where ``t`` is the normalised translation and ``q`` the
-    log-quaternion (``w >= 0``) of the sensor's world pose. ``image`` is the spherical range image (``C = 1``,
+    log-quaternion (``w >= 0``) of the sensor's world rotation relative to ``stats.rotation_ref``. ``image`` is the spherical range image (``C = 1``,
     values ``r / max_range`` in [0, 1], 0 = empty) when "sph" is requested, else the BEV height image; with both,
     "image" is spherical and "bev" holds the BEV image. ``modalities`` picks among "points", "sph", "bev".
 
@@ -65,7 +105,7 @@ class LidarPoseDataset(torch.utils.data.Dataset):
     ``[-view_shift_m, view_shift_m]^2`` of its frame: the points and the range image become what the moved sensor sees
     (:mod:`hypliloc.data.viewpoint`) and the target translation ``t + R d``; applied after the turn.
     ``.cache_key`` names the cache's data (:func:`hypliloc.data.preprocess.cache_key`), ``.stats`` holds the
-    translation mean and std, ``.runs`` the run names, ``.poses`` the ground-truth poses
+    translation mean and std and the rotation reference, ``.runs`` the run names, ``.poses`` the ground-truth poses
     ``(M, 4, 4)`` float64 and ``translation(i)`` / ``stats.denormalise`` give metres back for metrics.
     """
 
@@ -114,7 +154,7 @@ class LidarPoseDataset(torch.utils.data.Dataset):
             self._q = data["q"].astype(np.float32)
         self._all_runs = manifest["runs"]
         self.runs = tuple(dict.fromkeys(self._all_runs[i] for i in self._run_ids))
-        self.stats = TranslationStats.load(self.cache_dir / "stats.json")
+        self.stats = PoseStats.load(self.cache_dir / "stats.json")
         #: the cache's fingerprint (:func:`hypliloc.data.preprocess.cache_key`), recorded in checkpoints
         self.cache_key = cache_key(self.cache_dir)
         self.z_up = bool(manifest["sensor"]["z_up"])
@@ -207,7 +247,7 @@ class LidarPoseDataset(torch.utils.data.Dataset):
         if "sph" in out:
             out["sph"] = np.roll(out["sph"], columns if self.z_up else -columns, axis=-1)
         rotation = pose[:3, :3] @ A.T
-        return out, qlog(matrix_to_quaternion(rotation)), rotation
+        return out, self.stats.rotation_target(rotation), rotation
 
     def _shift(self, arrays: dict, t: np.ndarray, rotation: np.ndarray, d: np.ndarray) -> tuple[dict, np.ndarray]:
         """The scan seen from the sensor moved by ``d (3,)`` (metres, sensor frame) and its normalised translation.

@@ -8,6 +8,10 @@ Conventions used across hypliloc:
   same rotation, map to one representative).
 - The rotation target of the network is the log-quaternion ``log q = v / |v| * acos(w)`` (a 3-vector, half the
   rotation angle in length), as in MapNet / PointLoc / HypLiLoc; ``qexp`` is its inverse.
+- The log-quaternion is cut where the rotation angle reaches a half turn (``w = 0``): rotations either side of it
+  have targets of length ``pi/2`` pointing in opposite directions. The network therefore regresses the rotation
+  relative to a reference ``q_ref`` of the training split (:func:`heading_gap_reference`, :func:`rotation_target`,
+  :func:`rotation_from_target`), chosen so that the cut falls on the heading the training drives use least.
 - Metrics: translation error ``|t1 - t2|`` in metres, rotation error ``2 acos(|<q1, q2>|)`` in degrees.
 """
 
@@ -25,6 +29,11 @@ __all__ = [
     "canonical_quaternion",
     "qlog",
     "qexp",
+    "quaternion_multiply",
+    "quaternion_conjugate",
+    "heading_gap_reference",
+    "rotation_target",
+    "rotation_from_target",
     "slerp",
     "interpolate_poses",
     "rotation_error_deg",
@@ -171,6 +180,63 @@ def qexp(u) -> np.ndarray:
     n = np.linalg.norm(u, axis=-1, keepdims=True)
     sinc = np.where(n > _SMALL, np.sin(n) / np.maximum(n, _SMALL), 1.0)
     return canonical_quaternion(np.concatenate([np.cos(n), u * sinc], axis=-1))
+
+
+def quaternion_multiply(a, b) -> np.ndarray:
+    """Hamilton product ``a b`` of quaternions ``(..., 4)`` ``(w, x, y, z)`` (broadcast): the rotation ``R_a R_b``."""
+    a, b = _f64(a), _f64(b)
+    aw, av = a[..., :1], a[..., 1:]
+    bw, bv = b[..., :1], b[..., 1:]
+    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
+    v = aw * bv + bw * av + np.cross(av, bv)
+    return np.concatenate([w, v], axis=-1)
+
+
+def quaternion_conjugate(q) -> np.ndarray:
+    """``(w, -x, -y, -z)``: the inverse rotation of a unit quaternion ``(..., 4)``."""
+    q = _f64(q)
+    return np.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
+
+
+def heading_gap_reference(R) -> np.ndarray:
+    """A reference rotation ``q_ref (4,)`` that moves the log-quaternion's cut onto the least-used heading of ``R``.
+
+    ``R: (M, 3, 3)`` are the training poses' rotations (sensor to world). Each is split as ``R_i = Rz(psi_i) S_i``
+    with ``psi_i = atan2(R_i[1, 0], R_i[0, 0])`` the heading of the sensor's x axis in the world's x-y plane and
+    ``S_i`` the rest (mounting, roll, pitch); ``S`` is the rotation nearest to the mean of the ``S_i`` (the polar
+    factor of their sum). The headings, sorted around the circle, leave a largest gap with middle ``psi_cut``;
+    the reference is ``R_ref = Rz(psi_cut - pi) S``. Then
+
+        R_ref^T R_i = S^T Rz(psi_i - psi_cut + pi) S_i,
+
+    which for ``S_i = S`` is a turn by ``psi_i - psi_cut + pi`` about ``S^T z``: a half turn, where the target
+    ``log q`` jumps between ``+-(pi/2) n``, exactly when ``psi_i = psi_cut``, the heading farthest from every
+    training heading. (With the world frame as reference the cut is at ``psi = 180 deg``, which a route through a
+    street grid drives.) Returned on the ``w >= 0`` hemisphere; the identity when ``R`` is empty.
+    """
+    R = _f64(R)
+    if R.ndim != 3 or R.shape[1:] != (3, 3):
+        raise ValueError(f"rotations must have shape (M, 3, 3); got {R.shape}")
+    if len(R) == 0:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    u, _, vt = np.linalg.svd((rotation_from_rpy(0.0, 0.0, -psi) @ R).sum(axis=0))
+    S = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    headings = np.sort(np.mod(psi, 2 * np.pi))
+    gaps = np.diff(np.concatenate([headings, headings[:1] + 2 * np.pi]))
+    k = int(np.argmax(gaps))
+    cut = headings[k] + gaps[k] / 2
+    return matrix_to_quaternion(rotation_from_rpy(0.0, 0.0, cut - np.pi) @ S)
+
+
+def rotation_target(R, q_ref) -> np.ndarray:
+    """The network's rotation target ``log(q_ref^-1 q(R))`` ``(..., 3)`` of rotations ``R: (..., 3, 3)``."""
+    return qlog(quaternion_multiply(quaternion_conjugate(canonical_quaternion(q_ref)), matrix_to_quaternion(R)))
+
+
+def rotation_from_target(u, q_ref) -> np.ndarray:
+    """The world rotation ``q_ref exp(u)`` ``(..., 4)``, ``w >= 0``, of predicted targets ``u: (..., 3)``."""
+    return canonical_quaternion(quaternion_multiply(canonical_quaternion(q_ref), qexp(u)))
 
 
 def slerp(q0, q1, fraction) -> np.ndarray:

@@ -8,8 +8,10 @@ Cache layout (``preprocess`` returns ``<base>/<dataset>-<config key>``; ``<base>
                          sph (H, W) uint16 = round(65535 * min(r / max_range, 1)), 0 = empty (when projected);
                          bev (H', W') float32 heights in metres, 0 = empty (when projected)
     <split>.npz          run (M,) int32 index into manifest["runs"], timestamp (M,) int64, pose (M, 4, 4) float64,
-                         targets t (M, 3) normalised translation and q (M, 3) log-quaternion (w >= 0), float64
-    stats.json           translation mean and std (3 each) of the training split
+                         targets t (M, 3) normalised translation and q (M, 3) log-quaternion (w >= 0) of the
+                         rotation relative to rotation_ref, float64
+    stats.json           translation mean and std (3 each) of the training split, and rotation_ref (w, x, y, z),
+                         the reference of the rotation targets (PreprocessConfig.rotation_frame)
     manifest.json        runs, per-split counts, bad files skipped, and the protocol's notes
 
 A scan is finished when its ``.npz`` exists (written to a temporary name, then renamed), so an interrupted run
@@ -33,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .datasets import DATASETS, SPLITS, DatasetSpec, ScanIndex, SensorSpec, get_dataset
-from .poses import matrix_to_quaternion, qlog
+from .poses import heading_gap_reference, rotation_target
 from .projection import bev_projection, spherical_projection
 from .sampling import farthest_point_sampling, random_sampling
 
@@ -42,6 +44,7 @@ __all__ = ["PreprocessConfig", "PRESETS", "cache_key", "preprocess", "preprocess
 #: Full scale of the uint16 range image stored in the cache.
 SPH_SCALE = 65535
 PROJECTIONS = ("sph", "bev", "sph+bev")
+ROTATION_FRAMES = ("heading_gap", "world")
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,11 @@ class PreprocessConfig:
     None for the sensor's. max_range: metres mapped to 1 in the range image, None for the sensor's.
     bev_height, bev_width: BEV image size; bev_extent: half-width in metres covered by the BEV image in x and y
     (``x_max = y_max``), None for the sensor's max range.
+    rotation_frame: what the rotation targets ``q`` are relative to. "heading_gap": the reference
+    ``hypliloc.data.poses.heading_gap_reference`` of the training rotations, which puts the log-quaternion's cut
+    (a half turn, where the target jumps sign) on the heading the training drives use least; "world": the world
+    frame itself (the published code's target, cut at heading 180 deg). Stored in ``stats.json`` as
+    ``rotation_ref``; the metrics are the same in either frame.
     """
 
     num_points: int = 4096
@@ -76,6 +84,7 @@ class PreprocessConfig:
     bev_height: int = 256
     bev_width: int = 256
     bev_extent: float | None = None
+    rotation_frame: str = "heading_gap"
 
     def __post_init__(self):
         if self.num_points < 1:
@@ -84,6 +93,8 @@ class PreprocessConfig:
             raise ValueError(f"fps_pool must be None or >= num_points = {self.num_points}; got {self.fps_pool}")
         if self.sampling not in ("fps", "random"):
             raise ValueError(f"sampling must be 'fps' or 'random'; got {self.sampling!r}")
+        if self.rotation_frame not in ROTATION_FRAMES:
+            raise ValueError(f"rotation_frame must be one of {ROTATION_FRAMES}; got {self.rotation_frame!r}")
         if self.projection not in PROJECTIONS:
             raise ValueError(f"projection must be one of {PROJECTIONS}; got {self.projection!r}")
         for name in ("height", "width", "bev_height", "bev_width"):
@@ -112,8 +123,11 @@ class PreprocessConfig:
     def key(self) -> str:
         """A short hash of every setting: the cache directory's suffix."""
         fields = dataclasses.asdict(self)
-        if fields["fps_pool"] is None:  # added later: caches made without it keep their keys
+        # added later: caches made without them (the values that were implied) keep their keys
+        if fields["fps_pool"] is None:
             del fields["fps_pool"]
+        if fields["rotation_frame"] == "world":
+            del fields["rotation_frame"]
         text = json.dumps(fields, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:10]
 
@@ -343,7 +357,10 @@ def preprocess(
     _run_tasks(tasks, workers, skip_bad, progress, skipped, desc=f"preprocess {dataset}")
     done_now = len(tasks) - (len(skipped) - before)
 
-    stats = translation_stats(spec, _part_translations(parts["train"], indexes))
+    train_poses = _part_poses(parts["train"], indexes)
+    stats = translation_stats(spec, train_poses[:, :3, 3])
+    reference = heading_gap_reference(train_poses[:, :3, :3]) if config.rotation_frame == "heading_gap" else None
+    stats["rotation_ref"] = [1.0, 0.0, 0.0, 0.0] if reference is None else reference.tolist()
     _replace_text(cache / "stats.json", json.dumps(stats, indent=2))
     counts = _write_splits(cache, parts, splits, indexes, runs, stats)
     manifest = {
@@ -392,14 +409,15 @@ def _part_rows(part, index: ScanIndex) -> np.ndarray:
     return np.arange(len(index.timestamps))[part.select(len(index.timestamps))]
 
 
-def _part_translations(parts, indexes) -> np.ndarray:
-    rows = [indexes[p.run].poses[_part_rows(p, indexes[p.run]), :3, 3] for p in parts if p.run in indexes]
-    return np.concatenate(rows) if rows else np.zeros((0, 3))
+def _part_poses(parts, indexes) -> np.ndarray:
+    rows = [indexes[p.run].poses[_part_rows(p, indexes[p.run])] for p in parts if p.run in indexes]
+    return np.concatenate(rows) if rows else np.zeros((0, 4, 4))
 
 
 def _write_splits(cache: Path, parts, splits, indexes, runs, stats: dict) -> dict:
     """Write ``<split>.npz`` for each requested split, listing only scans whose cache file exists, with the
-    targets: ``t`` the normalised translation and ``q`` the log-quaternion (``w >= 0``), both float64."""
+    targets: ``t`` the normalised translation and ``q`` the log-quaternion (``w >= 0``) of the rotation relative to
+    ``stats["rotation_ref"]``, both float64."""
     counts = {}
     for s in splits:
         run_ids, stamps, poses = [], [], []
@@ -420,7 +438,7 @@ def _write_splits(cache: Path, parts, splits, indexes, runs, stats: dict) -> dic
                 "timestamp": np.asarray(stamps, dtype=np.int64),
                 "pose": poses,
                 "t": (poses[:, :3, 3] - np.asarray(stats["mean"])) / np.asarray(stats["std"]),
-                "q": qlog(matrix_to_quaternion(poses[:, :3, :3])) if len(poses) else np.zeros((0, 3)),
+                "q": rotation_target(poses[:, :3, :3], stats["rotation_ref"]) if len(poses) else np.zeros((0, 3)),
             },
         )
         counts[s] = len(stamps)
@@ -458,6 +476,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bev-width", type=int, help="BEV image columns")
     parser.add_argument("--bev-extent", type=float, help="BEV half-width in metres")
     parser.add_argument("--seed", type=int, help="seed of random sampling")
+    parser.add_argument("--rotation-frame", choices=ROTATION_FRAMES,
+                        help="rotation targets relative to the heading-gap reference (default) or the world frame")
     parser.add_argument("--splits", nargs="+", choices=SPLITS, help="splits to cache (default all)")
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     parser.add_argument("--skip-bad", action="store_true", help="skip and count bad files instead of stopping")
@@ -468,6 +488,7 @@ _FLAG_FIELDS = {
     "num_points": "num_points", "sampling": "sampling", "projection": "projection", "height": "height",
     "width": "width", "crop_bottom_half": "crop_bottom_half", "fov": "fov_deg", "max_range": "max_range",
     "bev_height": "bev_height", "bev_width": "bev_width", "bev_extent": "bev_extent", "seed": "seed",
+    "rotation_frame": "rotation_frame",
 }  # fmt: skip
 
 
