@@ -61,9 +61,13 @@ TRAIN_PRESET = "tiny"
 #: (docs/results.md, "Cost"; table5's BEV networks are the dearest); the models are still improving at epoch 8
 DEFAULT_EPOCHS = 8
 DEFAULT_SEEDS = 3
-#: what the committed tables were trained with and the tiny preset has since changed: float32 (the preset now
-#: trains in bfloat16) on the 8-training-run city with a scan a second (the default city now has 16 runs at 0.5 s)
-STUDY_TRAINING = {"amp": "none"}
+#: what the committed tables were trained with and the tiny presets have since changed: float32 (the preset now
+#: trains in bfloat16), batch 16 in one process of one thread with one loader process (now 32 over two processes),
+#: rotation targets in the world frame (now relative to the heading-gap reference), the 3D branch's 16 / 16
+#: neighbours (now 8 / 4), on the 8-training-run city with a scan a second (the default city now has 16 runs at 0.5 s)
+STUDY_TRAINING = {"amp": "none", "batch_size": 16, "processes": 1, "threads": 1, "num_workers": 1}
+STUDY_PREPROCESS = {"rotation_frame": "world"}
+STUDY_MODEL = {"sa_neighbours": (16, 16)}
 STUDY_CITY = {"runs": (8, 1, 2), "scan_interval_s": 1.0}
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
 
@@ -158,7 +162,8 @@ def check_base_model(model: dict | None) -> dict:
 
 
 def _tiny_model():
-    return MODEL_PRESETS[get_preset(TRAIN_PRESET).model]
+    """The study's model: the tiny model preset with ``STUDY_MODEL``."""
+    return dataclasses.replace(MODEL_PRESETS[get_preset(TRAIN_PRESET).model], **STUDY_MODEL)
 
 
 def _base_model(model: dict | None):
@@ -171,7 +176,7 @@ def variant_overrides(variant: str, model: dict | None = None) -> dict:
     overrides (the row's own on top; a BEV row gets the BEV shape)."""
     if variant not in ABLATIONS:
         raise ValueError(f"unknown variant {variant!r}; choose from {list(VARIANT_ORDER)}")
-    overrides = {**check_base_model(model), **ABLATIONS[variant]}
+    overrides = {**STUDY_MODEL, **check_base_model(model), **ABLATIONS[variant]}
     if "bev" in overrides.get("modalities", ()) and _tiny_model().bev_shape is None:
         overrides["bev_shape"] = DEFAULT_BEV_SHAPE
     return overrides
@@ -194,7 +199,7 @@ def variant_config(
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
     if not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"epochs must be an int >= 1, got {epochs!r}")
-    preprocess = {"projection": "sph+bev"} if uses_bev(variant) else {"projection": "sph"}
+    preprocess = {"projection": "sph+bev" if uses_bev(variant) else "sph", **STUDY_PREPROCESS}
     return get_preset(
         TRAIN_PRESET,
         model_overrides=variant_overrides(variant, model),

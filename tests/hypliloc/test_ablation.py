@@ -52,8 +52,8 @@ def test_tables_cover_the_ablations_and_share_equal_networks(ablation):
     assert ablation.canonical_variant("metric_symmetric") == "metric_symmetric"
     assert len({ablation.canonical_variant(v) for v in variants}) == 15
     # BEV rows read the spherical + BEV cache, the others the spherical one
-    assert ablation.variant_config("3d+bev", 0, 2).preprocess == {"projection": "sph+bev"}
-    assert ablation.variant_config("base", 1, 2).preprocess == {"projection": "sph"}
+    assert ablation.variant_config("3d+bev", 0, 2).preprocess == {"projection": "sph+bev", "rotation_frame": "world"}
+    assert ablation.variant_config("base", 1, 2).preprocess == {"projection": "sph", "rotation_frame": "world"}
     assert ablation.variant_config("base", 1, 2).seed == 1
 
 
@@ -203,3 +203,12 @@ def test_base_model_overrides(ablation):
     text = ablation.table_markdown("table3", {}, [0], command, model)
     assert "Base model: the tiny preset with" in text and "sa_radii" in text
     assert "Base model" not in ablation.table_markdown("table3", {}, [0], "CMD")
+
+
+def test_the_study_pins_what_its_committed_tables_were_trained_with(ablation):
+    """The tiny presets changed after the tables were run; each run of the study still gets the old settings."""
+    config = ablation.variant_config("+metric", 0, 8)
+    assert (config.amp, config.batch_size, config.processes, config.threads, config.num_workers) == (
+        "none", 16, 1, 1, 1)
+    assert config.preprocess["rotation_frame"] == "world"
+    assert config.model_overrides["sa_neighbours"] == (16, 16)

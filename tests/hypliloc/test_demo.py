@@ -9,7 +9,7 @@ import pytest
 from hypliloc.data.simulator import SimConfig
 from hypliloc.demo import run_demo
 
-FAST = {"epochs": 1, "batch_size": 2, "num_workers": 0, "eval_batch_size": 4}
+FAST = {"epochs": 1, "batch_size": 2, "processes": 1, "num_workers": 0, "eval_batch_size": 4}
 
 
 def test_demo_pipeline_and_rerun(tmp_path, capsys):

@@ -48,17 +48,18 @@ def test_published_crop_is_an_option(city):
     assert (image[image > 0] * max_range).max() < 16  # only beams below -10 deg: the ground (and cars) near the car
 
 
-def test_the_tiny_city_trains_with_the_tiny_preset_as_is(city, tmp_path, capsys):
-    # the tiny city has fewer training scans than the preset's batch of 16: full batches of all of them
+def test_the_tiny_city_trains_with_the_tiny_preset_as_is(city, tmp_path, capfd):
+    # the tiny city has fewer training scans than the preset's batch of 32: full batches of all of them (rounded
+    # down to a multiple of the preset's two processes); the note comes from rank 0's process, hence capfd
     from hypliloc.train import train
 
-    config = get_preset("tiny", epochs=1)  # only the length is cut; batch, workers, threads as the preset
+    config = get_preset("tiny", epochs=1)  # only the length is cut; batch, processes, workers, threads as the preset
     cache = _cache(city)
     n_train = len(LidarPoseDataset(cache, "train"))
     assert n_train < config.batch_size
     result = train(config, cache, tmp_path / "run", progress=False)
     assert result["epoch"] == 1 and (tmp_path / "run" / "best.pt").exists()
-    assert f"batches of {n_train} this run" in capsys.readouterr().err
+    assert f"batches of {n_train - n_train % config.processes} this run" in capfd.readouterr().err
 
 
 def test_simulate_size_flags():

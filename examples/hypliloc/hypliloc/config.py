@@ -8,17 +8,17 @@ Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 5 epochs (validated every 2), batch 16,
-  Adam lr 1e-3 without weight decay, cosine schedule, ``sq_init = 0``, bfloat16 autocast, one intra-op thread plus
-  one loader process; the cache's 1024 points by FPS over a random pool of 8192 of each scan's points (a third
-  of the preprocessing time). Chosen from short runs on the simulated city: with lr 2e-3 and weight decay 5e-4 (``sq_init``
-  -3 or 0) the validation error stayed at the constant-pose baseline's for 4-8 epochs; lr 1e-3 without weight decay
-  had left it by epoch 8; lr 3e-3 (no decay) had not left it after 10. On the default city (16 training runs at
-  0.5 s, 7569 scans) 6 epochs gave a test error of 19 % of the constant pose's, where 16 epochs on the former
-  8-run city (1907 scans, about as many samples) gave 32 %; 6 epochs made ``make demo`` take 16 minutes on 2 cores,
-  5 keep it within 15. Weight decay
-  5e-4, ``yaw_jitter_deg`` 30 or 180, ``view_shift_m`` 1.5, wider heads and ``antipodal_rotation`` did not help in
-  short runs (docs/hypliloc.md, "The demo").
+* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 10 epochs (validated every 2), global batch
+  32 over two local processes of one intra-op thread each (``processes=2``, :mod:`hypliloc.launch`; data loaded in
+  the training processes), Adam lr 1e-3 without weight decay, cosine schedule, ``sq_init = 0``, bfloat16 autocast;
+  the cache's 1024 points by FPS over a random pool of 8192 of each scan's points. Chosen from runs on the default
+  city (16 training runs at 0.5 s, 7569 scans; docs/hypliloc.md, "The demo"): one process of one thread at batch
+  16 trained 78 samples/s and reached a test error of 21 % of the constant pose's in the 5 epochs the demo could
+  afford; two processes at global batch 32 train 1.7x as many samples per second (1.4x for one process with two
+  threads), and with the 3D branch's neighbour counts 8 / 4 (the ``tiny`` model) 10 epochs fit the same time
+  and reach 12 %. Per sample, batch 32 learns somewhat slower than 16 (2 epochs: 85 against 59-74 m); lr 2e-3,
+  batch 8 and weight decay 5e-4 were worse in short runs; so were ``yaw_jitter_deg`` 30 or 180, wider heads and
+  ``antipodal_rotation``; ``view_shift_m`` 1.5 did not help and costs 6 ms a sample in the loader.
 """
 
 from __future__ import annotations
@@ -62,6 +62,9 @@ class TrainConfig:
     #: torch intra-op threads per process; 0 keeps torch's default (one per core). On a machine shared with other
     #: jobs, 1 avoids threads waiting on each other (measured: 8x faster training on a loaded 2-core machine)
     threads: int = 0
+    #: training processes on this machine (``hypliloc.launch``: what torchrun --standalone --nproc_per_node would
+    #: start); ``batch_size`` is the global batch, split between them. Not used under torchrun, which sets the count
+    processes: int = 1
     num_workers: int = 2
     #: "bf16": torch.autocast bfloat16 in forward (CPU AMX or GPU); "none": float32
     amp: str = "none"
@@ -97,6 +100,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_workers < 0 or self.threads < 0:
             raise ValueError(f"num_workers and threads must be >= 0, got {self.num_workers}, {self.threads}")
+        if not isinstance(self.processes, int) or self.processes < 1:
+            raise ValueError(f"processes must be an int >= 1, got {self.processes!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.weight_decay < 0 or self.grad_clip < 0:
@@ -124,14 +129,15 @@ PRESETS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(
         model="tiny",
         preprocess={"fps_pool": 8192},
-        epochs=5,
-        batch_size=16,
+        epochs=10,
+        batch_size=32,
         lr=1e-3,
         weight_decay=0.0,
         schedule="cosine",
         sq_init=0.0,
         threads=1,
-        num_workers=1,
+        processes=2,
+        num_workers=0,
         amp="bf16",
         eval_every=2,
     ),

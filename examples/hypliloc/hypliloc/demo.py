@@ -2,10 +2,11 @@
 
 Steps, each reused when already done (so a second run only re-evaluates):
 
-1. ``hypliloc.data.simulator.simulate``: the default city and its runs (8 train, 1 val, 2 test) into ``data``;
+1. ``hypliloc.data.simulator.simulate``: the default city and its runs (16 train, 1 val, 2 test) into ``data``;
 2. preprocessing for the tiny model (1024 points, a 32 x 360 range image) into ``data/hypliloc_cache``;
-3. ``hypliloc.train.train`` with the ``tiny`` training preset into ``out/train`` (resumed from ``last.pt`` if an
-   earlier demo was interrupted; best epoch by the *validation* run);
+3. ``hypliloc.train.train`` with the ``tiny`` training preset into ``out/train`` (two training processes, see
+   :mod:`hypliloc.launch`; resumed from ``last.pt`` if an earlier demo was interrupted; best epoch by the
+   *validation* run);
 4. ``hypliloc.evaluate.evaluate`` of ``best.pt`` on the two held-out test runs: ``out/metrics.json`` and
    ``out/trajectory.png``;
 

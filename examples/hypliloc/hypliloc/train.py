@@ -28,7 +28,8 @@ Optimisation (paper Sec. 4.1): Adam on the network *and* the loss's learnable we
 global batch: with ``W`` processes each one loads ``batch_size / W`` samples per step.
 
 Multi-process: ``torchrun --nproc_per_node=2 -m hypliloc.train ...`` (environment variables ``RANK``,
-``WORLD_SIZE``, ``LOCAL_RANK`` detected; backend gloo on CPU, nccl on CUDA); only rank 0 writes files.
+``WORLD_SIZE``, ``LOCAL_RANK`` detected; backend gloo on CPU, nccl on CUDA), or on one machine ``processes=N``
+(``--processes N``), which spawns the N processes itself (:mod:`hypliloc.launch`); only rank 0 writes files.
 """
 
 from __future__ import annotations
@@ -306,6 +307,17 @@ def train(
     out_dir = Path(out_dir)
     if keep_last < 0:
         raise ValueError(f"keep_last must be >= 0, got {keep_last}")
+    if config.processes > 1 and int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        if any(x is not None for x in (model, loss_fn, datasets, validate)):
+            raise ValueError("processes > 1 starts new processes, which build the model, loss and data from the "
+                             "configuration: pass no model, loss_fn, datasets or validate (or use processes=1)")
+        if config.batch_size % config.processes:
+            raise ValueError(f"batch_size={config.batch_size} is not divisible by processes={config.processes}")
+        from hypliloc.launch import launch_local
+
+        return launch_local(config.processes, dict(
+            config=config, data=data, out_dir=out_dir, resume=resume, progress=progress, stop_after=stop_after,
+            overwrite=overwrite, keep_last=keep_last, command=list(sys.argv if command is None else command)))
     if config.threads:
         torch.set_num_threads(config.threads)
     device = resolve_device(config.device, int(os.environ.get("LOCAL_RANK", "0")))

@@ -265,12 +265,14 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # Known weak spot, kept so the committed ablation tables stay reproducible: the radii are the paper preset's
     # although 1024 points are 4x sparser (the SA2 balls hold ~2 points), and the published GA (no residual) slows
     # the 3D branch; radii 8 / 16 m and attention_style="transformer" train it much better (docs/results.md,
-    # "The 3D branch at this preset").
+    # "The 3D branch at this preset"). Neighbours 8 / 4: the 4 m balls hold 6.9 of the 1024 points on average and the
+    # 8 m balls 2.3 centroids, so most of 16 slots repeat a point already in the ball (a repeat changes no max-pool);
+    # 8 / 4 make a training step 1.38x faster (benchmarks/train_speed.py; the ablation study pins 16 / 16).
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
         sa_centroids=(128, 32),
-        sa_neighbours=(16, 16),
+        sa_neighbours=(8, 4),
         sa_mlps=((32, 32, 64), (64, 64, 128)),
         global_mlp=(128, 256),
         node_mlp=(128,),
