@@ -9,7 +9,8 @@ per variant: the median step time and samples/s, and the ratio to the first vari
 * ``bf16+cl``: bf16 with the images and the network in channels-last memory format;
 * ``prefix``: fp32 with ``sampling="prefix"`` (the first K points as centroids instead of farthest point sampling;
   with the training augmentation's random point order that is random sampling);
-* ``bf16+prefix``: both.
+* ``bf16+prefix``: both;
+* ``bf16+n16``: bf16 with the 3D branch's neighbour counts 16 / 16 (the tiny model's before they became 8 / 4).
 
 ``--threads`` sets torch's intra-op threads for all of them.
 
@@ -34,6 +35,7 @@ VARIANTS = {
     "bf16+cl": dict(amp=True, channels_last=True, model={}),
     "prefix": dict(amp=False, channels_last=False, model={"sampling": "prefix"}),
     "bf16+prefix": dict(amp=True, channels_last=False, model={"sampling": "prefix"}),
+    "bf16+n16": dict(amp=True, channels_last=False, model={"sa_neighbours": (16, 16)}),
 }
 
 

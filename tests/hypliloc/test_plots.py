@@ -10,7 +10,7 @@ from matplotlib.figure import Figure
 
 from hypliloc.cli import main
 from hypliloc.data import preprocess as pp
-from hypliloc.plots import map_axes, trajectory_figure
+from hypliloc.plots import learning_curve_figure, map_axes, trajectory_figure
 from tests.hypliloc.data.conftest import oxford_run
 
 
@@ -58,3 +58,17 @@ def test_show_draws_a_cache(tmp_path, capsys):
     assert main(["show", "--data", str(cache), "--index", "99"]) == 2
     assert "--index 99 is out of range: split 'train' has 6 scans" in capsys.readouterr().err
     assert main(["show", "--data", str(tmp_path)]) == 2
+
+
+def test_learning_curve_draws_the_validated_epochs(tmp_path, captured):
+    records = [{"epoch": e, "train": {"loss": 2.0 / e}} for e in range(1, 5)]
+    for r in records[1::2]:
+        r["val"] = {"t_mean": 50.0 / r["epoch"], "t_median": 40.0 / r["epoch"], "r_mean": 9.0, "r_median": 3.0}
+    path = learning_curve_figure(records, tmp_path / "curve.png", title="run")
+    assert path.stat().st_size > 10_000
+    left, right = captured[0].axes[:2]
+    t_mean = left.get_lines()[0]
+    assert list(t_mean.get_xdata()) == [2, 4] and list(t_mean.get_ydata()) == [25.0, 12.5]
+    assert left.get_yscale() == "log" and "validation translation error" in left.get_ylabel()
+    with pytest.raises(ValueError, match="at least one"):
+        learning_curve_figure([], tmp_path / "none.png")

@@ -268,6 +268,8 @@ def test_run_json_and_checkpoint_contents(tmp_path):
     assert {"model", "loss", "config", "stats", "data", "epoch"} <= best.keys()
     assert sorted(p.name for p in tmp_path.glob("epoch-*.pt")) == ["epoch-0002.pt", "epoch-0003.pt"]
     assert load_checkpoint(tmp_path / "epoch-0002.pt")["epoch"] == 2
+    # the learning curve is redrawn after each validation, as a PNG
+    assert (tmp_path / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 class _InterruptingScans(FakeScans):

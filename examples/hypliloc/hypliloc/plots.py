@@ -1,4 +1,4 @@
-"""Trajectory figures in the style of the paper's Fig. 5 and the supplement's trajectory figure.
+"""Trajectory figures in the style of the paper's Fig. 5 and the supplement's trajectory figure; the learning curve.
 
 One row per evaluated run: on the left the ground-truth trajectory (bold blue) with the estimated positions over it
 as small translucent dots (a line through them would hide where they cluster); on the right the estimated
@@ -6,6 +6,9 @@ positions coloured by their translation error, so where the model fails is visib
 frame (Oxford, the simulated city, NCLT: x north, y east) easting on the horizontal axis and northing on the
 vertical one; for a z-up frame (vReLoc) x and y. Equal aspect, metres from a round origin below the ground truth,
 named on the axes and in the title. Rendered with the Agg backend (no display).
+
+:func:`learning_curve_figure` draws a run's ``log.jsonl``: the validation mean and median translation error per
+validated epoch (log scale, metres) and the rotation errors (degrees) beside the mean training loss.
 """
 
 from __future__ import annotations
@@ -73,6 +76,47 @@ def trajectory_figure(t_gt, t_pred, t_err, runs, path: str | os.PathLike, title:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def learning_curve_figure(records: list[dict], path: str | os.PathLike, title: str | None = None) -> Path:
+    """Write the learning curve of a run to ``path`` (PNG) from its ``log.jsonl`` records (one dict per epoch, with
+    ``epoch``, ``train: {"loss"}`` and, on validated epochs, ``val: {t_mean, t_median, r_mean, r_median}``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not records:
+        raise ValueError("learning_curve_figure needs at least one epoch record")
+    epochs = [r["epoch"] for r in records]
+    val = [(r["epoch"], r["val"]) for r in records if r.get("val")]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    if val:
+        e = [x for x, _ in val]
+        left.plot(e, [v["t_mean"] for _, v in val], "o-", label="val t mean")
+        left.plot(e, [v["t_median"] for _, v in val], "s--", label="val t median")
+        right.plot(e, [v["r_mean"] for _, v in val], "o-", label="val r mean")
+        right.plot(e, [v["r_median"] for _, v in val], "s--", label="val r median")
+        left.set_yscale("log")
+        right.set_yscale("log")
+    loss = right.twinx()
+    loss.plot(epochs, [r["train"]["loss"] for r in records], color="tab:gray", alpha=0.6, label="train loss")
+    loss.set_ylabel("mean training loss")
+    left.set_xlabel("epoch")
+    left.set_ylabel("validation translation error (m)")
+    right.set_xlabel("epoch")
+    right.set_ylabel("validation rotation error (deg)")
+    for ax in (left, right):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    loss.legend(loc="lower left", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -11,6 +11,7 @@ validation mean translation error. The output directory holds::
     run.json      provenance: command line, git commit, versions, device, data and cache key, resolved configs
                   (hypliloc.provenance), plus one entry per resume
     log.jsonl     one JSON object per epoch: train loss terms, samples/s, lr, validation errors
+    learning_curve.png  validation errors per validated epoch and the training loss (after every validation)
     steps.csv     one row per optimiser step: loss terms, lr, samples/s (hypliloc.scalars)
     epochs.csv    log.jsonl flattened to scalar columns; tb/ holds the same as TensorBoard events when installed
     last.pt       everything a resume needs, after the latest epoch or at the step a Ctrl-C stopped
@@ -244,6 +245,16 @@ def pose_stats(dataset) -> PoseStats:
     """The target normalisation of a training split (``dataset.stats``: a ``PoseStats`` or the dict form that
     ``PoseStats.of`` reads)."""
     return PoseStats.of(dataset.stats)
+
+
+def write_learning_curve(log_path: Path, png: Path) -> None:
+    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: a temporary file, then renamed)."""
+    from hypliloc.plots import learning_curve_figure
+
+    records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    tmp = png.with_name(f".{png.stem}.{os.getpid()}.tmp.png")
+    learning_curve_figure(records, tmp, title=f"{png.parent.name}: validation error per epoch")
+    os.replace(tmp, png)
 
 
 def make_optimizer(params, config: TrainConfig) -> torch.optim.Optimizer:
@@ -539,6 +550,8 @@ def train(
                 with open(log_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
                 scalars.epoch(record)
+                if "val" in record:
+                    write_learning_curve(log_path, out_dir / "learning_curve.png")
                 done = epoch + 1 - start_epoch
                 eta = (time.perf_counter() - run_start) / done * (end_epoch - epoch - 1)
                 print(epoch_summary(record, config.epochs, eta), file=sys.stderr, flush=True)
@@ -682,7 +695,7 @@ def _truncate_log(log_path: Path, epochs_done: int) -> None:
 #: what a run has produced once it trained an epoch (a directory holding any of them, or an epoch-NNNN.pt, holds
 #: a run); the other files of a run directory are written at its start and rewritten by the next
 RESULT_FILES = ("last.pt", "best.pt", "log.jsonl")
-RUN_FILES = RESULT_FILES + ("config.json", "config.toml", "run.json", "steps.csv", "epochs.csv")
+RUN_FILES = RESULT_FILES + ("config.json", "config.toml", "run.json", "steps.csv", "epochs.csv", "learning_curve.png")
 
 
 def claim_run_dir(out_dir: Path, overwrite: bool) -> None:

@@ -1,0 +1,64 @@
+"""A short training run of the ``tiny`` preset on an existing cache, evaluated on its test runs: one probe of a recipe.
+
+Where ``benchmarks/train_variant.py`` simulates and preprocesses a city first, this trains on a cache that is
+already there, so probes of the training recipe share one cache. The configuration is the ``tiny`` training preset
+with ``--epochs``, validation only after the last epoch, data loaded in the training process (``num_workers=0``),
+one intra-op thread, the ``--override KEY=VALUE`` TrainConfig fields and ``--model KEY=VALUE`` ModelConfig fields
+on top. Trains into ``OUT/NAME/train``, evaluates ``best.pt`` on the test split into ``OUT/NAME`` and prints (and
+appends to ``OUT/results.txt``) one line::
+
+    RESULT NAME: t MEAN/MEDIAN m r MEAN/MEDIAN deg heads 3d: ..., sph: ..., fused: ... train SECONDS s
+
+The 2-epoch probes of docs/hypliloc.md ("The demo", third table) ran on the 16-run default city's full-FPS caches
+(``hypliloc preprocess --dataset sim --root data/sim --num-points 1024 --height 32 --width 360``, add
+``--rotation-frame world`` for the world-frame one), with the preset of that time pinned by
+``--override processes=1 batch_size=16 --model "sa_neighbours=(16,16)"``, e.g.::
+
+    python benchmarks/cache_variant.py lr2e3 --cache data/sim/hypliloc_cache/sim-329ca34341 --epochs 2 \\
+        --override processes=1 batch_size=16 lr=0.002 --model "sa_neighbours=(16,16)"
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+from hypliloc.config import get_preset, parse_key_values
+from hypliloc.evaluate import evaluate
+from hypliloc.train import train
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("name", help="run name: the output goes to OUT/NAME")
+    parser.add_argument("--cache", required=True, help="a preprocessing cache for the tiny model")
+    parser.add_argument("--out", default="runs/cache-variants", help="output base directory")
+    parser.add_argument("--epochs", type=int, default=2)
+    parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig fields")
+    parser.add_argument("--model", nargs="*", default=[], metavar="KEY=VALUE", help="ModelConfig fields")
+    args = parser.parse_args()
+
+    base = get_preset("tiny")
+    config = dataclasses.replace(
+        base, epochs=args.epochs, preprocess={}, threads=1, num_workers=0, eval_every=args.epochs,
+        model_overrides={**base.model_overrides, **parse_key_values(args.model, "--model")},
+        **parse_key_values(args.override, "--override"),
+    )
+    out = Path(args.out) / args.name
+    t0 = time.perf_counter()
+    train(config, args.cache, out / "train", progress=False)
+    seconds = time.perf_counter() - t0
+    result = evaluate(out / "train" / "best.pt", args.cache, out, split="test", batch_size=config.eval_batch_size)
+    m = result["mean"]
+    heads = ", ".join(f"{k}: {v['t_mean']:.1f}" for k, v in result["heads"].items())
+    line = (f"RESULT {args.name}: t {m['t_mean']:.1f}/{m['t_median']:.1f} m r {m['r_mean']:.1f}/{m['r_median']:.2f} "
+            f"deg heads {heads} train {seconds:.0f} s")
+    print(line)
+    with open(Path(args.out) / "results.txt", "a") as f:
+        f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()
