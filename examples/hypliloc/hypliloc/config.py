@@ -16,9 +16,10 @@ Presets:
   16 trained 78 samples/s and reached a test error of 21 % of the constant pose's in the 5 epochs the demo could
   afford; two processes at global batch 32 train 1.7x as many samples per second (1.4x for one process with two
   threads), and with the 3D branch's neighbour counts 8 / 4 (the ``tiny`` model) 10 epochs fit the same time
-  and reach 12 %. Per sample, batch 32 learns somewhat slower than 16 (2 epochs: 85 against 59-74 m); lr 2e-3,
-  batch 8 and weight decay 5e-4 were worse in short runs; so were ``yaw_jitter_deg`` 30 or 180, wider heads and
-  ``antipodal_rotation``; ``view_shift_m`` 1.5 did not help and costs 6 ms a sample in the loader.
+  and reach 12 %. Per sample, batch 32 learns somewhat slower than 16 (2 epochs: 85 against 59-74 m); lr 2e-3 and
+  batch 8 were worse in 2-epoch runs, weight decay 5e-4 in a 10-epoch one (18.8 against 16.6 m, one seed each);
+  so were ``yaw_jitter_deg`` 30 or 180, wider heads and ``antipodal_rotation`` in earlier short runs;
+  ``view_shift_m`` 1.5 did not help an under-fitted model and costs 6 ms a sample in the loader.
 """
 
 from __future__ import annotations
