@@ -1,0 +1,164 @@
+"""``results.json`` (one record per run), the markdown table beside the paper's numbers, the 2-d picture.
+
+A record: ``{"data": "mammals"|"nouns", "dim", "impl": "hypgeo"|"geoopt"|"euclidean", "variant": "paper"|"tuned",
+"dtype", "seed", "mean_rank", "map", "seconds", "max_radius", "epochs", "complete", "final_loss", "nodes", "pairs"}``
+plus the training settings (``batch``, ``negatives``, ``lr``, ``burnin``, ``burnin_lr_factor``, ``init_scale``).
+``seconds`` is training time (evaluation excluded) on the machine that ran it; ``max_radius`` is the largest
+hyperbolic distance from the origin for the balls and the largest Euclidean norm for the Euclidean rows;
+``epochs`` is the number of epochs trained, ``complete`` whether that is the configured budget.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from wordnet_embed.closure import Hierarchy
+from wordnet_embed.metrics import Reconstruction
+from wordnet_embed.train import Trained, max_radius
+
+__all__ = ["PAPER", "record", "record_key", "load_records", "upsert", "save_records", "markdown_table",
+           "plot_embeddings", "direct_hypernyms"]
+
+#: Nickel and Kiela (NeurIPS 2017), Table 1, WordNet reconstruction (mean rank, MAP), the rows we run.
+PAPER = {
+    ("nouns", 5, "poincare"): (4.9, 0.823),
+    ("nouns", 10, "poincare"): (4.02, 0.851),
+    ("nouns", 5, "euclidean"): (3542.3, 0.024),
+    ("nouns", 10, "euclidean"): (2286.9, 0.059),
+}
+
+_KEY = ("data", "dim", "impl", "variant", "dtype", "seed")
+
+
+def record(data: str, hierarchy: Hierarchy, trained: Trained, scores: Reconstruction) -> dict:
+    """The JSON record of one evaluated run."""
+    cfg = dataclasses.asdict(trained.config)
+    return {
+        "data": data, "dim": cfg["dim"], "impl": cfg["impl"], "variant": cfg["variant"], "dtype": cfg["dtype"],
+        "seed": cfg["seed"], "mean_rank": scores.mean_rank, "map": scores.map, "seconds": trained.seconds,
+        "max_radius": max_radius(trained), "epochs": trained.epochs_done,
+        "complete": trained.epochs_done == trained.config.epochs, "final_loss": trained.losses[-1],
+        "nodes": hierarchy.n, "pairs": scores.pairs,
+        **{k: cfg[k] for k in ("batch", "negatives", "lr", "burnin", "burnin_lr_factor", "init_scale")},
+        "epochs_planned": cfg["epochs"],
+    }
+
+
+def record_key(rec: dict) -> tuple:
+    return tuple(rec[k] for k in _KEY)
+
+
+def load_records(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    records = json.loads(path.read_text())
+    if not isinstance(records, list):
+        raise ValueError(f"{path} must hold a JSON list of run records, got {type(records).__name__}")
+    return records
+
+
+def upsert(records: list[dict], rec: dict) -> list[dict]:
+    """``records`` with ``rec`` replacing the record of the same run (data, dim, impl, variant, dtype, seed)."""
+    return [r for r in records if record_key(r) != record_key(rec)] + [rec]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def save_records(path: Path, records: list[dict]) -> None:
+    ordered = sorted(records, key=lambda r: (r["data"] != "mammals", r["dim"], r["impl"], r["variant"], r["dtype"],
+                                             r["seed"]))
+    _write_atomic(path, json.dumps(ordered, indent=1) + "\n")
+
+
+def _mean_std(values: list[float], fmt: str) -> str:
+    if len(values) == 1:
+        return format(values[0], fmt)
+    return f"{format(float(np.mean(values)), fmt)} ± {format(float(np.std(values, ddof=1)), fmt)}"
+
+
+_ROW_ORDER = {("hypgeo", "paper"): 0, ("geoopt", "paper"): 1, ("euclidean", "paper"): 2, ("euclidean", "tuned"): 3}
+
+
+def markdown_table(records: list[dict]) -> str:
+    """One row per (data, dim, impl, variant, dtype): mean ± std over the seeds, beside the paper's Table 1."""
+    groups = defaultdict(list)
+    for r in records:
+        groups[(r["data"], r["dim"], r["impl"], r["variant"], r["dtype"])].append(r)
+    order = sorted(groups, key=lambda g: (g[0] != "mammals", g[1], _ROW_ORDER[(g[2], g[3])], g[4]))
+    lines = [
+        "| data | dim | impl | dtype | seeds | epochs | mean rank | MAP | paper (rank / MAP) | max radius | "
+        "train s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for g in order:
+        rs = sorted(groups[g], key=lambda r: r["seed"])
+        data, dim, impl, variant, dtype = g
+        geometry = "euclidean" if impl == "euclidean" else "poincare"
+        paper = PAPER.get((data, dim, geometry)) if variant == "paper" else None
+        paper_txt = f"{paper[0]} / {paper[1]:.3f}" if paper else "-"
+        epochs = sorted({r["epochs"] for r in rs})
+        epochs_txt = "/".join(str(e) for e in epochs) + ("" if all(r["complete"] for r in rs) else " (partial)")
+        name = impl if impl != "euclidean" else f"euclidean ({variant})"
+        lines.append(
+            f"| {data} | {dim} | {name} | {dtype} | {len(rs)} | {epochs_txt} "
+            f"| {_mean_std([r['mean_rank'] for r in rs], '.2f')} | {_mean_std([r['map'] for r in rs], '.3f')} "
+            f"| {paper_txt} | {max(r['max_radius'] for r in rs):.2f} | {_mean_std([r['seconds'] for r in rs], '.0f')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def direct_hypernyms(hierarchy: Hierarchy) -> np.ndarray:
+    """``(E', 2)`` the pairs ``(u, v)`` of the closure with no ``w`` such that ``(u, w)`` and ``(w, v)`` are both
+    pairs: the links of the hierarchy's Hasse diagram."""
+    hyper = defaultdict(set)
+    for a, b in hierarchy.edges:
+        hyper[int(a)].add(int(b))
+    out = [(a, b) for a, hs in hyper.items() for b in hs if not any(b in hyper.get(w, ()) for w in hs if w != b)]
+    return np.array(sorted(out), dtype=np.int64).reshape(-1, 2)
+
+
+def plot_embeddings(path: Path, hierarchy: Hierarchy, panels: list[tuple[str, np.ndarray]], labels: int = 12) -> None:
+    """Draw 2-d ball embeddings ``panels: [(title, points (n, 2))]`` side by side: the unit circle, the
+    Hasse-diagram links, points coloured by their number of hypernyms (depth), and the names of the ``labels``
+    nodes with the most hyponyms."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    links = direct_hypernyms(hierarchy)
+    depth = np.bincount(hierarchy.edges[:, 0], minlength=hierarchy.n)
+    below = np.bincount(hierarchy.edges[:, 1], minlength=hierarchy.n)
+    named = np.argsort(-below, kind="stable")[:labels]
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels), 6.5), squeeze=False, layout="constrained")
+    for ax, (title, pts) in zip(axes[0], panels):
+        if pts.shape != (hierarchy.n, 2):
+            raise ValueError(f"panel {title!r}: points must be ({hierarchy.n}, 2), got {pts.shape}")
+        t = np.linspace(0, 2 * math.pi, 400)
+        ax.plot(np.cos(t), np.sin(t), color="k", lw=0.8)
+        for a, b in links:
+            ax.plot(*pts[[a, b]].T, color="0.75", lw=0.3, zorder=1)
+        sc = ax.scatter(pts[:, 0], pts[:, 1], c=depth, cmap="viridis", s=4, zorder=2)
+        for i in named:
+            ax.annotate(hierarchy.names[i].split(".")[0], pts[i], fontsize=7, zorder=3)
+        ax.set_title(title, fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlim(-1.05, 1.05)
+        ax.set_ylim(-1.05, 1.05)
+        ax.axis("off")
+    fig.colorbar(sc, ax=axes[0].tolist(), shrink=0.6, label="number of hypernyms")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -1,0 +1,240 @@
+r"""Train one embedding of a closure as in Nickel and Kiela (NeurIPS 2017, sections 3-4), resumably.
+
+Loss (their eq. 6): for a batch of closure pairs ``(u, v)`` (``v`` a hypernym of ``u``) and ``K`` sampled nodes
+``w`` that are not hypernyms of ``u`` (nor ``u``),
+
+.. math:: \ell(u, v) = -\log \frac{e^{-d(u, v)}}{e^{-d(u, v)} + \sum_{w} e^{-d(u, w)}},
+
+averaged over the batch. A sampled ``w`` that turns out to be a hypernym of ``u`` (or ``u``) is masked out of the
+sum rather than redrawn (the released code redraws; with ``K = 50`` of 1,180 or 82,115 nodes the difference is a
+fraction of a negative per pair).
+
+Optimiser: ``geoopt.optim.SparseRiemannianSGD`` on the rows a batch touches, i.e. their update
+:math:`\theta \leftarrow \operatorname{proj}\big(\theta - \eta \tfrac{(1 - |\theta|^2)^2}{4} \nabla_E\big)` (eq. 5)
+with each ball's own ``projx``: the ``ManifoldParameter`` lives on ``hypgeo.PoincareBall`` (float32 boundary at
+hyperbolic radius 16.6) or ``geoopt.PoincareBall`` (6.2 in float32). Burn-in (section 3): the first ``burnin``
+epochs use ``lr * burnin_lr_factor`` and draw negatives in proportion to ``(1 + hypernym count)^0.75`` (the released
+code's unigram table); afterwards negatives are uniform.
+
+Euclidean rows: ``variant="paper"`` is the paper's baseline as its 2017 code has it (squared Euclidean distance,
+rows kept in the closed unit ball, plain SGD; the 2017 code renormalises a row to norm 1 when it is looked up, here
+a row is renormalised after each step that moved it, so the final points satisfy the constraint too); ``variant="tuned"`` uses the Euclidean distance itself,
+unconstrained.
+
+Every implementation starts from the same points (uniform in ``[-init_scale, init_scale]``, drawn in float64 and
+rounded to the run's dtype) and sees the same batches and negatives: one seeded ``torch.Generator`` drives all
+sampling, which never looks at the points. A checkpoint holds the points, the generator state, the epoch, the
+elapsed training seconds and the loss history, written atomically (a temporary file, then ``os.replace``), so a
+run resumed from it continues exactly as if it had not stopped (``test_resumed_run_equals_uninterrupted_run``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import geoopt
+import torch
+import torch.nn.functional as F
+
+from hypgeo import poincare
+from hypgeo.manifold import PoincareBall
+from wordnet_embed.closure import Hierarchy
+
+__all__ = ["IMPLS", "VARIANTS", "DTYPES", "TrainConfig", "Trained", "NegativeSampler", "train", "max_radius"]
+
+IMPLS = ("hypgeo", "geoopt", "euclidean")
+VARIANTS = ("paper", "tuned")
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+UNIGRAM_POWER = 0.75
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One run's knobs. ``variant`` other than ``"paper"`` exists for the Euclidean rows only."""
+
+    impl: str = "hypgeo"
+    dim: int = 5
+    dtype: str = "float32"
+    variant: str = "paper"
+    epochs: int = 300
+    batch: int = 10
+    negatives: int = 50
+    lr: float = 0.3
+    burnin: int = 20
+    burnin_lr_factor: float = 0.1
+    init_scale: float = 1e-4
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.impl not in IMPLS:
+            raise ValueError(f"unknown impl {self.impl!r}; expected one of {list(IMPLS)}")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"unknown dtype {self.dtype!r}; expected one of {sorted(DTYPES)}")
+        if self.variant not in VARIANTS or (self.variant != "paper" and self.impl != "euclidean"):
+            raise ValueError(f"variant {self.variant!r} is not defined for impl {self.impl!r}")
+        for name in ("dim", "epochs", "batch", "negatives"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        if not isinstance(self.burnin, int) or not 0 <= self.burnin:
+            raise ValueError(f"burnin must be an int >= 0, got {self.burnin!r}")
+        for name in ("lr", "burnin_lr_factor", "init_scale"):
+            value = getattr(self, name)
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+
+    def resumable_from(self, other: "TrainConfig") -> list[str]:
+        """Fields (``epochs`` aside) in which ``other`` differs: a checkpoint of ``other`` resumes this run only
+        when the list is empty."""
+        return [f.name for f in dataclasses.fields(self) if f.name != "epochs" and getattr(self, f.name) != getattr(other, f.name)]
+
+
+@dataclass(frozen=True)
+class Trained:
+    """A trained embedding: ``points: (n, dim)`` in the run's dtype, training seconds (evaluation excluded),
+    the mean loss of every epoch."""
+
+    config: TrainConfig
+    points: torch.Tensor = field(repr=False)
+    seconds: float
+    losses: list[float] = field(repr=False)
+
+    @property
+    def epochs_done(self) -> int:
+        return len(self.losses)
+
+
+class NegativeSampler:
+    """Draws negatives for hyponyms ``u`` and tells which draws are admissible (not ``u``, not a hypernym of ``u``)."""
+
+    def __init__(self, hierarchy: Hierarchy, generator: torch.Generator) -> None:
+        self.n = hierarchy.n
+        self.keys = torch.as_tensor(hierarchy.keys)
+        counts = 1.0 + torch.bincount(torch.as_tensor(hierarchy.edges[:, 1]), minlength=self.n).double()
+        self.unigram = counts**UNIGRAM_POWER
+        self.generator = generator
+
+    def draw(self, rows: int, k: int, burnin: bool) -> torch.Tensor:
+        """``(rows, k)`` node ids: uniform, or in proportion to ``(1 + hypernym count)^0.75`` during burn-in."""
+        if burnin:
+            flat = torch.multinomial(self.unigram, rows * k, replacement=True, generator=self.generator)
+            return flat.view(rows, k)
+        return torch.randint(self.n, (rows, k), generator=self.generator)
+
+    def admissible(self, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """``(B, K)`` bool for hyponyms ``u: (B,)`` and draws ``w: (B, K)``."""
+        key = u[:, None] * self.n + w
+        at = torch.searchsorted(self.keys, key).clamp(max=self.keys.numel() - 1)
+        return (w != u[:, None]) & (self.keys[at] != key)
+
+
+def _model(config: TrainConfig) -> tuple[geoopt.Manifold | None, Callable, float | None]:
+    """``(manifold or None, distance function, max_norm of the rows or None)``."""
+    if config.impl == "hypgeo":
+        ball = PoincareBall(1.0)
+        return ball, ball.dist, None
+    if config.impl == "geoopt":
+        ball = geoopt.PoincareBall(c=1.0)
+        return ball, ball.dist, None
+    if config.variant == "paper":
+        return None, lambda x, y: (x - y).square().sum(-1), 1.0
+    return None, lambda x, y: torch.linalg.vector_norm(x - y, dim=-1), None
+
+
+def _save_atomic(path: Path, state: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def train(
+    hierarchy: Hierarchy,
+    config: TrainConfig,
+    *,
+    checkpoint: Path | None = None,
+    checkpoint_every: int = 10,
+    resume: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> Trained:
+    """Train ``config`` on ``hierarchy``; with ``checkpoint``, save every ``checkpoint_every`` epochs and at the end,
+    and with ``resume`` continue from the checkpoint when it exists (its config must match but for ``epochs``)."""
+    if not isinstance(checkpoint_every, int) or checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be an int >= 1, got {checkpoint_every!r}")
+    if hierarchy.edges.shape[0] == 0:
+        raise ValueError(f"hierarchy {hierarchy.name!r} has no pairs to train on")
+    dtype = DTYPES[config.dtype]
+    gen = torch.Generator().manual_seed(config.seed)
+    init = config.init_scale * (2 * torch.rand(hierarchy.n, config.dim, generator=gen, dtype=torch.float64) - 1)
+    manifold, dist, max_norm = _model(config)
+    if manifold is None:
+        weight = torch.nn.Parameter(init.to(dtype))
+    else:
+        weight = geoopt.ManifoldParameter(manifold.projx(init.to(dtype)), manifold=manifold)
+    opt = geoopt.optim.SparseRiemannianSGD([weight], lr=config.lr)
+    sampler = NegativeSampler(hierarchy, gen)
+    edges = torch.as_tensor(hierarchy.edges)
+    start, seconds, losses = 0, 0.0, []
+    if resume and checkpoint is not None and checkpoint.exists():
+        state = torch.load(checkpoint, weights_only=True)
+        saved = TrainConfig(**state["config"])
+        if diff := config.resumable_from(saved):
+            raise ValueError(f"checkpoint {checkpoint} was written by a run that differs in {diff}: {saved}")
+        with torch.no_grad():
+            weight.copy_(state["points"])
+        gen.set_state(state["generator"])
+        start, seconds, losses = state["epoch"], state["seconds"], list(state["losses"])
+        if log:
+            log(f"resumed {checkpoint} at epoch {start}")
+    neg_inf = torch.tensor(float("-inf"), dtype=dtype)
+    for epoch in range(start, config.epochs):
+        t0 = time.perf_counter()
+        burnin = epoch < config.burnin
+        for group in opt.param_groups:
+            group["lr"] = config.lr * (config.burnin_lr_factor if burnin else 1.0)
+        order = torch.randperm(edges.shape[0], generator=gen)
+        total, steps = 0.0, 0
+        for lo in range(0, order.numel(), config.batch):
+            pair = edges[order[lo : lo + config.batch]]
+            u = pair[:, 0]
+            w = sampler.draw(u.numel(), config.negatives, burnin)
+            ids = torch.cat([pair, w], dim=1)  # (B, 2 + K): u, v, negatives
+            emb = F.embedding(ids, weight, sparse=True)
+            d = dist(emb[:, :1].expand(-1, ids.shape[1] - 1, -1), emb[:, 1:])  # (B, 1 + K)
+            logits = torch.cat([-d[:, :1], torch.where(sampler.admissible(u, w), -d[:, 1:], neg_inf)], dim=1)
+            loss = (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if max_norm is not None:
+                with torch.no_grad():
+                    torch.embedding_renorm_(weight, ids.unique(), max_norm, 2.0)
+            total += float(loss.detach())
+            steps += 1
+        seconds += time.perf_counter() - t0
+        losses.append(total / steps)
+        if not torch.isfinite(torch.tensor(losses[-1])):
+            raise FloatingPointError(f"{config}: the loss became {losses[-1]} in epoch {epoch}")
+        done = epoch + 1
+        if log and (done % checkpoint_every == 0 or done == config.epochs):
+            log(f"{config.impl}/{config.variant} {config.dtype} dim {config.dim} seed {config.seed}: epoch {done}, "
+                f"loss {losses[-1]:.4f}, {seconds:.0f} s")
+        if checkpoint is not None and (done % checkpoint_every == 0 or done == config.epochs):
+            _save_atomic(checkpoint, {
+                "config": dataclasses.asdict(config), "points": weight.detach().clone(), "generator": gen.get_state(),
+                "epoch": done, "seconds": seconds, "losses": losses,
+            })
+    return Trained(config, weight.detach().clone(), seconds, losses)
+
+
+def max_radius(trained: Trained) -> float:
+    """The largest distance of a point from the origin: hyperbolic for the balls, Euclidean norm otherwise."""
+    x = trained.points.to(torch.float64)
+    if trained.config.impl == "euclidean":
+        return float(torch.linalg.vector_norm(x, dim=-1).max())
+    return float(poincare.dist0(x).max())

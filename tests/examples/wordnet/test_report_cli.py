@@ -1,0 +1,87 @@
+"""examples/wordnet: results.json records, the table beside the paper's numbers, the picture, and run.py end to end
+on the fixture database."""
+
+import json
+
+import numpy as np
+import pytest
+from wordnet_fixture import SYNSETS, brute_force_closure
+
+from wordnet_embed.closure import Hierarchy
+from wordnet_embed.report import PAPER, direct_hypernyms, markdown_table, record_key, upsert
+
+pytest.importorskip("nltk")
+
+import run  # noqa: E402  (examples/wordnet/run.py)
+
+ISSUE_KEYS = {"data", "dim", "impl", "dtype", "seed", "mean_rank", "map", "seconds", "max_radius"}
+
+
+def _rec(**kw):
+    base = {"data": "nouns", "dim": 5, "impl": "hypgeo", "variant": "paper", "dtype": "float32", "seed": 0,
+            "mean_rank": 5.0, "map": 0.8, "seconds": 10.0, "max_radius": 9.0, "epochs": 3, "complete": True}
+    return {**base, **kw}
+
+
+def test_direct_hypernyms_are_the_hierarchy_links():
+    h = Hierarchy.from_pairs("fixture", brute_force_closure(SYNSETS))
+    links = {(h.names[a], h.names[b]) for a, b in direct_hypernyms(h)}
+    assert links == {(name, p) for name, _, hypers, insts in SYNSETS for p in hypers + insts}
+
+
+def test_table_rows_means_and_paper_numbers():
+    records = [_rec(seed=0, map=0.8), _rec(seed=1, map=0.9), _rec(impl="euclidean", map=0.1),
+               _rec(data="mammals", dim=2, impl="geoopt", complete=False)]
+    table = markdown_table(records)
+    lines = [ln for ln in table.splitlines() if ln.startswith("| ") and "---" not in ln][1:]
+    assert len(lines) == 3
+    assert lines[0].startswith("| mammals | 2 | geoopt |") and "(partial)" in lines[0] and "| - |" in lines[0]
+    assert "0.850 ± 0.071" in lines[1] and f"{PAPER[('nouns', 5, 'poincare')][0]} / 0.823" in lines[1]
+    assert "euclidean (paper)" in lines[2] and "3542.3 / 0.024" in lines[2]
+
+
+def test_upsert_replaces_the_same_run_only():
+    records = upsert([_rec(seed=0), _rec(seed=1)], _rec(seed=1, map=0.5))
+    assert sorted((r["seed"], r["map"]) for r in records) == [(0, 0.8), (1, 0.5)]
+    assert len({record_key(r) for r in records}) == 2
+
+
+def _cli(tmp_path, root, *extra):
+    out = tmp_path / "out"
+    return run.main(["mammals", "--wordnet-dir", str(root), "--workdir", str(tmp_path / "work"),
+                     "--results", str(out / "results.json"), "--table", str(out / "results.md"),
+                     "--picture", str(out / "mammals_2d.png"), "--dims", "2", "--seeds", "0", "--epochs", "3",
+                     "--rows", "hypgeo/paper/float32", "geoopt/paper/float32", "euclidean/tuned/float32",
+                     "--checkpoint-every", "1", *extra]), out
+
+
+def test_mammal_grid_writes_records_table_and_picture_and_resumes(tmp_path, wordnet_dir):
+    code, out = _cli(tmp_path, wordnet_dir)
+    assert code == 0
+    records = json.loads((out / "results.json").read_text())
+    assert len(records) == 3 and all(ISSUE_KEYS <= set(r) for r in records)
+    assert {(r["impl"], r["variant"]) for r in records} == {("hypgeo", "paper"), ("geoopt", "paper"),
+                                                            ("euclidean", "tuned")}
+    assert all(r["data"] == "mammals" and r["complete"] and r["epochs"] == 3 and r["nodes"] == 9 for r in records)
+    assert all(np.isfinite([r["mean_rank"], r["map"], r["max_radius"]]).all() for r in records)
+    assert (out / "results.md").read_text().count("| mammals | 2 |") == 3
+    assert (out / "mammals_2d.png").stat().st_size > 10_000
+    # A second call finds every run done and trains nothing (the checkpoints would otherwise need --resume).
+    assert _cli(tmp_path, wordnet_dir)[0] == 0
+    # A larger budget continues from the checkpoints only with --resume.
+    with pytest.raises(SystemExit, match="pass --resume"):
+        _cli(tmp_path, wordnet_dir, "--epochs", "4")
+    assert _cli(tmp_path, wordnet_dir, "--epochs", "4", "--resume")[0] == 0
+    records = json.loads((out / "results.json").read_text())
+    assert len(records) == 3 and all(r["epochs"] == 4 for r in records)
+
+
+def test_missing_database_exits_with_the_install_hint(tmp_path, capsys):
+    code, _ = _cli(tmp_path, tmp_path / "nowhere")
+    assert code == 2
+    assert "apt-get install wordnet-base" in capsys.readouterr().err
+
+
+def test_cli_rejects_bad_rows(tmp_path, wordnet_dir):
+    with pytest.raises(SystemExit):
+        run.main(["mammals", "--rows", "hypgeo/tuned/float32", "--wordnet-dir", str(wordnet_dir)])
