@@ -16,26 +16,25 @@ Strategy (see ``docs/numerics.md``):
   beyond the last float below the sphere), so such points behave like points at distance ``ln(8/eps)/sqrt(c)``.
 * Ratios such as ``tanh(t)/t`` and ``asinh(t)/t`` are evaluated with ``|t|`` floored at :data:`TINY`; both are
   flat at 0 to float64 precision, so the floor changes no value and gives the right (zero) derivative there.
-* Speed: in eager mode the hot ops run as :func:`rowwise` / :func:`shifted_rowwise` autograd Functions: float64
-  norms in cache-sized chunks, results formed in one buffer, and a backward that differentiates the small per-row
-  graph with autograd and writes each input's gradient into one buffer. Fresh ``(..., D)`` buffers (page faults)
-  and passes over them are what cost time on CPU. Under ``torch.compile`` the same per-row functions run as plain
-  differentiable ops, which the compiler fuses.
+* Speed: in eager mode the hot ops run as the autograd Functions of :mod:`hypgeo._rowwise` (float64 norms in
+  cache-sized chunks on CPU, results formed in one buffer, a backward that writes each input's gradient into one
+  buffer). Wherever a program is traced or transformed (:func:`plain_autograd`: ``torch.compile``,
+  ``torch.export``, ``torch.jit.trace``, the ``torch.func`` transforms, forward-mode AD) the same per-row
+  formulas run as plain differentiable torch ops without reading tensor values on the host.
 """
 
 from __future__ import annotations
 
-import functools
 import math
+import numbers
 
 import torch
+import torch.autograd.forward_ad as _forward_ad
 from torch import Tensor
-from torch.autograd.function import once_differentiable
 
 __all__ = [
     "TINY",
-    "rowwise",
-    "shifted_rowwise",
+    "plain_autograd",
     "Curvature",
     "as_curvature",
     "boundary_margin",
@@ -45,6 +44,9 @@ __all__ = [
     "max_radius",
     "radius_to_norm",
     "norm64",
+    "eager_norm64",
+    "plain_norm64",
+    "norm_grad_coef",
     "sq_norm64",
     "dot64",
     "gap",
@@ -52,7 +54,7 @@ __all__ = [
     "capped_ratio",
     "asinh_ratio",
     "tanh_ratio",
-    "check_same_size",
+    "check_vectors",
     "result_dtype",
     "clamp_inside_",
 ]
@@ -132,41 +134,107 @@ class Curvature:
         return Curvature(c64, torch.sqrt(c64) if isinstance(c64, Tensor) else math.sqrt(c64))
 
 
-def as_curvature(c: float | Tensor) -> Curvature:
-    """Validate ``c`` and return its float64 form.
+def plain_autograd() -> bool:
+    """Whether the ops must run as plain differentiable torch ops, without hand-written autograd Functions and
+    without reading tensor values on the host (no data-dependent branches).
 
-    A number must be finite and > 0, else ValueError naming it. A tensor is checked the same way in eager mode;
-    under ``torch.compile`` the data-dependent check is skipped (it would break the graph), so a compiled caller
-    must pass a valid tensor.
+    True under ``torch.compile`` and ``torch.export`` (Dynamo or non-strict tracing), ``torch.jit.trace``, any
+    ``torch.func`` transform (``vmap``, ``grad``, ``jacrev``, ``jacfwd``, ``jvp``, ...; their custom-Function
+    rules are not needed then) and inside a forward-mode AD level (``torch.autograd.forward_ad.dual_level``).
+    Plain eager code gets False and the fast path.
+    """
+    return (
+        torch.compiler.is_compiling()
+        or torch.jit.is_tracing()
+        or torch._C._functorch.peek_interpreter_stack() is not None
+        or _forward_ad._current_level >= 0
+    )
+
+
+def _is_number(c) -> bool:
+    """A real Python or numpy number (``float``, ``int``, ``np.float32``, ...), not a bool."""
+    return not isinstance(c, bool) and (isinstance(c, (int, float)) or isinstance(c, numbers.Real))
+
+
+def as_curvature(c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: tuple[int, ...] | None = None) -> Curvature:
+    """Validate ``c`` (and its shape against ``points``) and return its float64 form.
+
+    A number (Python or numpy, any float or int type) must be finite and > 0, else ValueError naming it. A
+    tensor must be floating-point, and with ``points`` given it must broadcast against each point tensor with
+    size 1 on the axes ``unit_axes`` of the points (default ``(dim,)``: one curvature per row, ``(..., 1)``), else
+    ValueError naming both shapes. Its values are checked where that costs no device synchronisation: on CPU a
+    value that is not finite or <= 0 raises ValueError naming it; on another device the check is queued with
+    ``torch._assert_async`` (a failure surfaces as a device-side assertion error at the next synchronisation).
+    Where :func:`plain_autograd` holds (compiled, exported, traced or transformed programs) and on the meta device a
+    tensor's values are not checked: an invalid tensor ``c`` there gives NaN results. A Python float under
+    ``torch.compile(dynamic=True)`` is symbolic and checked with ``torch._check``.
     """
     if isinstance(c, Tensor):
-        if not (c.is_floating_point()):
+        if not c.is_floating_point():
             raise ValueError(f"curvature c must be a floating-point tensor, got dtype {c.dtype}")
-        if not torch.compiler.is_compiling():
-            ok = torch.isfinite(c) & (c > 0)
-            if not bool(ok.all()):
-                bad = c.detach()[~ok].flatten()[:4].tolist()
-                raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got values {bad}")
+        for p in points:
+            _check_c_shape(c, p, (dim,) if unit_axes is None else unit_axes)
+        if not plain_autograd() and not c.is_meta:
+            cd = c.detach()
+            ok = torch.isfinite(cd) & (cd > 0)
+            if cd.device.type == "cpu":
+                if not bool(ok.all()):
+                    bad = cd[~ok].flatten()[:4].tolist()
+                    raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got values {bad}")
+            else:
+                torch._assert_async(ok.all(), "hypgeo: curvature c must be finite and > 0")
         c64 = c.to(torch.float64)
         return Curvature(c64, torch.sqrt(c64))
-    if isinstance(c, bool) or not isinstance(c, (int, float)):
+    if not _is_number(c):
         raise ValueError(f"curvature c must be a positive float or a tensor, got {c!r}")
     c = float(c)
-    if not (math.isfinite(c) and c > 0.0):
+    if torch.compiler.is_compiling():
+        # under dynamic=True a float argument is symbolic: math.isfinite would break the graph
+        torch._check(c > 0.0, lambda: "curvature c must be > 0 (ball of curvature -c)")
+        torch._check(c < math.inf, lambda: "curvature c must be finite")
+    elif not (math.isfinite(c) and c > 0.0):
         raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got c={c!r}")
     return Curvature(c, math.sqrt(c))
 
 
-def check_same_size(dim: int, **tensors: Tensor) -> None:
-    """Raise ValueError unless all ``tensors`` have the same size along ``dim`` (the vector dimension)."""
-    sizes = {}
+def _check_c_shape(c: Tensor, points: Tensor, axes: tuple[int, ...]) -> None:
+    """Raise ValueError unless the tensor ``c`` broadcasts against ``points`` with size 1 on ``axes`` (of
+    ``points``): e.g. ``(..., 1)`` against ``(..., D)`` points for ``axes = (-1,)``."""
+    nd = points.dim()
+    unit = {nd - ax % nd for ax in axes}  # the axes, counted from the right (1 = last)
+    ok = True
+    for k in range(1, min(c.dim(), nd) + 1):
+        a, b = c.shape[-k], points.shape[-k]
+        if a != 1 and (k in unit or (a != b and b != 1)):
+            ok = False
+    if not ok:
+        want = "(..., " + ", ".join("1" for _ in axes) + ")"
+        raise ValueError(
+            f"curvature c of shape {tuple(c.shape)} does not broadcast as {want} against points of shape "
+            f"{tuple(points.shape)} (size 1 on axis {', '.join(str(a) for a in axes)}): give one curvature per "
+            "row, e.g. c.unsqueeze(-1)"
+        )
+
+
+def check_vectors(dim: int, **tensors: Tensor) -> None:
+    """Check the ``(..., D)`` inputs of an op: each a floating-point tensor with an axis ``dim``, all of the same
+    size ``D`` along it (they broadcast otherwise). TypeError for a non-tensor, ValueError (naming the input and
+    the value) for an integer or bool tensor, an out-of-range ``dim`` or differing sizes."""
+    if isinstance(dim, bool) or not isinstance(dim, int):
+        raise ValueError(f"dim must be an int, got {dim!r}")
+    first = None
     for name, t in tensors.items():
-        if not -t.dim() <= dim < max(t.dim(), 1):
+        if not isinstance(t, Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+        if not t.is_floating_point():
+            raise ValueError(f"{name} must be a floating-point tensor, got dtype {t.dtype}; convert it, e.g. {name}.float()")
+        if not -t.dim() <= dim < max(t.dim(), 1) or t.dim() == 0:
             raise ValueError(f"dim={dim} is out of range for {name} of shape {tuple(t.shape)}")
-        sizes[name] = t.shape[dim]
-    if len(set(sizes.values())) > 1:
-        shapes = ", ".join(f"{n}: {tuple(t.shape)}" for n, t in tensors.items())
-        raise ValueError(f"vector dimension (dim={dim}) differs between inputs: {shapes}")
+        if first is None:
+            first = t.shape[dim]
+        elif t.shape[dim] != first:
+            shapes = ", ".join(f"{n}: {tuple(u.shape)}" for n, u in tensors.items())
+            raise ValueError(f"vector dimension (dim={dim}) differs between inputs: {shapes}")
 
 
 class _Norm64(torch.autograd.Function):
@@ -174,12 +242,13 @@ class _Norm64(torch.autograd.Function):
 
     Autograd's own backward of ``vector_norm(..., dtype=float64)`` upcasts the whole ``(..., D)`` tensor; this
     one forms ``x * (g / |x|)`` with the per-row factor cast down first (0 where ``|x| = 0``: a subgradient;
-    capped at the dtype's largest float, which only matters for norms below its smallest normal number).
+    capped at the dtype's largest float, which only matters for norms below its smallest normal number). The
+    backward is written in differentiable ops, so second derivatives work (``create_graph=True``).
     """
 
     @staticmethod
     def forward(x: Tensor, dim: int) -> Tensor:
-        return _norm64_eager(x, dim)
+        return eager_norm64(x, dim)
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
@@ -189,15 +258,17 @@ class _Norm64(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g: Tensor):
         x, n = ctx.saved_tensors
-        return x * _norm_grad_coef(g, n, x.dtype), None
+        return x * norm_grad_coef(g, n, x.dtype), None
 
 
-def _norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
-    """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|``, cast to ``dtype`` and capped at its largest
-    float, so that it stays finite at ``|x| = 0`` (where it multiplies ``x = 0``: the subgradient 0) and for norms
-    below the dtype's smallest normal number."""
+def norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
+    """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|``, cast to ``dtype``: 0 where ``|x| = 0``
+    (where it multiplies ``x = 0``: the subgradient 0, whose own derivative is then 0 too, not NaN), capped at the
+    dtype's largest float for norms below its smallest normal number."""
     big = torch.finfo(dtype).max
-    return (g / torch.clamp_min(n, TINY)).clamp_(-big, big).to(dtype)
+    pos = n > 0
+    coef = torch.where(pos, g / torch.where(pos, n, 1.0), 0.0)
+    return coef.clamp(-big, big).to(dtype)
 
 
 #: Elements per chunk of the eager float64 norm: each float64 temporary stays in cache, and a chunk is below
@@ -205,12 +276,19 @@ def _norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
 _CHUNK_ELEMENTS = 1 << 15
 
 
-def _norm64_eager(x: Tensor, dim: int) -> Tensor:
-    """``vector_norm(x, dtype=float64)`` over ``dim``, in row chunks when ``dim`` is the last axis of a contiguous
-    tensor. Unchunked, the reduction upcasts the whole tensor into a fresh float64 buffer, which costs about
-    three times as much (memory traffic and page faults) as the chunked loop."""
+def eager_norm64(x: Tensor, dim: int) -> Tensor:
+    """``vector_norm(x, dtype=float64)`` over ``dim``, in row chunks for a contiguous CPU tensor reduced over its
+    last axis. Unchunked, the CPU reduction upcasts the whole tensor into a fresh float64 buffer, which costs about
+    three times as much (memory traffic and page faults) as the chunked loop. On other devices (a GPU fuses the
+    upcast into the reduction) and for small tensors: one call."""
     d = x.shape[dim] if x.dim() else 1
-    if x.dim() == 0 or dim % x.dim() != x.dim() - 1 or not x.is_contiguous() or x.numel() <= 2 * _CHUNK_ELEMENTS:
+    if (
+        x.device.type != "cpu"
+        or x.dim() == 0
+        or dim % x.dim() != x.dim() - 1
+        or not x.is_contiguous()
+        or x.numel() <= 2 * _CHUNK_ELEMENTS
+    ):
         return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
     flat = x.reshape(-1, d)
     out = torch.empty(flat.shape[0], 1, dtype=torch.float64, device=x.device)
@@ -220,17 +298,48 @@ def _norm64_eager(x: Tensor, dim: int) -> Tensor:
     return out.reshape(x.shape[:-1] + (1,))
 
 
+def plain_norm64(x: Tensor, dim: int) -> Tensor:
+    """The float64 norm over ``dim`` in plain differentiable ops, ``(..., 1)``: ``sqrt`` of the float64 sum of
+    squares, 0 at 0 with first and second derivatives 0 there (``vector_norm``'s own second derivative at 0 is
+    NaN). The form :func:`plain_autograd` programs and the reference formulas use."""
+    sq = torch.sum(x.to(torch.float64).square(), dim=dim, keepdim=True)
+    pos = sq > 0
+    return torch.where(pos, torch.sqrt(torch.where(pos, sq, 1.0)), 0.0)
+
+
 def norm64(x: Tensor, dim: int) -> Tensor:
     """Euclidean norm over ``dim`` accumulated in float64: ``x: (..., D) -> (..., 1)`` float64.
     Its gradient at 0 is 0 (a subgradient), not NaN."""
-    if torch.compiler.is_compiling():
-        return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+    if plain_autograd():
+        return plain_norm64(x, dim)
     return _Norm64.apply(x, dim)
+
+
+class _SqNorm64(torch.autograd.Function):
+    """Squared Euclidean norm accumulated in float64 (the square of :func:`eager_norm64`), with the backward
+    ``2 g x`` formed in the input dtype (per-row factor cast down first, capped at the dtype's largest float);
+    smooth everywhere, so its second derivative ``2 g I`` holds at ``x = 0`` too."""
+
+    @staticmethod
+    def forward(x: Tensor, dim: int) -> Tensor:
+        return eager_norm64(x, dim).square()
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(inputs[0])
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        (x,) = ctx.saved_tensors
+        big = torch.finfo(x.dtype).max
+        return x * (2.0 * g).clamp(-big, big).to(x.dtype), None
 
 
 def sq_norm64(x: Tensor, dim: int) -> Tensor:
     """Squared Euclidean norm over ``dim`` in float64, ``(..., 1)``."""
-    return norm64(x, dim).square()
+    if plain_autograd():
+        return torch.sum(x.to(torch.float64).square(), dim=dim, keepdim=True)
+    return _SqNorm64.apply(x, dim)
 
 
 def dot64(x: Tensor, y: Tensor, dim: int) -> Tensor:
@@ -292,17 +401,17 @@ def clamp_inside_(y: Tensor, sqrt_c: float | Tensor, m: float | Tensor, dim: int
     to three passes in practice, so a corrected point loses at most a few float steps of range (near the float32
     boundary one float step of a coordinate is already 0.3 units of hyperbolic radius). Only the offending rows
     are gathered and re-measured, so the common case costs one float64 norm pass. ``y`` must be a fresh buffer
-    owned by the caller. Under ``torch.compile`` a single pass is written out of place, without the
-    data-dependent test.
+    owned by the caller. Where :func:`plain_autograd` holds (and on the meta device) a single pass is written out of
+    place, without the data-dependent test.
     """
     eps = boundary_margin(y.dtype)
-    if torch.compiler.is_compiling() or y.is_meta:  # one pass, no data-dependent test
+    if plain_autograd() or y.is_meta:  # one pass, no data-dependent test
         with torch.no_grad():
             n = sqrt_c * torch.linalg.vector_norm(y.detach(), dim=dim, keepdim=True, dtype=torch.float64)
             f = torch.where(n > m, m / torch.clamp_min(n, TINY), 1.0).to(y.dtype)
         return y * f if not y.is_meta else y.mul_(f)
     with torch.no_grad():
-        n = sqrt_c * _norm64_eager(y.detach(), dim)
+        n = sqrt_c * eager_norm64(y.detach(), dim)
         bad = n > m
         if not bool(bad.any()):
             return y
@@ -351,354 +460,3 @@ def tanh_ratio(t: Tensor) -> Tensor:
     """``tanh(t)/t`` (even, 1 at 0) in the dtype of ``t``, exact and NaN-free at ``t = 0`` and at large ``|t|``."""
     a = torch.clamp_min(t.abs(), TINY)
     return torch.tanh(a) / a
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Row-wise ops: big tensors combined by per-row float64 factors, with a backward that touches each big tensor a
-# minimal number of times.
-# ---------------------------------------------------------------------------------------------------------------
-
-#: ``combos[j]`` lists the integer coefficients of the inputs ``X_k`` in the vector ``L_j = sum_k combos[j][k] X_k``.
-Combos = tuple[tuple[int, ...], ...]
-
-
-def _combine(bigs: tuple[Tensor, ...], coefs: tuple[int, ...]) -> Tensor:
-    """``sum_k coefs[k] * bigs[k]`` for coefficients in {-1, 0, 1}, formed with as few passes as possible."""
-    terms = [(k, a) for k, a in enumerate(coefs) if a != 0]
-    (k0, a0), rest = terms[0], terms[1:]
-    if not rest:
-        return bigs[k0] if a0 == 1 else -bigs[k0]
-    if len(rest) == 1 and a0 == 1:
-        k1, a1 = rest[0]
-        return torch.add(bigs[k0], bigs[k1], alpha=a1)
-    if len(rest) == 1 and rest[0][1] == 1:
-        return torch.sub(bigs[rest[0][0]], bigs[k0])
-    out = a0 * bigs[k0]
-    for k, a in rest:
-        out = out + a * bigs[k]
-    return out
-
-
-def _rowdot(g: Tensor, v: Tensor, dim: int) -> Tensor:
-    """Per-row inner product ``<g, v>`` over ``dim`` as float64 ``(..., 1)``, accumulated in the input dtype
-    (it only feeds gradients). A batched matmul reads both tensors once and allocates no ``(..., D)`` temporary."""
-    if g.shape == v.shape and g.dim() >= 1 and dim % g.dim() == g.dim() - 1:
-        return torch.matmul(g.unsqueeze(-2), v.unsqueeze(-1)).squeeze(-1).to(torch.float64)
-    return torch.sum(g * v, dim=dim, keepdim=True, dtype=torch.float64)
-
-
-def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:
-    """``out + v * f`` in place when shapes allow (``out`` is a fresh buffer owned by the caller)."""
-    if out is None:
-        return v * f
-    if torch.broadcast_shapes(out.shape, v.shape, f.shape) == out.shape:
-        return out.addcmul_(v, f)
-    return out + v * f
-
-
-def _sum_terms(terms: list[tuple[Tensor, Tensor | None]], shape: torch.Size, dtype, device) -> Tensor:
-    """``sum v * f`` over ``terms`` (``f`` None: ``v`` itself), reduced to ``shape`` by summing broadcast dimensions.
-
-    An input that was broadcast inside an op gets terms of two kinds: big ones in the op's broadcast shape, and ones
-    already reduced to the input's own rows (the gradient through its own norm, which autograd summed over the
-    broadcast copies). Each term is summed to ``shape`` once, so a reduced term is never counted once per copy;
-    terms of one shape share one buffer (the first fresh product or the first ``f is None`` term, which the caller
-    hands over).
-    """
-    groups: dict[torch.Size, Tensor] = {}
-    for v, f in terms:
-        key = v.shape if f is None else torch.broadcast_shapes(v.shape, f.shape)
-        if key not in groups:
-            groups[key] = v if f is None else v * f
-        elif f is None:
-            groups[key] = groups[key].add_(v)
-        else:
-            groups[key] = _accumulate(groups[key], v, f)
-    total = None
-    for buf in groups.values():
-        buf = buf.sum_to_size(shape)
-        total = buf if total is None else total + buf
-    return torch.zeros(shape, dtype=dtype, device=device) if total is None else total
-
-
-def _lincomb(vs: list[Tensor], fs: list[Tensor]) -> Tensor:
-    """``sum_t fs[t] * vs[t]`` with per-row factors already in the dtype of ``vs``."""
-    out = None
-    for v, f in zip(vs, fs):
-        out = _accumulate(out, v, f)
-    return out
-
-
-#: Per-row tensors with at least this many rows are parallelised by ATen; see :class:`_serial`.
-_PARALLEL_ROWS = 1 << 15
-
-
-class _serial:
-    """Run the enclosed per-row float64 arithmetic single-threaded, then restore the thread count.
-
-    Each per-row op (``(..., 1)``, a few MB) takes microseconds of work, but with several threads every op is a
-    parallel region; on a busy machine a descheduled worker makes each of the dozens of such ops wait
-    milliseconds (measured: a 262,144-row multiply, 0.14 ms on one thread, 4-8 ms on two under load). The
-    ``(..., D)`` work outside these sections keeps all threads. Changing the count is a cheap global setting; it
-    is restored even if the body raises.
-    """
-
-    def __init__(self, rows: int) -> None:
-        self.prev = torch.get_num_threads() if rows >= _PARALLEL_ROWS else 1
-
-    def __enter__(self) -> None:
-        if self.prev > 1:
-            torch.set_num_threads(1)
-
-    def __exit__(self, *exc) -> None:
-        if self.prev > 1:
-            torch.set_num_threads(self.prev)
-
-
-def _record(fn, ns: list[Tensor], params: tuple) -> tuple[list[Tensor], list, object]:
-    """Evaluate the per-row ``fn(ns, *params)`` recording its graph: returns the leaves (``ns`` and tensor
-    params, now requiring grad), the params as passed to ``fn``, and ``fn``'s result."""
-    with torch.enable_grad():
-        for n in ns:
-            n.requires_grad_(True)
-        params_ = tuple(p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params)
-        return [p for p in params_ if isinstance(p, Tensor)], params_, fn(ns, *params_)
-
-
-def _param_grads(is_tensor: list[bool], grads: list) -> list:
-    """Gradients for ``params`` in order: the next of ``grads`` for a tensor param, None for a float."""
-    it = iter(grads)
-    return [next(it) if t else None for t in is_tensor]
-
-
-def _first_order(backward):
-    """``once_differentiable``, plus a clear error when a second derivative is asked for.
-
-    Without the check, ``torch.autograd.grad(..., create_graph=True)`` would return gradients silently detached
-    from the graph (so a gradient penalty would contribute nothing). During a backward pass grad mode is on
-    exactly when ``create_graph=True``.
-    """
-    first = once_differentiable(backward)
-
-    @functools.wraps(backward)
-    def checked(ctx, *grads):
-        if torch.is_grad_enabled():
-            raise RuntimeError(
-                "hypgeo's Poincare-ball ops have a hand-written first-order backward: create_graph=True "
-                "(double backward, e.g. a gradient penalty or Hessian-vector products) is not supported"
-            )
-        return first(ctx, *grads)
-
-    return checked
-
-
-class _RowWise(torch.autograd.Function):
-    """``out = sum_t a_t L_{terms[t]}`` (or a per-row result when ``terms`` is None), where
-    ``a = rowfn(|L_0|, ..., |L_{J-1}|, *params)`` is float64 per-row arithmetic and ``L_j`` are fixed signed sums
-    of the inputs. The forward records the small per-row graph of ``rowfn`` (shape ``(..., 1)``); the backward
-    differentiates it with autograd, then forms each input's gradient as ``g * (...) + sum_j w_j L_j`` in one
-    buffer, so each big tensor is read a minimal number of times and few big buffers are allocated.
-    """
-
-    @staticmethod
-    def forward(ctx, rowfn, combos, terms, dim, finish, k, *args):
-        bigs, params = args[:k], args[k:]
-        dtype = bigs[0].dtype
-        ls = [_combine(bigs, co) for co in combos]
-        ns = [_norm64_eager(v, dim) for v in ls]
-        with _serial(ns[0].numel()):
-            if any(ctx.needs_input_grad):
-                leaves, _, vals = _record(rowfn, ns, params)
-                ctx.graph = (ns, leaves, vals)
-                vals = [v.detach() for v in vals]
-            else:  # no backward will come: skip recording the per-row graph
-                vals = rowfn(ns, *params)
-            fs = None if terms is None else [v.to(dtype) for v in vals]
-        ctx.combos, ctx.terms, ctx.dim, ctx.k = combos, terms, dim, k
-        ctx.shapes = [b.shape for b in bigs]
-        ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
-        ctx.save_for_backward(*ls)
-        if terms is None:
-            return vals[0]
-        out = _lincomb([ls[t] for t in terms], fs)
-        return out if finish is None else finish(out, bigs, ns, params, dim)
-
-    @staticmethod
-    @_first_order
-    def backward(ctx, g):
-        ls = ctx.saved_tensors
-        ns, leaves, vals_g = ctx.graph
-        dtype, dim, nl, combos, terms = ls[0].dtype, ctx.dim, len(ctx.combos), ctx.combos, ctx.terms
-        if terms is None:
-            outs, gouts = [vals_g[0]], [g]
-        else:
-            outs = vals_g
-            gouts = [_rowdot(g, ls[t], dim) for t in terms]
-        # per-row part, single-threaded: the graph's gradient, then every factor of the input gradients
-        with _serial(ns[0].numel()):
-            if terms is not None:
-                gouts = [go.sum_to_size(v.shape) for go, v in zip(gouts, vals_g)]
-            # retain_graph: the per-row graph is tiny, and a second backward (retain_graph=True upstream) reuses it
-            grads = torch.autograd.grad(outs, ns + leaves, gouts, allow_unused=True, retain_graph=True)
-            gns = grads[:nl]
-            plans = []
-            for kk in range(ctx.k):
-                if not ctx.needs_input_grad[6 + kk]:
-                    plans.append(None)
-                    continue
-                cg = None
-                if terms is not None:
-                    parts = [v.detach() * combos[t][kk] for t, v in zip(terms, vals_g) if combos[t][kk] != 0]
-                    cg = sum(parts).to(dtype) if parts else None
-                ws = [
-                    (j, _norm_grad_coef(gns[j] * co[kk], ns[j].detach(), dtype))
-                    for j, co in enumerate(combos)
-                    if co[kk] != 0 and gns[j] is not None
-                ]
-                plans.append((cg, ws))
-        big_grads = []
-        for kk, plan in enumerate(plans):
-            if plan is None:
-                big_grads.append(None)
-                continue
-            cg, ws = plan
-            terms = ([] if cg is None else [(g, cg)]) + [(ls[j], w) for j, w in ws]
-            big_grads.append(_sum_terms(terms, ctx.shapes[kk], dtype, g.device))
-        return (None, None, None, None, None, None, *big_grads, *_param_grads(ctx.param_is_tensor, grads[nl:]))
-
-
-def rowwise(
-    rowfn,
-    bigs: tuple[Tensor, ...],
-    combos: Combos,
-    terms: tuple[int, ...] | None,
-    params: tuple = (),
-    dim: int = -1,
-    finish=None,
-) -> Tensor:
-    """Evaluate a row-wise op (see :class:`_RowWise`).
-
-    ``bigs``: the ``(..., D)`` inputs (promoted to a common dtype); ``combos``: the vectors whose float64 norms
-    feed ``rowfn(norms, *params) -> list of float64 (..., 1) tensors``; ``terms``: which vectors the factors
-    multiply (``None``: ``rowfn`` returns a per-row result, returned as float64 ``(..., 1)``). ``params``: floats
-    or tensors (differentiable), e.g. the float64 curvature.
-
-    ``finish(out, bigs, norms, params, dim) -> out``, if given, is the op's last step on the fresh result (e.g.
-    :func:`clamp_inside_` for an op returning points, or rows set exactly where the formula rounds an identity).
-    It runs outside autograd: the backward is that of the formula. Under ``torch.compile`` it is called with
-    ``norms=None`` and must then work out of place.
-
-    Eager mode uses the hand-written backward; under ``torch.compile`` the same maths is written with ordinary
-    differentiable ops, which the compiler fuses.
-    """
-    dtype = result_dtype(*bigs)
-    bigs = tuple(b.to(dtype) for b in bigs)
-    if torch.compiler.is_compiling():
-        ls = [_combine(bigs, co) for co in combos]
-        ns = [torch.linalg.vector_norm(v, dim=dim, keepdim=True, dtype=torch.float64) for v in ls]
-        vals = rowfn(ns, *params)
-        if terms is None:
-            return vals[0]
-        out = _lincomb([ls[t] for t in terms], [v.to(dtype) for v in vals])
-        return out if finish is None else finish(out, bigs, None, params, dim)
-    return _RowWise.apply(rowfn, combos, terms, dim, finish, len(bigs), *bigs, *params)
-
-
-class _ShiftedRowWise(torch.autograd.Function):
-    """``out = a_0 s + a_1 x`` with ``s = x + phi v``, ``phi = prefn(|x|, |v|, *params)`` and
-    ``(a_0, a_1) = rowfn(|x|, |v|, |s|, *params)`` (float64 per-row). This is the shape of the exponential map
-    ``x (+) (phi v)``; like :class:`_RowWise` it records the per-row graph and forms each gradient in one buffer.
-    """
-
-    @staticmethod
-    def forward(ctx, prefn, rowfn, dim, finish, x, v, *params):
-        dtype = x.dtype
-        nx, nv = _norm64_eager(x, dim), _norm64_eager(v, dim)
-        record = any(ctx.needs_input_grad)
-        with _serial(nx.numel()):
-            if record:
-                leaves, params_, phi = _record(prefn, [nx, nv], params)
-            else:  # no backward will come: skip recording the per-row graph
-                params_, phi = params, prefn([nx, nv], *params)
-            phi_d = phi.detach().to(dtype)
-        s = torch.addcmul(x, v, phi_d)
-        ns = _norm64_eager(s, dim)
-        with _serial(nx.numel()):
-            if record:
-                with torch.enable_grad():
-                    ns.requires_grad_(True)
-                    vals = rowfn([nx, nv, ns], *params_)
-                ctx.graph = (nx, nv, ns, phi, leaves, vals)
-            else:
-                vals = rowfn([nx, nv, ns], *params_)
-            fs = [t.detach().to(dtype) for t in vals]
-        if record:
-            ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
-            ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
-            ctx.save_for_backward(x, v, s)
-        out = _lincomb([s, x], fs)
-        return out if finish is None else finish(out, (x, v), [nx, nv, ns], params, dim)
-
-    @staticmethod
-    @_first_order
-    def backward(ctx, g):
-        x, v, s = ctx.saved_tensors
-        nx, nv, ns, phi, leaves, vals = ctx.graph
-        dtype, dim = x.dtype, ctx.dim
-        gouts = [_rowdot(g, s, dim), _rowdot(g, x, dim)]
-        with _serial(nx.numel()):
-            gouts = [go.sum_to_size(t.shape) for go, t in zip(gouts, vals)]
-            g1 = torch.autograd.grad(vals, [nx, nv, ns] + leaves, gouts, allow_unused=True, retain_graph=True)
-            a0, a1 = (t.detach().to(dtype) for t in vals)
-            ws = None if g1[2] is None else _norm_grad_coef(g1[2], ns.detach(), dtype)
-        # gradient w.r.t. s as a big tensor; s = x + phi v passes it on to x, v and phi
-        gs = g * a0
-        if ws is not None:
-            gs = _accumulate(gs, s, ws)
-        gphi = _rowdot(gs, v, dim)
-        with _serial(nx.numel()):
-            g2 = torch.autograd.grad([phi], [nx, nv] + leaves, [gphi.sum_to_size(phi.shape)], allow_unused=True, retain_graph=True)
-
-            def add(p, q):
-                return q if p is None else (p if q is None else p + q)
-
-            gnx, gnv = add(g1[0], g2[0]), add(g1[1], g2[1])
-            wv = None if gnv is None else _norm_grad_coef(gnv, nv.detach(), dtype)
-            wx = None if gnx is None else _norm_grad_coef(gnx, nx.detach(), dtype)
-            phi_d = phi.detach().to(dtype)
-            gleaves = [add(p, q) for p, q in zip(g1[3:], g2[2:])]
-        gv = None
-        if ctx.needs_input_grad[5]:
-            gv = _sum_terms([(gs, phi_d)] + ([] if wv is None else [(v, wv)]), ctx.shapes[1], dtype, g.device)
-        gx = None
-        if ctx.needs_input_grad[4]:
-            # gs is not needed any more: it becomes the buffer of the big terms
-            terms = [(gs, None), (g, a1)] + ([] if wx is None else [(x, wx)])
-            gx = _sum_terms(terms, ctx.shapes[0], dtype, g.device)
-        return (None, None, None, None, gx, gv, *_param_grads(ctx.param_is_tensor, gleaves))
-
-
-def shifted_rowwise(
-    prefn,
-    rowfn,
-    x: Tensor,
-    v: Tensor,
-    params: tuple = (),
-    dim: int = -1,
-    finish=None,
-) -> Tensor:
-    """Evaluate ``a_0 (x + phi v) + a_1 x`` (see :class:`_ShiftedRowWise`); plain differentiable ops under
-    ``torch.compile``.
-
-    ``finish(out, (x, v), [|x|, |v|, |s|], params, dim) -> out``: as in :func:`rowwise`.
-    """
-    dtype = torch.promote_types(x.dtype, v.dtype)
-    x, v = x.to(dtype), v.to(dtype)
-    if torch.compiler.is_compiling():
-        nx = torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
-        nv = torch.linalg.vector_norm(v, dim=dim, keepdim=True, dtype=torch.float64)
-        s = x + v * prefn([nx, nv], *params).to(dtype)
-        ns = torch.linalg.vector_norm(s, dim=dim, keepdim=True, dtype=torch.float64)
-        out = _lincomb([s, x], [f.to(dtype) for f in rowfn([nx, nv, ns], *params)])
-        return out if finish is None else finish(out, (x, v), None, params, dim)
-    return _ShiftedRowWise.apply(prefn, rowfn, dim, finish, x, v, *params)

@@ -33,7 +33,7 @@ from hypgeo._numerics import (
     boundary_margin,
     boundary_scale,
     capped_ratio,
-    check_same_size,
+    check_vectors,
     clamp_inside_,
     dot64,
     gap,
@@ -41,13 +41,14 @@ from hypgeo._numerics import (
     max_radius,
     min_gap,
     norm64,
+    plain_autograd,
+    plain_norm64,
     radius_to_norm,
     result_dtype,
-    rowwise,
-    shifted_rowwise,
     sq_norm64,
     tanh_ratio,
 )
+from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise
 
 __all__ = [
     "mobius_add",
@@ -103,7 +104,7 @@ def _bound(cv: Curvature, dtype: torch.dtype) -> tuple:
 def _inside(y: Tensor, cv: Curvature, dim: int) -> Tensor:
     """``y`` (a fresh tensor) with every row inside the default boundary of its dtype after rounding
     (:func:`hypgeo._numerics.clamp_inside_`); out of place when ``y`` takes part in autograd."""
-    if y.requires_grad and not torch.compiler.is_compiling() and not y.is_meta:
+    if y.requires_grad and not plain_autograd() and not y.is_meta:
         return clamp_inside_(y.clone(), *_bound(cv, y.dtype), dim) if _any_outside(y, cv, dim) else y
     return clamp_inside_(y, *_bound(cv, y.dtype), dim)
 
@@ -189,6 +190,22 @@ def _rf_mobius_add(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> l
     return _gyro_factors(gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype), c * n_s.square(), dtype)
 
 
+#: ``x (+) y = f_s s + f_x x`` with ``s = x + y`` (:func:`_gyro_factors`), from ``|x|, |y|, |s|``.
+_MOBIUS_ADD = RowOp(
+    _rf_mobius_add,
+    inputs=("x", "y"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": 1, "y": 1}},
+    result=("s", "x"),
+)
+#: ``x (-) y = x (+) (-y)``: the same factors with ``s = x - y``.
+_MOBIUS_SUB = RowOp(
+    _rf_mobius_add,
+    inputs=("x", "y"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": 1, "y": -1}},
+    result=("s", "x"),
+)
+
+
 def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius addition [HNN eq. 2]:
 
@@ -198,20 +215,18 @@ def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) 
     evaluated in the cancellation-free form of :func:`_gyro_factors` (exact at ``y = -x``).
     ``x, y: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y)
+    check_vectors(dim, x=x, y=y)
+    cv = as_curvature(c, x, y, dim=dim)
     dtype = result_dtype(x, y)
-    fin = _finish_mobius_add(cv, dtype, negate_y=False)
-    return rowwise(_rf_mobius_add, (x, y), ((1, 0), (0, 1), (1, 1)), (2, 0), (cv.c, dtype), dim, fin)
+    return rowwise(_MOBIUS_ADD, (x, y), (cv.c, dtype), dim, _finish_mobius_add(cv, dtype, negate_y=False))
 
 
 def mobius_sub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius subtraction :math:`x \ominus_c y = x \oplus_c (-y)`. ``x, y: (..., D)`` -> ``(..., D)``."""
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y)
+    check_vectors(dim, x=x, y=y)
+    cv = as_curvature(c, x, y, dim=dim)
     dtype = result_dtype(x, y)
-    fin = _finish_mobius_add(cv, dtype, negate_y=True)
-    return rowwise(_rf_mobius_add, (x, y), ((1, 0), (0, 1), (1, -1)), (2, 0), (cv.c, dtype), dim, fin)
+    return rowwise(_MOBIUS_SUB, (x, y), (cv.c, dtype), dim, _finish_mobius_add(cv, dtype, negate_y=True))
 
 
 def _rf_mobius_coadd(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
@@ -221,6 +236,10 @@ def _rf_mobius_coadd(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) ->
     gx, gy = gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype)
     den = gx + gy - gx * gy
     return [gy / den, gx / den]
+
+
+#: ``x [+] y = (g_y / D) x + (g_x / D) y``, from ``|x|, |y|``.
+_MOBIUS_COADD = RowOp(_rf_mobius_coadd, inputs=("x", "y"), vectors={"x": {"x": 1}, "y": {"y": 1}}, result=("x", "y"))
 
 
 def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -233,10 +252,10 @@ def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1
     gaps :math:`g = 1 - c\|\cdot\|^2`. Commutative; :math:`(x oxplus_c y) \ominus_c y = x`.
     ``x, y: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y)
+    check_vectors(dim, x=x, y=y)
+    cv = as_curvature(c, x, y, dim=dim)
     dtype = result_dtype(x, y)
-    return rowwise(_rf_mobius_coadd, (x, y), ((1, 0), (0, 1)), (0, 1), (cv.c, dtype), dim, _finish_inside(cv, dtype))
+    return rowwise(_MOBIUS_COADD, (x, y), (cv.c, dtype), dim, _finish_inside(cv, dtype))
 
 
 def mobius_cosub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -262,6 +281,10 @@ def _rf_scalar_mul(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype, r: f
     return [r * tanh_ratio(t) * q * _saturation_clip(torch.tanh(t), dtype)]
 
 
+#: ``r (x) x = f x``, from ``|x|``.
+_SCALAR_MUL = RowOp(_rf_scalar_mul, inputs=("x",), vectors={"x": {"x": 1}}, result=("x",))
+
+
 def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius scalar multiplication [HNN eq. 3]:
 
@@ -270,9 +293,10 @@ def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, 
 
     ``r``: a float or a tensor broadcasting against ``(..., 1)``; ``x: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
+    check_vectors(dim, x=x)
+    cv = as_curvature(c, x, dim=dim)
     x = x.to(_with_scalar(x.dtype, r))
-    return rowwise(_rf_scalar_mul, (x,), ((1,),), (0,), (cv.c, x.dtype, _scalar64(r)), dim, _finish_inside(cv, x.dtype))
+    return rowwise(_SCALAR_MUL, (x,), (cv.c, x.dtype, _scalar64(r)), dim, _finish_inside(cv, x.dtype))
 
 
 def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -283,9 +307,13 @@ def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -
 
     ``m: (E, D)`` or batched ``(..., E, D)``; ``x: (..., D)`` -> ``(..., E)``.
     """
-    cv = as_curvature(c)
-    if m.dim() < 2:
-        raise ValueError(f"mobius_matvec needs a matrix m of shape (..., E, D), got shape {tuple(m.shape)}")
+    check_vectors(dim, x=x)
+    cv = as_curvature(c, x, dim=dim)
+    if not isinstance(m, Tensor) or m.dim() < 2:
+        shape = tuple(m.shape) if isinstance(m, Tensor) else type(m).__name__
+        raise ValueError(f"mobius_matvec needs a matrix m of shape (..., E, D), got {shape}")
+    if not m.is_floating_point():
+        raise ValueError(f"m must be a floating-point tensor, got dtype {m.dtype}")
     dtype = result_dtype(m, x)
     m, x = m.to(dtype), x.to(dtype)
     xl = x.movedim(dim, -1)
@@ -319,8 +347,8 @@ def mobius_pointwise_mul(w: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: 
 
     ``w``: broadcasting against ``x: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, w=w, x=x)
+    check_vectors(dim, w=w, x=x)
+    cv = as_curvature(c, x, dim=dim)
     dtype = result_dtype(w, x)
     xl = x.to(dtype).movedim(dim, -1)
     wl = w.to(dtype).movedim(dim, -1) if w.dim() == x.dim() else w.to(dtype)
@@ -343,8 +371,8 @@ def gyration(u: Tensor, v: Tensor, w: Tensor, *, c: float | Tensor = 1.0, dim: i
     float64 (exact products: with ``u, v`` near the boundary, float32 inner products of a large ``w`` lost
     everything, and a transported vector turned by 30 degrees). ``u, v, w: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, u=u, v=v, w=w)
+    check_vectors(dim, u=u, v=v, w=w)
+    cv = as_curvature(c, u, v, w, dim=dim)
     cc = cv.c
     dtype = result_dtype(u, v, w)
     u, v, w = u.to(_F64), v.to(_F64), w.to(_F64)
@@ -362,7 +390,8 @@ def gyration(u: Tensor, v: Tensor, w: Tensor, *, c: float | Tensor = 1.0, dim: i
 def conformal_factor(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
     r"""Conformal factor :math:`\lambda^c_x = 2/(1 - c\|x\|^2)` [HNN eq. 1]. ``x: (..., D)`` -> ``(...)``
     (``(..., 1)`` with ``keepdim``)."""
-    cv = as_curvature(c)
+    check_vectors(dim, x=x)
+    cv = as_curvature(c, x, dim=dim)
     lam = 2.0 / gap(sq_norm64(x, dim), cv, x.dtype)
     return _finish(lam, x.dtype, dim, keepdim)
 
@@ -377,8 +406,9 @@ def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Exponential map at the origin [HNN eq. 13 at x = 0]:
     :math:`\exp^c_0(v) = \tanh(\sqrt c\|v\|)\,v/(\sqrt c\|v\|)`, capped at the default boundary (a huge ``v``
     lands on it). ``v: (..., D)`` -> ``(..., D)``."""
-    cv = as_curvature(c)
-    return rowwise(_rf_expmap0, (v,), ((1,),), (0,), (cv.c, v.dtype), dim, _finish_inside(cv, v.dtype))
+    check_vectors(dim, v=v)
+    cv = as_curvature(c, v, dim=dim)
+    return rowwise(_EXPMAP0, (v,), (cv.c, v.dtype), dim, _finish_inside(cv, v.dtype))
 
 
 def _rf_expmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
@@ -386,17 +416,26 @@ def _rf_expmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list
     return [tanh_ratio(t) * _saturation_clip(torch.tanh(t), dtype)]
 
 
+#: ``exp_0(v) = f v``, from ``|v|``.
+_EXPMAP0 = RowOp(_rf_expmap0, inputs=("v",), vectors={"v": {"v": 1}}, result=("v",))
+
+
 def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Logarithmic map at the origin [HNN eq. 14 at x = 0]:
     :math:`\log^c_0(y) = \operatorname{artanh}(\sqrt c\|y\|)\,y/(\sqrt c\|y\|)`, with
     :math:`\operatorname{artanh}(z) = \operatorname{asinh}(z/\sqrt{1-z^2})` and the exact float64 gap.
     ``y: (..., D)`` -> ``(..., D)``."""
-    cv = as_curvature(c)
-    return rowwise(_rf_logmap0, (y,), ((1,),), (0,), (cv.c, y.dtype), dim)
+    check_vectors(dim, y=y)
+    cv = as_curvature(c, y, dim=dim)
+    return rowwise(_LOGMAP0, (y,), (cv.c, y.dtype), dim)
 
 
 def _rf_logmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
     return [_artanh_ratio(ns[0], Curvature.of(c), dtype)]
+
+
+#: ``log_0(y) = f y``, from ``|y|``.
+_LOGMAP0 = RowOp(_rf_logmap0, inputs=("y",), vectors={"y": {"y": 1}}, result=("y",))
 
 
 def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -409,10 +448,10 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     :math:`1 - \tanh^2 = \operatorname{sech}^2` is exact and only ``x + w`` is formed.
     ``x, v: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, v=v)
+    check_vectors(dim, x=x, v=v)
+    cv = as_curvature(c, x, v, dim=dim)
     dtype = result_dtype(x, v)
-    return shifted_rowwise(_rf_expmap_shift, _rf_expmap, x, v, (cv.c, dtype), dim, _finish_expmap(cv, dtype))
+    return shifted_rowwise(_EXPMAP, x, v, (cv.c, dtype), dim, _finish_expmap(cv, dtype))
 
 
 def _rf_expmap_shift(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> Tensor:
@@ -431,6 +470,10 @@ def _rf_expmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[
     gx = gap(nx.square(), cv, dtype)
     gw = torch.clamp_min(_sech2(cv.sqrt_c * nv / gx), gap_floor(dtype))
     return _gyro_factors(gx, gw, c * n_s.square(), dtype)
+
+
+#: ``exp_x(v) = a_0 s + a_1 x`` with ``s = x + phi v``: the Mobius sum ``x (+) w`` with ``w = phi v``.
+_EXPMAP = ShiftedRowOp(shift=_rf_expmap_shift, factors=_rf_expmap)
 
 
 #: :func:`_expmap_fixup` recomputes a row in float64 when rounding its ``s = x + w`` in the input dtype would be
@@ -560,9 +603,9 @@ def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     \operatorname{asinh}(\sqrt c\|s\|/\sqrt{g_x g_y})`, so no point near the boundary is ever rounded.
     ``x, y: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y)
-    return rowwise(_rf_logmap, (x, y), ((1, 0), (0, 1), (-1, 1)), (2, 0), (cv.c, result_dtype(x, y)), dim)
+    check_vectors(dim, x=x, y=y)
+    cv = as_curvature(c, x, y, dim=dim)
+    return rowwise(_LOGMAP, (x, y), (cv.c, result_dtype(x, y)), dim)
 
 
 def _rf_logmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
@@ -574,6 +617,15 @@ def _rf_logmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[
     rg = torch.rsqrt(gx * gy)
     f = gx * asinh_ratio(cv.sqrt_c * n_s * rg) * rg * torch.rsqrt(gx * gy + cs2)
     return [f * gx, -f * cs2]
+
+
+#: ``log_x(y) = f_s s + f_x x`` with ``s = y - x``, from ``|x|, |y|, |s|``.
+_LOGMAP = RowOp(
+    _rf_logmap,
+    inputs=("x", "y"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": -1, "y": 1}},
+    result=("s", "x"),
+)
 
 
 def _dist_from_parts(sqrt_c: float | Tensor, n_diff: Tensor, g_prod: Tensor) -> Tensor:
@@ -591,10 +643,10 @@ def dist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdi
     the second form being well conditioned both at ``x = y`` and far from it.
     ``x, y: (..., D)`` -> ``(...)`` (``(..., 1)`` with ``keepdim``).
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y)
+    check_vectors(dim, x=x, y=y)
+    cv = as_curvature(c, x, y, dim=dim)
     dtype = result_dtype(x, y)
-    d = rowwise(_rf_dist, (x, y), ((1, 0), (0, 1), (1, -1)), None, (cv.c, dtype), dim)
+    d = rowwise(_DIST, (x, y), (cv.c, dtype), dim)
     return _finish(d, dtype, dim, keepdim)
 
 
@@ -604,12 +656,17 @@ def _rf_dist(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Te
     return [_dist_from_parts(cv.sqrt_c, nd, gap(nx.square(), cv, dtype) * gap(ny.square(), cv, dtype))]
 
 
+#: ``d(x, y)`` per row, from ``|x|, |y|, |x - y|``.
+_DIST = RowOp(_rf_dist, inputs=("x", "y"), vectors={"x": {"x": 1}, "y": {"y": 1}, "d": {"x": 1, "y": -1}}, result=None)
+
+
 def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
     r"""Distance from the origin:
     :math:`d_c(0, x) = \frac{2}{\sqrt c}\operatorname{asinh}\big(\sqrt c\|x\|/\sqrt{1 - c\|x\|^2}\big)`.
     ``x: (..., D)`` -> ``(...)`` (``(..., 1)`` with ``keepdim``)."""
-    cv = as_curvature(c)
-    d = rowwise(_rf_dist0, (x,), ((1,),), None, (cv.c, x.dtype), dim)
+    check_vectors(dim, x=x)
+    cv = as_curvature(c, x, dim=dim)
+    d = rowwise(_DIST0, (x,), (cv.c, x.dtype), dim)
     return _finish(d, x.dtype, dim, keepdim)
 
 
@@ -618,24 +675,81 @@ def _rf_dist0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[T
     return [_dist_from_parts(cv.sqrt_c, ns[0], gap(ns[0].square(), cv, dtype))]
 
 
+#: ``d(0, x)`` per row, from ``|x|``.
+_DIST0 = RowOp(_rf_dist0, inputs=("x",), vectors={"x": {"x": 1}}, result=None)
+
+
 def cdist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0) -> Tensor:
     r"""Pairwise geodesic distances :math:`D_{ij} = d_c(x_i, y_j)` (formula of :func:`dist`).
 
     ``x: (..., N, D)``, ``y: (..., M, D)`` -> ``(..., N, M)``. A tensor ``c`` broadcasts against
-    ``(..., 1, 1)``. Euclidean differences are taken exactly (no ``|x|^2 + |y|^2 - 2<x,y>`` expansion).
+    ``(..., 1, 1)``. Euclidean differences are taken exactly (no ``|x|^2 + |y|^2 - 2<x,y>`` expansion), in
+    float32 for 16-bit inputs (:func:`_pairwise_euclidean`).
     """
-    cv = as_curvature(c)
+    check_vectors(-1, x=x, y=y)
     if x.dim() < 2 or y.dim() < 2:
         raise ValueError(
             f"cdist needs x: (..., N, D) and y: (..., M, D), got shapes {tuple(x.shape)} and {tuple(y.shape)}"
         )
-    check_same_size(-1, x=x, y=y)
+    cv = as_curvature(c, x, y, unit_axes=(-2, -1))
     dtype = result_dtype(x, y)
     x, y = x.to(dtype), y.to(dtype)
     gx = gap(sq_norm64(x, -1), cv, dtype)
     gy = gap(sq_norm64(y, -1), cv, dtype).transpose(-1, -2)
-    de = torch.cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist").to(_F64)
-    return _dist_from_parts(cv.sqrt_c, de, gx * gy).to(dtype)
+    return _dist_from_parts(cv.sqrt_c, _pairwise_euclidean(x, y), gx * gy).to(dtype)
+
+
+def _pairwise_euclidean(x: Tensor, y: Tensor) -> Tensor:
+    """Euclidean distances ``|x_i - y_j|`` of ``x: (..., N, D)``, ``y: (..., M, D)`` as float64 ``(..., N, M)``,
+    from exact differences (16-bit inputs in float32: CPU ``torch.cdist`` has no 16-bit kernel).
+
+    Eager: ``torch.cdist`` with torch's own first-order backward, and a differentiable one for higher derivatives
+    (:class:`_PairwiseEuclidean`). Traced or transformed (:func:`hypgeo._numerics.plain_autograd`): the
+    reference form :func:`_pairwise_euclidean_reference`."""
+    acc = _sum_dtype(x.dtype)
+    x, y = x.to(acc), y.to(acc)
+    if plain_autograd():
+        return _pairwise_euclidean_reference(x, y)
+    batch = torch.broadcast_shapes(x.shape[:-2], y.shape[:-2])
+    x = x.expand(*batch, *x.shape[-2:])
+    y = y.expand(*batch, *y.shape[-2:])
+    return _PairwiseEuclidean.apply(x, y).to(_F64)
+
+
+def _pairwise_euclidean_reference(x: Tensor, y: Tensor) -> Tensor:
+    """``|x_i - y_j|`` in plain differentiable ops (float64, ``(..., N, M)``): forms the ``(..., N, M, D)``
+    differences, which a compiler fuses into the reduction."""
+    return plain_norm64(x.unsqueeze(-2) - y.unsqueeze(-3), -1).squeeze(-1)
+
+
+class _PairwiseEuclidean(torch.autograd.Function):
+    """``torch.cdist(x, y)`` with exact differences, for ``x: (..., N, D)``, ``y: (..., M, D)`` of one batch
+    shape. First-order backward: torch's ``_cdist_backward`` (no ``(N, M, D)`` buffer). Under
+    ``create_graph=True`` (torch's own cdist has no double backward): the vector-Jacobian product of
+    :func:`_pairwise_euclidean_reference`, differentiable again."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, y: Tensor) -> Tensor:
+        d = torch.cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist")
+        ctx.save_for_backward(x, y, d)
+        return d
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        x, y, d = ctx.saved_tensors
+        if torch.is_grad_enabled():
+            gx, gy = reference_vjp(
+                lambda a, b: _pairwise_euclidean_reference(a, b).to(x.dtype), (x, y), ctx.needs_input_grad, g
+            )
+            return gx, gy
+        gx = gy = None
+        if ctx.needs_input_grad[0]:
+            gx = torch.ops.aten._cdist_backward(g.contiguous(), x.contiguous(), y.contiguous(), 2.0, d)
+        if ctx.needs_input_grad[1]:
+            gy = torch.ops.aten._cdist_backward(
+                g.mT.contiguous(), y.contiguous(), x.contiguous(), 2.0, d.mT.contiguous()
+            )
+        return gx, gy
 
 
 def parallel_transport(x: Tensor, y: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -646,8 +760,8 @@ def parallel_transport(x: Tensor, y: Tensor, v: Tensor, *, c: float | Tensor = 1
 
     ``x, y, v: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y, v=v)
+    check_vectors(dim, x=x, y=y, v=v)
+    cv = as_curvature(c, x, y, v, dim=dim)
     dtype = result_dtype(x, y, v)
     gx = gap(sq_norm64(x, dim), cv, dtype)
     gy = gap(sq_norm64(y, dim), cv, dtype)
@@ -657,8 +771,8 @@ def parallel_transport(x: Tensor, y: Tensor, v: Tensor, *, c: float | Tensor = 1
 def transp0(y: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Parallel transport from the origin to ``y``: :math:`P^c_{0 \to y}(v) = (1 - c\|y\|^2)\,v`
     (``gyr[y, 0]`` is the identity). ``y, v: (..., D)`` -> ``(..., D)``."""
-    cv = as_curvature(c)
-    check_same_size(dim, y=y, v=v)
+    check_vectors(dim, y=y, v=v)
+    cv = as_curvature(c, y, v, dim=dim)
     dtype = result_dtype(y, v)
     return v.to(dtype) * gap(sq_norm64(y, dim), cv, dtype).to(dtype)
 
@@ -669,9 +783,9 @@ def inner(
     r"""Riemannian inner product of tangent vectors at ``x``: :math:`\langle u, v\rangle_x =
     (\lambda^c_x)^2\langle u, v\rangle` (``v = u`` when omitted). ``x, u, v: (..., D)`` -> ``(...)``.
     A result beyond the dtype's range (e.g. float32 vectors of norm 1e30) is honestly ``inf``."""
-    cv = as_curvature(c)
     v = u if v is None else v
-    check_same_size(dim, x=x, u=u, v=v)
+    check_vectors(dim, x=x, u=u, v=v)
+    cv = as_curvature(c, x, u, v, dim=dim)
     dtype = result_dtype(x, u, v)
     lam = 2.0 / gap(sq_norm64(x, dim), cv, dtype)
     uv = sq_norm64(u, dim) if v is u else dot64(u.to(dtype), v.to(dtype), dim)
@@ -681,8 +795,8 @@ def inner(
 def norm(x: Tensor, u: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
     r"""Riemannian norm of a tangent vector ``u`` at ``x``: :math:`\|u\|_x = \lambda^c_x\|u\|`.
     ``x, u: (..., D)`` -> ``(...)``."""
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, u=u)
+    check_vectors(dim, x=x, u=u)
+    cv = as_curvature(c, x, u, dim=dim)
     dtype = result_dtype(x, u)
     lam = 2.0 / gap(sq_norm64(x, dim), cv, dtype)
     return _finish(lam * norm64(u, dim), dtype, dim, keepdim)
@@ -697,7 +811,8 @@ def project(
     (:func:`hypgeo._numerics.max_norm`), or, with ``max_radius`` (a positive hyperbolic distance from the
     origin), :math:`\min(\tanh(\sqrt c\,r/2)/\sqrt c, \text{default})`. ``x: (..., D)`` -> ``(..., D)``.
     """
-    cv = as_curvature(c)
+    check_vectors(dim, x=x)
+    cv = as_curvature(c, x, dim=dim)
     m = 1.0 - boundary_margin(x.dtype)
     if max_radius is not None:
         if isinstance(max_radius, bool) or not isinstance(max_radius, (int, float)):
@@ -706,7 +821,7 @@ def project(
             raise ValueError(f"max_radius must be finite and > 0, got max_radius={max_radius!r}")
         rho = cv.sqrt_c * radius_to_norm(float(max_radius), cv.c)  # sqrt(c) * (allowed norm)
         m = torch.clamp_max(rho, m) if isinstance(rho, Tensor) else min(m, rho)
-    return rowwise(_rf_project, (x,), ((1,),), (0,), (cv.c, m), dim, _finish_project(cv, m))
+    return rowwise(_PROJECT, (x,), (cv.c, m), dim, _finish_project(cv, m))
 
 
 def _finish_project(cv: Curvature, m: float | Tensor):
@@ -725,6 +840,10 @@ def _rf_project(ns: list[Tensor], c: float | Tensor, m: float | Tensor) -> list[
     return [capped_ratio(m, Curvature.of(c).sqrt_c * ns[0], power=1.0)]
 
 
+#: ``project(x) = f x``, from ``|x|``.
+_PROJECT = RowOp(_rf_project, inputs=("x",), vectors={"x": {"x": 1}}, result=("x",))
+
+
 def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Point at parameter ``t`` on the geodesic from ``x`` (t = 0) to ``y`` (t = 1):
     :math:`\gamma_{x\to y}(t) = x \oplus_c (t \otimes_c ((-x) \oplus_c y)) = \exp^c_x(t\log^c_x y)`
@@ -735,8 +854,8 @@ def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0
     rounded to float32 would tilt the geodesic by 1e-7 rad, which moves a point reached from radius 16 through
     the origin by up to a unit. The result is inside the default boundary of the promoted dtype.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, y=y)
+    check_vectors(dim, x=x, y=y)
+    cv = as_curvature(c, x, y, dim=dim)
     dtype = _with_scalar(result_dtype(x, y), t)
     x64, y64 = x.to(_F64), y.to(_F64)
     u = logmap(x64, y64, c=c, dim=dim)
@@ -766,8 +885,11 @@ def weighted_midpoint(
     Returns ``(..., D)`` (``reducedim`` kept with size 1 if ``keepdim``). For many weight rows over the same
     points (attention), :func:`attention_midpoint` computes the same midpoints with matrix products.
     """
-    cv = as_curvature(c)
+    check_vectors(dim, x=x)
+    cv = as_curvature(c, x, dim=dim)
     nd = x.dim()
+    if isinstance(reducedim, bool) or not isinstance(reducedim, int) or not -nd <= reducedim < nd:
+        raise ValueError(f"weighted_midpoint: reducedim={reducedim!r} is out of range for x of shape {tuple(x.shape)}")
     dim_p, red_p = dim % nd, reducedim % nd
     if dim_p == red_p:
         raise ValueError(f"weighted_midpoint: dim={dim} and reducedim={reducedim} name the same axis of {tuple(x.shape)}")
@@ -827,12 +949,14 @@ def attention_midpoint(x: Tensor, weights: Tensor, *, c: float | Tensor = 1.0) -
     gives the origin with a zero gradient (the midpoint has no limit as the weights go to zero); rows of tiny
     positive weights have unbounded gradients: mask such rows out or give them weights.
     """
-    cv = as_curvature(c)
+    check_vectors(-1, x=x)
+    check_vectors(-1, weights=weights)
     if x.dim() < 2 or weights.dim() < 2 or weights.shape[-1] != x.shape[-2]:
         raise ValueError(
             f"attention_midpoint needs x: (..., N, D) and weights: (..., M, N) with the same N, got shapes "
             f"{tuple(x.shape)} and {tuple(weights.shape)}"
         )
+    cv = as_curvature(c, x, unit_axes=(-2, -1))
     dtype = result_dtype(x, weights)
     x = x.to(dtype)
     lam = 2.0 / gap(sq_norm64(x, -1), cv, dtype)  # (..., N, 1)
@@ -869,8 +993,8 @@ def dist2plane(
     ``signed`` keeps the sign of :math:`\langle z, a\rangle`. ``x, p, a: (..., D)`` -> ``(...)`` in the
     promoted dtype of the three.
     """
-    cv = as_curvature(c)
-    check_same_size(dim, x=x, p=p, a=a)
+    check_vectors(dim, x=x, p=p, a=a)
+    cv = as_curvature(c, x, p, a, dim=dim)
     dtype = result_dtype(x, p, a)
     x64, p64, a64 = x.to(_F64), p.to(_F64), a.to(_F64)
     gp = gap(sq_norm64(p64, dim), cv, dtype)

@@ -53,8 +53,8 @@ def test_invalid_float_curvature_raises_naming_the_value(name, bad):
 
 @pytest.mark.parametrize("name", ["mobius_add", "expmap0", "dist", "cdist", "project"])
 def test_invalid_tensor_curvature_raises_naming_the_value(name):
-    with pytest.raises(ValueError, match=r"-2\.0"):
-        CALLS[name](torch.tensor([1.0, -2.0]).reshape(2, 1))
+    with pytest.raises(ValueError, match=r"-2\.0"):  # one per row; cdist: one per batch element, (..., 1, 1)
+        CALLS[name](torch.tensor([1.0, -2.0]).reshape((2, 1, 1) if name == "cdist" else (2, 1)))
     with pytest.raises(ValueError, match="nan"):
         CALLS[name](torch.tensor(float("nan")))
     with pytest.raises(ValueError, match="floating-point"):

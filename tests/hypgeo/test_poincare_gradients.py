@@ -176,36 +176,29 @@ def test_no_grad_and_inference_mode_give_the_same_values():
             torch.testing.assert_close(op(), ref, rtol=0, atol=0)
 
 
-def test_per_row_sections_restore_the_thread_count():
-    """The row-wise ops run their per-row arithmetic single-threaded and give the thread count back, also when
-    the per-row function raises; results do not depend on the thread count."""
-    from hypgeo._numerics import _serial
-
-    n, d = 40000, 4  # above the parallel row threshold
+def test_ops_leave_the_thread_count_alone(monkeypatch):
+    """No op changes process-wide state: torch.set_num_threads is never called (the old engine set one thread
+    around its per-row sections for tensors of 32,768 rows or more); results do not depend on the thread count."""
+    n, d = 40000, 4  # above the old engine's row threshold
     x = ball_points(torch.full((n, 1), 2.0, dtype=F64), directions((n, d), 70, F64), 1.0).requires_grad_(True)
+
+    def run():
+        out = P.expmap(x, x).sum() + P.dist(x, x.flip(0)).sum() + P.mobius_add(x, x).sum() + P.logmap0(x).sum()
+        return out, torch.autograd.grad(out, x)[0]
+
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        out = P.expmap(x, x).sum() + P.dist(x, x.flip(0)).sum() + P.mobius_add(x, x).sum()
-        (g2,) = torch.autograd.grad(out, x)
-        assert torch.get_num_threads() == 2
-        with pytest.raises(ZeroDivisionError):
-            with _serial(n):
-                assert torch.get_num_threads() == 1
-                raise ZeroDivisionError
-        assert torch.get_num_threads() == 2
-        torch.set_num_threads(1)
-        out1 = P.expmap(x, x).sum() + P.dist(x, x.flip(0)).sum() + P.mobius_add(x, x).sum()
-        (g1,) = torch.autograd.grad(out1, x)
-        torch.testing.assert_close(out, out1)
+        calls = []
+        real = torch.set_num_threads
+        monkeypatch.setattr(torch, "set_num_threads", lambda k: (calls.append(k), real(k)))
+        out2, g2 = run()
+        assert calls == [] and torch.get_num_threads() == 2
+        real(1)
+        out1, g1 = run()
+        assert calls == []
+        torch.testing.assert_close(out2, out1)
         torch.testing.assert_close(g2, g1)
     finally:
+        monkeypatch.undo()
         torch.set_num_threads(before)
-
-
-def test_double_backward_is_refused_loudly():
-    """create_graph=True must not return gradients silently detached from the graph."""
-    x = torch.randn(4, 3, dtype=torch.float64, requires_grad=True)
-    d = P.dist0(P.expmap0(x)).sum()
-    with pytest.raises(RuntimeError, match="double backward"):
-        torch.autograd.grad(d, x, create_graph=True)

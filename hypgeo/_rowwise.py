@@ -1,0 +1,408 @@
+r"""The row-wise autograd engine of :mod:`hypgeo.poincare`: big tensors combined by per-row float64 factors.
+
+Most ops of the ball have the shape
+
+.. math:: \mathrm{out} = \sum_t a_t\, L_{r_t}, \qquad a = f(|L_0|, \dots, |L_{J-1}|, \text{params}),
+          \qquad L_j = \sum_k C_{jk} X_k,
+
+where the ``X_k: (..., D)`` are the inputs, the ``L_j`` fixed signed sums of them (``x``, ``y``, ``x + y``, ...),
+``f`` float64 arithmetic on ``(..., 1)`` per-row scalars (the op's formula) and ``r_t`` the vectors the factors
+multiply; or a per-row result ``f(...)`` itself (distances). A :class:`RowOp` names these coefficients per op.
+The exponential map has one extra step, ``s = x + phi v`` with a per-row ``phi`` (:class:`ShiftedRowOp`).
+
+Each op is available in two forms with the same maths:
+
+* the fast eager form (:func:`rowwise`, :func:`shifted_rowwise`): hand-written autograd Functions that take
+  float64 norms in cache-sized chunks, form the result in one buffer and, in the backward, differentiate only the
+  small per-row graph of ``f`` with autograd, then write each input's gradient into one buffer. Fresh
+  ``(..., D)`` buffers (page faults) and passes over them are what cost time on CPU. The backward is first-order
+  fast; when a differentiable backward is asked for (``create_graph=True``: double backward, Hessian-vector
+  products, gradient penalties) it is the vector-Jacobian product of the reference form, built with autograd
+  from the saved inputs, so higher derivatives are those of the formula;
+* the reference form (:func:`rowwise_reference`, :func:`shifted_rowwise_reference`): the same formula in plain
+  differentiable torch ops. It is what runs wherever :func:`hypgeo._numerics.plain_autograd` holds
+  (``torch.compile``, ``torch.export``, ``torch.jit.trace``, ``torch.func`` transforms, forward-mode AD), and the
+  oracle the tests compare the fast form with.
+
+An op's ``finish(out, bigs, norms, params, dim)`` hook (identities set exactly, the result clamped inside the
+ball) runs on the fresh result in both forms (with ``norms=None`` in the reference form, where it must work out of
+place and without reading values); autograd differentiates the formula, not the hook.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from hypgeo._numerics import eager_norm64, norm_grad_coef, plain_autograd, plain_norm64, result_dtype
+
+__all__ = [
+    "RowOp",
+    "ShiftedRowOp",
+    "reference_vjp",
+    "rowwise",
+    "rowwise_reference",
+    "shifted_rowwise",
+    "shifted_rowwise_reference",
+]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RowOp:
+    """The coefficient table of a row-wise op ``out = sum_t a_t L[result[t]]``, ``a = rowfn([|L_j|], *params)``.
+
+    Attributes:
+        rowfn: ``rowfn(norms, *params) -> list of float64 (..., 1) tensors``; ``norms`` in the order of
+            ``vectors``.
+        inputs: names of the ``(..., D)`` inputs, in call order.
+        vectors: ``name -> {input name: coefficient in {-1, 1}}``: the vectors ``L_j`` whose float64 norms feed
+            ``rowfn``, in that order (e.g. ``{"x": {"x": 1}, "s": {"x": 1, "y": 1}}`` for ``s = x + y``).
+        result: names of the vectors the factors multiply, one per factor; ``None``: ``rowfn`` returns the per-row
+            result itself (one ``(..., 1)`` tensor).
+    """
+
+    rowfn: Callable
+    inputs: tuple[str, ...]
+    vectors: dict[str, dict[str, int]]
+    result: tuple[str, ...] | None
+    #: ``combos[j][k]``: coefficient of input ``k`` in vector ``j`` (derived from ``vectors``).
+    combos: tuple[tuple[int, ...], ...] = dataclasses.field(init=False)
+    #: ``terms[t]``: index of the vector factor ``t`` multiplies (derived from ``result``).
+    terms: tuple[int, ...] | None = dataclasses.field(init=False)
+
+    def __post_init__(self) -> None:
+        names = list(self.vectors)
+        for name, coefs in self.vectors.items():
+            if not coefs or set(coefs) - set(self.inputs) or set(coefs.values()) - {-1, 1}:
+                raise ValueError(f"RowOp: vector {name!r} = {coefs} must combine inputs {self.inputs} with +-1")
+        combos = tuple(tuple(self.vectors[n].get(i, 0) for i in self.inputs) for n in names)
+        terms = None if self.result is None else tuple(names.index(r) for r in self.result)
+        object.__setattr__(self, "combos", combos)
+        object.__setattr__(self, "terms", terms)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ShiftedRowOp:
+    """``out = a_0 s + a_1 x`` with ``s = x + phi v``: the shape of the exponential map ``x (+) (phi v)``.
+
+    Attributes:
+        shift: ``shift([|x|, |v|], *params) -> phi`` (float64 ``(..., 1)``).
+        factors: ``factors([|x|, |v|, |s|], *params) -> [a_0, a_1]`` (float64 ``(..., 1)``).
+    """
+
+    shift: Callable
+    factors: Callable
+
+
+# ------------------------------------------------------------------------------------------- shared helpers
+def _combine(bigs: tuple[Tensor, ...], coefs: tuple[int, ...]) -> Tensor:
+    """``sum_k coefs[k] * bigs[k]`` for coefficients in {-1, 0, 1}, formed with as few passes as possible."""
+    terms = [(k, a) for k, a in enumerate(coefs) if a != 0]
+    (k0, a0), rest = terms[0], terms[1:]
+    if not rest:
+        return bigs[k0] if a0 == 1 else -bigs[k0]
+    if len(rest) == 1 and a0 == 1:
+        k1, a1 = rest[0]
+        return torch.add(bigs[k0], bigs[k1], alpha=a1)
+    if len(rest) == 1 and rest[0][1] == 1:
+        return torch.sub(bigs[rest[0][0]], bigs[k0])
+    out = a0 * bigs[k0]
+    for k, a in rest:
+        out = out + a * bigs[k]
+    return out
+
+
+def _rowdot(g: Tensor, v: Tensor, dim: int) -> Tensor:
+    """Per-row inner product ``<g, v>`` over ``dim`` as float64 ``(..., 1)``, accumulated in the input dtype
+    (it only feeds gradients). A batched matmul reads both tensors once and allocates no ``(..., D)`` temporary."""
+    if g.shape == v.shape and g.dim() >= 1 and dim % g.dim() == g.dim() - 1:
+        return torch.matmul(g.unsqueeze(-2), v.unsqueeze(-1)).squeeze(-1).to(torch.float64)
+    return torch.sum(g * v, dim=dim, keepdim=True, dtype=torch.float64)
+
+
+def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:
+    """``out + v * f`` in place when shapes allow (``out`` is a fresh buffer owned by the caller)."""
+    if out is None:
+        return v * f
+    if torch.broadcast_shapes(out.shape, v.shape, f.shape) == out.shape:
+        return out.addcmul_(v, f)
+    return out + v * f
+
+
+def _sum_terms(terms: list[tuple[Tensor, Tensor | None]], shape: torch.Size, dtype, device) -> Tensor:
+    """``sum v * f`` over ``terms`` (``f`` None: ``v`` itself), reduced to ``shape`` by summing broadcast dimensions.
+
+    An input that was broadcast inside an op gets terms of two kinds: big ones in the op's broadcast shape, and ones
+    already reduced to the input's own rows (the gradient through its own norm, which autograd summed over the
+    broadcast copies). Each term is summed to ``shape`` once, so a reduced term is never counted once per copy;
+    terms of one shape share one buffer (the first fresh product or the first ``f is None`` term, which the caller
+    hands over).
+    """
+    groups: dict[torch.Size, Tensor] = {}
+    for v, f in terms:
+        key = v.shape if f is None else torch.broadcast_shapes(v.shape, f.shape)
+        if key not in groups:
+            groups[key] = v if f is None else v * f
+        elif f is None:
+            groups[key] = groups[key].add_(v)
+        else:
+            groups[key] = _accumulate(groups[key], v, f)
+    total = None
+    for buf in groups.values():
+        buf = buf.sum_to_size(shape)
+        total = buf if total is None else total + buf
+    return torch.zeros(shape, dtype=dtype, device=device) if total is None else total
+
+
+def _lincomb(vs: list[Tensor], fs: list[Tensor]) -> Tensor:
+    """``sum_t fs[t] * vs[t]`` with per-row factors already in the dtype of ``vs``, in one fresh buffer."""
+    out = None
+    for v, f in zip(vs, fs):
+        out = _accumulate(out, v, f)
+    return out
+
+
+def _record(fn, ns: list[Tensor], params: tuple) -> tuple[list[Tensor], list, object]:
+    """Evaluate the per-row ``fn(ns, *params)`` recording its graph: returns the leaves (``ns`` and tensor
+    params, now requiring grad), the params as passed to ``fn``, and ``fn``'s result."""
+    with torch.enable_grad():
+        for n in ns:
+            n.requires_grad_(True)
+        params_ = tuple(p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params)
+        return [p for p in params_ if isinstance(p, Tensor)], params_, fn(ns, *params_)
+
+
+def _param_grads(is_tensor: list[bool], grads: list) -> list:
+    """Gradients for ``params`` in order: the next of ``grads`` for a tensor param, None for a float."""
+    it = iter(grads)
+    return [next(it) if t else None for t in is_tensor]
+
+
+def reference_vjp(fn: Callable, args: tuple, needs: tuple[bool, ...], g: Tensor) -> list:
+    """The vector-Jacobian product ``g^T d fn(*args)`` for the arguments with ``needs[i]``, built with autograd so
+    that it is itself differentiable (the backward under ``create_graph=True``). Every tensor argument enters
+    through its own view, so an input passed twice (``mobius_add(x, x)``) gets each slot's part once."""
+    with torch.enable_grad():
+        alias = [a.view_as(a) if isinstance(a, Tensor) else a for a in args]
+        out = fn(*alias)
+    wrt = [a for a, need in zip(alias, needs) if need]
+    grads = iter(torch.autograd.grad(out, wrt, g, create_graph=True, allow_unused=True))
+    return [next(grads) if need else None for need in needs]
+
+
+# ----------------------------------------------------------------------------------------- RowOp: two forms
+def rowwise_reference(op: RowOp, bigs: tuple[Tensor, ...], params: tuple = (), dim: int = -1, finish=None) -> Tensor:
+    """The reference form of a row-wise op: ``op``'s formula in plain differentiable torch ops (float64 norms
+    and factors, ``(..., D)`` tensors in the promoted dtype of ``bigs``), then ``finish`` with ``norms=None``."""
+    dtype = result_dtype(*bigs)
+    bigs = tuple(b.to(dtype) for b in bigs)
+    ls = [_combine(bigs, co) for co in op.combos]
+    vals = op.rowfn([plain_norm64(v, dim) for v in ls], *params)
+    if op.terms is None:
+        return vals[0]
+    out = sum(ls[t] * v.to(dtype) for t, v in zip(op.terms, vals))
+    return out if finish is None else finish(out, bigs, None, params, dim)
+
+
+def rowwise(op: RowOp, bigs: tuple[Tensor, ...], params: tuple = (), dim: int = -1, finish=None) -> Tensor:
+    """Evaluate the row-wise op ``op`` on the ``(..., D)`` inputs ``bigs`` (promoted to a common dtype).
+
+    ``params``: floats or tensors (differentiable) passed to ``op.rowfn`` after the norms, e.g. the float64
+    curvature. Returns ``(..., D)`` in the promoted dtype, or the float64 per-row result ``(..., 1)`` when
+    ``op.result`` is None.
+
+    ``finish(out, bigs, norms, params, dim) -> out``, if given, is the op's last step on the fresh result (e.g.
+    :func:`hypgeo._numerics.clamp_inside_` for an op returning points, or rows set exactly where the formula
+    rounds an identity). It runs outside autograd: the backward is that of the formula. In the reference form it
+    is called with ``norms=None`` and must then work out of place, without reading values.
+
+    Plain eager calls take the fast Function (:class:`_RowWise`); traced and transformed programs
+    (:func:`hypgeo._numerics.plain_autograd`) take :func:`rowwise_reference`.
+    """
+    dtype = result_dtype(*bigs)
+    bigs = tuple(b.to(dtype) for b in bigs)
+    if plain_autograd():
+        return rowwise_reference(op, bigs, params, dim, finish)
+    return _RowWise.apply(op, dim, finish, len(bigs), *bigs, *params)
+
+
+class _RowWise(torch.autograd.Function):
+    """The fast eager form of :func:`rowwise`. The forward records the small per-row graph of ``op.rowfn`` (shape
+    ``(..., 1)``); the first-order backward differentiates it with autograd, then forms each input's gradient as
+    ``g * (...) + sum_j w_j L_j`` in one buffer, so each big tensor is read a minimal number of times and few big
+    buffers are allocated. Under ``create_graph=True`` the backward is the reference form's vector-Jacobian
+    product instead (:func:`reference_vjp`), which autograd can differentiate again.
+    """
+
+    @staticmethod
+    def forward(ctx, op, dim, finish, k, *args):
+        bigs, params = args[:k], args[k:]
+        dtype = bigs[0].dtype
+        ls = [_combine(bigs, co) for co in op.combos]
+        ns = [eager_norm64(v, dim) for v in ls]
+        if any(ctx.needs_input_grad):
+            leaves, _, vals = _record(op.rowfn, ns, params)
+            ctx.graph = (ns, leaves, vals)
+            vals = [v.detach() for v in vals]
+        else:  # no backward will come: skip recording the per-row graph
+            vals = op.rowfn(ns, *params)
+        ctx.op, ctx.dim, ctx.k = op, dim, k
+        ctx.shapes = [b.shape for b in bigs]
+        ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
+        ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
+        ctx.save_for_backward(*bigs, *(p for p in params if isinstance(p, Tensor)), *ls)
+        if op.terms is None:
+            return vals[0]
+        out = _lincomb([ls[t] for t in op.terms], [v.to(dtype) for v in vals])
+        return out if finish is None else finish(out, bigs, ns, params, dim)
+
+    @staticmethod
+    def backward(ctx, g):
+        k, op, dim = ctx.k, ctx.op, ctx.dim
+        saved = ctx.saved_tensors
+        n_tensor_params = sum(ctx.param_is_tensor)
+        bigs, tparams, ls = saved[:k], saved[k : k + n_tensor_params], saved[k + n_tensor_params :]
+        if torch.is_grad_enabled():  # create_graph=True: a backward autograd can differentiate again
+            it = iter(tparams)
+            params = tuple(next(it) if t else f for t, f in zip(ctx.param_is_tensor, ctx.floats))
+            grads = reference_vjp(
+                lambda *a: rowwise_reference(op, a[:k], a[k:], dim), (*bigs, *params), ctx.needs_input_grad[4:], g
+            )
+            return (None, None, None, None, *grads)
+        return (None, None, None, None, *_rowwise_backward(ctx, g, ls))
+
+
+def _rowwise_backward(ctx, g: Tensor, ls: tuple[Tensor, ...]) -> list:
+    """First-order gradients of :class:`_RowWise` for its inputs and params (see the class docstring)."""
+    ns, leaves, vals_g = ctx.graph
+    op, dim, k = ctx.op, ctx.dim, ctx.k
+    dtype, nl, combos, terms = ls[0].dtype, len(op.combos), op.combos, op.terms
+    if terms is None:
+        outs, gouts = [vals_g[0]], [g]
+    else:
+        outs = vals_g
+        gouts = [_rowdot(g, ls[t], dim).sum_to_size(v.shape) for t, v in zip(terms, vals_g)]
+    # retain_graph: the per-row graph is tiny, and a second backward (retain_graph=True upstream) reuses it
+    grads = torch.autograd.grad(outs, ns + leaves, gouts, allow_unused=True, retain_graph=True)
+    gns = grads[:nl]
+    big_grads = []
+    for kk in range(k):
+        if not ctx.needs_input_grad[4 + kk]:
+            big_grads.append(None)
+            continue
+        parts = []
+        if terms is not None:
+            cs = [v.detach() * combos[t][kk] for t, v in zip(terms, vals_g) if combos[t][kk] != 0]
+            if cs:
+                parts.append((g, sum(cs).to(dtype)))
+        for j, co in enumerate(combos):
+            if co[kk] != 0 and gns[j] is not None:
+                parts.append((ls[j], norm_grad_coef(gns[j] * co[kk], ns[j].detach(), dtype)))
+        big_grads.append(_sum_terms(parts, ctx.shapes[kk], dtype, g.device))
+    return big_grads + _param_grads(ctx.param_is_tensor, grads[nl:])
+
+
+# -------------------------------------------------------------------------------- ShiftedRowOp: two forms
+def shifted_rowwise_reference(
+    op: ShiftedRowOp, x: Tensor, v: Tensor, params: tuple = (), dim: int = -1, finish=None
+) -> Tensor:
+    """The reference form of :func:`shifted_rowwise` in plain differentiable torch ops."""
+    dtype = torch.promote_types(x.dtype, v.dtype)
+    x, v = x.to(dtype), v.to(dtype)
+    nx, nv = plain_norm64(x, dim), plain_norm64(v, dim)
+    s = x + v * op.shift([nx, nv], *params).to(dtype)
+    a0, a1 = op.factors([nx, nv, plain_norm64(s, dim)], *params)
+    out = s * a0.to(dtype) + x * a1.to(dtype)
+    return out if finish is None else finish(out, (x, v), None, params, dim)
+
+
+def shifted_rowwise(op: ShiftedRowOp, x: Tensor, v: Tensor, params: tuple = (), dim: int = -1, finish=None) -> Tensor:
+    """Evaluate ``a_0 (x + phi v) + a_1 x`` (see :class:`ShiftedRowOp`): the fast Function in plain eager code,
+    :func:`shifted_rowwise_reference` where :func:`hypgeo._numerics.plain_autograd` holds.
+
+    ``finish(out, (x, v), [|x|, |v|, |s|], params, dim) -> out``: as in :func:`rowwise`.
+    """
+    dtype = torch.promote_types(x.dtype, v.dtype)
+    x, v = x.to(dtype), v.to(dtype)
+    if plain_autograd():
+        return shifted_rowwise_reference(op, x, v, params, dim, finish)
+    return _ShiftedRowWise.apply(op, dim, finish, x, v, *params)
+
+
+class _ShiftedRowWise(torch.autograd.Function):
+    """The fast eager form of :func:`shifted_rowwise`; like :class:`_RowWise` it records the per-row graph and
+    forms each gradient in one buffer, and under ``create_graph=True`` its backward is the reference form's
+    vector-Jacobian product."""
+
+    @staticmethod
+    def forward(ctx, op, dim, finish, x, v, *params):
+        dtype = x.dtype
+        nx, nv = eager_norm64(x, dim), eager_norm64(v, dim)
+        record = any(ctx.needs_input_grad)
+        if record:
+            leaves, params_, phi = _record(op.shift, [nx, nv], params)
+        else:  # no backward will come: skip recording the per-row graph
+            params_, phi = params, op.shift([nx, nv], *params)
+        s = torch.addcmul(x, v, phi.detach().to(dtype))
+        ns = eager_norm64(s, dim)
+        if record:
+            with torch.enable_grad():
+                ns.requires_grad_(True)
+                vals = op.factors([nx, nv, ns], *params_)
+            ctx.graph = (nx, nv, ns, phi, leaves, vals)
+            ctx.op, ctx.param_is_tensor = op, [isinstance(p, Tensor) for p in params]
+            ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
+            ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
+            ctx.save_for_backward(x, v, s, *(p for p in params if isinstance(p, Tensor)))
+        else:
+            vals = op.factors([nx, nv, ns], *params_)
+        out = _lincomb([s, x], [t.detach().to(dtype) for t in vals])
+        return out if finish is None else finish(out, (x, v), [nx, nv, ns], params, dim)
+
+    @staticmethod
+    def backward(ctx, g):
+        x, v, s, *tparams = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph=True: a backward autograd can differentiate again
+            it = iter(tparams)
+            params = tuple(next(it) if t else f for t, f in zip(ctx.param_is_tensor, ctx.floats))
+            op, dim = ctx.op, ctx.dim
+            grads = reference_vjp(
+                lambda x_, v_, *p: shifted_rowwise_reference(op, x_, v_, p, dim), (x, v, *params), ctx.needs_input_grad[3:], g
+            )
+            return (None, None, None, *grads)
+        return (None, None, None, *_shifted_backward(ctx, g, x, v, s))
+
+
+def _shifted_backward(ctx, g: Tensor, x: Tensor, v: Tensor, s: Tensor) -> list:
+    """First-order gradients of :class:`_ShiftedRowWise` for ``x``, ``v`` and its params."""
+    nx, nv, ns, phi, leaves, vals = ctx.graph
+    dtype, dim = x.dtype, ctx.dim
+    gouts = [_rowdot(g, s, dim).sum_to_size(vals[0].shape), _rowdot(g, x, dim).sum_to_size(vals[1].shape)]
+    g1 = torch.autograd.grad(vals, [nx, nv, ns] + leaves, gouts, allow_unused=True, retain_graph=True)
+    a0, a1 = (t.detach().to(dtype) for t in vals)
+    # gradient w.r.t. s as a big tensor; s = x + phi v passes it on to x, v and phi
+    gs = g * a0
+    if g1[2] is not None:
+        gs = _accumulate(gs, s, norm_grad_coef(g1[2], ns.detach(), dtype))
+    gphi = _rowdot(gs, v, dim)
+    g2 = torch.autograd.grad([phi], [nx, nv] + leaves, [gphi.sum_to_size(phi.shape)], allow_unused=True, retain_graph=True)
+
+    def add(p, q):
+        return q if p is None else (p if q is None else p + q)
+
+    gnx, gnv = add(g1[0], g2[0]), add(g1[1], g2[1])
+    wv = None if gnv is None else norm_grad_coef(gnv, nv.detach(), dtype)
+    wx = None if gnx is None else norm_grad_coef(gnx, nx.detach(), dtype)
+    gleaves = [add(p, q) for p, q in zip(g1[3:], g2[2:])]
+    gv = None
+    if ctx.needs_input_grad[4]:
+        gv = _sum_terms([(gs, phi.detach().to(dtype))] + ([] if wv is None else [(v, wv)]), ctx.shapes[1], dtype, g.device)
+    gx = None
+    if ctx.needs_input_grad[3]:
+        # gs is not needed any more: it becomes the buffer of the big terms
+        terms = [(gs, None), (g, a1)] + ([] if wx is None else [(x, wx)])
+        gx = _sum_terms(terms, ctx.shapes[0], dtype, g.device)
+    return [gx, gv, *_param_grads(ctx.param_is_tensor, gleaves)]
