@@ -156,7 +156,12 @@ def test_bad_arguments_raise_naming_them():
 
 
 def test_quick_mode_writes_the_table_the_json_and_the_picture(tmp_path):
-    import run
+    import importlib.util
+
+    # loaded by path under its own name: another example's run.py is also a top-level "run"
+    spec = importlib.util.spec_from_file_location("poincare_vae_run", EXAMPLE / "run.py")
+    run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run)
 
     assert run.main(["--out", str(tmp_path), "--quick"]) == 0
     payload = json.loads((tmp_path / "results.json").read_text())

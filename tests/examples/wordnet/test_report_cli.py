@@ -1,7 +1,9 @@
 """examples/wordnet: results.json records, the table beside the paper's numbers, the picture, and run.py end to end
 on the fixture database."""
 
+import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +14,11 @@ from wordnet_embed.report import PAPER, direct_hypernyms, markdown_table, record
 
 pytest.importorskip("nltk")
 
-import run  # noqa: E402  (examples/wordnet/run.py)
+# examples/wordnet/run.py, loaded by path under its own name: another example's run.py is also a top-level "run"
+_SPEC = importlib.util.spec_from_file_location(
+    "wordnet_run", Path(__file__).resolve().parents[3] / "examples" / "wordnet" / "run.py")
+run = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(run)
 
 ISSUE_KEYS = {"data", "dim", "impl", "dtype", "seed", "mean_rank", "map", "seconds", "max_radius"}
 
