@@ -267,7 +267,8 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # the 3D branch; radii 8 / 16 m and attention_style="transformer" train it much better (docs/results.md,
     # "The 3D branch at this preset"). Neighbours 8 / 4: the 4 m balls hold 6.9 of the 1024 points on average and the
     # 8 m balls 2.3 centroids, so most of 16 slots repeat a point already in the ball (a repeat changes no max-pool);
-    # 8 / 4 make a training step 1.38x faster (benchmarks/train_speed.py; the ablation study pins 16 / 16).
+    # 8 / 4 make a training step 1.31x faster (benchmarks/train_speed.py --variants bf16 bf16+n16: 119 against
+    # 91 samples/s at batch 16, one thread); the ablation study pins 16 / 16.
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
