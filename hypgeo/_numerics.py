@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 
 import torch
 import torch.autograd.forward_ad as _forward_ad
@@ -55,6 +56,7 @@ __all__ = [
     "asinh_ratio",
     "tanh_ratio",
     "check_vectors",
+    "same_size",
     "result_dtype",
     "clamp_inside_",
 ]
@@ -63,8 +65,6 @@ __all__ = [
 #: float64 precision for ``|t| < 1e-8``, so any floor far below that is exact; 1e-150 keeps its square normal.
 TINY = 1e-150
 
-#: Floor of the gap ``1 - c|x|^2`` in units of ``eps(dtype)``; see the module docstring.
-_GAP_FLOOR_IN_EPS = 0.5
 
 
 def boundary_margin(dtype: torch.dtype) -> float:
@@ -82,8 +82,9 @@ def min_gap(dtype: torch.dtype) -> float:
 
 
 def gap_floor(dtype: torch.dtype) -> float:
-    """Floor applied to the gap ``1 - c|x|^2`` of inputs, so points on or outside the sphere stay finite."""
-    return _GAP_FLOOR_IN_EPS * boundary_margin(dtype)
+    """Floor applied to the gap ``1 - c|x|^2`` of inputs, so points on or outside the sphere stay finite:
+    ``eps(dtype) / 2`` (see the module docstring)."""
+    return 0.5 * boundary_margin(dtype)
 
 
 def max_norm(c: float | Tensor, dtype: torch.dtype) -> float | Tensor:
@@ -177,7 +178,7 @@ def as_curvature(c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: t
         if not plain_autograd() and not c.is_meta:
             cd = c.detach()
             ok = torch.isfinite(cd) & (cd > 0)
-            if cd.device.type == "cpu":
+            if _host_reads_are_free(cd):
                 if not bool(ok.all()):
                     bad = cd[~ok].flatten()[:4].tolist()
                     raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got values {bad}")
@@ -190,11 +191,17 @@ def as_curvature(c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: t
     c = float(c)
     if torch.compiler.is_compiling():
         # under dynamic=True a float argument is symbolic: math.isfinite would break the graph
-        torch._check(c > 0.0, lambda: "curvature c must be > 0 (ball of curvature -c)")
-        torch._check(c < math.inf, lambda: "curvature c must be finite")
+        # (1/c > 0 rejects inf and NaN; a comparison with inf itself would specialise c to its value)
+        torch._check(c > 0.0, lambda: "curvature c must be finite and > 0 (ball of curvature -c)")
+        torch._check(1.0 / c > 0.0, lambda: "curvature c must be finite and > 0 (ball of curvature -c)")
     elif not (math.isfinite(c) and c > 0.0):
         raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got c={c!r}")
     return Curvature(c, math.sqrt(c))
+
+
+def _host_reads_are_free(t: Tensor) -> bool:
+    """Whether reading values of ``t`` on the host costs no device synchronisation (a CPU tensor)."""
+    return t.device.type == "cpu"
 
 
 def _check_c_shape(c: Tensor, points: Tensor, axes: tuple[int, ...]) -> None:
@@ -232,9 +239,19 @@ def check_vectors(dim: int, **tensors: Tensor) -> None:
             raise ValueError(f"dim={dim} is out of range for {name} of shape {tuple(t.shape)}")
         if first is None:
             first = t.shape[dim]
-        elif t.shape[dim] != first:
+        elif not same_size(t.shape[dim], first):
             shapes = ", ".join(f"{n}: {tuple(u.shape)}" for n, u in tensors.items())
             raise ValueError(f"vector dimension (dim={dim}) differs between inputs: {shapes}")
+
+
+def same_size(a, b) -> bool:
+    """``a == b`` for two sizes; under ``torch.jit.trace`` sizes are tensors, and the comparison (which only
+    guards against bad input) is made without the tracer's warning about a Python bool."""
+    if torch.jit.is_tracing():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            return bool(a == b)
+    return a == b
 
 
 class _Norm64(torch.autograd.Function):

@@ -22,6 +22,8 @@ Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -43,8 +45,8 @@ from hypgeo._numerics import (
     norm64,
     plain_autograd,
     plain_norm64,
-    radius_to_norm,
     result_dtype,
+    same_size,
     sq_norm64,
     tanh_ratio,
 )
@@ -261,6 +263,7 @@ def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1
 def mobius_cosub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius cosubtraction :math:`x oxminus_c y = x oxplus_c (-y)`; :math:`(x \oplus_c y) oxminus_c y = x`.
     ``x, y: (..., D)`` -> ``(..., D)``."""
+    check_vectors(dim, x=x, y=y)
     return mobius_coadd(x, -y, c=c, dim=dim)
 
 
@@ -317,7 +320,7 @@ def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -
     dtype = result_dtype(m, x)
     m, x = m.to(dtype), x.to(dtype)
     xl = x.movedim(dim, -1)
-    if xl.shape[-1] != m.shape[-1]:
+    if not same_size(xl.shape[-1], m.shape[-1]):
         raise ValueError(
             f"mobius_matvec: m of shape {tuple(m.shape)} takes vectors of size {m.shape[-1]}, "
             f"but x of shape {tuple(x.shape)} has size {xl.shape[-1]} along dim={dim}"
@@ -819,8 +822,13 @@ def project(
             raise ValueError(f"max_radius must be a positive float, got {max_radius!r}")
         if not (float(max_radius) > 0.0 and float(max_radius) < float("inf")):
             raise ValueError(f"max_radius must be finite and > 0, got max_radius={max_radius!r}")
-        rho = cv.sqrt_c * radius_to_norm(float(max_radius), cv.c)  # sqrt(c) * (allowed norm)
-        m = torch.clamp_max(rho, m) if isinstance(rho, Tensor) else min(m, rho)
+        # the cap on sqrt(c)|x|: sqrt(c) * radius_to_norm(r, c) = tanh(sqrt(c) r / 2); with tensor ops under
+        # torch.compile, where a float c is symbolic (math.tanh and min would specialise it to its value)
+        t = cv.sqrt_c * (float(max_radius) / 2.0)
+        if isinstance(t, Tensor) or torch.compiler.is_compiling():
+            m = torch.clamp_max(torch.tanh(torch.ones((), dtype=_F64, device=x.device) * t), m)
+        else:
+            m = min(m, math.tanh(t))
     return rowwise(_PROJECT, (x,), (cv.c, m), dim, _finish_project(cv, m))
 
 
@@ -951,7 +959,7 @@ def attention_midpoint(x: Tensor, weights: Tensor, *, c: float | Tensor = 1.0) -
     """
     check_vectors(-1, x=x)
     check_vectors(-1, weights=weights)
-    if x.dim() < 2 or weights.dim() < 2 or weights.shape[-1] != x.shape[-2]:
+    if x.dim() < 2 or weights.dim() < 2 or not same_size(weights.shape[-1], x.shape[-2]):
         raise ValueError(
             f"attention_midpoint needs x: (..., N, D) and weights: (..., M, N) with the same N, got shapes "
             f"{tuple(x.shape)} and {tuple(weights.shape)}"

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import poincare
+from hypgeo._numerics import same_size
 from hypgeo.nn.maps import Curvature
 
 __all__ = [
@@ -84,12 +85,12 @@ def _check_heads(dim: int, heads: int) -> int:
 
 def _check_nodes(x: Tensor, dim: int, mask: Tensor | None) -> None:
     """Check that ``x`` is a ``(B, N, dim)`` node set and ``mask`` a matching ``(B, N)`` bool tensor."""
-    if x.dim() != 3 or x.shape[-1] != dim:
+    if x.dim() != 3 or not same_size(x.shape[-1], dim):
         raise ValueError(f"expected nodes of shape (B, N, {dim}), got {tuple(x.shape)}")
     if mask is not None:
         if mask.dtype != torch.bool:
             raise ValueError(f"mask must be a bool tensor, got dtype {mask.dtype}")
-        if mask.shape != x.shape[:2]:
+        if mask.dim() != 2 or not all(same_size(a, b) for a, b in zip(mask.shape, x.shape[:2])):
             raise ValueError(f"mask shape {tuple(mask.shape)} does not match nodes {tuple(x.shape[:2])}")
 
 

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import poincare
+from hypgeo._numerics import same_size
 from hypgeo.nn.maps import Curvature
 
 __all__ = ["MobiusLinear", "HypMLR"]
@@ -26,7 +27,7 @@ def _check_features(name: str, value: int) -> int:
 
 
 def _check_width(x: Tensor, width: int) -> None:
-    if x.dim() == 0 or x.shape[-1] != width:
+    if x.dim() == 0 or not same_size(x.shape[-1], width):
         raise ValueError(f"expected ball points of shape (..., {width}), got {tuple(x.shape)}")
 
 

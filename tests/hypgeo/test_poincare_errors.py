@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -128,3 +129,93 @@ def test_max_norm_is_below_the_sphere_in_the_dtype():
             m = max_norm(c, dtype)
             assert m * math.sqrt(c) < 1.0
             assert torch.tensor(m * math.sqrt(c), dtype=dtype) < 1.0
+
+
+# every op with a vector axis, called with dim=d and the given points (float or not)
+def _with_dim(x, d):
+    return {
+        "mobius_add": lambda: P.mobius_add(x, x, dim=d),
+        "mobius_sub": lambda: P.mobius_sub(x, x, dim=d),
+        "mobius_scalar_mul": lambda: P.mobius_scalar_mul(2.0, x, dim=d),
+        "mobius_matvec": lambda: P.mobius_matvec(torch.eye(3), x, dim=d),
+        "mobius_coadd": lambda: P.mobius_coadd(x, x, dim=d),
+        "mobius_cosub": lambda: P.mobius_cosub(x, x, dim=d),
+        "mobius_pointwise_mul": lambda: P.mobius_pointwise_mul(X[0], x, dim=d),
+        "gyration": lambda: P.gyration(x, x, x, dim=d),
+        "conformal_factor": lambda: P.conformal_factor(x, dim=d),
+        "expmap": lambda: P.expmap(x, x, dim=d),
+        "logmap": lambda: P.logmap(x, x, dim=d),
+        "expmap0": lambda: P.expmap0(x, dim=d),
+        "logmap0": lambda: P.logmap0(x, dim=d),
+        "dist": lambda: P.dist(x, x, dim=d),
+        "dist0": lambda: P.dist0(x, dim=d),
+        "parallel_transport": lambda: P.parallel_transport(x, x, x, dim=d),
+        "transp0": lambda: P.transp0(x, x, dim=d),
+        "inner": lambda: P.inner(x, x, dim=d),
+        "norm": lambda: P.norm(x, x, dim=d),
+        "project": lambda: P.project(x, dim=d),
+        "geodesic": lambda: P.geodesic(0.5, x, x, dim=d),
+        "weighted_midpoint": lambda: P.weighted_midpoint(x, dim=d),
+        "dist2plane": lambda: P.dist2plane(x, x, x, dim=d),
+    }
+
+
+# the two ops without a dim keyword take (..., N, D) inputs
+NO_DIM = {"cdist", "attention_midpoint"}
+
+
+def test_every_op_with_a_dim_is_listed():
+    assert set(_with_dim(X, -1)) | NO_DIM == set(P.__all__)
+
+
+@pytest.mark.parametrize("name", sorted(_with_dim(X, -1)))
+@pytest.mark.parametrize("bad", [2, -3, 7])
+def test_out_of_range_dim_raises_value_error_naming_it(name, bad):
+    """Old code: IndexError from torch for the single-input ops (expmap0, dist0, ...)."""
+    with pytest.raises(ValueError, match=rf"dim={bad} is out of range for \w+ of shape \((2, 3|3,)\)"):
+        _with_dim(X, bad)[name]()
+
+
+@pytest.mark.parametrize("name", sorted(_with_dim(X, -1)))
+@pytest.mark.parametrize("dtype", [torch.int64, torch.int32, torch.bool])
+def test_integer_points_raise_value_error_naming_the_dtype(name, dtype):
+    """Old code: torch's raw vector_norm / matmul errors."""
+    with pytest.raises(ValueError, match=rf"must be a floating-point tensor, got dtype {dtype}"):
+        _with_dim(torch.ones(2, 3, dtype=dtype), -1)[name]()
+
+
+@pytest.mark.parametrize("name", sorted(NO_DIM))
+def test_integer_points_raise_in_the_pairwise_ops(name):
+    xi = torch.ones(2, 3, dtype=torch.int64)
+    call = {"cdist": lambda: P.cdist(xi, X), "attention_midpoint": lambda: P.attention_midpoint(xi, torch.ones(4, 2))}
+    with pytest.raises(ValueError, match="must be a floating-point tensor"):
+        call[name]()
+
+
+def test_non_tensor_points_raise_type_error():
+    with pytest.raises(TypeError, match="x must be a torch.Tensor, got list"):
+        P.dist0([[0.1, 0.2]])
+
+
+@pytest.mark.parametrize("name", sorted(CALLS))
+def test_curvature_not_one_per_row_raises(name):
+    """A c of shape (N,) against (N, D) points broadcast to (N, N) (old code: dist returned an (N, N) matrix);
+    cdist and attention_midpoint take one curvature per batch element, (..., 1, 1)."""
+    with pytest.raises(ValueError, match=r"curvature c of shape \(2,\) does not broadcast as \(\.\.\., 1"):
+        CALLS[name](torch.tensor([1.0, 2.0]))
+    if name in NO_DIM:
+        with pytest.raises(ValueError, match=r"curvature c of shape \(2, 1\) does not broadcast as \(\.\.\., 1, 1\)"):
+            CALLS[name](torch.tensor([[1.0], [2.0]]))
+
+
+@pytest.mark.parametrize("name", sorted(CALLS))
+@pytest.mark.parametrize("kind", [np.float16, np.float32, np.float64, np.int64, int])
+def test_numpy_and_python_number_curvatures_are_accepted(name, kind):
+    """Old code refused np.float32 (not a float subclass) while accepting np.float64."""
+    torch.testing.assert_close(CALLS[name](kind(2)), CALLS[name](2.0), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("bad", [np.float32(-1.0), np.float64("nan"), np.bool_(True)])
+def test_invalid_numpy_curvatures_raise(bad):
+    with pytest.raises(ValueError, match="curvature c"):
+        P.dist0(X, c=bad)
