@@ -8,8 +8,14 @@ docstrings cite as [HNN eq. n]).
 Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
 
 * ``x: (..., D)`` with the vector dimension at ``dim``; inputs broadcast like ordinary torch arithmetic.
-* ``c``: a positive float, or a floating tensor broadcasting against ``(..., 1)`` (differentiable). A float that
-  is <= 0 or not finite raises ValueError; a tensor is checked the same way except under ``torch.compile``.
+* ``c``: a positive number (Python or numpy), or a floating tensor broadcasting against ``(..., 1)``, one
+  curvature per row (differentiable). A number that is <= 0 or not finite raises ValueError, and so does a tensor
+  of another shape; a tensor's values are checked as :func:`hypgeo._numerics.as_curvature` says (on CPU at once,
+  elsewhere without a device synchronisation, not at all in traced or transformed programs).
+* Inputs: floating-point tensors with an axis ``dim`` (ValueError naming the input otherwise).
+* Composition: plain eager calls run the fast autograd Functions of :mod:`hypgeo._rowwise`; ``torch.compile``,
+  ``torch.export``, ``torch.jit.trace``, ``torch.func`` transforms and forward-mode AD run the same formulas as
+  plain differentiable ops; second derivatives work everywhere.
 * Precision: squared norms and inner products are accumulated in float64 and every per-row scalar (shape
   ``(..., 1)``) is computed in float64, then cast back; ``(..., D)`` tensors stay in the input dtype. See
   :mod:`hypgeo._numerics`.
