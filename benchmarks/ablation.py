@@ -64,10 +64,12 @@ DEFAULT_SEEDS = 3
 #: what the committed tables were trained with and the tiny presets have since changed: float32 (the preset now
 #: trains in bfloat16), batch 16 in one process of one thread with one loader process (now 32 over two processes),
 #: rotation targets in the world frame (now relative to the heading-gap reference), the 3D branch's 16 / 16
-#: neighbours (now 8 / 4), on the 8-training-run city with a scan a second (the default city now has 16 runs at 0.5 s)
-STUDY_TRAINING = {"amp": "none", "batch_size": 16, "processes": 1, "threads": 1, "num_workers": 1}
+#: neighbours (now 8 / 4) and FPS centroids (now the first K of uniformly sampled points), the loss's initial
+#: rotation weight gamma = 0 (now 2), on the 8-training-run city with a scan a second (the default city now has 16
+#: runs at 0.5 s); the study's caches use full FPS (``preprocess`` is replaced, not merged)
+STUDY_TRAINING = {"amp": "none", "batch_size": 16, "processes": 1, "threads": 1, "num_workers": 1, "sq_init": 0.0}
 STUDY_PREPROCESS = {"rotation_frame": "world"}
-STUDY_MODEL = {"sa_neighbours": (16, 16)}
+STUDY_MODEL = {"sa_neighbours": (16, 16), "sampling": "fps"}
 STUDY_CITY = {"runs": (8, 1, 2), "scan_interval_s": 1.0}
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
 

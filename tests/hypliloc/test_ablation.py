@@ -210,5 +210,7 @@ def test_the_study_pins_what_its_committed_tables_were_trained_with(ablation):
     config = ablation.variant_config("+metric", 0, 8)
     assert (config.amp, config.batch_size, config.processes, config.threads, config.num_workers) == (
         "none", 16, 1, 1, 1)
-    assert config.preprocess["rotation_frame"] == "world"
+    assert config.sq_init == 0.0
+    assert config.preprocess == {"projection": "sph", "rotation_frame": "world"}  # full FPS, no pool
     assert config.model_overrides["sa_neighbours"] == (16, 16)
+    assert config.model_overrides["sampling"] == "fps"

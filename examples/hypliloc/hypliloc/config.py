@@ -8,18 +8,26 @@ Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 10 epochs (validated every 2), global batch
+* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 12 epochs (validated every 2), global batch
   32 over two local processes of one intra-op thread each (``processes=2``, :mod:`hypliloc.launch`; data loaded in
-  the training processes), Adam lr 1e-3 without weight decay, cosine schedule, ``sq_init = 0``, bfloat16 autocast;
-  the cache's 1024 points by FPS over a random pool of 8192 of each scan's points. Chosen from runs on the default
-  city (16 training runs at 0.5 s, 7569 scans; docs/hypliloc.md, "The demo"): one process of one thread at batch
-  16 trained 78 samples/s and reached a test error of 21 % of the constant pose's in the 5 epochs the demo could
-  afford; two processes at global batch 32 train 1.7x as many samples per second (1.4x for one process with two
-  threads), and with the 3D branch's neighbour counts 8 / 4 (the ``tiny`` model) 10 epochs fit the same time
-  and reach 12 %. Per sample, batch 32 learns somewhat slower than 16 (2 epochs: 85 against 59-74 m); lr 2e-3 and
-  batch 8 were worse in 2-epoch runs, weight decay 5e-4 in a 10-epoch one (18.8 against 16.6 m, one seed each);
-  so were ``yaw_jitter_deg`` 30 or 180, wider heads and ``antipodal_rotation`` in earlier short runs;
-  ``view_shift_m`` 1.5 did not help an under-fitted model and costs 6 ms a sample in the loader.
+  the training processes), Adam lr 1e-3 without weight decay, cosine schedule, bfloat16 autocast, the loss's
+  initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2 at the start); the cache's 1024 points
+  sampled uniformly at random and the model's centroids the first K of them (``sampling="prefix"``). Chosen from
+  runs on the default city (16 training runs at 0.5 s, 7569 scans; docs/hypliloc.md, "The demo"): one process of
+  one thread at batch 16 trained 78 samples/s and reached a test error of 21 % of the constant pose's in the 5
+  epochs the demo could afford; two processes at global batch 32 train 1.7x as many samples per second (1.4x for
+  one process with two threads), and with the 3D branch's neighbour counts 8 / 4 (the ``tiny`` model) 10 epochs fit
+  the same time and reach 12 %. Random point sampling and prefix centroids cost a fifth of FPS's preprocessing time
+  and 6 % less per step, within seed noise of FPS at 13 epochs, and buy the twelfth epoch. The learnable weights
+  start where translation is not drowned: with ``sq_init = 0`` the rotation weight e^-gamma grows to about 3 while
+  the translation weight stays near 1 (the 3D head's untrained translation error dominates the summed error that
+  lambda tracks): 13 epochs with ``sq_init = 0`` gave a test median of 11.3 m, 12 epochs with ``sq_init = 2`` 8.0 m
+  (9.7 m with 1; yaw jitter of 5 deg traded 2.5 m of translation for a rotation mean within 3x its median). Per
+  sample, batch 32 learns somewhat slower than 16 (2 epochs: 85 against 59-74 m); lr 2e-3 and batch 8 were worse in
+  2-epoch runs, weight decay 5e-4 in a 10-epoch one (18.8 against 16.6 m, one seed each); so were
+  ``yaw_jitter_deg`` 30 or 180, wider heads and ``antipodal_rotation`` in earlier short runs, and 32 runs at 1 s or
+  64 at 2 s instead of 16 at 0.5 s; ``view_shift_m`` 1.5 did not help an under-fitted model and costs 6 ms a
+  sample in the loader.
 """
 
 from __future__ import annotations
@@ -129,13 +137,13 @@ PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
     "tiny": TrainConfig(
         model="tiny",
-        preprocess={"fps_pool": 8192},
-        epochs=10,
+        preprocess={"sampling": "random"},
+        epochs=12,
         batch_size=32,
         lr=1e-3,
         weight_decay=0.0,
         schedule="cosine",
-        sq_init=0.0,
+        sq_init=2.0,
         threads=1,
         processes=2,
         num_workers=0,

@@ -136,12 +136,12 @@ class PreprocessConfig:
 #: network takes, its rows over the sensor's whole vertical field of view (what ``hypliloc train --dataset`` makes
 #: for the ``paper`` model); "published": the bottom half of a 64 x 720 image over that field of view, our reading of
 #: the authors' crop (it keeps only the downward-looking beams: see ``hypliloc.train.prepare_data``); "tiny": the
-#: ``tiny`` model's 1024 points (FPS over a random pool of 8192, as the ``tiny`` training preset asks) and 32 x 360
-#: image.
+#: ``tiny`` model's 1024 points (uniform random sampling, as the ``tiny`` training preset asks: a fifth of FPS's cost
+#: per scan) and 32 x 360 image.
 PRESETS: dict[str, PreprocessConfig] = {
     "paper": PreprocessConfig(height=32),
     "published": PreprocessConfig(crop_bottom_half=True),
-    "tiny": PreprocessConfig(num_points=1024, height=32, width=360, crop_bottom_half=False, fps_pool=8192),
+    "tiny": PreprocessConfig(num_points=1024, sampling="random", height=32, width=360, crop_bottom_half=False),
 }
 
 

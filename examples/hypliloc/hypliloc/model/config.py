@@ -268,7 +268,10 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # "The 3D branch at this preset"). Neighbours 8 / 4: the 4 m balls hold 6.9 of the 1024 points on average and the
     # 8 m balls 2.3 centroids, so most of 16 slots repeat a point already in the ball (a repeat changes no max-pool);
     # 8 / 4 make a training step 1.31x faster (benchmarks/train_speed.py --variants bf16 bf16+n16: 119 against
-    # 91 samples/s at batch 16, one thread); the ablation study pins 16 / 16.
+    # 91 samples/s at batch 16, one thread); the ablation study pins 16 / 16. Centroids: sampling="prefix" (the
+    # first K points) on the tiny preprocessing's uniformly sampled points is a uniform random choice of centroids,
+    # free, where FPS's 128 + 32 sequential steps took 6 % of a training step; trained that way the demo's errors
+    # stayed within seed noise (docs/hypliloc.md, "The demo"); the ablation study pins "fps".
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
@@ -284,6 +287,7 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         attention_style="published",
         fusion_layout="published",
         head_hidden=(64, 32),
+        sampling="prefix",
     ),
 }
 
