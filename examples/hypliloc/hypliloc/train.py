@@ -11,6 +11,7 @@ validation mean translation error. The output directory holds::
     run.json      provenance: command line, git commit, versions, device, data and cache key, resolved configs
                   (hypliloc.provenance), plus one entry per resume
     log.jsonl     one JSON object per epoch: train loss terms, samples/s, lr, validation errors
+    learning_curve.png  validation errors per validated epoch and the training loss (after every validation)
     steps.csv     one row per optimiser step: loss terms, lr, samples/s (hypliloc.scalars)
     epochs.csv    log.jsonl flattened to scalar columns; tb/ holds the same as TensorBoard events when installed
     last.pt       everything a resume needs, after the latest epoch or at the step a Ctrl-C stopped
@@ -28,7 +29,8 @@ Optimisation (paper Sec. 4.1): Adam on the network *and* the loss's learnable we
 global batch: with ``W`` processes each one loads ``batch_size / W`` samples per step.
 
 Multi-process: ``torchrun --nproc_per_node=2 -m hypliloc.train ...`` (environment variables ``RANK``,
-``WORLD_SIZE``, ``LOCAL_RANK`` detected; backend gloo on CPU, nccl on CUDA); only rank 0 writes files.
+``WORLD_SIZE``, ``LOCAL_RANK`` detected; backend gloo on CPU, nccl on CUDA), or on one machine ``processes=N``
+(``--processes N``), which spawns the N processes itself (:mod:`hypliloc.launch`); only rank 0 writes files.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from tqdm import tqdm
 
 from hypliloc import checkpoint as ckpt_io
 from hypliloc.config import TrainConfig, add_config_arguments, config_from_args
+from hypliloc.data.dataset import PoseStats
 from hypliloc.scalars import ScalarLog
 
 #: TrainConfig fields that may differ between a run and its --resume (they do not change what is computed)
@@ -238,18 +241,20 @@ def model_inputs(batch: dict) -> tuple:
     return batch.get("points"), batch.get("image"), batch.get("bev")
 
 
-def translation_stats(dataset) -> tuple[np.ndarray, np.ndarray]:
-    """``(mean (3,), std (3,))`` of the training translations, as the dataset normalised them."""
-    stats = dataset.stats
-    if isinstance(stats, dict):
-        for mk, sk in (("t_mean", "t_std"), ("mean", "std"), ("translation_mean", "translation_std")):
-            if mk in stats and sk in stats:
-                return np.asarray(stats[mk], dtype=np.float64), np.asarray(stats[sk], dtype=np.float64)
-        raise ValueError(f"dataset.stats has no translation mean/std keys: {sorted(stats)}")
-    for mk, sk in (("t_mean", "t_std"), ("mean", "std"), ("translation_mean", "translation_std")):
-        if hasattr(stats, mk) and hasattr(stats, sk):
-            return np.asarray(getattr(stats, mk), dtype=np.float64), np.asarray(getattr(stats, sk), dtype=np.float64)
-    raise ValueError(f"cannot read the translation mean/std from dataset.stats={stats!r}")
+def pose_stats(dataset) -> PoseStats:
+    """The target normalisation of a training split (``dataset.stats``: a ``PoseStats`` or the dict form that
+    ``PoseStats.of`` reads)."""
+    return PoseStats.of(dataset.stats)
+
+
+def write_learning_curve(log_path: Path, png: Path) -> None:
+    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: a temporary file, then renamed)."""
+    from hypliloc.plots import learning_curve_figure
+
+    records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    tmp = png.with_name(f".{png.stem}.{os.getpid()}.tmp.png")
+    learning_curve_figure(records, tmp, title=f"{png.parent.name}: validation error per epoch")
+    os.replace(tmp, png)
 
 
 def make_optimizer(params, config: TrainConfig) -> torch.optim.Optimizer:
@@ -313,6 +318,17 @@ def train(
     out_dir = Path(out_dir)
     if keep_last < 0:
         raise ValueError(f"keep_last must be >= 0, got {keep_last}")
+    if config.processes > 1 and int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        if any(x is not None for x in (model, loss_fn, datasets, validate)):
+            raise ValueError("processes > 1 starts new processes, which build the model, loss and data from the "
+                             "configuration: pass no model, loss_fn, datasets or validate (or use processes=1)")
+        if config.batch_size % config.processes:
+            raise ValueError(f"batch_size={config.batch_size} is not divisible by processes={config.processes}")
+        from hypliloc.launch import launch_local
+
+        return launch_local(config.processes, dict(
+            config=config, data=data, out_dir=out_dir, resume=resume, progress=progress, stop_after=stop_after,
+            overwrite=overwrite, keep_last=keep_last, command=list(sys.argv if command is None else command)))
     if config.threads:
         torch.set_num_threads(config.threads)
     device = resolve_device(config.device, int(os.environ.get("LOCAL_RANK", "0")))
@@ -344,7 +360,7 @@ def train(
         print(f"note: the training split has {len(train_ds)} samples, fewer than batch_size={config.batch_size}: "
               f"batches of {batch_size} this run", file=sys.stderr, flush=True)
     per_rank_batch = batch_size // info.world_size
-    stats = translation_stats(train_ds)
+    stats = pose_stats(train_ds)
     if validate is None:
         from hypliloc.evaluate import validate
 
@@ -399,7 +415,7 @@ def train(
             "model": step_module.model.state_dict(),
             "loss": step_module.loss_fn.state_dict(),
             "best": best,
-            "stats": {"t_mean": torch.from_numpy(stats[0]), "t_std": torch.from_numpy(stats[1])},
+            "stats": stats.to_state(),
             "data": identity,
         }
         if full:  # what a resume needs beyond the weights (best.pt leaves it out)
@@ -534,6 +550,8 @@ def train(
                 with open(log_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
                 scalars.epoch(record)
+                if "val" in record:
+                    write_learning_curve(log_path, out_dir / "learning_curve.png")
                 done = epoch + 1 - start_epoch
                 eta = (time.perf_counter() - run_start) / done * (end_epoch - epoch - 1)
                 print(epoch_summary(record, config.epochs, eta), file=sys.stderr, flush=True)
@@ -677,7 +695,7 @@ def _truncate_log(log_path: Path, epochs_done: int) -> None:
 #: what a run has produced once it trained an epoch (a directory holding any of them, or an epoch-NNNN.pt, holds
 #: a run); the other files of a run directory are written at its start and rewritten by the next
 RESULT_FILES = ("last.pt", "best.pt", "log.jsonl")
-RUN_FILES = RESULT_FILES + ("config.json", "config.toml", "run.json", "steps.csv", "epochs.csv")
+RUN_FILES = RESULT_FILES + ("config.json", "config.toml", "run.json", "steps.csv", "epochs.csv", "learning_curve.png")
 
 
 def claim_run_dir(out_dir: Path, overwrite: bool) -> None:
@@ -704,9 +722,9 @@ def claim_run_dir(out_dir: Path, overwrite: bool) -> None:
                 (out_dir / name).unlink()
 
 
-def check_resume(state: dict, config: TrainConfig, last_path: Path, train_ds, stats: tuple) -> None:
+def check_resume(state: dict, config: TrainConfig, last_path: Path, train_ds, stats: PoseStats) -> None:
     """Refuse a resume that would not continue the same run: other configuration fields (beyond
-    ``RESUMABLE_CHANGES``), other data (another cache key, or other translation statistics), or a change of
+    ``RESUMABLE_CHANGES``), other data (another cache key, or other target statistics), or a change of
     ``epochs`` under the cosine schedule."""
     changed = [k for k in _diff_config(state["config"], config.to_dict()) if k not in RESUMABLE_CHANGES]
     if changed:
@@ -715,13 +733,12 @@ def check_resume(state: dict, config: TrainConfig, last_path: Path, train_ds, st
     if mismatch:
         raise ValueError(f"--resume on other data: {mismatch}; resume with the same --data, or start a new --out")
     saved = state.get("stats")
-    if saved is not None and not (
-        np.allclose(saved["t_mean"].numpy(), stats[0], rtol=0, atol=1e-9)
-        and np.allclose(saved["t_std"].numpy(), stats[1], rtol=0, atol=1e-9)
-    ):
+    if saved is not None and not PoseStats.of(saved).same_as(stats):
+        saved = PoseStats.of(saved)
         raise ValueError(
-            f"--resume on other data: {last_path} was trained with translation mean {saved['t_mean'].tolist()} / "
-            f"std {saved['t_std'].tolist()}, the data given has {stats[0].tolist()} / {stats[1].tolist()}"
+            f"--resume on other data: {last_path} was trained with translation mean {saved.mean.tolist()} / "
+            f"std {saved.std.tolist()} / rotation reference {saved.rotation_ref.tolist()}, the data given has "
+            f"{stats.mean.tolist()} / {stats.std.tolist()} / {stats.rotation_ref.tolist()}"
         )
     if config.schedule == "cosine" and state["config"]["epochs"] != config.epochs:
         raise ValueError(f"cannot change epochs ({state['config']['epochs']} -> {config.epochs}) with the cosine schedule")
