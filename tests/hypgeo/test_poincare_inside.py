@@ -11,6 +11,7 @@ import math
 
 import pytest
 import torch
+import torch.autograd.forward_ad as fwAD
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -146,3 +147,30 @@ def test_layer_outputs_stay_inside(dtype, c):
                 p.mul_(30.0)
         inp = torch.randn(2, 9, 16, dtype=dtype) * 1e3 if isinstance(layer, ToPoincare) else x
         assert outside(layer(inp), c) == 0, type(layer).__name__
+
+
+@settings(max_examples=20, deadline=None)
+@given(**CASE)
+def test_point_ops_stay_inside_in_traced_and_transformed_programs(dtype, c, seed, diameter):
+    """The reference form that torch.compile / torch.export / torch.func / forward-mode AD run (one final pass
+    without a data-dependent test) keeps points inside too. Old code (issue 13's one pass, factor ``m/|y|``): a
+    row a fraction of an ulp beyond the boundary kept its factor rounded to 1 and stayed outside (hundreds of rows
+    per op here, ``project`` included)."""
+    x = near_boundary(64, 6, c, dtype, seed, diameter)
+    y = near_boundary(64, 6, c, dtype, seed + 1, diameter)
+    v = steps(x, c, seed, diameter)
+    with fwAD.dual_level():  # plain_autograd() holds: the ops take their reference form
+        results = {
+            "expmap": P.expmap(x, v, c=c),
+            "expmap0": P.expmap0(v, c=c),
+            "mobius_add": P.mobius_add(x, -y, c=c),
+            "mobius_sub": P.mobius_sub(x, y, c=c),
+            "mobius_coadd": P.mobius_coadd(x, -x, c=c),
+            "mobius_scalar_mul": P.mobius_scalar_mul(1e6, x, c=c),
+            "geodesic": P.geodesic(2.0, x, y, c=c),
+            "project": P.project(x * 3, c=c),
+            "weighted_midpoint": P.weighted_midpoint(x.view(4, 16, 6), c=c),
+        }
+    for name, out in results.items():
+        assert outside(out, c) == 0, name
+    assert outside(torch.func.vmap(lambda r: P.project(r * 3, c=c))(x), c) == 0
