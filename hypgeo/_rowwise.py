@@ -132,15 +132,30 @@ def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:
     return out + v * f
 
 
-def _sum_terms(terms: list[tuple[Tensor, Tensor | None]], shape: torch.Size, dtype, device) -> Tensor:
+def _sum_terms(
+    terms: list[tuple[Tensor, Tensor | None]], shape: torch.Size, dtype, device, out: Tensor | None = None
+) -> Tensor:
     """``sum v * f`` over ``terms`` (``f`` None: ``v`` itself), reduced to ``shape`` by summing broadcast dimensions.
 
     An input that was broadcast inside an op gets terms of two kinds: big ones in the op's broadcast shape, and ones
     already reduced to the input's own rows (the gradient through its own norm, which autograd summed over the
     broadcast copies). Each term is summed to ``shape`` once, so a reduced term is never counted once per copy;
     terms of one shape share one buffer (the first fresh product or the first ``f is None`` term, which the caller
-    hands over).
+    hands over). ``out``: a buffer of ``shape`` to write the sum into when every term has that shape (a row block
+    of the whole gradient, :func:`_row_blocks`); the first ``f is None`` term may be ``out`` itself.
     """
+    if out is not None:
+        if not terms:
+            return out.zero_()
+        for i, (v, f) in enumerate(terms):
+            if f is None:
+                if v is not out:
+                    out.copy_(v)
+            elif i == 0:
+                torch.mul(v, f, out=out)
+            else:
+                out.addcmul_(v, f)
+        return out
     groups: dict[torch.Size, Tensor] = {}
     for v, f in terms:
         key = v.shape if f is None else torch.broadcast_shapes(v.shape, f.shape)
@@ -157,12 +172,63 @@ def _sum_terms(terms: list[tuple[Tensor, Tensor | None]], shape: torch.Size, dty
     return torch.zeros(shape, dtype=dtype, device=device) if total is None else total
 
 
-def _lincomb(vs: list[Tensor], fs: list[Tensor]) -> Tensor:
-    """``sum_t fs[t] * vs[t]`` with per-row factors already in the dtype of ``vs``, in one fresh buffer."""
-    out = None
+def _lincomb(vs: list[Tensor], fs: list[Tensor], out: Tensor | None = None) -> Tensor:
+    """``sum_t fs[t] * vs[t]`` with per-row factors already in the dtype of ``vs``, in one fresh buffer (or in
+    ``out``, of the result's shape)."""
+    if out is not None:
+        torch.mul(vs[0], fs[0], out=out)
+        for v, f in zip(vs[1:], fs[1:]):
+            out.addcmul_(v, f)
+        return out
+    acc = None
     for v, f in zip(vs, fs):
-        out = _accumulate(out, v, f)
-    return out
+        acc = _accumulate(acc, v, f)
+    return acc
+
+
+#: Rows per block of the per-row float64 sections (see :func:`_row_blocks`): ATen runs an elementwise op as a
+#: parallel region once it has more than 32,768 elements (``at::internal::GRAIN_SIZE``), so per-row ops on a block
+#: run on the calling thread.
+_ROW_BLOCK = 1 << 15
+
+
+def _row_blocks(bigs: tuple[Tensor, ...], params: tuple, dim: int) -> list[slice] | None:
+    """Row slices for evaluating an op block by block, or None to evaluate it in one piece.
+
+    With more than one intra-op thread, every op on a ``(N, 1)`` float64 tensor of more than 32,768 rows is an ATen
+    parallel region, and a fast op has 50-200 of them (the per-row formula, its recorded backward, the final
+    checks). Each region waits for all threads; on a loaded machine a descheduled thread makes each wait
+    milliseconds (measured: 20 multiplies of 262,144 float64 rows, 2 threads, load 11: median 3.7 s in one piece,
+    0.15 s in blocks of 32,768 rows). Blocks of :data:`_ROW_BLOCK` rows run each per-row op on the calling thread,
+    without touching the process's thread count, while the ``(rows, D)`` work of a block stays parallel.
+
+    Blocks are used for CPU tensors of one shape (no broadcasting between inputs), contiguous, reduced over their
+    last axis, with more than one block of rows, tensor params of one element, and more than one intra-op
+    thread (with one there is no parallel region to avoid). Slices index the rows of ``t.view(-1, D)``.
+    """
+    x = bigs[0]
+    if _intra_op_threads() < 2 or x.device.type != "cpu" or x.dim() < 2 or dim % x.dim() != x.dim() - 1:
+        return None
+    if any(b.shape != x.shape or not b.is_contiguous() for b in bigs):
+        return None
+    if any(isinstance(p, Tensor) and (p.numel() != 1 or p.dim() > x.dim()) for p in params):
+        return None
+    rows = x.numel() // max(x.shape[-1], 1)
+    if rows <= _ROW_BLOCK or x.shape[-1] == 0:
+        return None
+    return [slice(i, min(i + _ROW_BLOCK, rows)) for i in range(0, rows, _ROW_BLOCK)]
+
+
+def _intra_op_threads() -> int:
+    """torch's intra-op thread count (read, never set)."""
+    return torch.get_num_threads()
+
+
+def _finish_block(finish, out: Tensor, bigs: tuple, norms: list, params: tuple, dim: int) -> None:
+    """Run an op's ``finish`` hook on a row block ``out`` of the result, keeping its values in ``out``."""
+    res = finish(out, bigs, norms, params, dim)
+    if res is not out:
+        out.copy_(res)
 
 
 def _record(fn, ns: list[Tensor], params: tuple) -> tuple[list[Tensor], list, object]:
@@ -240,24 +306,34 @@ class _RowWise(torch.autograd.Function):
     @staticmethod
     def forward(ctx, op, dim, finish, k, *args):
         bigs, params = args[:k], args[k:]
-        dtype = bigs[0].dtype
         ls = [_combine(bigs, co) for co in op.combos]
-        ns = [eager_norm64(v, dim) for v in ls]
-        if any(ctx.needs_input_grad):
-            leaves, _, vals = _record(op.rowfn, ns, params)
-            ctx.graph = (ns, leaves, vals)
-            vals = [v.detach() for v in vals]
-        else:  # no backward will come: skip recording the per-row graph
-            vals = op.rowfn(ns, *params)
         ctx.op, ctx.dim, ctx.k = op, dim, k
         ctx.shapes = [b.shape for b in bigs]
         ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
         ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
         ctx.save_for_backward(*bigs, *(p for p in params if isinstance(p, Tensor)), *ls)
-        if op.terms is None:
-            return vals[0]
-        out = _lincomb([ls[t] for t in op.terms], [v.to(dtype) for v in vals])
-        return out if finish is None else finish(out, bigs, ns, params, dim)
+        record = any(ctx.needs_input_grad)
+        ctx.blocks = _row_blocks(bigs, params, dim)
+        if ctx.blocks is None:
+            out, ctx.graph = _rowwise_forward(op, bigs, ls, params, dim, finish, record)
+            return out
+        d = bigs[0].shape[-1]
+        bigs2, ls2 = [b.view(-1, d) for b in bigs], [v.view(-1, d) for v in ls]
+        row_shape = bigs[0].shape[:-1] + (1,)
+        out = torch.empty(
+            row_shape if op.terms is None else bigs[0].shape,
+            dtype=torch.float64 if op.terms is None else bigs[0].dtype,
+            device=bigs[0].device,
+        )
+        out2 = out.view(-1, out.shape[-1])
+        graphs = []
+        for sl in ctx.blocks:
+            _, graph = _rowwise_forward(
+                op, tuple(b[sl] for b in bigs2), [v[sl] for v in ls2], params, -1, finish, record, out2[sl]
+            )
+            graphs.append(graph)
+        ctx.graph = graphs
+        return out
 
     @staticmethod
     def backward(ctx, g):
@@ -272,13 +348,56 @@ class _RowWise(torch.autograd.Function):
                 lambda *a: rowwise_reference(op, a[:k], a[k:], dim), (*bigs, *params), ctx.needs_input_grad[4:], g
             )
             return (None, None, None, None, *grads)
-        return (None, None, None, None, *_rowwise_backward(ctx, g, ls))
+        if ctx.blocks is None:
+            return (None, None, None, None, *_rowwise_backward(ctx, ctx.graph, g, ls, ctx.shapes, dim))
+        d = bigs[0].shape[-1]
+        g2, ls2 = g.reshape(-1, g.shape[-1]), [v.view(-1, d) for v in ls]
+        outs = [torch.empty_like(b) if need else None for b, need in zip(bigs, ctx.needs_input_grad[4:])]
+        outs2 = [None if o is None else o.view(-1, d) for o in outs]
+        total = None
+        for sl, graph in zip(ctx.blocks, ctx.graph):
+            n = sl.stop - sl.start
+            grads = _rowwise_backward(
+                ctx, graph, g2[sl], [v[sl] for v in ls2], [(n, d)] * k, -1, [None if o is None else o[sl] for o in outs2]
+            )
+            pgrads = grads[k:]
+            total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
+        return (None, None, None, None, *outs, *total)
 
 
-def _rowwise_backward(ctx, g: Tensor, ls: tuple[Tensor, ...]) -> list:
-    """First-order gradients of :class:`_RowWise` for its inputs and params (see the class docstring)."""
-    ns, leaves, vals_g = ctx.graph
-    op, dim, k = ctx.op, ctx.dim, ctx.k
+def _rowwise_forward(op, bigs, ls, params, dim, finish, record: bool, out: Tensor | None = None):
+    """The forward of :class:`_RowWise` on whole tensors, or on one row block with the result written into
+    ``out`` (:func:`_row_blocks`). Returns the result (``out`` when given) and the per-row graph for the backward
+    (None unless ``record``)."""
+    dtype = bigs[0].dtype
+    ns = [eager_norm64(v, dim) for v in ls]
+    graph = None
+    if record:
+        leaves, _, vals = _record(op.rowfn, ns, params)
+        graph = (ns, leaves, vals)
+        vals = [v.detach() for v in vals]
+    else:  # no backward will come: skip recording the per-row graph
+        vals = op.rowfn(ns, *params)
+    if op.terms is None:
+        if out is None:
+            return vals[0], graph
+        out.copy_(vals[0])
+        return out, graph
+    res = _lincomb([ls[t] for t in op.terms], [v.to(dtype) for v in vals], out)
+    if finish is None:
+        return res, graph
+    if out is None:
+        return finish(res, bigs, ns, params, dim), graph
+    _finish_block(finish, out, bigs, ns, params, dim)
+    return out, graph
+
+
+def _rowwise_backward(ctx, graph, g: Tensor, ls, shapes, dim: int, into: list | None = None) -> list:
+    """First-order gradients of :class:`_RowWise` for its inputs and params (see the class docstring), from the
+    per-row ``graph`` of the whole op or of one row block (then written into the blocks ``into`` of the input
+    gradients; ``shapes``: the inputs' shapes as seen by ``graph``)."""
+    ns, leaves, vals_g = graph
+    op, k = ctx.op, ctx.k
     dtype, nl, combos, terms = ls[0].dtype, len(op.combos), op.combos, op.terms
     if terms is None:
         outs, gouts = [vals_g[0]], [g]
@@ -301,7 +420,7 @@ def _rowwise_backward(ctx, g: Tensor, ls: tuple[Tensor, ...]) -> list:
         for j, co in enumerate(combos):
             if co[kk] != 0 and gns[j] is not None:
                 parts.append((ls[j], norm_grad_coef(gns[j] * co[kk], ns[j].detach(), dtype)))
-        big_grads.append(_sum_terms(parts, ctx.shapes[kk], dtype, g.device))
+        big_grads.append(_sum_terms(parts, shapes[kk], dtype, g.device, None if into is None else into[kk]))
     return big_grads + _param_grads(ctx.param_is_tensor, grads[nl:])
 
 
@@ -339,28 +458,23 @@ class _ShiftedRowWise(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, op, dim, finish, x, v, *params):
-        dtype = x.dtype
-        nx, nv = eager_norm64(x, dim), eager_norm64(v, dim)
         record = any(ctx.needs_input_grad)
-        if record:
-            leaves, params_, phi = _record(op.shift, [nx, nv], params)
-        else:  # no backward will come: skip recording the per-row graph
-            params_, phi = params, op.shift([nx, nv], *params)
-        s = torch.addcmul(x, v, phi.detach().to(dtype))
-        ns = eager_norm64(s, dim)
-        if record:
-            with torch.enable_grad():
-                ns.requires_grad_(True)
-                vals = op.factors([nx, nv, ns], *params_)
-            ctx.graph = (nx, nv, ns, phi, leaves, vals)
-            ctx.op, ctx.param_is_tensor = op, [isinstance(p, Tensor) for p in params]
-            ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
-            ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
-            ctx.save_for_backward(x, v, s, *(p for p in params if isinstance(p, Tensor)))
+        ctx.op, ctx.param_is_tensor = op, [isinstance(p, Tensor) for p in params]
+        ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
+        ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
+        ctx.blocks = _row_blocks((x, v), params, dim)
+        if ctx.blocks is None:
+            out, s, ctx.graph = _shifted_forward(op, x, v, params, dim, finish, record)
         else:
-            vals = op.factors([nx, nv, ns], *params_)
-        out = _lincomb([s, x], [t.detach().to(dtype) for t in vals])
-        return out if finish is None else finish(out, (x, v), [nx, nv, ns], params, dim)
+            d = x.shape[-1]
+            out, s = torch.empty_like(x), torch.empty_like(x)
+            x2, v2, out2, s2 = (t.view(-1, d) for t in (x, v, out, s))
+            ctx.graph = [
+                _shifted_forward(op, x2[sl], v2[sl], params, -1, finish, record, out2[sl], s2[sl])[2] for sl in ctx.blocks
+            ]
+        if record:
+            ctx.save_for_backward(x, v, s, *(p for p in params if isinstance(p, Tensor)))
+        return out
 
     @staticmethod
     def backward(ctx, g):
@@ -373,18 +487,63 @@ class _ShiftedRowWise(torch.autograd.Function):
                 lambda x_, v_, *p: shifted_rowwise_reference(op, x_, v_, p, dim), (x, v, *params), ctx.needs_input_grad[3:], g
             )
             return (None, None, None, *grads)
-        return (None, None, None, *_shifted_backward(ctx, g, x, v, s))
+        if ctx.blocks is None:
+            return (None, None, None, *_shifted_backward(ctx, ctx.graph, g, x, v, s, ctx.dim, ctx.shapes))
+        d = x.shape[-1]
+        need_x, need_v = ctx.needs_input_grad[3], ctx.needs_input_grad[4]
+        gx, gv = (torch.empty_like(x) if need_x else None), (torch.empty_like(v) if need_v else None)
+        g2, x2, v2, s2 = g.reshape(-1, d), x.view(-1, d), v.view(-1, d), s.view(-1, d)
+        gx2, gv2 = (None if t is None else t.view(-1, d) for t in (gx, gv))
+        total = None
+        for sl, graph in zip(ctx.blocks, ctx.graph):
+            into = (None if gx2 is None else gx2[sl], None if gv2 is None else gv2[sl])
+            shape = (sl.stop - sl.start, d)
+            pgrads = _shifted_backward(ctx, graph, g2[sl], x2[sl], v2[sl], s2[sl], -1, (shape, shape), into)[2:]
+            total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
+        return (None, None, None, gx, gv, *total)
 
 
-def _shifted_backward(ctx, g: Tensor, x: Tensor, v: Tensor, s: Tensor) -> list:
-    """First-order gradients of :class:`_ShiftedRowWise` for ``x``, ``v`` and its params."""
-    nx, nv, ns, phi, leaves, vals = ctx.graph
-    dtype, dim = x.dtype, ctx.dim
+def _shifted_forward(op, x, v, params, dim, finish, record: bool, out: Tensor | None = None, s: Tensor | None = None):
+    """The forward of :class:`_ShiftedRowWise` on whole tensors, or on one row block with the result and ``s``
+    written into ``out`` and ``s`` (:func:`_row_blocks`). Returns the result, ``s`` and the per-row graph for the
+    backward (None unless ``record``)."""
+    dtype = x.dtype
+    nx, nv = eager_norm64(x, dim), eager_norm64(v, dim)
+    if record:
+        leaves, params_, phi = _record(op.shift, [nx, nv], params)
+    else:  # no backward will come: skip recording the per-row graph
+        params_, phi = params, op.shift([nx, nv], *params)
+    s = torch.addcmul(x, v, phi.detach().to(dtype), out=s)
+    ns = eager_norm64(s, dim)
+    graph = None
+    if record:
+        with torch.enable_grad():
+            ns.requires_grad_(True)
+            vals = op.factors([nx, nv, ns], *params_)
+        graph = (nx, nv, ns, phi, leaves, vals)
+    else:
+        vals = op.factors([nx, nv, ns], *params_)
+    res = _lincomb([s, x], [t.detach().to(dtype) for t in vals], out)
+    if finish is not None:
+        if out is None:
+            res = finish(res, (x, v), [nx, nv, ns], params, dim)
+        else:
+            _finish_block(finish, out, (x, v), [nx, nv, ns], params, dim)
+    return res, s, graph
+
+
+def _shifted_backward(ctx, graph, g: Tensor, x: Tensor, v: Tensor, s: Tensor, dim: int, shapes, into=(None, None)) -> list:
+    """First-order gradients of :class:`_ShiftedRowWise` for ``x``, ``v`` and its params, from the per-row
+    ``graph`` of the whole op or of one row block (then written into the blocks ``into`` of the gradients of ``x``
+    and ``v``; ``shapes``: the shapes of ``x`` and ``v`` as seen by ``graph``)."""
+    nx, nv, ns, phi, leaves, vals = graph
+    dtype = x.dtype
     gouts = [_rowdot(g, s, dim).sum_to_size(vals[0].shape), _rowdot(g, x, dim).sum_to_size(vals[1].shape)]
     g1 = torch.autograd.grad(vals, [nx, nv, ns] + leaves, gouts, allow_unused=True, retain_graph=True)
     a0, a1 = (t.detach().to(dtype) for t in vals)
-    # gradient w.r.t. s as a big tensor; s = x + phi v passes it on to x, v and phi
-    gs = g * a0
+    # gradient w.r.t. s as a big tensor; s = x + phi v passes it on to x, v and phi. It becomes the buffer of the
+    # gradient of x at the end, so in a row block it is formed in that block from the start.
+    gs = g * a0 if into[0] is None or into[0].shape != torch.broadcast_shapes(g.shape, a0.shape) else torch.mul(g, a0, out=into[0])
     if g1[2] is not None:
         gs = _accumulate(gs, s, norm_grad_coef(g1[2], ns.detach(), dtype))
     gphi = _rowdot(gs, v, dim)
@@ -399,10 +558,10 @@ def _shifted_backward(ctx, g: Tensor, x: Tensor, v: Tensor, s: Tensor) -> list:
     gleaves = [add(p, q) for p, q in zip(g1[3:], g2[2:])]
     gv = None
     if ctx.needs_input_grad[4]:
-        gv = _sum_terms([(gs, phi.detach().to(dtype))] + ([] if wv is None else [(v, wv)]), ctx.shapes[1], dtype, g.device)
+        gv = _sum_terms([(gs, phi.detach().to(dtype))] + ([] if wv is None else [(v, wv)]), shapes[1], dtype, g.device, into[1])
     gx = None
     if ctx.needs_input_grad[3]:
         # gs is not needed any more: it becomes the buffer of the big terms
         terms = [(gs, None), (g, a1)] + ([] if wx is None else [(x, wx)])
-        gx = _sum_terms(terms, ctx.shapes[0], dtype, g.device)
+        gx = _sum_terms(terms, shapes[0], dtype, g.device, into[0])
     return [gx, gv, *_param_grads(ctx.param_is_tensor, gleaves)]

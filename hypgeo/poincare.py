@@ -454,12 +454,20 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
               \frac{v}{\sqrt c\|v\|}\Big)
 
     The second summand ``w`` is never rounded to the input dtype on its own: its gap
-    :math:`1 - \tanh^2 = \operatorname{sech}^2` is exact and only ``x + w`` is formed.
+    :math:`1 - \tanh^2 = \operatorname{sech}^2` is exact and only ``x + w`` is formed. Rows where rounding ``x + w``
+    would be amplified (long steps from near the boundary back through the origin) are recomputed in float64
+    (:func:`_expmap_fixup`); in traced or transformed programs, where that data-dependent step is not available,
+    inputs below float64 are evaluated in float64 throughout and rounded once.
     ``x, v: (..., D)`` -> ``(..., D)``.
     """
     check_vectors(dim, x=x, v=v)
     cv = as_curvature(c, x, v, dim=dim)
     dtype = result_dtype(x, v)
+    if dtype != _F64 and plain_autograd():
+        # traced / transformed programs skip the eager recomputation of ill-conditioned rows (_expmap_fixup, which
+        # reads values); evaluating the whole step in float64 and rounding once keeps the full travel instead
+        out = shifted_rowwise(_EXPMAP, x.to(_F64), v.to(_F64), (cv.c, _F64), dim, _finish_expmap(cv, _F64))
+        return _inside(out.to(dtype), cv, dim)
     return shifted_rowwise(_EXPMAP, x, v, (cv.c, dtype), dim, _finish_expmap(cv, dtype))
 
 
