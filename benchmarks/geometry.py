@@ -14,8 +14,11 @@ One run measures three tables and prints them as markdown (and writes them with 
 Usage::
 
     python benchmarks/geometry.py [--out runs/demo/geometry.md] [--quick] [--repeats N] [--threads N]
+                                  [--docs docs/numerics.md]
 
-``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing).
+``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing). ``--docs PATH`` also writes the report
+into ``PATH`` between the markers ``<!-- geometry-threads-N:begin -->`` and ``<!-- geometry-threads-N:end -->``,
+``N`` the intra-op thread count of the run (docs/numerics.md has one pair per thread count it shows).
 """
 
 from __future__ import annotations
@@ -306,12 +309,24 @@ def run(cfg: BenchConfig, command: str) -> str:
     return render(cfg, accuracy_table(cfg), range_table(cfg), speed_table(cfg), command, started, machine)
 
 
+def write_into_docs(path: Path, report: str, threads: int) -> None:
+    """Replace the text between ``<!-- geometry-threads-{threads}:begin -->`` and its ``:end`` marker in ``path``
+    with ``report``; ValueError naming the file and the marker if the pair is missing."""
+    begin, end = f"<!-- geometry-threads-{threads}:begin -->", f"<!-- geometry-threads-{threads}:end -->"
+    text = path.read_text()
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f"{path}: needs exactly one {begin} ... {end} pair for a run with {threads} thread(s)")
+    head, rest = text.split(begin)
+    path.write_text(head + begin + "\n" + report + rest[rest.index(end) :])
+
+
 def main(argv: Sequence[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
     parser.add_argument("--repeats", type=int, help="speed repeats (median reported); default 5 (2 with --quick)")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
+    parser.add_argument("--docs", type=Path, help="also write the report between this file's markers for the thread count")
     args = parser.parse_args(argv)
     if args.threads is not None:
         if args.threads < 1:
@@ -328,6 +343,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report)
+    if args.docs is not None:
+        write_into_docs(args.docs, report, torch.get_num_threads())
     return report
 
 

@@ -71,3 +71,34 @@ def test_bad_counts_are_rejected(capsys, flag):
     with pytest.raises(SystemExit):
         _load().main(["--quick", flag, "0"])
     assert f"{flag} must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_report_is_written_between_the_docs_markers_for_its_thread_count(tmp_path):
+    geometry = _load()
+    doc = tmp_path / "numerics.md"
+    doc.write_text("intro\n<!-- geometry-threads-2:begin -->\nold 2\n<!-- geometry-threads-2:end -->\n"
+                   "<!-- geometry-threads-1:begin -->\nold 1\n<!-- geometry-threads-1:end -->\ntail\n")
+    geometry.write_into_docs(doc, "# new report\n", 1)
+    assert doc.read_text() == (
+        "intro\n<!-- geometry-threads-2:begin -->\nold 2\n<!-- geometry-threads-2:end -->\n"
+        "<!-- geometry-threads-1:begin -->\n# new report\n<!-- geometry-threads-1:end -->\ntail\n"
+    )
+    with pytest.raises(ValueError, match="geometry-threads-4"):
+        geometry.write_into_docs(doc, "x", 4)
+
+
+def test_the_docs_have_a_marker_pair_per_thread_count():
+    text = (BENCHMARKS.parent / "docs" / "numerics.md").read_text()
+    for n in (1, 2):
+        assert text.count(f"<!-- geometry-threads-{n}:begin -->") == 1 and text.count(f"<!-- geometry-threads-{n}:end -->") == 1
+
+
+def test_row_blocks_benchmark_runs_and_restores_the_block_size(tmp_path):
+    import hypgeo._rowwise as engine
+
+    block = engine._ROW_BLOCK
+    out = tmp_path / "blocks.md"
+    report = load_benchmark("row_blocks").main(["--rows", "64", "--repeats", "1", "--out", str(out)])
+    assert out.read_text() == report and engine._ROW_BLOCK == block
+    rows = _table(report, "rotating within every repeat.")
+    assert [row[0] for row in rows] == ["mobius_add", "expmap", "expmap0", "logmap0", "dist"]

@@ -17,11 +17,13 @@ import pytest
 import torch
 
 from hypgeo import PoincareBall
+from hypgeo import poincare as P
 from hypgeo._numerics import max_radius
 from hypgeo.nn import HypMLR, MobiusLinear, ToPoincare
 
 F32, F64 = torch.float32, torch.float64
-TOL = {F32: dict(atol=5e-5, rtol=5e-4), F64: dict(atol=1e-9, rtol=1e-7)}
+#: geoopt's tolerances: float32 (atol 5e-5, rtol 5e-4); float64 numpy's assert_allclose defaults (rtol 1e-7, atol 0)
+TOL = {F32: dict(atol=5e-5, rtol=5e-4), F64: dict(atol=0.0, rtol=1e-7)}
 CURVATURES = ["one", "scalar", "batched", "tiny"]
 
 
@@ -109,10 +111,10 @@ def test_scalar_multiplication_distributes_and_associates(ball, dtype, shape):
     r1, r2 = ((torch.rand((a.shape[0], 1) if shape == "rows" else (), generator=g) * 2 - 1).to(dtype).requires_grad_() for _ in range(2))
     res = ball.mobius_scalar_mul(r1 + r2, a)
     close(ball.mobius_add(ball.mobius_scalar_mul(r1, a), ball.mobius_scalar_mul(r2, a)), res, dtype, rtol=1e-4, atol=5e-6 if dtype == F32 else 1e-7)
-    close(ball.mobius_scalar_mul(r1, ball.mobius_scalar_mul(r2, a)), ball.mobius_scalar_mul(r1 * r2, a), dtype, rtol=1e-5, atol=1e-5 if dtype == F32 else 1e-7)
+    close(ball.mobius_scalar_mul(r1, ball.mobius_scalar_mul(r2, a)), ball.mobius_scalar_mul(r1 * r2, a), dtype, rtol=1e-5 if dtype == F32 else 1e-7, atol=1e-5 if dtype == F32 else 1e-7)
     x1 = a / a.norm(dim=-1, keepdim=True)
     x2 = ball.mobius_scalar_mul(abs(r1), a) / ball.mobius_scalar_mul(r1, a).norm(dim=-1, keepdim=True)
-    close(x1, x2, dtype, rtol=1e-5, atol=1e-6 if dtype == F32 else 1e-10)
+    close(x1, x2, dtype, rtol=1e-5 if dtype == F32 else 1e-7, atol=1e-6 if dtype == F32 else 1e-10)
     grads_finite(res, a, r1, r2, ball=ball)
 
 
@@ -127,8 +129,9 @@ def test_coaddition_and_cosubtraction_invert(ball, dtype):
 # ------------------------------------------------------------------------------------------------ geodesics
 def test_geodesic_ends_and_equal_segments(ball, dtype):
     a, b = points(ball, dtype, 11), points(ball, dtype, 12)
-    close(ball.geodesic(torch.tensor(0.0, dtype=dtype), a, b), a, dtype)
-    close(ball.geodesic(torch.tensor(1.0, dtype=dtype), a, b), b, dtype)
+    ends = dict(rtol=1e-5, atol=5e-5) if dtype == F32 else dict(rtol=1e-7, atol=1e-10)
+    close(ball.geodesic(torch.tensor(0.0, dtype=dtype), a, b), a, dtype, **ends)
+    close(ball.geodesic(torch.tensor(1.0, dtype=dtype), a, b), b, dtype, **ends)
     t = torch.linspace(0, 1, 13, dtype=dtype).view(13, 1, 1)
     gam = ball.geodesic(t, a, b)
     seg = ball.dist(gam[:-1], gam[1:], keepdim=True)
@@ -148,9 +151,9 @@ def test_geodesic_unit_has_unit_speed(ball, dtype):
 def test_expmap_logmap_invert(ball, dtype):
     a, b = points(ball, dtype, 15), points(ball, dtype, 16)
     bh = ball.expmap(a, ball.logmap(a, b))
-    close(bh, b, dtype)
+    close(bh, b, dtype, **(dict(rtol=1e-5, atol=5e-5) if dtype == F32 else {}))
     v = ball.logmap0(a)
-    close(ball.expmap0(v), a, dtype, atol=1e-5 if dtype == F32 else 1e-9, rtol=1e-5 if dtype == F32 else 1e-7)
+    close(ball.expmap0(v), a, dtype, **(dict(atol=1e-5, rtol=1e-5) if dtype == F32 else {}))
     close(ball.norm(torch.zeros_like(v), v, keepdim=True), ball.dist0(a, keepdim=True), dtype)
     grads_finite(bh + ball.dist0(a, keepdim=True), a, b, ball=ball)
 
@@ -185,9 +188,9 @@ def test_matvec_zero_and_fn_apply(ball, dtype):
     g = torch.Generator().manual_seed(20)
     m, m2 = (torch.randn(10, 10, generator=g).to(dtype) for _ in range(2))
     y = ball.mobius_fn_apply(lambda x: x @ m.T, a)
-    close(y, ball.mobius_matvec(m, a), dtype, atol=1e-5 if dtype == F32 else 1e-9)
+    close(y, ball.mobius_matvec(m, a), dtype, atol=1e-5 if dtype == F32 else 0.0)
     chain = ball.mobius_fn_apply_chain(a, lambda x: x @ m.T, lambda x: x @ m2.T)
-    close(chain, ball.mobius_matvec(m2, ball.mobius_matvec(m, a)), dtype, atol=1e-5 if dtype == F32 else 1e-9)
+    close(chain, ball.mobius_matvec(m2, ball.mobius_matvec(m, a)), dtype, atol=1e-5 if dtype == F32 else 0.0)
     grads_finite(y + chain, a, ball=ball)
 
 
@@ -254,6 +257,67 @@ def test_weighted_midpoint(lincomb, variant):
     assert torch.isfinite(a.grad).all() and torch.isfinite(ball.isp_c.grad).all()
     if variant not in ("zero", "zero_sum_posweight"):
         assert ball.isp_c.grad != 0
+
+
+# ------------------------------------------------------------------- geoopt's math-level gradient checks
+def test_project_and_maps_have_finite_gradients_over_all_magnitudes():
+    """geoopt's test_project_k_grad (and its tanh / artanh / arsinh gradient checks): inputs of magnitude 1e-15..1
+    (and 0), one curvature per row from 1e-15 to 1, gradients finite for the inputs and the curvature."""
+    mags = 10.0 ** torch.arange(-15, 1, dtype=F64)
+    inp = torch.cat([-mags.flip(0), torch.zeros(1, dtype=F64), mags]).requires_grad_()
+    vec = inp[:, None] * torch.ones(inp.shape[0], 10, dtype=F64)
+    c = torch.cat([mags.flip(0), mags[-1:], mags]).detach().requires_grad_()
+    ball = PoincareBall(c=c[:, None].detach())
+    outs = [P.project(vec, c=c[:, None]), P.expmap0(vec, c=c[:, None]), P.logmap0(P.project(vec, c=c[:, None]), c=c[:, None])]
+    sum(o.sum() for o in outs).backward()
+    assert torch.isfinite(inp.grad).all() and torch.isfinite(c.grad).all()
+    assert torch.isfinite(ball.projx(vec)).all()
+
+
+# ---------------------------------------------- geoopt's test_manifold_basic: the ball as a Riemannian manifold
+def _basic_case():
+    """geoopt's poincare_case: a float64 point of norm tanh(|e|) and a tangent vector, in dimension 3."""
+    g = torch.Generator().manual_seed(42)
+    ex, ev = (torch.randn(3, generator=g, dtype=F64) / 3 for _ in range(2))
+    return torch.tanh(ex.norm()) * ex / ex.norm(), ev
+
+
+@pytest.mark.parametrize("scaled", [False, True], ids=["ball", "Scaled"])
+@pytest.mark.parametrize("seed", range(3))
+def test_manifold_basic_properties(scaled, seed):
+    """projx keeps an inside point, proju is the identity (the tangent space is R^n) and passes the tangent check,
+    every batched call (projx, proju, retr, transp_follow_retr) equals the call on each item, expmap / logmap
+    invert to 1e-6, logmap(x, x) = 0, and dist(x, expmap(x, v)) equals norm(x, v) to geoopt's 1e-7 relative;
+    for the ball and for geoopt.Scaled(ball, 2)."""
+    torch.manual_seed(seed)
+    ball = PoincareBall().double()
+    m = geoopt.Scaled(ball, 2) if scaled else ball
+    x, v = _basic_case()
+    torch.testing.assert_close(m.projx(x), x, atol=1e-6, rtol=0)
+    m.assert_check_point_on_manifold(m.projx(x * 10))
+    pv = m.proju(x, v)
+    m.assert_check_vector_on_tangent(x, pv)
+    torch.testing.assert_close(pv, v, atol=1e-6, rtol=0)
+    xs, vs = torch.stack([x] * 4), torch.stack([v] * 4)
+    w = torch.randn(4, 3, dtype=F64)
+    ys, qs = m.retr(xs, m.proju(xs, vs)), m.transp_follow_retr(xs, m.proju(xs, vs), m.proju(xs, w))
+    m.assert_check_point_on_manifold(ys)
+    m.assert_check_vector_on_tangent(ys, qs)
+    for i in range(4):
+        torch.testing.assert_close(m.projx(xs * 10)[i], m.projx(x * 10), atol=1e-7, rtol=0)
+        torch.testing.assert_close(ys[i], m.retr(x, v), atol=1e-5, rtol=0)
+        torch.testing.assert_close(qs[i], m.transp_follow_retr(x, v, w[i]), atol=1e-5, rtol=0)
+    u = m.proju(xs, torch.randn(3, dtype=F64))
+    y = m.expmap(xs, u)
+    torch.testing.assert_close(m.expmap(xs, m.logmap(xs, y)), y, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(m.logmap(xs, xs), torch.zeros_like(xs), atol=1e-6, rtol=0)
+    torch.testing.assert_close(m.dist(x, m.expmap(x, v)), m.norm(x, v), rtol=1e-7, atol=0)
+
+
+def test_origin_of_a_product_with_the_ball():
+    """geoopt's test_origin product case: the origin of a product holding our ball is on the product."""
+    pm = geoopt.ProductManifold((geoopt.Sphere(), 10), (PoincareBall(), 3), (geoopt.Stiefel(), (20, 2)), (geoopt.Euclidean(), 43))
+    pm.assert_check_point_on_manifold(pm.origin(20, pm.n_elements))
 
 
 # --------------------------------------------------------------------------------- the manifold as an object

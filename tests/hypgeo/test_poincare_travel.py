@@ -19,6 +19,7 @@ import math
 import mpmath as mp
 import pytest
 import torch
+import torch.autograd.forward_ad as fwAD
 
 from hypgeo import poincare as P
 from hypgeo._numerics import boundary_margin, max_radius, min_gap
@@ -150,6 +151,56 @@ def test_geodesic_travels_the_whole_way_and_extrapolates(dtype, c):
                     ours = P.geodesic(t, x[None], y[None], c=c)[0]
                     e = mexpmap(vec(x), [t * a for a in u], mp.mpf(c))
                     check_endpoint(ours, vec(x), e, c, dtype, f"r0={r0} r1={r1} {kind} t={t}")
+
+
+@pytest.mark.parametrize("c", [1.0, 0.3, 4.0])
+@pytest.mark.parametrize("kind", ["inward", "outward", "random", "nearly-inward"])
+def test_float64_expmap_travels_in_full_from_the_boundary_range(c, kind):
+    """float64 starts at radius 30 and 36 (the float64 boundary is 36.7; ``expmap0`` reaches 36.07), lengths to
+    72: through the origin to the far side, and saturating beyond it."""
+    sc = math.sqrt(c)
+    for i, r0 in enumerate((30.0, 36.0)):
+        base, step = directions(kind, 4, seed=10 + i)
+        x = (math.tanh(r0 / 2) / sc * base).to(F64)
+        lam = float(P.conformal_factor(x, c=c))
+        for length in (0.5, 10.0, 25.0, 36.0, 48.0, 60.0, 72.0):
+            v = step * (length / sc) / lam
+            y = P.expmap(x[None], v[None], c=c)[0]
+            check_endpoint(y, vec(x), mexpmap(vec(x), vec(v), mp.mpf(c)), c, F64, f"r0={r0} L={length}")
+
+
+@pytest.mark.parametrize("c", [1.0, 0.3])
+def test_float64_geodesic_from_radius_36_along_a_diameter(c):
+    """Both ends at radius 36 on opposite sides of a diameter (a geodesic of length 72 through the origin)."""
+    sc = math.sqrt(c)
+    e = torch.eye(4, dtype=F64)[2]
+    for r0, r1 in ((36.0, 36.0), (36.0, 18.0), (18.0, 36.0)):
+        x = math.tanh(r0 / 2) / sc * e
+        y = -math.tanh(r1 / 2) / sc * e
+        u = mlogmap(vec(x), vec(y), mp.mpf(c))
+        for t in (-1.0, 0.25, 0.5, 0.75, 1.0, 1.5):
+            ours = P.geodesic(t, x[None], y[None], c=c)[0]
+            e_t = mexpmap(vec(x), [t * a for a in u], mp.mpf(c))
+            check_endpoint(ours, vec(x), e_t, c, F64, f"r0={r0} r1={r1} t={t}")
+
+
+@pytest.mark.parametrize("kind", ["inward", "random", "nearly-inward"])
+def test_float32_expmap_and_geodesic_travel_in_full_in_transformed_programs(kind):
+    """Traced and transformed programs (torch.compile / export / torch.func / forward-mode AD: the reference form,
+    without the eager recomputation of ill-conditioned rows) travel the whole way too. Old code: from radius 16 an
+    inward step of 30 ended at radius 1.6 instead of 14.1."""
+    for i, r0 in enumerate(START[torch.float32]):
+        base, step = directions(kind, 4, seed=i)
+        x = (math.tanh(r0 / 2) * base).to(torch.float32)
+        lam = float(P.conformal_factor(x.to(F64)))
+        for length in LENGTHS[torch.float32]:
+            v = (step * length / lam).to(torch.float32)
+            with fwAD.dual_level():
+                y = P.expmap(x[None], v[None])[0]
+                g = P.geodesic(0.5, x[None], y[None])[0]
+            check_endpoint(y, vec(x), mexpmap(vec(x), vec(v), mp.mpf(1)), 1.0, torch.float32, f"r0={r0} L={length}")
+            half = mexpmap(vec(x), [a / 2 for a in mlogmap(vec(x), vec(y), mp.mpf(1))], mp.mpf(1))
+            check_endpoint(g, vec(x), half, 1.0, torch.float32, f"geodesic r0={r0} L={length}")
 
 
 def mdist2plane(x, p, a, c):

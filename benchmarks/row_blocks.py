@@ -1,0 +1,115 @@
+"""hypgeo's row blocks against the one-piece evaluation of the same ops, beside geoopt, interleaved in one process.
+
+With more than one intra-op thread, hypgeo evaluates the per-row float64 sections of an op on more than 32,768
+rows in row blocks (``hypgeo._rowwise._row_blocks``: each per-row op then runs on the calling thread instead of
+being an ATen parallel region). This script times forward + backward of the speed table's ops
+(``benchmarks/geometry.py``: same inputs, same timer) three ways, rotating the order within every repeat so all
+three see the same machine load: geoopt, hypgeo with blocks, and hypgeo in one piece (the block size raised
+beyond the row count for those calls). It reports medians and the ratios geoopt / hypgeo for both variants.
+
+Usage::
+
+    python benchmarks/row_blocks.py [--threads 2] [--rows 262144] [--repeats 5] [--out PATH]
+
+With ``--threads 1`` no op is blocked and the two hypgeo variants are the same code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.util
+import os
+import statistics
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import torch
+
+import hypgeo._rowwise as rowwise_engine
+
+
+def _geometry():
+    """``benchmarks/geometry.py`` as a module (its inputs, calls and timer)."""
+    name = "geometry_benchmark"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("geometry.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def measure(rows: int, repeats: int) -> list[dict]:
+    """Median forward+backward seconds per op for geoopt, hypgeo in blocks and hypgeo in one piece."""
+    geo = _geometry()
+    cfg = geo.BenchConfig(speed_rows=rows, repeats=repeats)
+    balls = geo.make_balls(torch.float32)
+    inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}
+    leaves = list(inputs.values())
+    block = rowwise_engine._ROW_BLOCK
+    variants = [("geoopt", balls["geoopt"], block), ("blocks", balls["hypgeo"], block), ("one piece", balls["hypgeo"], 1 << 62)]
+    results = []
+    try:
+        for op in geo.SPEED_OPS:
+            times: dict[str, list[float]] = {name: [] for name, _, _ in variants}
+            for rep in range(geo.WARMUP + repeats):
+                for name, ball, size in variants[rep % 3 :] + variants[: rep % 3]:
+                    rowwise_engine._ROW_BLOCK = size
+                    t = geo._time_forward_backward(geo._speed_call(ball, op, inputs), leaves)
+                    if rep >= geo.WARMUP:
+                        times[name].append(t)
+            results.append({"op": op, **{name: statistics.median(ts) for name, ts in times.items()}})
+    finally:
+        rowwise_engine._ROW_BLOCK = block
+    return results
+
+
+def render(results: list[dict], command: str, started: str, load_start: float, load_end: float, rows: int, repeats: int) -> str:
+    lines = [
+        "# hypgeo row blocks vs one piece, beside geoopt",
+        "",
+        f"Command: `{command}`  ",
+        f"Started: {started}; torch {torch.__version__}, intra-op threads: {torch.get_num_threads()}, "
+        f"{os.cpu_count()} logical cores; 1-minute load average {load_start:.1f} at the start, {load_end:.1f} at the end",
+        "",
+        f"Forward + backward, {rows:,} x 64 float32, median of {repeats} after 2 warm-up calls, the three variants "
+        "rotating within every repeat.",
+        "",
+        "| op | geoopt ms | hypgeo blocks ms | hypgeo one piece ms | geoopt / blocks | geoopt / one piece |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        g, b, o = r["geoopt"], r["blocks"], r["one piece"]
+        lines.append(f"| {r['op']} | {1e3 * g:.1f} | {1e3 * b:.1f} | {1e3 * o:.1f} | {g / b:.2f}x | {g / o:.2f}x |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
+    parser.add_argument("--rows", type=int, default=262_144, help="rows of the (rows, 64) inputs")
+    parser.add_argument("--repeats", type=int, default=5, help="timed repeats per variant (median reported)")
+    parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
+    args = parser.parse_args(argv)
+    for name in ("threads", "rows", "repeats"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name} must be >= 1, got {value}")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    started = f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
+    load_start = os.getloadavg()[0]
+    results = measure(args.rows, args.repeats)
+    command = "python benchmarks/row_blocks.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    report = render(results, command.strip(), started, load_start, os.getloadavg()[0], args.rows, args.repeats)
+    print(report, end="")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report)
+    return report
+
+
+if __name__ == "__main__":
+    main()
