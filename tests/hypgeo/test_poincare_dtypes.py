@@ -85,3 +85,42 @@ def test_cdist_with_mixed_dtypes():
     d = P.cdist(x, y)
     assert d.dtype == F64 and d.shape == (3, 3)
     torch.testing.assert_close(d, P.cdist(x.double(), y), rtol=0, atol=0)
+
+
+SINGLE = {
+    "conformal_factor": lambda a, c: P.conformal_factor(a, c=c),
+    "expmap0": lambda a, c: P.expmap0(a, c=c),
+    "logmap0": lambda a, c: P.logmap0(a, c=c),
+    "dist0": lambda a, c: P.dist0(a, c=c),
+    "project": lambda a, c: P.project(a, c=c),
+}
+
+
+@pytest.mark.parametrize("name", sorted(P.__all__))
+def test_a_float64_curvature_does_not_promote(name):
+    """The curvature is a parameter, not an operand: a float64 tensor ``c`` (what a fixed-c ball holds, whatever
+    the points' dtype) leaves a float32 result float32, with float32's boundary."""
+    a = _pt(2.0, 7).float()
+    b = _pt(3.0, 8).float()
+    c = torch.tensor(0.7, dtype=F64)
+    out = SINGLE[name](a, c) if name in SINGLE else _with_c(name, a, b, c)
+    assert out.dtype == F32, (name, out.dtype)
+
+
+def _with_c(name, a, b, c):
+    """``MIXED[name]``'s call on two float32 tensors with the curvature ``c``."""
+    calls = {
+        "mobius_add": lambda: P.mobius_add(a, b, c=c), "mobius_sub": lambda: P.mobius_sub(a, b, c=c),
+        "mobius_coadd": lambda: P.mobius_coadd(a, b, c=c), "mobius_cosub": lambda: P.mobius_cosub(a, b, c=c),
+        "mobius_scalar_mul": lambda: P.mobius_scalar_mul(0.5, a, c=c),
+        "mobius_matvec": lambda: P.mobius_matvec(torch.eye(4), a, c=c),
+        "mobius_pointwise_mul": lambda: P.mobius_pointwise_mul(torch.ones(4), a, c=c),
+        "gyration": lambda: P.gyration(a, b, a, c=c), "expmap": lambda: P.expmap(a, b, c=c),
+        "logmap": lambda: P.logmap(a, b, c=c), "dist": lambda: P.dist(a, b, c=c), "cdist": lambda: P.cdist(a, b, c=c),
+        "parallel_transport": lambda: P.parallel_transport(a, b, a, c=c), "transp0": lambda: P.transp0(a, b, c=c),
+        "inner": lambda: P.inner(a, b, a, c=c), "norm": lambda: P.norm(a, b, c=c),
+        "geodesic": lambda: P.geodesic(0.5, a, b, c=c), "weighted_midpoint": lambda: P.weighted_midpoint(a, torch.ones(3), c=c),
+        "attention_midpoint": lambda: P.attention_midpoint(a, torch.ones(2, 3), c=c),
+        "dist2plane": lambda: P.dist2plane(a, b, a, c=c),
+    }
+    return calls[name]()

@@ -79,8 +79,9 @@ def mdist(x, y, c):
     return 2 / mp.sqrt(c) * mp.asinh(mp.sqrt(c) * mp.sqrt(dot(d, d)) / mp.sqrt(g))
 
 
-def check_endpoint(y_ours: torch.Tensor, x, e, c: float, dtype: torch.dtype, what: str) -> None:
-    """``y_ours`` (the op's result) against the exact endpoint ``e`` reached from ``x`` (mpmath vectors)."""
+def check_endpoint(y_ours: torch.Tensor, x, e, c: float, dtype: torch.dtype, what: str, extra: float = 0.0) -> None:
+    """``y_ours`` (the op's result) against the exact endpoint ``e`` reached from ``x`` (mpmath vectors);
+    ``extra``: an absolute slack added to the distances' tolerance (see :func:`start_slack`)."""
     y = vec(y_ours)
     g_e = 1 - c * dot(e, e)
     g_y = 1 - c * dot(y, y)
@@ -90,10 +91,18 @@ def check_endpoint(y_ours: torch.Tensor, x, e, c: float, dtype: torch.dtype, wha
         assert g_y <= min_gap(dtype) + 4 * K * eps, (what, float(g_y), float(g_e))
         return
     slack = 2 * K * eps / (math.sqrt(c) * float(g_e))
+    slack += extra
     zero = [mp.mpf(0)] * len(e)
     for name, a, b in (("from origin", mdist(zero, y, c), mdist(zero, e, c)), ("from start", mdist(x, y, c), mdist(x, e, c))):
         err, tol = abs(float(a - b)), max(1e-5 * float(b), slack)
         assert err <= tol, (what, name, float(a), float(b), err, tol)
+
+
+def start_slack(x, c: float) -> float:
+    """The change of a distance when the float64 start's gap ``1 - c|x|^2`` moves by a few ulps
+    (``2 K eps / (sqrt(c) g_x)``): that gap is known only to the float64 rounding of ``c|x|^2``, 1e-3 of it at
+    radius 30 (docs/numerics.md, limits)."""
+    return 2 * K * boundary_margin(F64) / (math.sqrt(c) * float(1 - mp.mpf(c) * dot(x, x)))
 
 
 def directions(kind: str, d: int, seed: int):
@@ -153,25 +162,32 @@ def test_geodesic_travels_the_whole_way_and_extrapolates(dtype, c):
                     check_endpoint(ours, vec(x), e, c, dtype, f"r0={r0} r1={r1} {kind} t={t}")
 
 
-@pytest.mark.parametrize("c", [1.0, 0.3, 4.0])
+@pytest.mark.parametrize("c,radii", [(1.0, (30.0, 36.0)), (4.0, (30.0, 36.0)), (0.3, (30.0,))])
 @pytest.mark.parametrize("kind", ["inward", "outward", "random", "nearly-inward"])
-def test_float64_expmap_travels_in_full_from_the_boundary_range(c, kind):
+def test_float64_expmap_travels_in_full_from_the_boundary_range(c, radii, kind):
     """float64 starts at radius 30 and 36 (the float64 boundary is 36.7; ``expmap0`` reaches 36.07), lengths to
-    72: through the origin to the far side, and saturating beyond it."""
+    72: through the origin to the far side, and saturating beyond it; to within the rounding of the result and of
+    the start's own gap (:func:`start_slack`). At radius 36 that rounding is the whole gap unless the squared norm is
+    exact (c = 1 or 4 on a coordinate axis, where no slack is added); with c = 0.3 radius 30 is tested with the slack
+    of its start's rounding (its gap is known to 1e-3)."""
     sc = math.sqrt(c)
-    for i, r0 in enumerate((30.0, 36.0)):
+    for i, r0 in enumerate(radii):
         base, step = directions(kind, 4, seed=10 + i)
         x = (math.tanh(r0 / 2) / sc * base).to(F64)
         lam = float(P.conformal_factor(x, c=c))
         for length in (0.5, 10.0, 25.0, 36.0, 48.0, 60.0, 72.0):
             v = step * (length / sc) / lam
             y = P.expmap(x[None], v[None], c=c)[0]
-            check_endpoint(y, vec(x), mexpmap(vec(x), vec(v), mp.mpf(c)), c, F64, f"r0={r0} L={length}")
+            e = mexpmap(vec(x), vec(v), mp.mpf(c))
+            extra = start_slack(vec(x), c) if c == 0.3 else 0.0
+            check_endpoint(y, vec(x), e, c, F64, f"r0={r0} L={length}", extra)
 
 
-@pytest.mark.parametrize("c", [1.0, 0.3])
+@pytest.mark.parametrize("c", [1.0, 4.0])
 def test_float64_geodesic_from_radius_36_along_a_diameter(c):
-    """Both ends at radius 36 on opposite sides of a diameter (a geodesic of length 72 through the origin)."""
+    """Both ends at radius 36 on opposite sides of a diameter (a geodesic of length 72 through the origin), to
+    within the rounding of the result (the ends' gaps are exact for c = 1 and 4 on an axis), plus 1e-12 absolute: the
+    midpoint lands 5e-14 from the origin after the splits of the long step."""
     sc = math.sqrt(c)
     e = torch.eye(4, dtype=F64)[2]
     for r0, r1 in ((36.0, 36.0), (36.0, 18.0), (18.0, 36.0)):
@@ -181,7 +197,7 @@ def test_float64_geodesic_from_radius_36_along_a_diameter(c):
         for t in (-1.0, 0.25, 0.5, 0.75, 1.0, 1.5):
             ours = P.geodesic(t, x[None], y[None], c=c)[0]
             e_t = mexpmap(vec(x), [t * a for a in u], mp.mpf(c))
-            check_endpoint(ours, vec(x), e_t, c, F64, f"r0={r0} r1={r1} t={t}")
+            check_endpoint(ours, vec(x), e_t, c, F64, f"r0={r0} r1={r1} t={t}", 1e-12)
 
 
 @pytest.mark.parametrize("kind", ["inward", "random", "nearly-inward"])
