@@ -24,6 +24,10 @@ Each op is available in two forms with the same maths:
   (``torch.compile``, ``torch.export``, ``torch.jit.trace``, ``torch.func`` transforms, forward-mode AD), and the
   oracle the tests compare the fast form with.
 
+With more than one intra-op thread, the fast form of an op on many rows runs block by block over the rows
+(:func:`_row_blocks`), so that its per-row float64 ops are not ATen parallel regions; the results are those of the
+one-piece evaluation bit for bit.
+
 An op's ``finish(out, bigs, norms, params, dim)`` hook (identities set exactly, the result clamped inside the
 ball) runs on the fresh result in both forms (with ``norms=None`` in the reference form, where it must work out of
 place and without reading values); autograd differentiates the formula, not the hook.
@@ -198,9 +202,9 @@ def _row_blocks(bigs: tuple[Tensor, ...], params: tuple, dim: int) -> list[slice
     With more than one intra-op thread, every op on a ``(N, 1)`` float64 tensor of more than 32,768 rows is an ATen
     parallel region, and a fast op has 50-200 of them (the per-row formula, its recorded backward, the final
     checks). Each region waits for all threads; on a loaded machine a descheduled thread makes each wait
-    milliseconds (measured: 20 multiplies of 262,144 float64 rows, 2 threads, load 11: median 3.7 s in one piece,
-    0.15 s in blocks of 32,768 rows). Blocks of :data:`_ROW_BLOCK` rows run each per-row op on the calling thread,
-    without touching the process's thread count, while the ``(rows, D)`` work of a block stays parallel.
+    milliseconds or more (``benchmarks/row_blocks.py`` times blocks against one piece). Blocks of
+    :data:`_ROW_BLOCK` rows run each per-row op on the calling thread, without touching the process's thread
+    count, while the ``(rows, D)`` work of a block stays parallel.
 
     Blocks are used for CPU tensors of one shape (no broadcasting between inputs), contiguous, reduced over their
     last axis, with more than one block of rows, tensor params of one element, and more than one intra-op
