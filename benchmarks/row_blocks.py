@@ -5,7 +5,8 @@ rows in row blocks (``hypgeo._rowwise._row_blocks``: each per-row op then runs o
 being an ATen parallel region). This script times forward + backward of the speed table's ops
 (``benchmarks/geometry.py``: same inputs, same timer) three ways, rotating the order within every repeat so all
 three see the same machine load: geoopt, hypgeo with blocks, and hypgeo in one piece (the block size raised
-beyond the row count for those calls). It reports medians and the ratios geoopt / hypgeo for both variants.
+beyond the row count for those calls). It reports medians, the ratios geoopt / hypgeo for both variants, and how
+many per-row float64 calls above ATen's grain size each hypgeo variant makes (counted with a dispatch mode).
 
 Usage::
 
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Sequence
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 import hypgeo._rowwise as rowwise_engine
 
@@ -39,6 +41,51 @@ def _geometry():
         sys.modules[name] = module
         spec.loader.exec_module(module)
     return sys.modules[name]
+
+
+class _RowOpCounter(TorchDispatchMode):
+    """Counts the ATen calls that compute a float64 per-row tensor ``(..., 1)`` of more than 32,768 elements (ATen's
+    grain size: each such call is a parallel region when there is more than one thread); views and calls writing
+    into an input are not counted."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        out = func(*args, **(kwargs or {}))
+        if (
+            isinstance(out, torch.Tensor)
+            and out.dtype == torch.float64
+            and out.dim() > 0
+            and out.shape[-1] == 1
+            and out.numel() > 32_768
+            and not any(isinstance(a, torch.Tensor) and a.untyped_storage().data_ptr() == out.untyped_storage().data_ptr() for a in args)
+        ):
+            self.count += 1
+        return out
+
+
+def count_row_ops(rows: int) -> dict[str, dict[str, int]]:
+    """Per op: how many per-row float64 calls above the grain size one forward + backward makes, in blocks and in
+    one piece (the same inputs as :func:`measure`)."""
+    geo = _geometry()
+    cfg = geo.BenchConfig(speed_rows=rows)
+    ball = geo.make_balls(torch.float32)["hypgeo"]
+    inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}
+    block = rowwise_engine._ROW_BLOCK
+    counts: dict[str, dict[str, int]] = {}
+    try:
+        for op in geo.SPEED_OPS:
+            counts[op] = {}
+            for name, size in (("blocks", block), ("one piece", 1 << 62)):
+                rowwise_engine._ROW_BLOCK = size
+                with _RowOpCounter() as counter:
+                    geo._speed_call(ball, op, inputs)().sum().backward()
+                counts[op][name] = counter.count
+    finally:
+        rowwise_engine._ROW_BLOCK = block
+    return counts
 
 
 def measure(rows: int, repeats: int) -> list[dict]:
@@ -66,7 +113,9 @@ def measure(rows: int, repeats: int) -> list[dict]:
     return results
 
 
-def render(results: list[dict], command: str, started: str, load_start: float, load_end: float, rows: int, repeats: int) -> str:
+def render(
+    results: list[dict], counts: dict, command: str, started: str, load_start: float, load_end: float, rows: int, repeats: int
+) -> str:
     lines = [
         "# hypgeo row blocks vs one piece, beside geoopt",
         "",
@@ -77,12 +126,19 @@ def render(results: list[dict], command: str, started: str, load_start: float, l
         f"Forward + backward, {rows:,} x 64 float32, median of {repeats} after 2 warm-up calls, the three variants "
         "rotating within every repeat.",
         "",
-        "| op | geoopt ms | hypgeo blocks ms | hypgeo one piece ms | geoopt / blocks | geoopt / one piece |",
-        "|---|---|---|---|---|---|",
+        "Per-row calls: ATen calls of one forward + backward that compute a float64 `(..., 1)` tensor of more than "
+        "32,768 elements (each a parallel region with more than one thread), in blocks / in one piece.",
+        "",
+        "| op | geoopt ms | hypgeo blocks ms | hypgeo one piece ms | geoopt / blocks | geoopt / one piece | per-row calls |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         g, b, o = r["geoopt"], r["blocks"], r["one piece"]
-        lines.append(f"| {r['op']} | {1e3 * g:.1f} | {1e3 * b:.1f} | {1e3 * o:.1f} | {g / b:.2f}x | {g / o:.2f}x |")
+        n = counts[r["op"]]
+        lines.append(
+            f"| {r['op']} | {1e3 * g:.1f} | {1e3 * b:.1f} | {1e3 * o:.1f} | {g / b:.2f}x | {g / o:.2f}x "
+            f"| {n['blocks']} / {n['one piece']} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -102,8 +158,9 @@ def main(argv: Sequence[str] | None = None) -> str:
     started = f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
     load_start = os.getloadavg()[0]
     results = measure(args.rows, args.repeats)
+    counts = count_row_ops(args.rows)
     command = "python benchmarks/row_blocks.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = render(results, command.strip(), started, load_start, os.getloadavg()[0], args.rows, args.repeats)
+    report = render(results, counts, command.strip(), started, load_start, os.getloadavg()[0], args.rows, args.repeats)
     print(report, end="")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
