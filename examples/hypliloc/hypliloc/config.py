@@ -8,7 +8,7 @@ Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 12 epochs (validated every 2), global batch
+* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 11 epochs (validated every 2), global batch
   32 over two local processes of one intra-op thread each (``processes=2``, :mod:`hypliloc.launch`; data loaded in
   the training processes), Adam lr 1e-3 without weight decay, cosine schedule, bfloat16 autocast, the loss's
   initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2 at the start); the cache's 1024 points
@@ -18,7 +18,8 @@ Presets:
   epochs the demo could afford; two processes at global batch 32 train 1.7x as many samples per second (1.4x for
   one process with two threads), and with the 3D branch's neighbour counts 8 / 4 (the ``tiny`` model) 10 epochs fit
   the same time and reach 12 %. Random point sampling and prefix centroids cost a fifth of FPS's preprocessing time
-  and 6 % less per step, within seed noise of FPS at 13 epochs, and buy the twelfth epoch. The learnable weights
+  and 6 % less per step, within seed noise of FPS at 13 epochs. 12 epochs took the fresh-clone demo to 15 min 27 s,
+  so it trains 11. The learnable weights
   start where translation is not drowned: with ``sq_init = 0`` the rotation weight e^-gamma grows to about 3 while
   the translation weight stays near 1 (the 3D head's untrained translation error dominates the summed error that
   lambda tracks): 13 epochs with ``sq_init = 0`` gave a test median of 11.3 m, 12 epochs with ``sq_init = 2`` 8.0 m
@@ -138,7 +139,7 @@ PRESETS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(
         model="tiny",
         preprocess={"sampling": "random"},
-        epochs=12,
+        epochs=11,
         batch_size=32,
         lr=1e-3,
         weight_decay=0.0,
