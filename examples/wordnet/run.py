@@ -30,10 +30,12 @@ from wordnet_embed.report import (  # noqa: E402
 )
 from wordnet_embed.train import TrainConfig, train  # noqa: E402
 
-#: The budgets. Mammals: batch 50 at lr 15 is the released mammal recipe's per-pair step (lr 0.3 over batches
-#: of 10 pairs is 0.03 per pair; 15 / 50 = 0.3 per pair, ten times it, for a budget of 100 epochs instead of 300).
+#: The budgets. Mammals: the released recipe takes 300 epochs of batches of 10 pairs at lr 0.3 (0.03 per pair);
+#: on 2 shared cores we take 50 epochs of batches of 50 at lr 15 (0.3 per pair), ten times the step for a sixth of
+#: the epochs. Nouns: the same step per pair (150 / 500) and a hub of the same weight (entity.n.01 is a hypernym
+#: in 11 % of the noun pairs, mammal.n.01 in 18 % of the mammal pairs).
 PRESETS = {
-    "mammals": TrainConfig(epochs=100, batch=50, negatives=50, lr=15.0, burnin=10),
+    "mammals": TrainConfig(epochs=50, batch=50, negatives=50, lr=15.0, burnin=10),
     "nouns": TrainConfig(epochs=50, batch=500, negatives=50, lr=150.0, burnin=2),
 }
 #: The tuned Euclidean row's learning rate, chosen by ``tune-euclidean`` (mammals, d = 5, seed 0; see README).
@@ -137,8 +139,8 @@ def cmd_grid(args, data: str, rows, dims, seeds, stop_after=None) -> None:
     hierarchy = load_hierarchy(data, args.wordnet_dir)
     base = dataclasses.replace(PRESETS[data], **({"epochs": args.epochs} if args.epochs else {}))
     records = load_records(args.results)
-    for dim in dims:
-        for seed in seeds:
+    for seed in seeds:  # seed-major: a stopped grid has every dimension for its first seeds
+        for dim in dims:
             for impl, variant, dtype in rows:
                 cfg = row_config(base, impl, variant, dtype, dim, seed)
                 if _done(records, data, cfg):
