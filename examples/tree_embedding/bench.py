@@ -21,13 +21,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="markdown file to write")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="full")
     parser.add_argument("--dims", type=int, nargs="+", default=[2, 10])
-    parser.add_argument("--steps", type=int, default=None, help="override the preset's step count")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="override the preset's step count (the burn-in keeps its share of the steps)")
     args = parser.parse_args(argv)
     config = PRESETS[args.preset]
     if args.steps is not None:
         if args.steps < 1:
             parser.error(f"--steps must be >= 1, got {args.steps}")
-        config = replace(config, steps=args.steps)
+        config = replace(config, steps=args.steps, burnin=config.burnin * args.steps // config.steps)
     if any(d < 1 for d in args.dims):
         parser.error(f"--dims must be >= 1, got {args.dims}")
     rows = run_comparison(default_trees(tiny=args.preset == "tiny"), tuple(args.dims), config)

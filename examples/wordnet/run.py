@@ -102,8 +102,9 @@ def write_outputs(args, records: list[dict], hierarchies: dict[str, Hierarchy] |
         "Nickel and Kiela (NeurIPS 2017), Table 1, WordNet nouns reconstruction (Poincare and Euclidean rows; the "
         "paper gives no mammal-subtree numbers). max radius: largest distance of a point from the origin over the "
         "seeds, hyperbolic for the balls (float32 boundaries: hypgeo 16.6, geoopt 6.2; float64: hypgeo 36.7), "
-        "Euclidean norm for the Euclidean rows. train s: training wall time on a 2-core machine shared with "
-        "other jobs (one torch thread, nice 19): noisy, not a speed measurement.",
+        "Euclidean norm for the Euclidean rows. train s: training wall time of the fastest seed on a 2-core "
+        "machine shared with other jobs (one torch thread, nice 19; the slower seeds ran while other jobs held "
+        "the cores, up to 20 times slower): a rough cost, not a speed measurement.",
         "",
         markdown_table(records),
     ]

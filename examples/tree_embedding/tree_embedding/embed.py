@@ -1,22 +1,30 @@
 r"""Train one embedding of a tree: points in the Poincare ball (hypgeo or geoopt) or in Euclidean space.
 
-Two objectives (``EmbedConfig.loss``):
+Three objectives (``EmbedConfig.loss``), the first two Nickel and Kiela's softmax ranking (NeurIPS 2017, eq. 6),
+:math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)` over sampled positive pairs ``(u, v)``
+and ``negatives`` sampled nodes ``w``:
 
-- ``"ranking"`` (default; Nickel and Kiela, NeurIPS 2017): for related pairs ``(u, v)`` of the transitive closure
-  (ancestor and descendant) and random unrelated nodes ``w``,
-  :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)`. It rewards ever larger gaps between
-  related and unrelated distances, so it keeps pushing points outwards: a deep tree runs into the boundary of a
-  float32 ball.
+- ``"hypernym"`` (default; the paper's reconstruction setting): ``v`` an ancestor of ``u``, ``w`` any node that is
+  not an ancestor of ``u`` (descendants included).
+- ``"ranking"``: ``(u, v)`` a closure pair in either direction, ``w`` unrelated to ``u`` (neither ancestor nor
+  descendant). It asks a node to be near both its ancestors and its descendants, which no embedding can give a
+  node high in a deep tree (its sibling is nearer than its grandchildren), and it was the default until the
+  scrutiny described in the README.
 - ``"stress"`` (in the spirit of Sala et al., ICML 2018): over the tree edges and random pairs,
   :math:`\operatorname{mean}\,(d(x_u, x_v) / (\tau\, d_T(u, v)) - 1)^2` with a learned scale
   :math:`\tau = \exp(\log\tau)`.
 
-Every geometry uses the same ``geoopt.optim.RiemannianAdam`` (on a plain parameter it is Adam) with a cosine
-learning-rate decay, the same initialisation and the same sampled pairs (one seeded generator), in float32.
+Burn-in (Nickel and Kiela, section 3): the first ``burnin`` steps run at ``lr * burnin_lr_factor`` and draw the
+ranking losses' negatives in proportion to ``(1 + number of descendants)^0.75``, so the top of the tree is pushed
+apart before the leaves spread; then the learning rate decays from ``lr`` to 0 on a cosine.
+
+Every geometry uses the same ``geoopt.optim.RiemannianAdam`` (on a plain parameter it is Adam), the same
+initialisation and the same sampled pairs (one seeded generator), in float32.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -31,6 +39,7 @@ from tree_embedding.trees import Tree
 __all__ = ["GEOMETRIES", "PRESETS", "EmbedConfig", "Embedding", "embed_tree", "embedded_distances"]
 
 GEOMETRIES = ("hypgeo", "geoopt", "euclidean")
+UNIGRAM_POWER = 0.75
 
 
 @dataclass(frozen=True)
@@ -38,19 +47,21 @@ class EmbedConfig:
     """Knobs of one training run (float32 throughout)."""
 
     dim: int = 2
-    loss: str = "ranking"
+    loss: str = "hypernym"
     steps: int = 3000
     lr: float = 0.1
     random_pairs: int = 4096
     edge_batch: int = 512
-    negatives: int = 10
+    negatives: int = 50
     init_norm: float = 1e-3
+    burnin: int = 600
+    burnin_lr_factor: float = 0.1
     seed: int = 0
 
 
 PRESETS = {
     "full": EmbedConfig(),
-    "tiny": EmbedConfig(steps=80, random_pairs=256),
+    "tiny": EmbedConfig(steps=80, random_pairs=256, negatives=10, burnin=10),
 }
 
 
@@ -77,27 +88,40 @@ def _distance_fn(geometry: str):
 
 @dataclass(frozen=True)
 class _Targets:
-    """What the losses read: path lengths ``(n, n)``, tree edges ``(n-1, 2)``, closure pairs ``(P, 2)`` and the
-    closure as a bool ``(n, n)``."""
+    """What the losses read: path lengths ``(n, n)``, tree edges ``(n-1, 2)``, closure pairs ``(P, 2)`` as
+    ``(ancestor, descendant)``, the closure and the strict-ancestor relation as bools ``(n, n)``."""
 
     tree_dist: torch.Tensor
     edges: torch.Tensor
     pairs: torch.Tensor
     related: torch.Tensor
+    hypernyms: torch.Tensor
+    unigram: torch.Tensor
 
     @classmethod
     def of(cls, tree: Tree, tree_dist: np.ndarray) -> "_Targets":
         related = tree.closure()
-        pairs = np.argwhere(np.triu(related))
+        pairs = np.argwhere(np.triu(related))  # row < column; ancestors have the smaller index (parent[i] < i)
         return cls(
             torch.as_tensor(tree_dist, dtype=torch.float32),
             torch.as_tensor(tree.edges),
             torch.as_tensor(pairs),
             torch.as_tensor(related),
+            torch.as_tensor(tree.hypernyms()),
+            torch.as_tensor((1.0 + tree.hypernyms().sum(0)) ** UNIGRAM_POWER),
         )
 
 
-def _stress_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torch.Tensor:
+def _negatives(targets: _Targets, gen, config, burnin: bool) -> torch.Tensor:
+    """``(edge_batch, negatives)`` node ids: uniform, or during burn-in in proportion to
+    ``(1 + number of descendants)^0.75`` (Nickel and Kiela's burn-in; the released code's unigram table)."""
+    shape = (config.edge_batch, config.negatives)
+    if burnin:
+        return torch.multinomial(targets.unigram, shape[0] * shape[1], replacement=True, generator=gen).view(shape)
+    return torch.randint(targets.tree_dist.shape[0], shape, generator=gen)
+
+
+def _stress_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin: bool) -> torch.Tensor:
     """Relative stress over all tree edges and ``config.random_pairs`` random pairs ``u != v``."""
     n = targets.tree_dist.shape[0]
     u = torch.randint(n, (config.random_pairs,), generator=gen)
@@ -108,7 +132,7 @@ def _stress_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torch
     return (ratio - 1.0).square().mean()
 
 
-def _ranking_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torch.Tensor:
+def _ranking_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin: bool) -> torch.Tensor:
     r"""Nickel-Kiela softmax ranking on the transitive closure: for sampled related pairs ``(u, v)`` (either
     direction) and ``config.negatives`` random nodes ``w`` unrelated to ``u``,
     :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)`."""
@@ -117,7 +141,7 @@ def _ranking_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torc
     flip = torch.rand(config.edge_batch, generator=gen) < 0.5
     u = torch.where(flip, targets.pairs[pick, 1], targets.pairs[pick, 0])
     v = torch.where(flip, targets.pairs[pick, 0], targets.pairs[pick, 1])
-    w = torch.randint(n, (config.edge_batch, config.negatives), generator=gen)
+    w = _negatives(targets, gen, config, burnin)
     candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
     d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
     negative_ok = ~targets.related[u[:, None], w] & (w != u[:, None])
@@ -125,7 +149,31 @@ def _ranking_loss(dist, points, log_tau, targets: _Targets, gen, config) -> torc
     return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
 
 
-LOSSES = {"stress": _stress_loss, "ranking": _ranking_loss}
+def _hypernym_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin: bool) -> torch.Tensor:
+    r"""Nickel-Kiela's reconstruction loss (NeurIPS 2017, eq. 6) on the directed closure: for sampled pairs
+    ``(u, v)``, ``v`` an ancestor of ``u``, and ``config.negatives`` random nodes ``w`` that are not ancestors of
+    ``u`` (nor ``u``; descendants are negatives), :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w
+    e^{-d(u,w)})\big)`."""
+    n = targets.tree_dist.shape[0]
+    pick = torch.randint(targets.pairs.shape[0], (config.edge_batch,), generator=gen)
+    u, v = targets.pairs[pick, 1], targets.pairs[pick, 0]
+    w = _negatives(targets, gen, config, burnin)
+    candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
+    d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
+    negative_ok = ~targets.hypernyms[u[:, None], w] & (w != u[:, None])
+    logits = torch.cat([-d[:, :1], (-d[:, 1:]).masked_fill(~negative_ok, float("-inf"))], dim=1)
+    return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
+
+
+LOSSES = {"stress": _stress_loss, "ranking": _ranking_loss, "hypernym": _hypernym_loss}
+
+
+def _learning_rate(config: EmbedConfig, step: int) -> float:
+    """``lr * burnin_lr_factor`` for the first ``burnin`` steps, then a cosine decay from ``lr`` to 0 over the rest."""
+    if step < config.burnin:
+        return config.lr * config.burnin_lr_factor
+    t = (step - config.burnin) / max(config.steps - config.burnin, 1)
+    return config.lr * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
 def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedConfig = PRESETS["full"]) -> Embedding:
@@ -134,6 +182,10 @@ def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedCo
         raise ValueError(f"unknown geometry {geometry!r}; expected one of {list(GEOMETRIES)}")
     if config.loss not in LOSSES:
         raise ValueError(f"unknown loss {config.loss!r}; expected one of {sorted(LOSSES)}")
+    if not isinstance(config.burnin, int) or not 0 <= config.burnin <= config.steps:
+        raise ValueError(f"burnin must be an int in [0, steps={config.steps}], got {config.burnin!r}")
+    if not config.burnin_lr_factor > 0:
+        raise ValueError(f"burnin_lr_factor must be > 0, got {config.burnin_lr_factor!r}")
     if tree_dist.shape != (tree.n, tree.n):
         raise ValueError(f"tree_dist must be ({tree.n}, {tree.n}) for {tree.name!r}, got {tree_dist.shape}")
     gen = torch.Generator().manual_seed(config.seed)
@@ -146,17 +198,18 @@ def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedCo
     log_tau = torch.nn.Parameter(torch.zeros(()))
     params = [points, log_tau] if config.loss == "stress" else [points]
     opt = geoopt.optim.RiemannianAdam(params, lr=config.lr)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.steps)
     targets = _Targets.of(tree, tree_dist)
     loss_fn = LOSSES[config.loss]
     losses = []
     start = time.perf_counter()
-    for _ in range(config.steps):
+    for step in range(config.steps):
+        burnin = step < config.burnin
+        for group in opt.param_groups:
+            group["lr"] = _learning_rate(config, step)
         opt.zero_grad()
-        loss = loss_fn(dist, points, log_tau, targets, gen, config)
+        loss = loss_fn(dist, points, log_tau, targets, gen, config, burnin)
         loss.backward()
         opt.step()
-        schedule.step()
         losses.append(float(loss.detach()))
     seconds = time.perf_counter() - start
     tau = float(torch.exp(log_tau.detach())) if config.loss == "stress" else float("nan")

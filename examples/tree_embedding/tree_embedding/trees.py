@@ -59,6 +59,20 @@ class Tree:
             anc[i, i] = True
         return anc
 
+    def hypernyms(self) -> np.ndarray:
+        """``(n, n)`` bool, ``H[u, a]`` True when ``a`` is a strict ancestor of ``u``: the directed closure that
+        Nickel and Kiela rank in their reconstruction task (for each node, its ancestors before everything else)."""
+        anc = self.ancestors()
+        np.fill_diagonal(anc, False)
+        return anc
+
+    def adjacency(self) -> np.ndarray:
+        """``(n, n)`` bool, symmetric: the tree's edges (the graph-reconstruction target of Sala et al. 2018)."""
+        adj = np.zeros((self.n, self.n), dtype=bool)
+        e = self.edges
+        adj[e[:, 0], e[:, 1]] = adj[e[:, 1], e[:, 0]] = True
+        return adj
+
     def closure(self) -> np.ndarray:
         """``(n, n)`` bool transitive closure, symmetric: ``u != v`` and one is an ancestor of the other."""
         anc = self.ancestors()

@@ -99,7 +99,7 @@ def markdown_table(records: list[dict]) -> str:
     order = sorted(groups, key=lambda g: (g[0] != "mammals", g[1], _ROW_ORDER[(g[2], g[3])], g[4]))
     lines = [
         "| data | dim | impl | dtype | seeds | epochs | mean rank | MAP | paper (rank / MAP) | max radius | "
-        "train s |",
+        "train s (fastest seed) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g in order:
@@ -114,7 +114,7 @@ def markdown_table(records: list[dict]) -> str:
         lines.append(
             f"| {data} | {dim} | {name} | {dtype} | {len(rs)} | {epochs_txt} "
             f"| {_mean_std([r['mean_rank'] for r in rs], '.2f')} | {_mean_std([r['map'] for r in rs], '.3f')} "
-            f"| {paper_txt} | {max(r['max_radius'] for r in rs):.2f} | {_mean_std([r['seconds'] for r in rs], '.0f')} |"
+            f"| {paper_txt} | {max(r['max_radius'] for r in rs):.2f} | {min(r['seconds'] for r in rs):.0f} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -9,12 +9,17 @@ import numpy as np
 import pytest
 import torch
 
+from hypgeo import poincare
+
 EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "tree_embedding"
 sys.path.insert(0, str(EXAMPLE))
 
+from tree_embedding.combinatorial import largest_tau, sarkar_embedding  # noqa: E402
+from tree_embedding import embed as embed_module  # noqa: E402
 from tree_embedding.embed import GEOMETRIES, PRESETS, embed_tree, embedded_distances  # noqa: E402
 from tree_embedding.metrics import distortion, mean_average_precision  # noqa: E402
-from tree_embedding.report import default_trees, markdown_table, run_comparison  # noqa: E402
+from tree_embedding.embed import _learning_rate, _negatives, _Targets  # noqa: E402
+from tree_embedding.report import SARKAR_RADII, default_trees, markdown_table, run_comparison  # noqa: E402
 from tree_embedding.trees import Tree, balanced_tree, random_taxonomy  # noqa: E402
 
 
@@ -108,7 +113,7 @@ def test_metric_shape_errors():
 
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
-@pytest.mark.parametrize("loss", ["ranking", "stress"])
+@pytest.mark.parametrize("loss", ["hypernym", "ranking", "stress"])
 def test_tiny_training_lowers_the_loss_and_keeps_points_valid(geometry, loss):
     t = balanced_tree(2, 4)
     config = replace(PRESETS["tiny"], loss=loss)
@@ -120,24 +125,71 @@ def test_tiny_training_lowers_the_loss_and_keeps_points_valid(geometry, loss):
     assert torch.isfinite(embedded_distances(emb)).all()
 
 
+def test_learning_rate_is_reduced_during_burnin_then_decays_on_a_cosine():
+    cfg = replace(PRESETS["full"], steps=1000, burnin=200, lr=0.1, burnin_lr_factor=0.1)
+    assert _learning_rate(cfg, 0) == _learning_rate(cfg, 199) == pytest.approx(0.01)
+    assert _learning_rate(cfg, 200) == pytest.approx(0.1)
+    assert _learning_rate(cfg, 600) == pytest.approx(0.05)
+    assert _learning_rate(cfg, 999) < 1e-5
+    lrs = [_learning_rate(cfg, t) for t in range(200, 1000)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+
+
+def test_burnin_negatives_follow_the_damped_descendant_counts():
+    t = balanced_tree(2, 3)
+    targets = _Targets.of(t, t.distances())
+    cfg = replace(PRESETS["full"], edge_batch=4000, negatives=50)
+    draws = _negatives(targets, torch.Generator().manual_seed(0), cfg, burnin=True).flatten()
+    freq = torch.bincount(draws, minlength=t.n).double() / draws.numel()
+    w = (1.0 + t.hypernyms().sum(0)) ** 0.75
+    np.testing.assert_allclose(freq.numpy(), w / w.sum(), atol=0.003)  # 200k draws: std < 0.0011
+
+
+def test_hypernym_loss_never_uses_an_ancestor_as_a_negative():
+    t = random_taxonomy(60, seed=5)
+    targets = _Targets.of(t, t.distances())
+    # Points whose distances reveal the candidates: d(u, w) = w + 1 (Euclidean, 1-d, u at 0 offsets).
+    seen = []
+
+    def spy(x, y):
+        seen.append(y.detach().clone())
+        return torch.linalg.vector_norm(x - y, dim=-1)
+
+    points = torch.arange(t.n, dtype=torch.float32)[:, None]
+    gen = torch.Generator().manual_seed(1)
+    cfg = replace(PRESETS["full"], edge_batch=64, negatives=20)
+    loss = embed_module.LOSSES["hypernym"](spy, points, None, targets, gen, cfg, False)
+    assert torch.isfinite(loss)
+    gen = torch.Generator().manual_seed(1)
+    pick = torch.randint(targets.pairs.shape[0], (64,), generator=gen)
+    u, v = targets.pairs[pick, 1], targets.pairs[pick, 0]
+    assert targets.hypernyms[u, v].all()  # the positives are ancestors
+    w = torch.randint(t.n, (64, 20), generator=gen)
+    assert torch.equal(seen[0][:, 1:, 0].long(), w) and torch.equal(seen[0][:, 0, 0].long(), v)
+
+
 def test_embed_errors():
     t = balanced_tree(2, 3)
     with pytest.raises(ValueError, match="unknown geometry 'lorentz'"):
         embed_tree(t, t.distances(), "lorentz", PRESETS["tiny"])
     with pytest.raises(ValueError, match="unknown loss 'hinge'"):
         embed_tree(t, t.distances(), "hypgeo", replace(PRESETS["tiny"], loss="hinge"))
+    with pytest.raises(ValueError, match=r"burnin must be an int in \[0, steps=80\]"):
+        embed_tree(t, t.distances(), "hypgeo", replace(PRESETS["tiny"], burnin=81))
     with pytest.raises(ValueError, match=r"tree_dist must be \(15, 15\)"):
         embed_tree(t, np.zeros((3, 3)), "hypgeo", PRESETS["tiny"])
 
 
 def test_report_table_has_a_row_per_run():
-    config = replace(PRESETS["tiny"], steps=5)
+    config = replace(PRESETS["tiny"], steps=5, burnin=2)
     rows = run_comparison(default_trees(tiny=True), (2,), config)
-    assert len(rows) == 2 * len(GEOMETRIES)
+    assert len(rows) == 2 * (len(GEOMETRIES) + len(SARKAR_RADII))
     table = markdown_table(rows, config)
     assert table.count("\n| ") == 2 + len(rows) - 1  # header + separator lines start with "|"
-    for geometry in GEOMETRIES:
+    for geometry in [*GEOMETRIES, "sarkar float32", "sarkar float64"]:
         assert f"| {geometry} |" in table
+    sarkar = [r for r in rows if r.geometry == "sarkar float64"]
+    assert all(r.map_edges == pytest.approx(1.0) and r.worst_distortion < 1.5 for r in sarkar)
 
 
 @pytest.mark.benchmark
@@ -147,3 +199,47 @@ def test_full_benchmark_writes_the_table(tmp_path):
     out = tmp_path / "results.md"
     assert bench.main(["--out", str(out)]) == 0
     assert "| hypgeo |" in out.read_text()
+
+
+@pytest.mark.parametrize("tree", [balanced_tree(3, 3), random_taxonomy(80, seed=4)], ids=["balanced", "taxonomy"])
+def test_sarkar_edges_have_length_tau_and_edges_at_a_node_are_evenly_spread(tree):
+    tau = 2.0
+    x = sarkar_embedding(tree, tau)
+    assert x.dtype == torch.float64 and x.shape == (tree.n, 2) and (x.norm(dim=-1) < 1).all()
+    e = torch.as_tensor(tree.edges)
+    torch.testing.assert_close(poincare.dist(x[e[:, 0]], x[e[:, 1]]), torch.full((tree.n - 1,), tau, dtype=torch.float64), rtol=1e-9, atol=0)
+    # At every node, the neighbours' directions (seen with the node moved to the origin) are 2 pi / degree apart.
+    for u in range(tree.n):
+        nbrs = [int(v) for v in np.flatnonzero(tree.adjacency()[u])]
+        z = poincare.mobius_add(-x[u].expand(len(nbrs), 2), x[nbrs])
+        angles = np.sort(np.mod(np.arctan2(z[:, 1].numpy(), z[:, 0].numpy()), 2 * np.pi))
+        gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
+        np.testing.assert_allclose(gaps, 2 * np.pi / len(nbrs), atol=1e-8)
+
+
+def test_sarkar_distortion_falls_with_tau_and_reconstructs_the_edges():
+    t = balanced_tree(2, 5)
+    worst = []
+    for tau in (0.5, 1.0, 2.0, 4.0):
+        d = poincare.cdist(sarkar_embedding(t, tau), sarkar_embedding(t, tau))
+        worst.append(distortion(d, t.distances())[1])
+    assert all(a > b for a, b in zip(worst, worst[1:])) and worst[-1] < 1.5
+    d = poincare.cdist(sarkar_embedding(t, 4.0), sarkar_embedding(t, 4.0))
+    assert mean_average_precision(d, t.adjacency()) == pytest.approx(1.0)
+
+
+def test_sarkar_errors_and_tau_bound():
+    t = balanced_tree(2, 4)
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        sarkar_embedding(t, 0.0)
+    assert largest_tau(t, 16.0) == 4.0
+    with pytest.raises(ValueError, match="radius must be > 0"):
+        largest_tau(t, -1.0)
+
+
+def test_hypernyms_and_adjacency_targets():
+    t = random_taxonomy(50, seed=3)
+    h, adj = t.hypernyms(), t.adjacency()
+    np.testing.assert_array_equal(h | h.T, t.closure())
+    assert not (h & h.T).any()
+    np.testing.assert_array_equal(adj, t.distances() == 1)
