@@ -1,12 +1,16 @@
 """Why Euclidean beat the ball on the balanced binary tree (depth 10, 2-d), one change at a time; and how much room
 Sarkar's construction needs. Writes scrutiny.md beside this file.
 
-    .venv/bin/python examples/tree_embedding/scrutiny.py            # 18 trainings of 3000 steps + the constructions
+    .venv/bin/python examples/tree_embedding/scrutiny.py --jobs 4   # 24 trainings (3 of 9000 steps, 21 of 3000)
+
+Every training is independent (its own seeded generator), so ``--jobs`` runs them in that many processes of one
+torch thread each; the table is the same for every ``--jobs``.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -18,69 +22,88 @@ sys.path.insert(0, str(HERE))
 
 from hypgeo import poincare  # noqa: E402
 from tree_embedding.combinatorial import sarkar_embedding  # noqa: E402
-from tree_embedding.embed import GEOMETRIES, PRESETS, embed_tree, embedded_distances  # noqa: E402
-from tree_embedding.metrics import distortion, mean_average_precision  # noqa: E402
+from tree_embedding.embed import GEOMETRIES, PRESETS, EmbedConfig, embed_tree, embedded_distances  # noqa: E402
+from tree_embedding.report import reconstruction_scores  # noqa: E402
 from tree_embedding.trees import balanced_tree  # noqa: E402
 
-#: From the former default (symmetric-closure loss, 10 negatives, no burn-in) to the present one, a change at a time.
-STEPS = (
-    ("former default: loss 'ranking', 10 negatives, no burn-in", dict(loss="ranking", negatives=10, burnin=0)),
-    ("+ burn-in (600 of 3000 steps)", dict(loss="ranking", negatives=10, burnin=600)),
-    ("+ burn-in, 50 negatives", dict(loss="ranking", negatives=50, burnin=600)),
-    ("loss 'hypernym', 50 negatives, no burn-in", dict(loss="hypernym", negatives=50, burnin=0)),
-    ("loss 'hypernym', 10 negatives, burn-in", dict(loss="hypernym", negatives=10, burnin=600)),
-    ("present default: loss 'hypernym', 50 negatives, burn-in", dict(loss="hypernym", negatives=50, burnin=600)),
+#: From the former default (symmetric-closure loss, 10 negatives, no burn-in) to the present one, a change at a time:
+#: (label, overrides of the full preset, share of the steps spent in burn-in, multiple of the preset's steps).
+SETTINGS = (
+    ("former default: loss 'ranking', 10 negatives, no burn-in", dict(loss="ranking", negatives=10), 0.0, 1),
+    ("former default, 3x the steps", dict(loss="ranking", negatives=10), 0.0, 3),
+    ("former default, initial points in [-0.1, 0.1]", dict(loss="ranking", negatives=10, init_norm=0.1), 0.0, 1),
+    ("+ burn-in (a fifth of the steps)", dict(loss="ranking", negatives=10), 0.2, 1),
+    ("+ burn-in, 50 negatives", dict(loss="ranking", negatives=50), 0.2, 1),
+    ("loss 'hypernym', 50 negatives, no burn-in", dict(loss="hypernym", negatives=50), 0.0, 1),
+    ("loss 'hypernym', 10 negatives, burn-in", dict(loss="hypernym", negatives=10), 0.2, 1),
+    ("present default: loss 'hypernym', 50 negatives, burn-in", dict(loss="hypernym", negatives=50), 0.2, 1),
 )
+#: Sarkar edge lengths: 1.6 is the largest whose deepest node stays inside hypgeo's float32 ball (10 x 1.6 = 16).
 TAUS = (1.0, 1.6, 2.5, 3.0)
+HEADER = ("| setting | geometry | MAP (hypernyms) | MAP (closure) | MAP (edges) | mean distortion | worst distortion "
+          "| max radius |", "|---|---|---|---|---|---|---|---|")
 
 
-def _scores(tree, dist):
-    mean_d, worst_d = distortion(dist, tree.distances())
-    return (mean_average_precision(dist, tree.hypernyms()), mean_average_precision(dist, tree.closure()),
-            mean_average_precision(dist, tree.adjacency()), mean_d, worst_d)
-
-
-def _line(label, geometry, scores, radius):
+def _line(label: str, geometry: str, scores, radius: float) -> str:
     h, c, e, md, wd = scores
     return f"| {label} | {geometry} | {h:.3f} | {c:.3f} | {e:.3f} | {md:.3f} | {wd:.3g} | {radius:.2f} |"
+
+
+def settings_configs(base: EmbedConfig) -> list[tuple[str, EmbedConfig]]:
+    """``SETTINGS`` as ``(label, config)`` in 2 dimensions, steps and burn-in scaled from ``base``."""
+    out = []
+    for label, knobs, burnin_share, budget in SETTINGS:
+        steps = base.steps * budget
+        out.append((label, replace(base, dim=2, steps=steps, burnin=int(burnin_share * steps), **knobs)))
+    return out
+
+
+def _train_line(task: tuple[str, str, EmbedConfig]) -> str:
+    label, geometry, cfg = task
+    torch.set_num_threads(1)
+    tree = balanced_tree(2, 10)
+    tree_dist = tree.distances()
+    emb = embed_tree(tree, tree_dist, geometry, cfg)
+    radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
+    return _line(label, geometry, reconstruction_scores(tree, tree_dist, embedded_distances(emb)), radius)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=HERE / "scrutiny.md")
     parser.add_argument("--steps", type=int, default=None, help="override the 3000 steps (smoke tests)")
+    parser.add_argument("--geometries", nargs="+", choices=GEOMETRIES, default=list(GEOMETRIES))
+    parser.add_argument("--jobs", type=int, default=1, help="trainings run at once, one process each")
     args = parser.parse_args(argv)
+    for name in ("steps", "jobs"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    base = PRESETS["full"] if args.steps is None else replace(PRESETS["full"], steps=args.steps)
     tree = balanced_tree(2, 10)
     tree_dist = tree.distances()
-    base = PRESETS["full"]
-    if args.steps is not None:
-        if args.steps < 1:
-            parser.error(f"--steps must be >= 1, got {args.steps}")
-        base = replace(base, steps=args.steps)
-    header = ["| setting | geometry | MAP (hypernyms) | MAP (closure) | MAP (edges) | mean distortion | "
-              "worst distortion | max radius |", "|---|---|---|---|---|---|---|---|"]
-    lines = ["# Scrutiny of the balanced binary tree (depth 10, 2047 nodes) in 2 dimensions", "",
-             f"`python examples/tree_embedding/scrutiny.py{' --steps ' + str(args.steps) if args.steps else ''}`; "
-             f"{base.steps} RiemannianAdam steps from lr {base.lr}, {base.edge_batch} pairs per step, seed "
-             f"{base.seed}, float32; columns as in results.md.", "", "## Training, one change at a time", "",
-             *header]
-    for label, knobs in STEPS:
-        burnin = knobs["burnin"] * base.steps // PRESETS["full"].steps
-        cfg = replace(base, dim=2, **{**knobs, "burnin": burnin})
-        for geometry in GEOMETRIES:
-            emb = embed_tree(tree, tree_dist, geometry, cfg)
-            radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
-            lines.append(_line(label, geometry, _scores(tree, embedded_distances(emb)), radius))
-            print(lines[-1], flush=True)
-    lines += ["", "## Sarkar's construction: edge length tau, stored in float64 and in float32", "", *header]
+    sarkar = []
     for tau in TAUS:
         x = sarkar_embedding(tree, tau)
         for dtype in (torch.float64, torch.float32):
             stored = poincare.project(x.to(dtype)).double()
-            scores = _scores(tree, poincare.cdist(stored, stored))
-            lines.append(_line(f"tau = {tau}", f"sarkar {str(dtype).split('.')[-1]}", scores,
-                               float(poincare.dist0(stored).max())))
-            print(lines[-1], flush=True)
+            scores = reconstruction_scores(tree, tree_dist, poincare.cdist(stored, stored))
+            sarkar.append(_line(f"tau = {tau}", f"sarkar {str(dtype).split('.')[-1]}", scores,
+                                float(poincare.dist0(stored).max())))
+    print("\n".join(sarkar), flush=True)
+    tasks = [(label, geometry, cfg) for label, cfg in settings_configs(base) for geometry in args.geometries]
+    trained = []
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        for line in pool.imap(_train_line, tasks, chunksize=1):  # in the order of the tasks
+            trained.append(line)
+            print(line, flush=True)
+    command = "python examples/tree_embedding/scrutiny.py" + (f" --steps {args.steps}" if args.steps else "")
+    if args.geometries != list(GEOMETRIES):
+        command += " --geometries " + " ".join(args.geometries)
+    lines = ["# Scrutiny of the balanced binary tree (depth 10, 2047 nodes) in 2 dimensions", "",
+             f"`{command}`; {base.steps} RiemannianAdam steps (unless the setting says otherwise) from lr {base.lr}, "
+             f"{base.edge_batch} pairs per step, seed {base.seed}, float32; columns as in results.md.", "",
+             "## Training, one change at a time", "", *HEADER, *trained, "",
+             "## Sarkar's construction: edge length tau, stored in float64 and in float32", "", *HEADER, *sarkar]
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0

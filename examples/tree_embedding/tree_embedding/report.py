@@ -9,10 +9,9 @@ graph reconstruction of Sala et al. 2018); with the distortion of path lengths.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-
-import time
 
 import torch
 
@@ -22,7 +21,8 @@ from tree_embedding.embed import GEOMETRIES, PRESETS, EmbedConfig, embed_tree, e
 from tree_embedding.metrics import distortion, mean_average_precision
 from tree_embedding.trees import Tree, balanced_tree, random_taxonomy
 
-__all__ = ["Row", "default_trees", "run_comparison", "markdown_table", "SARKAR_RADII", "sarkar_rows"]
+__all__ = ["Row", "default_trees", "reconstruction_scores", "run_comparison", "markdown_table", "SARKAR_RADII",
+           "sarkar_rows"]
 
 #: The radius the deepest node of Sarkar's construction may reach, per storage dtype: inside hypgeo's boundaries
 #: (16.6 in float32, 36.7 in float64) with room for the rounding of the stored points.
@@ -55,7 +55,9 @@ def default_trees(tiny: bool = False) -> list[Tree]:
     return [balanced_tree(2, 10), random_taxonomy(2000, seed=2)]
 
 
-def _score(tree: Tree, tree_dist, dist: torch.Tensor) -> tuple[float, float, float, float, float]:
+def reconstruction_scores(tree: Tree, tree_dist, dist: torch.Tensor) -> tuple[float, float, float, float, float]:
+    """``(MAP of the hypernyms, of the closure, of the edges, mean distortion, worst distortion)`` of the embedded
+    distances ``dist: (n, n)`` against the path lengths ``tree_dist: (n, n)``."""
     mean_d, worst_d = distortion(dist, tree_dist)
     return (mean_average_precision(dist, tree.hypernyms()), mean_average_precision(dist, tree.closure()),
             mean_average_precision(dist, tree.adjacency()), mean_d, worst_d)
@@ -76,7 +78,7 @@ def sarkar_rows(tree: Tree, dim: int) -> list[Row]:
         x = poincare.project(torch.nn.functional.pad(x, (0, dim - 2)).to(getattr(torch, dtype)))
         seconds = time.perf_counter() - start
         dist = poincare.cdist(x.double(), x.double())
-        rows.append(Row(tree.name, dim, f"sarkar {dtype}", *_score(tree, tree_dist, dist),
+        rows.append(Row(tree.name, dim, f"sarkar {dtype}", *reconstruction_scores(tree, tree_dist, dist),
                         float(poincare.dist0(x.double()).max()), tau, float("nan"), seconds))
     return rows
 
@@ -93,8 +95,8 @@ def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig
                 emb = embed_tree(tree, tree_dist, geometry, cfg)
                 dist = embedded_distances(emb)
                 radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
-                rows.append(Row(tree.name, dim, geometry, *_score(tree, tree_dist, dist), radius, emb.tau,
-                                emb.losses[-1], emb.seconds))
+                rows.append(Row(tree.name, dim, geometry, *reconstruction_scores(tree, tree_dist, dist), radius,
+                                emb.tau, emb.losses[-1], emb.seconds))
             rows.extend(sarkar_rows(tree, dim))
     return rows
 

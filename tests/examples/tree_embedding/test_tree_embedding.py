@@ -14,11 +14,12 @@ from hypgeo import poincare
 EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "tree_embedding"
 sys.path.insert(0, str(EXAMPLE))
 
-from tree_embedding.combinatorial import largest_tau, sarkar_embedding  # noqa: E402
+import scrutiny  # noqa: E402
 from tree_embedding import embed as embed_module  # noqa: E402
+from tree_embedding.combinatorial import largest_tau, sarkar_embedding  # noqa: E402
 from tree_embedding.embed import GEOMETRIES, PRESETS, embed_tree, embedded_distances  # noqa: E402
-from tree_embedding.metrics import distortion, mean_average_precision  # noqa: E402
 from tree_embedding.embed import _learning_rate, _negatives, _Targets  # noqa: E402
+from tree_embedding.metrics import distortion, mean_average_precision  # noqa: E402
 from tree_embedding.report import SARKAR_RADII, default_trees, markdown_table, run_comparison  # noqa: E402
 from tree_embedding.trees import Tree, balanced_tree, random_taxonomy  # noqa: E402
 
@@ -145,27 +146,34 @@ def test_burnin_negatives_follow_the_damped_descendant_counts():
     np.testing.assert_allclose(freq.numpy(), w / w.sum(), atol=0.003)  # 200k draws: std < 0.0011
 
 
-def test_hypernym_loss_never_uses_an_ancestor_as_a_negative():
+@pytest.mark.parametrize("burnin", [False, True])
+def test_hypernym_loss_equals_the_softmax_over_non_ancestors_brute_force(burnin):
+    # Nickel-Kiela eq. 6 on the directed closure: positives are ancestors; a drawn w counts as a negative unless it
+    # is u or an ancestor of u (descendants and unrelated nodes count). Checked term by term against a loop.
     t = random_taxonomy(60, seed=5)
     targets = _Targets.of(t, t.distances())
-    # Points whose distances reveal the candidates: d(u, w) = w + 1 (Euclidean, 1-d, u at 0 offsets).
-    seen = []
+    hyper = t.hypernyms()
+    points = torch.randn(t.n, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
 
-    def spy(x, y):
-        seen.append(y.detach().clone())
+    def dist(x, y):
         return torch.linalg.vector_norm(x - y, dim=-1)
 
-    points = torch.arange(t.n, dtype=torch.float32)[:, None]
-    gen = torch.Generator().manual_seed(1)
     cfg = replace(PRESETS["full"], edge_batch=64, negatives=20)
-    loss = embed_module.LOSSES["hypernym"](spy, points, None, targets, gen, cfg, False)
-    assert torch.isfinite(loss)
-    gen = torch.Generator().manual_seed(1)
+    loss = embed_module.LOSSES["hypernym"](dist, points, None, targets, torch.Generator().manual_seed(1), cfg, burnin)
+    gen = torch.Generator().manual_seed(1)  # the same draws, in the loss's order: pairs, then negatives
     pick = torch.randint(targets.pairs.shape[0], (64,), generator=gen)
-    u, v = targets.pairs[pick, 1], targets.pairs[pick, 0]
-    assert targets.hypernyms[u, v].all()  # the positives are ancestors
-    w = torch.randint(t.n, (64, 20), generator=gen)
-    assert torch.equal(seen[0][:, 1:, 0].long(), w) and torch.equal(seen[0][:, 0, 0].long(), v)
+    w = _negatives(targets, gen, cfg, burnin)
+    expected, masked, descendants = [], 0, 0
+    for b in range(64):
+        u, v = int(targets.pairs[pick[b], 1]), int(targets.pairs[pick[b], 0])
+        assert hyper[u, v]  # the positive is an ancestor of u
+        keep = [int(x) for x in w[b] if x != u and not hyper[u, x]]
+        masked += cfg.negatives - len(keep)
+        descendants += sum(hyper[x, u] for x in keep)
+        terms = torch.stack([-dist(points[u], points[v])] + [-dist(points[u], points[x]) for x in keep])
+        expected.append(torch.logsumexp(terms, 0) + dist(points[u], points[v]))
+    assert masked > 0 and descendants > 0  # both cases occur in these draws
+    torch.testing.assert_close(loss, torch.stack(expected).mean(), rtol=1e-12, atol=0)
 
 
 def test_embed_errors():
@@ -243,3 +251,38 @@ def test_hypernyms_and_adjacency_targets():
     np.testing.assert_array_equal(h | h.T, t.closure())
     assert not (h & h.T).any()
     np.testing.assert_array_equal(adj, t.distances() == 1)
+
+
+def test_default_preset_is_the_papers_reconstruction_setting():
+    # The former default (loss 'ranking' on the symmetric closure, 10 negatives, no burn-in) is what made Euclidean
+    # look as good as the ball (see README); the benchmark now trains what it scores first.
+    full = PRESETS["full"]
+    assert (full.loss, full.negatives) == ("hypernym", 50)
+    assert 0 < full.burnin < full.steps and full.burnin_lr_factor < 1
+
+
+def test_scrutiny_goes_from_the_former_default_to_the_benchmark_default():
+    configs = scrutiny.settings_configs(PRESETS["full"])
+    assert configs[0][1] == replace(PRESETS["full"], dim=2, loss="ranking", negatives=10, burnin=0)
+    assert configs[-1][1] == replace(PRESETS["full"], dim=2)  # the last row is results.md's 2-d balanced row
+    assert len({cfg for _, cfg in configs}) == len(configs)
+    for (label, cfg), (_, knobs, share, budget) in zip(configs, scrutiny.SETTINGS):
+        assert cfg.steps == budget * PRESETS["full"].steps and cfg.burnin == int(share * cfg.steps), label
+
+
+def test_scrutiny_argument_errors():
+    for bad in (["--jobs", "0"], ["--steps", "0"], ["--geometries", "lorentz"]):
+        with pytest.raises(SystemExit):
+            scrutiny.main(bad)
+
+
+def test_default_training_puts_the_ball_far_ahead_of_euclidean_on_the_hypernym_reconstruction():
+    # Balanced binary tree of depth 6 in 2-d, the full preset shortened to 300 steps (burn-in 60). Measured: hypgeo
+    # MAP (hypernyms) 0.775, Euclidean 0.403; the former default (loss 'ranking', 10 negatives, no burn-in) gave
+    # hypgeo 0.561 on the same budget.
+    t = balanced_tree(2, 6)
+    td = t.distances()
+    cfg = replace(PRESETS["full"], steps=300, burnin=60)
+    maps = {g: mean_average_precision(embedded_distances(embed_tree(t, td, g, cfg)), t.hypernyms())
+            for g in ("hypgeo", "euclidean")}
+    assert maps["hypgeo"] > 0.7 and maps["hypgeo"] > maps["euclidean"] + 0.3, maps

@@ -85,3 +85,32 @@ def test_missing_database_exits_with_the_install_hint(tmp_path, capsys):
 def test_cli_rejects_bad_rows(tmp_path, wordnet_dir):
     with pytest.raises(SystemExit):
         run.main(["mammals", "--rows", "hypgeo/tuned/float32", "--wordnet-dir", str(wordnet_dir)])
+
+
+def _nouns(tmp_path, root, out_name, *extra):
+    out = tmp_path / out_name
+    return run.main(["nouns", "--dim", "2", "--wordnet-dir", str(root), "--workdir", str(tmp_path / out_name / "work"),
+                     "--results", str(out / "results.json"), "--table", str(out / "results.md"),
+                     "--picture", str(out / "mammals_2d.png"), "--seeds", "0", "--epochs", "3",
+                     "--rows", "hypgeo/paper/float32", "--checkpoint-every", "1", *extra]), out
+
+
+def test_nouns_in_stages_is_recorded_as_partial_and_ends_as_the_uninterrupted_run(tmp_path, wordnet_dir):
+    code, whole = _nouns(tmp_path, wordnet_dir, "whole")
+    assert code == 0
+    for epochs in (1, 2, 3):
+        assert _nouns(tmp_path, wordnet_dir, "staged", "--stop-after", "1", "--resume")[0] == 0
+        (rec,) = json.loads((tmp_path / "staged" / "results.json").read_text())
+        assert (rec["data"], rec["epochs"], rec["epochs_planned"], rec["complete"]) == ("nouns", epochs, 3, epochs == 3)
+        assert ("(partial)" in (tmp_path / "staged" / "results.md").read_text()) == (epochs < 3)
+    (done,) = json.loads((whole / "results.json").read_text())
+    for key in ("mean_rank", "map", "max_radius", "final_loss"):
+        assert rec[key] == done[key], key
+    # Complete: a fourth call trains nothing and leaves the record as it was.
+    assert _nouns(tmp_path, wordnet_dir, "staged", "--stop-after", "1", "--resume")[0] == 0
+    assert json.loads((tmp_path / "staged" / "results.json").read_text()) == [rec]
+
+
+def test_nouns_needs_a_dimension(wordnet_dir):
+    with pytest.raises(SystemExit):
+        run.main(["nouns", "--wordnet-dir", str(wordnet_dir)])
