@@ -146,7 +146,9 @@ def cmd_grid(args, data: str, rows, dims, seeds, stop_after=None) -> None:
                 cfg = row_config(base, impl, variant, dtype, dim, seed)
                 if _done(records, data, cfg):
                     continue
-                records = upsert(records, run_one(args, hierarchy, data, cfg, stop_after))
+                rec = run_one(args, hierarchy, data, cfg, stop_after)
+                # Reread: another grid (another dimension, say) may have recorded runs meanwhile.
+                records = upsert(load_records(args.results), rec)
                 write_outputs(args, records, {data: hierarchy})
 
 

@@ -9,6 +9,7 @@ graph reconstruction of Sala et al. 2018); with the distortion of path lengths.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -83,29 +84,44 @@ def sarkar_rows(tree: Tree, dim: int) -> list[Row]:
     return rows
 
 
-def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig) -> list[Row]:
+def _trained_row(task: tuple[Tree, str, EmbedConfig]) -> Row:
+    tree, geometry, cfg = task
+    if multiprocessing.parent_process() is not None:  # a worker of run_comparison's pool
+        torch.set_num_threads(1)
+    tree_dist = tree.distances()
+    emb = embed_tree(tree, tree_dist, geometry, cfg)
+    dist = embedded_distances(emb)
+    radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
+    return Row(tree.name, cfg.dim, geometry, *reconstruction_scores(tree, tree_dist, dist), radius, emb.tau,
+               emb.losses[-1], emb.seconds)
+
+
+def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig, jobs: int = 1) -> list[Row]:
     """Embed every tree in every dimension with every geometry (same seed, pairs and optimiser) and score it,
-    followed by the Sarkar rows."""
+    each (tree, dim) followed by its Sarkar rows. ``jobs > 1`` trains in that many processes of one torch thread
+    each; every training has its own seeded generator, so the rows do not depend on ``jobs``."""
+    if not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be an int >= 1, got {jobs!r}")
+    tasks = [(tree, geometry, replace(config, dim=dim)) for tree in trees for dim in dims for geometry in GEOMETRIES]
+    if jobs == 1:
+        trained = [_trained_row(t) for t in tasks]
+    else:
+        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+            trained = pool.map(_trained_row, tasks, chunksize=1)
     rows = []
     for tree in trees:
-        tree_dist = tree.distances()
         for dim in dims:
-            cfg = replace(config, dim=dim)
-            for geometry in GEOMETRIES:
-                emb = embed_tree(tree, tree_dist, geometry, cfg)
-                dist = embedded_distances(emb)
-                radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
-                rows.append(Row(tree.name, dim, geometry, *reconstruction_scores(tree, tree_dist, dist), radius,
-                                emb.tau, emb.losses[-1], emb.seconds))
-            rows.extend(sarkar_rows(tree, dim))
+            rows += [r for r in trained if r.tree == tree.name and r.dim == dim]
+            rows += sarkar_rows(tree, dim)
     return rows
 
 
-def markdown_table(rows: list[Row], config: EmbedConfig) -> str:
-    """The rows as a markdown table, with the settings that produced them."""
+def markdown_table(rows: list[Row], config: EmbedConfig, command: str | None = None) -> str:
+    """The rows as a markdown table, with the settings (and the ``command``, when given) that produced them."""
     lines = [
         "# Tree embedding: hypgeo vs geoopt Poincare ball vs Euclidean (float32), Sarkar's construction",
         "",
+        *([f"Written by `{command}`; the `s` column is wall time on the machine that ran it.", ""] if command else []),
         f"Settings: loss {config.loss!r}, {config.steps} RiemannianAdam steps (the first {config.burnin} at lr "
         f"{config.lr} x {config.burnin_lr_factor} with negatives drawn by (1 + descendants)^0.75, then a cosine "
         f"decay from lr {config.lr}), {config.edge_batch} closure pairs x {config.negatives} negatives (ranking "
@@ -131,6 +147,6 @@ def markdown_table(rows: list[Row], config: EmbedConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(path: Path, rows: list[Row], config: EmbedConfig) -> None:
+def write_report(path: Path, rows: list[Row], config: EmbedConfig, command: str | None = None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(markdown_table(rows, config))
+    path.write_text(markdown_table(rows, config, command))

@@ -2,7 +2,7 @@
 
 import sys
 from collections import deque
-from dataclasses import replace
+from dataclasses import astuple, replace
 from pathlib import Path
 
 import numpy as np
@@ -198,6 +198,14 @@ def test_report_table_has_a_row_per_run():
         assert f"| {geometry} |" in table
     sarkar = [r for r in rows if r.geometry == "sarkar float64"]
     assert all(r.map_edges == pytest.approx(1.0) and r.worst_distortion < 1.5 for r in sarkar)
+    command = "python examples/tree_embedding/bench.py --x"
+    assert f"Written by `{command}`" in markdown_table(rows, config, command)
+    # The same rows from two worker processes (every training seeds its own generator), wall times aside.
+    parallel = run_comparison(default_trees(tiny=True), (2,), config, jobs=2)
+    np.testing.assert_equal([astuple(replace(r, seconds=0.0)) for r in parallel],  # NaN (tau, radius) equal NaN
+                            [astuple(replace(r, seconds=0.0)) for r in rows])
+    with pytest.raises(ValueError, match="jobs must be an int >= 1, got 0"):
+        run_comparison(default_trees(tiny=True), (2,), config, jobs=0)
 
 
 @pytest.mark.benchmark
@@ -215,7 +223,8 @@ def test_sarkar_edges_have_length_tau_and_edges_at_a_node_are_evenly_spread(tree
     x = sarkar_embedding(tree, tau)
     assert x.dtype == torch.float64 and x.shape == (tree.n, 2) and (x.norm(dim=-1) < 1).all()
     e = torch.as_tensor(tree.edges)
-    torch.testing.assert_close(poincare.dist(x[e[:, 0]], x[e[:, 1]]), torch.full((tree.n - 1,), tau, dtype=torch.float64), rtol=1e-9, atol=0)
+    lengths = poincare.dist(x[e[:, 0]], x[e[:, 1]])
+    torch.testing.assert_close(lengths, torch.full((tree.n - 1,), tau, dtype=torch.float64), rtol=1e-9, atol=0)
     # At every node, the neighbours' directions (seen with the node moved to the origin) are 2 pi / degree apart.
     for u in range(tree.n):
         nbrs = [int(v) for v in np.flatnonzero(tree.adjacency()[u])]

@@ -8,7 +8,7 @@ import pytest
 from wordnet_fixture import SYNSETS, brute_force_closure
 
 from wordnet_embed.closure import Hierarchy
-from wordnet_embed.report import PAPER, direct_hypernyms, markdown_table, record_key, upsert
+from wordnet_embed.report import PAPER, direct_hypernyms, load_records, markdown_table, record_key, save_records, upsert
 
 pytest.importorskip("nltk")
 
@@ -114,3 +114,19 @@ def test_nouns_in_stages_is_recorded_as_partial_and_ends_as_the_uninterrupted_ru
 def test_nouns_needs_a_dimension(wordnet_dir):
     with pytest.raises(SystemExit):
         run.main(["nouns", "--wordnet-dir", str(wordnet_dir)])
+
+
+def test_grid_keeps_the_records_another_process_wrote_meanwhile(tmp_path, wordnet_dir, monkeypatch):
+    real = run.run_one
+    other = _rec(data="nouns", dim=10, seed=7)
+
+    def run_one_while_another_grid_records(args, *a, **kw):
+        rec = real(args, *a, **kw)
+        save_records(args.results, upsert(load_records(args.results), other))  # e.g. a nouns grid in parallel
+        return rec
+
+    monkeypatch.setattr(run, "run_one", run_one_while_another_grid_records)
+    code, out = _cli(tmp_path, wordnet_dir)
+    assert code == 0
+    records = json.loads((out / "results.json").read_text())
+    assert len(records) == 4 and other in records
