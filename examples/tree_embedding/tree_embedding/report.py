@@ -86,10 +86,13 @@ def sarkar_rows(tree: Tree, dim: int) -> list[Row]:
 
 def _trained_row(task: tuple[Tree, str, EmbedConfig]) -> Row:
     tree, geometry, cfg = task
-    if multiprocessing.parent_process() is not None:  # a worker of run_comparison's pool
-        torch.set_num_threads(1)
-    tree_dist = tree.distances()
-    emb = embed_tree(tree, tree_dist, geometry, cfg)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one reduction order, so a row does not depend on the number of jobs
+    try:
+        tree_dist = tree.distances()
+        emb = embed_tree(tree, tree_dist, geometry, cfg)
+    finally:
+        torch.set_num_threads(threads)
     dist = embedded_distances(emb)
     radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
     return Row(tree.name, cfg.dim, geometry, *reconstruction_scores(tree, tree_dist, dist), radius, emb.tau,
@@ -98,8 +101,8 @@ def _trained_row(task: tuple[Tree, str, EmbedConfig]) -> Row:
 
 def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig, jobs: int = 1) -> list[Row]:
     """Embed every tree in every dimension with every geometry (same seed, pairs and optimiser) and score it,
-    each (tree, dim) followed by its Sarkar rows. ``jobs > 1`` trains in that many processes of one torch thread
-    each; every training has its own seeded generator, so the rows do not depend on ``jobs``."""
+    each (tree, dim) followed by its Sarkar rows. ``jobs > 1`` trains in that many processes; every training has
+    its own seeded generator and runs on one torch thread, so the rows do not depend on ``jobs``."""
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be an int >= 1, got {jobs!r}")
     tasks = [(tree, geometry, replace(config, dim=dim)) for tree in trees for dim in dims for geometry in GEOMETRIES]
