@@ -132,21 +132,26 @@ def _stress_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin: 
     return (ratio - 1.0).square().mean()
 
 
+def _softmax_loss(dist, points, u, v, w, excluded: torch.Tensor) -> torch.Tensor:
+    r"""Eq. 6 of Nickel and Kiela for nodes ``u: (E,)``, positives ``v: (E,)`` and drawn nodes ``w: (E, K)``, mean
+    over the batch: :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)`, where a draw with
+    ``w == u`` or ``excluded[u, w]`` (``(n, n)`` bool) drops out of the sum."""
+    candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
+    d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
+    negative_ok = ~excluded[u[:, None], w] & (w != u[:, None])
+    logits = torch.cat([-d[:, :1], (-d[:, 1:]).masked_fill(~negative_ok, float("-inf"))], dim=1)
+    return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
+
+
 def _ranking_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin: bool) -> torch.Tensor:
     r"""Nickel-Kiela softmax ranking on the transitive closure: for sampled related pairs ``(u, v)`` (either
     direction) and ``config.negatives`` random nodes ``w`` unrelated to ``u``,
     :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w e^{-d(u,w)})\big)`."""
-    n = targets.tree_dist.shape[0]
     pick = torch.randint(targets.pairs.shape[0], (config.edge_batch,), generator=gen)
     flip = torch.rand(config.edge_batch, generator=gen) < 0.5
     u = torch.where(flip, targets.pairs[pick, 1], targets.pairs[pick, 0])
     v = torch.where(flip, targets.pairs[pick, 0], targets.pairs[pick, 1])
-    w = _negatives(targets, gen, config, burnin)
-    candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
-    d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
-    negative_ok = ~targets.related[u[:, None], w] & (w != u[:, None])
-    logits = torch.cat([-d[:, :1], (-d[:, 1:]).masked_fill(~negative_ok, float("-inf"))], dim=1)
-    return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
+    return _softmax_loss(dist, points, u, v, _negatives(targets, gen, config, burnin), targets.related)
 
 
 def _hypernym_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin: bool) -> torch.Tensor:
@@ -154,15 +159,9 @@ def _hypernym_loss(dist, points, log_tau, targets: _Targets, gen, config, burnin
     ``(u, v)``, ``v`` an ancestor of ``u``, and ``config.negatives`` random nodes ``w`` that are not ancestors of
     ``u`` (nor ``u``; descendants are negatives), :math:`-\log\big(e^{-d(u,v)} / (e^{-d(u,v)} + \sum_w
     e^{-d(u,w)})\big)`."""
-    n = targets.tree_dist.shape[0]
     pick = torch.randint(targets.pairs.shape[0], (config.edge_batch,), generator=gen)
     u, v = targets.pairs[pick, 1], targets.pairs[pick, 0]
-    w = _negatives(targets, gen, config, burnin)
-    candidates = torch.cat([v[:, None], w], dim=1)  # (E, 1 + K)
-    d = dist(points[u][:, None, :].expand(-1, candidates.shape[1], -1), points[candidates])
-    negative_ok = ~targets.hypernyms[u[:, None], w] & (w != u[:, None])
-    logits = torch.cat([-d[:, :1], (-d[:, 1:]).masked_fill(~negative_ok, float("-inf"))], dim=1)
-    return (torch.logsumexp(logits, dim=1) + d[:, 0]).mean()
+    return _softmax_loss(dist, points, u, v, _negatives(targets, gen, config, burnin), targets.hypernyms)
 
 
 LOSSES = {"stress": _stress_loss, "ranking": _ranking_loss, "hypernym": _hypernym_loss}
