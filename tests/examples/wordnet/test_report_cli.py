@@ -10,7 +10,7 @@ import pytest
 from wordnet_fixture import SYNSETS, brute_force_closure
 
 from wordnet_embed.closure import Hierarchy
-from wordnet_embed.report import PAPER, direct_hypernyms, markdown_table, record_key, upsert
+from wordnet_embed.report import PAPER, direct_hypernyms, load_records, markdown_table, record_key, save_records, upsert
 
 pytest.importorskip("nltk")
 
@@ -91,3 +91,48 @@ def test_missing_database_exits_with_the_install_hint(tmp_path, capsys):
 def test_cli_rejects_bad_rows(tmp_path, wordnet_dir):
     with pytest.raises(SystemExit):
         run.main(["mammals", "--rows", "hypgeo/tuned/float32", "--wordnet-dir", str(wordnet_dir)])
+
+
+def _nouns(tmp_path, root, out_name, *extra):
+    out = tmp_path / out_name
+    return run.main(["nouns", "--dim", "2", "--wordnet-dir", str(root), "--workdir", str(tmp_path / out_name / "work"),
+                     "--results", str(out / "results.json"), "--table", str(out / "results.md"),
+                     "--picture", str(out / "mammals_2d.png"), "--seeds", "0", "--epochs", "3",
+                     "--rows", "hypgeo/paper/float32", "--checkpoint-every", "1", *extra]), out
+
+
+def test_nouns_in_stages_is_recorded_as_partial_and_ends_as_the_uninterrupted_run(tmp_path, wordnet_dir):
+    code, whole = _nouns(tmp_path, wordnet_dir, "whole")
+    assert code == 0
+    for epochs in (1, 2, 3):
+        assert _nouns(tmp_path, wordnet_dir, "staged", "--stop-after", "1", "--resume")[0] == 0
+        (rec,) = json.loads((tmp_path / "staged" / "results.json").read_text())
+        assert (rec["data"], rec["epochs"], rec["epochs_planned"], rec["complete"]) == ("nouns", epochs, 3, epochs == 3)
+        assert ("(partial)" in (tmp_path / "staged" / "results.md").read_text()) == (epochs < 3)
+    (done,) = json.loads((whole / "results.json").read_text())
+    for key in ("mean_rank", "map", "max_radius", "final_loss"):
+        assert rec[key] == done[key], key
+    # Complete: a fourth call trains nothing and leaves the record as it was.
+    assert _nouns(tmp_path, wordnet_dir, "staged", "--stop-after", "1", "--resume")[0] == 0
+    assert json.loads((tmp_path / "staged" / "results.json").read_text()) == [rec]
+
+
+def test_nouns_needs_a_dimension(wordnet_dir):
+    with pytest.raises(SystemExit):
+        run.main(["nouns", "--wordnet-dir", str(wordnet_dir)])
+
+
+def test_grid_keeps_the_records_another_process_wrote_meanwhile(tmp_path, wordnet_dir, monkeypatch):
+    real = run.run_one
+    other = _rec(data="nouns", dim=10, seed=7)
+
+    def run_one_while_another_grid_records(args, *a, **kw):
+        rec = real(args, *a, **kw)
+        save_records(args.results, upsert(load_records(args.results), other))  # e.g. a nouns grid in parallel
+        return rec
+
+    monkeypatch.setattr(run, "run_one", run_one_while_another_grid_records)
+    code, out = _cli(tmp_path, wordnet_dir)
+    assert code == 0
+    records = json.loads((out / "results.json").read_text())
+    assert len(records) == 4 and other in records
