@@ -1,0 +1,122 @@
+"""What each pose head of a HypLiLoc network receives: the scale of its pooled input and how far a step can move it.
+
+Every head (``hypliloc.model.heads.PoseHead``) mean-pools its nodes into ``p`` (``(B, C)``) and regresses ``t`` and
+``log q`` with MLPs whose first layer is ``W p + b``. Adam moves every weight of ``W`` by about ``lr`` a step
+whatever the gradient's scale, so the most one step can move a first-layer unit is ``lr * |p|_1``: a head whose
+input is small learns slowly at any learning rate chosen for the others. Runs scans of a cache through a network (a
+trained ``best.pt``, or a fresh network of a preset) and prints, per head, over the scans:
+
+* ``mean |p_i|``: the mean absolute input channel;
+* ``spread``: the standard deviation of each input channel over the scans, averaged over channels (what the head
+  can tell scans apart by);
+* ``|p|_2`` and ``|p|_1`` (the latter: first-layer movement per unit ``lr``), means over the scans;
+* ``out spread t / q``: the standard deviation over the scans of the head's ``t`` and ``log q`` outputs, averaged
+  over the three coordinates (at a fresh network: how different its answers are to begin with).
+
+In the paper's fusion layout (``fusion_layout="paper"``) the last merge l2-normalises every node, so the fused
+head's ``p`` is a mean of unit vectors: ``|p|_2 <= 1`` and each channel of the order of ``1 / sqrt(C)``.
+
+``python benchmarks/head_inputs.py --cache CACHE [--checkpoint best.pt | --preset paper --model KEY=VALUE ...]
+[--split train] [--scans 64] [--batch-size 16]``: a fresh network runs in training mode (the batch-norm
+statistics of its batches, as its first steps see them), a trained one in evaluation mode.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from hypliloc.config import parse_key_values
+from hypliloc.data.dataset import LidarPoseDataset
+from hypliloc.inputs import model_inputs, model_modalities
+
+
+def load_model(checkpoint: str | None, preset: str, overrides: list[str]) -> torch.nn.Module:
+    """A trained network from ``checkpoint``, or a fresh one of ``preset`` with ``overrides`` (seed 0)."""
+    if checkpoint:
+        from hypliloc.checkpoint import load_checkpoint
+        from hypliloc.evaluate import model_from_checkpoint
+
+        return model_from_checkpoint(load_checkpoint(checkpoint))
+    from hypliloc.model import build_model
+
+    torch.manual_seed(0)
+    return build_model(preset, **parse_key_values(overrides, "--model"))
+
+
+@torch.no_grad()
+def head_statistics(model: torch.nn.Module, batches) -> dict[str, dict[str, float]]:
+    """``{head: {"mean_abs", "spread", "l2", "l1", "out_t", "out_q"}}`` over the scans of ``batches`` (dataset
+    batches), as the module docstring defines them; ``model`` in the mode it is in (nothing is trained)."""
+    pooled: dict[str, list[torch.Tensor]] = {name: [] for name in model.heads}
+    outputs: dict[str, dict[str, list[torch.Tensor]]] = {name: {"t": [], "q": []} for name in model.heads}
+    hooks = [
+        head.register_forward_pre_hook(lambda m, args, name=name: pooled[name].append(args[0].mean(dim=1).double()))
+        for name, head in model.heads.items()
+    ]
+    try:
+        for batch in batches:
+            out = model(*model_inputs(batch))
+            for name, head_out in out["heads"].items():
+                for key in ("t", "q"):
+                    outputs[name][key].append(head_out[key].double())
+    finally:
+        for h in hooks:
+            h.remove()
+    stats = {}
+    for name, parts in pooled.items():
+        p = torch.cat(parts)
+        t, q = torch.cat(outputs[name]["t"]), torch.cat(outputs[name]["q"])
+        stats[name] = {
+            "mean_abs": p.abs().mean().item(),
+            "spread": p.std(dim=0).mean().item(),
+            "l2": torch.linalg.vector_norm(p, dim=1).mean().item(),
+            "l1": p.abs().sum(dim=1).mean().item(),
+            "out_t": t.std(dim=0).mean().item(),
+            "out_q": q.std(dim=0).mean().item(),
+        }
+    return stats
+
+
+def table(stats: dict[str, dict[str, float]]) -> str:
+    """The statistics as a markdown table, one row per head."""
+    lines = ["| head | mean abs p_i | spread over scans | abs p (l2) | abs p (l1) | out spread t / q |",
+             "|---|---:|---:|---:|---:|---|"]
+    for name, s in stats.items():
+        lines.append(f"| {name} | {s['mean_abs']:.4f} | {s['spread']:.4f} | {s['l2']:.3f} | {s['l1']:.2f} | "
+                     f"{s['out_t']:.4f} / {s['out_q']:.4f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cache", required=True, help="a preprocessing cache matching the network's inputs")
+    parser.add_argument("--split", default="train", choices=("train", "val", "test"))
+    parser.add_argument("--checkpoint", help="a trained best.pt / last.pt (default: a fresh network)")
+    parser.add_argument("--preset", default="paper", help="model preset of a fresh network (default paper)")
+    parser.add_argument("--model", nargs="*", default=[], metavar="KEY=VALUE", help="ModelConfig overrides")
+    parser.add_argument("--scans", type=int, default=64, help="scans to run, drawn with seed 0 (default 64)")
+    parser.add_argument("--batch-size", type=int, default=16)
+    args = parser.parse_args(argv)
+    if args.scans < 2 or args.batch_size < 1:
+        parser.error(f"--scans must be >= 2 and --batch-size >= 1; got {args.scans} and {args.batch_size}")
+
+    try:
+        # a fresh network in training mode (batch-norm statistics of its batches, as its first steps see them); a
+        # trained one in evaluation mode (its running statistics)
+        model = load_model(args.checkpoint, args.preset, args.model).train(args.checkpoint is None)
+        dataset = LidarPoseDataset(args.cache, args.split, modalities=model_modalities(model))
+    except (ValueError, FileNotFoundError) as e:
+        parser.error(str(e))
+    order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(0))[: args.scans].tolist()
+    subset = torch.utils.data.Subset(dataset, order)
+    loader = torch.utils.data.DataLoader(subset, batch_size=args.batch_size)
+    what = args.checkpoint or f"fresh {args.preset} {' '.join(args.model)}".strip()
+    print(f"{what}: {len(order)} {args.split} scans of {args.cache}")
+    print(table(head_statistics(model, loader)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
