@@ -2,7 +2,7 @@
 (``poincare.attention_midpoint``, what ``HyperbolicAttention`` uses) and by the broadcast formula it replaced
 (``poincare.weighted_midpoint(v.unsqueeze(-3), weights)``, a ``(B, H, N, N, d)`` product), beside the paper branch.
 
-For each size the script builds one ``DualSpaceAttention(hyperbolic="paper")`` and one
+For each size the script builds one ``DualSpaceAttention(hyperbolic="ball_coordinates")`` (the paper branch) and one
 ``DualSpaceAttention(hyperbolic="geodesic")`` (c = 0.1, the published curvature, and the preset's attention
 style) and times ``layer(x).square().sum().backward()`` on l2-normalised float32 nodes ``x: (B, N, C)``, three
 variants: paper; geodesic with the old formula (``poincare.attention_midpoint`` swapped, for the duration of the
@@ -12,7 +12,8 @@ median of ``--repeats`` after two warm-up calls, the ratios, and the largest dif
 outputs (a check that the swap computed the same function).
 
 Sizes (``--sizes``): ``paper`` is the paper preset's fusion layer (batch 8, 89 fused nodes, C = 512, 8 heads,
-style "paper"), ``tiny`` the tiny preset's (batch 16, 46 nodes, C = 128, 4 heads, style "published").
+style "plain", the paper's), ``tiny`` the tiny preset's (batch 16, 46 nodes, C = 128, 4 heads, style "layernorm_relu",
+the published code's).
 
 Usage::
 
@@ -58,10 +59,10 @@ class Size:
 
 
 SIZES = {
-    "paper": Size(batch=8, nodes=89, dim=512, heads=8, style="paper"),
-    "tiny": Size(batch=16, nodes=46, dim=128, heads=4, style="published"),
+    "paper": Size(batch=8, nodes=89, dim=512, heads=8, style="plain"),
+    "tiny": Size(batch=16, nodes=46, dim=128, heads=4, style="layernorm_relu"),
 }
-QUICK = Size(batch=2, nodes=10, dim=16, heads=2, style="paper")
+QUICK = Size(batch=2, nodes=10, dim=16, heads=2, style="plain")
 
 
 def _old_midpoint(x: torch.Tensor, weights: torch.Tensor, *, c: float | torch.Tensor = 1.0) -> torch.Tensor:
@@ -104,7 +105,7 @@ def measure(name: str, size: Size, repeats: int, device: torch.device, seed: int
     """Median forward+backward seconds of the three variants at ``size``, their ratios, the old/new output gap."""
     torch.manual_seed(seed)
     common = dict(heads=size.heads, c=0.1, style=size.style)
-    paper = DualSpaceAttention(size.dim, hyperbolic="paper", **common).to(device)
+    paper = DualSpaceAttention(size.dim, hyperbolic="ball_coordinates", **common).to(device)
     geodesic = DualSpaceAttention(size.dim, hyperbolic="geodesic", **common).to(device)
     gen = torch.Generator().manual_seed(seed + 1)
     x = torch.nn.functional.normalize(torch.randn(size.batch, size.nodes, size.dim, generator=gen), dim=-1).to(device)

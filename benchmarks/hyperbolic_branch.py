@@ -69,12 +69,18 @@ def run_config(variant: str, seed: int, epochs: int, overrides: dict | None = No
 
 
 def learnt_curvatures(checkpoint: Path) -> list[float]:
-    """``exp(log_c)`` of every fusion block of a checkpoint (empty for a fixed curvature)."""
+    """The learnt curvature ``c`` of every fusion block of a checkpoint, in the model's order (empty for a fixed one):
+    ``softplus(isp_c)`` (``...to_ball.curvature.isp_c``, hypgeo's and geoopt's parametrisation), or ``exp(log_c)``
+    for a checkpoint of the earlier form (``...to_ball.curvature.log_c``)."""
+    import torch
+
     from hypliloc.checkpoint import load_checkpoint
 
     state = load_checkpoint(checkpoint)["model"]
-    keys = sorted(k for k in state if k.endswith("to_ball.curvature.log_c"))
-    return [float(state[k].exp()) for k in keys]
+    forms = {"isp_c": torch.nn.functional.softplus, "log_c": torch.exp}
+    found = {k[: -len(name)]: forms[name](state[k].double()) for k in state for name in forms
+             if k.endswith("to_ball.curvature." + name)}
+    return [float(c) for c in found.values()]
 
 
 def collect(out: Path, variants: list[str], seeds: list[int]) -> dict:

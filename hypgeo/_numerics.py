@@ -36,7 +36,7 @@ from torch import Tensor
 __all__ = [
     "TINY",
     "plain_autograd",
-    "Curvature",
+    "Float64Curvature",
     "as_curvature",
     "boundary_margin",
     "gap_floor",
@@ -116,8 +116,9 @@ def radius_to_norm(radius: float | Tensor, c: float | Tensor) -> float | Tensor:
     return math.tanh(sc * radius / 2) / sc
 
 
-class Curvature:
-    """A validated curvature magnitude ``c > 0`` in float64 form, for the per-row scalar arithmetic.
+class Float64Curvature:
+    """A validated curvature magnitude ``c > 0`` and its square root in float64, for the per-row scalar arithmetic
+    (what :func:`as_curvature` returns; the layers hold theirs in the module ``hypgeo.nn.Curvature``).
 
     ``c`` and ``sqrt_c`` are Python floats when the user gave a number, float64 tensors (differentiable, shaped
     as given, to broadcast against ``(..., 1)``) when the user gave a tensor.
@@ -130,9 +131,9 @@ class Curvature:
         self.sqrt_c = sqrt_c
 
     @staticmethod
-    def of(c64: float | Tensor) -> "Curvature":
+    def of(c64: float | Tensor) -> "Float64Curvature":
         """From an already validated float64 ``c`` (a float or a float64 tensor)."""
-        return Curvature(c64, torch.sqrt(c64) if isinstance(c64, Tensor) else math.sqrt(c64))
+        return Float64Curvature(c64, torch.sqrt(c64) if isinstance(c64, Tensor) else math.sqrt(c64))
 
 
 def plain_autograd() -> bool:
@@ -157,7 +158,9 @@ def _is_number(c) -> bool:
     return not isinstance(c, bool) and (isinstance(c, (int, float)) or isinstance(c, numbers.Real))
 
 
-def as_curvature(c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: tuple[int, ...] | None = None) -> Curvature:
+def as_curvature(
+    c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: tuple[int, ...] | None = None
+) -> Float64Curvature:
     """Validate ``c`` (and its shape against ``points``) and return its float64 form.
 
     A number (Python or numpy, any float or int type) must be finite and > 0, else ValueError naming it. A
@@ -185,7 +188,7 @@ def as_curvature(c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: t
             else:
                 torch._assert_async(ok.all(), "hypgeo: curvature c must be finite and > 0")
         c64 = c.to(torch.float64)
-        return Curvature(c64, torch.sqrt(c64))
+        return Float64Curvature(c64, torch.sqrt(c64))
     if not _is_number(c):
         raise ValueError(f"curvature c must be a positive float or a tensor, got {c!r}")
     c = float(c)
@@ -196,7 +199,7 @@ def as_curvature(c: float | Tensor, *points: Tensor, dim: int = -1, unit_axes: t
         torch._check(1.0 / c > 0.0, lambda: "curvature c must be finite and > 0 (ball of curvature -c)")
     elif not (math.isfinite(c) and c > 0.0):
         raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got c={c!r}")
-    return Curvature(c, math.sqrt(c))
+    return Float64Curvature(c, math.sqrt(c))
 
 
 def _host_reads_are_free(t: Tensor) -> bool:
@@ -364,7 +367,7 @@ def dot64(x: Tensor, y: Tensor, dim: int) -> Tensor:
     return torch.sum(x * y, dim=dim, keepdim=True, dtype=torch.float64)
 
 
-def gap(sq_norm: Tensor, cv: Curvature, dtype: torch.dtype) -> Tensor:
+def gap(sq_norm: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor:
     """The gap ``1 - c|x|^2`` (float64) from a float64 squared norm, floored at :func:`gap_floor` so that points
     on or outside the sphere give finite results. ``2 / gap`` is the conformal factor ``lambda_x``."""
     return torch.clamp_min(1.0 - cv.c * sq_norm, gap_floor(dtype))

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from hypgeo._numerics import TINY, Curvature, as_curvature, boundary_margin, clamp_inside_, sq_norm64
+from hypgeo._numerics import Float64Curvature, TINY, as_curvature, boundary_margin, clamp_inside_, sq_norm64
 
 __all__ = [
     "poincare_to_lorentz",
@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 
-def _check_inside(sq_norm: torch.Tensor, cv: Curvature, what: str) -> torch.Tensor:
+def _check_inside(sq_norm: torch.Tensor, cv: Float64Curvature, what: str) -> torch.Tensor:
     """Return ``c * |x|^2`` (float64) from a float64 squared norm; raise if any is not strictly below 1."""
     cx2 = cv.c * sq_norm
     bad = ~(cx2.detach() < 1.0)
@@ -55,7 +55,7 @@ def _check_inside(sq_norm: torch.Tensor, cv: Curvature, what: str) -> torch.Tens
     return cx2
 
 
-def _to_ball(y64: torch.Tensor, cv: Curvature, dtype: torch.dtype, dim: int) -> torch.Tensor:
+def _to_ball(y64: torch.Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> torch.Tensor:
     """Round a float64 ball point to ``dtype``, then move rows the rounding put beyond the default boundary
     ``sqrt(c)|x| <= 1 - eps(dtype)`` back inside (:func:`hypgeo._numerics.clamp_inside_`; a constant for autograd)."""
     sc = cv.sqrt_c.detach() if isinstance(cv.sqrt_c, torch.Tensor) else cv.sqrt_c

@@ -10,7 +10,8 @@ so none of geoopt's formulas runs), hence ``isinstance`` checks, :class:`geoopt.
 Curvature: the ball :math:`\{x : c\|x\|^2 < 1\}` has sectional curvature :math:`k = -c`, ``c > 0``; a scalar, or a
 tensor of shape ``(B, 1)`` (one curvature per row of ``(B, D)`` points), as geoopt allows.
 
-* The state is geoopt's: one tensor ``isp_c`` with ``c = softplus(isp_c)``, a ``Parameter`` that requires grad
+* The state is geoopt's: one tensor ``isp_c`` with ``c = softplus(isp_c)`` (``hypgeo._softplus_curvature``, the
+  parametrisation the ``hypgeo.nn`` layers' learnable curvature shares), a ``Parameter`` that requires grad
   only when ``learnable=True``, in torch's default dtype, following ``.to()`` / ``.double()`` like any parameter
   (so :attr:`dtype` does, and a geoopt checkpoint loads into this ball and back).
 * A fixed ``c`` is used by the ops in float64, exactly as given (a float32 ``isp_c`` would move ``c = 0.7`` by
@@ -42,19 +43,14 @@ from typing import Callable, List, Optional, Tuple
 
 import geoopt
 import torch
-import torch.nn.functional as F
 from geoopt.manifolds.base import ScalingInfo
 from geoopt.utils import broadcast_shapes, size2shape
 
 from hypgeo import poincare
 from hypgeo._numerics import as_curvature, norm64
+from hypgeo._softplus_curvature import curvature_of, isp_parameter
 
 __all__ = ["PoincareBall"]
-
-
-def _inverse_softplus(c: torch.Tensor) -> torch.Tensor:
-    """``log(exp(c) - 1)``, the raw parameter whose softplus is ``c``, without overflow for large ``c``."""
-    return c + torch.log(-torch.expm1(-c))
 
 
 class PoincareBall(geoopt.PoincareBall):
@@ -91,8 +87,7 @@ class PoincareBall(geoopt.PoincareBall):
         else:
             c64 = torch.tensor(as_curvature(c).c, dtype=torch.float64)
         self.learnable = bool(learnable)
-        isp = _inverse_softplus(c64).to(torch.get_default_dtype())
-        self.isp_c = torch.nn.Parameter(isp, requires_grad=self.learnable)
+        self.isp_c = isp_parameter(c64, requires_grad=self.learnable)
         # The exact float64 c of a fixed ball (not saved: ``isp_c`` is the checkpointed state, as in geoopt).
         self.register_buffer("_c64", c64, persistent=False)
 
@@ -108,12 +103,12 @@ class PoincareBall(geoopt.PoincareBall):
         before = self.isp_c.detach().clone()
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         if not torch.equal(before, self.isp_c.detach()):  # another c was loaded: that value is now the truth
-            self._c64 = F.softplus(self.isp_c.detach().to(torch.float64)).to(self._c64.device)
+            self._c64 = curvature_of(self.isp_c.detach().to(torch.float64)).to(self._c64.device)
 
     @property
     def c(self) -> torch.Tensor:
         """Curvature magnitude ``c > 0``: ``softplus(isp_c)`` when learnable, the exact float64 value when fixed."""
-        return F.softplus(self.isp_c) if self.learnable else self._c64
+        return curvature_of(self.isp_c) if self.learnable else self._c64
 
     @property
     def k(self) -> torch.Tensor:

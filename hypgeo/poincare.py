@@ -35,8 +35,8 @@ import torch
 from torch import Tensor
 
 from hypgeo._numerics import (
+    Float64Curvature,
     TINY,
-    Curvature,
     as_curvature,
     asinh_ratio,
     boundary_margin,
@@ -103,14 +103,14 @@ def _with_scalar(dtype: torch.dtype, r: float | Tensor) -> torch.dtype:
     return torch.promote_types(dtype, r.dtype)
 
 
-def _bound(cv: Curvature, dtype: torch.dtype) -> tuple:
+def _bound(cv: Float64Curvature, dtype: torch.dtype) -> tuple:
     """``(sqrt_c, m)`` of the default boundary ``sqrt(c)|x| <= m = 1 - eps(dtype)``, for
     :func:`hypgeo._numerics.clamp_inside_` (detached: the final correction is a constant for the backward)."""
     sc = cv.sqrt_c.detach() if isinstance(cv.sqrt_c, Tensor) else cv.sqrt_c
     return sc, 1.0 - boundary_margin(dtype)
 
 
-def _inside(y: Tensor, cv: Curvature, dim: int) -> Tensor:
+def _inside(y: Tensor, cv: Float64Curvature, dim: int) -> Tensor:
     """``y`` (a fresh tensor) with every row inside the default boundary of its dtype after rounding
     (:func:`hypgeo._numerics.clamp_inside_`); out of place when ``y`` takes part in autograd."""
     if y.requires_grad and not plain_autograd() and not y.is_meta:
@@ -118,14 +118,14 @@ def _inside(y: Tensor, cv: Curvature, dim: int) -> Tensor:
     return clamp_inside_(y, *_bound(cv, y.dtype), dim)
 
 
-def _any_outside(y: Tensor, cv: Curvature, dim: int) -> bool:
+def _any_outside(y: Tensor, cv: Float64Curvature, dim: int) -> bool:
     """Whether some row of ``y`` has ``sqrt(c)|y| > 1 - eps(dtype)`` (float64 norm of the rounded values)."""
     sc, m = _bound(cv, y.dtype)
     with torch.no_grad():
         return bool((sc * norm64(y.detach(), dim) > m).any())
 
 
-def _finish_inside(cv: Curvature, dtype: torch.dtype):
+def _finish_inside(cv: Float64Curvature, dtype: torch.dtype):
     """The engine's last step for an op returning points: :func:`hypgeo._numerics.clamp_inside_`."""
     sc, m = _bound(cv, dtype)
 
@@ -146,7 +146,7 @@ def _copy_rows_(out: Tensor, src: Tensor, rows: Tensor, dim: int, negate: bool =
     out.movedim(dim, -1)[r] = -picked if negate else picked
 
 
-def _finish_mobius_add(cv: Curvature, dtype: torch.dtype, negate_y: bool):
+def _finish_mobius_add(cv: Float64Curvature, dtype: torch.dtype, negate_y: bool):
     r"""Last step of :func:`mobius_add` / :func:`mobius_sub`: the identities :math:`x \oplus 0 = x` and
     :math:`0 \oplus y = y` hold bit for bit (the general factors round them by an ulp), then
     :func:`hypgeo._numerics.clamp_inside_`."""
@@ -195,7 +195,7 @@ def _gyro_factors(gx: Tensor, gy: Tensor, cs2: Tensor, dtype: torch.dtype) -> li
 def _rf_mobius_add(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
     """Per-row factors of Mobius addition from ``|x|, |y|, |s|`` (``s = x + y``; ``x - y`` for subtraction)."""
     nx, ny, n_s = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     return _gyro_factors(gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype), c * n_s.square(), dtype)
 
 
@@ -241,7 +241,7 @@ def mobius_sub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) 
 def _rf_mobius_coadd(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
     """Per-row factors ``(g_y / D, g_x / D)`` of the coaddition, ``D = g_x + g_y - g_x g_y``."""
     nx, ny = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     gx, gy = gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype)
     den = gx + gy - gx * gy
     return [gy / den, gx / den]
@@ -274,7 +274,7 @@ def mobius_cosub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1
     return mobius_coadd(x, -y, c=c, dim=dim)
 
 
-def _artanh_ratio(n: Tensor, cv: Curvature, dtype: torch.dtype) -> Tensor:
+def _artanh_ratio(n: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor:
     r"""Per-row float64 :math:`q = \operatorname{artanh}(\sqrt c\,n)/(\sqrt c\,n)` for ``n = |x|``, using
     :math:`\operatorname{artanh}(z) = \operatorname{asinh}(z/\sqrt{1 - z^2})`, well conditioned up to the
     boundary because the gap ``1 - c n^2`` is exact."""
@@ -285,7 +285,7 @@ def _artanh_ratio(n: Tensor, cv: Curvature, dtype: torch.dtype) -> Tensor:
 def _rf_scalar_mul(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype, r: float | Tensor) -> list[Tensor]:
     """Per-row factor of ``r (x) x`` from ``|x|``."""
     (n,) = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     q = _artanh_ratio(n, cv, dtype)
     t = r * q * (cv.sqrt_c * n)  # r artanh(sqrt(c)|x|)
     return [r * tanh_ratio(t) * q * _saturation_clip(torch.tanh(t), dtype)]
@@ -339,7 +339,7 @@ def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -
     return _mobius_linear_tail(mx, xl, cv).movedim(-1, dim)
 
 
-def _mobius_linear_tail(mx: Tensor, xl: Tensor, cv: Curvature) -> Tensor:
+def _mobius_linear_tail(mx: Tensor, xl: Tensor, cv: Float64Curvature) -> Tensor:
     r""":math:`rac{1}{\sqrt c}	anhig(rac{\|Mx\|}{\|x\|}\operatorname{artanh}(\sqrt c\|x\|)ig)
     rac{Mx}{\|Mx\|}` from ``mx = Mx`` (float32 for 16-bit ``x``) and ``xl = x``
     (vectors last), in the dtype of ``x``, capped at the default boundary."""
@@ -425,7 +425,7 @@ def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
 
 
 def _rf_expmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    t = Curvature.of(c).sqrt_c * ns[0]
+    t = Float64Curvature.of(c).sqrt_c * ns[0]
     return [tanh_ratio(t) * _saturation_clip(torch.tanh(t), dtype)]
 
 
@@ -444,7 +444,7 @@ def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
 
 
 def _rf_logmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    return [_artanh_ratio(ns[0], Curvature.of(c), dtype)]
+    return [_artanh_ratio(ns[0], Float64Curvature.of(c), dtype)]
 
 
 #: ``log_0(y) = f y``, from ``|y|``.
@@ -479,7 +479,7 @@ def _rf_expmap_shift(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) ->
     """``phi`` with ``w = phi v`` the second summand of :func:`expmap`: ``tanh(t)/(sqrt(c)|v|)``,
     ``t = sqrt(c)|v| / g_x`` (``lambda_x / 2 = 1 / g_x``)."""
     nx, nv = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     gx = gap(nx.square(), cv, dtype)
     return tanh_ratio(cv.sqrt_c * nv / gx) / gx
 
@@ -487,7 +487,7 @@ def _rf_expmap_shift(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) ->
 def _rf_expmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
     """Factors of ``x (+) w`` from ``|x|, |v|, |x + w|``, with the exact gap ``sech^2(t)`` of ``w``."""
     nx, nv, n_s = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     gx = gap(nx.square(), cv, dtype)
     gw = torch.clamp_min(_sech2(cv.sqrt_c * nv / gx), gap_floor(dtype))
     return _gyro_factors(gx, gw, c * n_s.square(), dtype)
@@ -502,7 +502,7 @@ _EXPMAP = ShiftedRowOp(shift=_rf_expmap_shift, factors=_rf_expmap)
 _EXPMAP_AMPLIFICATION = 2.0
 
 
-def _finish_expmap(cv: Curvature, dtype: torch.dtype):
+def _finish_expmap(cv: Float64Curvature, dtype: torch.dtype):
     r"""Last step of :func:`expmap`: ill-conditioned rows recomputed (:func:`_expmap_fixup`),
     :math:`\exp_x(0) = x` bit for bit, then :func:`hypgeo._numerics.clamp_inside_`."""
     sc, m = _bound(cv, dtype)
@@ -532,7 +532,7 @@ def _expmap_fixup(
     the fast formula for these rows (their gradients are as ill-conditioned as the fast path's values were).
     """
     c, dtype = params
-    cv = Curvature.of(c.detach() if isinstance(c, Tensor) else c)
+    cv = Float64Curvature.of(c.detach() if isinstance(c, Tensor) else c)
     gx = gap(nx.square(), cv, dtype)
     t = cv.sqrt_c * nv / gx
     gw = torch.clamp_min(_sech2(t), gap_floor(dtype))
@@ -546,10 +546,10 @@ def _expmap_fixup(
     x64, v64 = x_l[rows].to(_F64), v_l[rows].to(_F64)
     c_all = torch.as_tensor(cv.c, dtype=_F64, device=out.device)
     c_rows = torch.broadcast_to(c_all, row_shape).movedim(dim, -1)[..., 0][rows].unsqueeze(-1)
-    out_l[rows] = _expmap_precise(x64, v64, Curvature.of(c_rows), dtype).to(out.dtype)
+    out_l[rows] = _expmap_precise(x64, v64, Float64Curvature.of(c_rows), dtype).to(out.dtype)
 
 
-def _expmap_precise(x: Tensor, v: Tensor, cv: Curvature, dtype: torch.dtype) -> Tensor:
+def _expmap_precise(x: Tensor, v: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor:
     r""":func:`_expmap_split`, after shortening the steps that certainly end beyond the boundary of ``dtype``.
 
     A step of length ``L`` from a point at radius ``r_0`` ends at radius at least ``L - r_0`` (triangle
@@ -578,7 +578,7 @@ def _expmap_precise(x: Tensor, v: Tensor, cv: Curvature, dtype: torch.dtype) -> 
 _MAX_SPLITS = 16
 
 
-def _expmap_split(x: Tensor, v: Tensor, cv: Curvature, dtype: torch.dtype, depth: int = 0) -> Tensor:
+def _expmap_split(x: Tensor, v: Tensor, cv: Float64Curvature, dtype: torch.dtype, depth: int = 0) -> Tensor:
     r"""``exp_x(v)`` for float64 rows ``x, v: (n, D)`` (no autograd), accurate to a few ulps of ``dtype``.
 
     The one-shot formula (:func:`_rf_expmap`) evaluated in float64 amplifies the rounding of ``s = x + w`` by
@@ -606,7 +606,7 @@ def _expmap_split(x: Tensor, v: Tensor, cv: Curvature, dtype: torch.dtype, depth
     if depth < _MAX_SPLITS and bool(hard.any()):
         idx = hard.nonzero().squeeze(-1)
         c_rows = cv.c[idx] if isinstance(cv.c, Tensor) and cv.c.dim() else cv.c
-        ch = Curvature.of(c_rows)
+        ch = Float64Curvature.of(c_rows)
         mid = _expmap_split(x[idx], v[idx] / 2, ch, dtype, depth + 1)
         half = v[idx] / 2
         out[idx] = _expmap_split(mid, parallel_transport(x[idx], mid, half, c=c_rows), ch, dtype, depth + 1)
@@ -632,7 +632,7 @@ def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
 def _rf_logmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
     """Per-row factors ``(f g_x, -f c|s|^2)`` of :func:`logmap` from ``|x|, |y|, |s|``, ``s = y - x``."""
     nx, ny, n_s = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     gx, gy = gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype)
     cs2 = c * n_s.square()
     rg = torch.rsqrt(gx * gy)
@@ -673,7 +673,7 @@ def dist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdi
 
 def _rf_dist(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
     nx, ny, nd = ns
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     return [_dist_from_parts(cv.sqrt_c, nd, gap(nx.square(), cv, dtype) * gap(ny.square(), cv, dtype))]
 
 
@@ -692,7 +692,7 @@ def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = 
 
 
 def _rf_dist0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    cv = Curvature.of(c)
+    cv = Float64Curvature.of(c)
     return [_dist_from_parts(cv.sqrt_c, ns[0], gap(ns[0].square(), cv, dtype))]
 
 
@@ -850,7 +850,7 @@ def project(
     return rowwise(_PROJECT, (x,), (cv.c, m), dim, _finish_project(cv, m))
 
 
-def _finish_project(cv: Curvature, m: float | Tensor):
+def _finish_project(cv: Float64Curvature, m: float | Tensor):
     """Last step of :func:`project`: rows whose rounded result is still beyond ``m`` are moved inside
     (:func:`hypgeo._numerics.clamp_inside_`), which makes ``project`` idempotent bit for bit."""
     sc = _bound(cv, torch.float64)[0]
@@ -863,7 +863,7 @@ def _finish_project(cv: Curvature, m: float | Tensor):
 
 def _rf_project(ns: list[Tensor], c: float | Tensor, m: float | Tensor) -> list[Tensor]:
     """Factor ``min(1, m / (sqrt(c)|x|))`` of :func:`project`."""
-    return [capped_ratio(m, Curvature.of(c).sqrt_c * ns[0], power=1.0)]
+    return [capped_ratio(m, Float64Curvature.of(c).sqrt_c * ns[0], power=1.0)]
 
 
 #: ``project(x) = f x``, from ``|x|``.
@@ -947,7 +947,7 @@ def _no_autocast(device_type: str):
     return contextlib.nullcontext()
 
 
-def _midpoint_from_sums(num: Tensor, den: Tensor, cv: Curvature, dim: int, out_dtype: torch.dtype) -> Tensor:
+def _midpoint_from_sums(num: Tensor, den: Tensor, cv: Float64Curvature, dim: int, out_dtype: torch.dtype) -> Tensor:
     r"""The shared last step of the gyromidpoints: :math:`\tfrac12 \otimes_c z`, :math:`z = \text{num}/\text{den}`.
 
     ``num: (..., D)`` (input dtype, float32 for 16-bit inputs: :func:`_sum_dtype`) is :math:`\sum_i w_i \lambda_i x_i`, ``den: (..., 1)`` (float64)

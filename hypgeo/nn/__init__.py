@@ -9,11 +9,13 @@ PoincareTransformer). The layers call ``hypgeo.poincare`` and ``hypgeo.functiona
 
 from hypgeo.nn.attention import (
     ATTENTION_STYLES,
+    METRIC_INITS,
     METRICS,
     AttentionStyle,
     GraphAttention,
     HyperbolicAttention,
     MetricAttention,
+    default_metric_init,
 )
 from hypgeo.nn.fusion import HYPERBOLIC_BRANCHES, DualSpaceAttention
 from hypgeo.nn.linear import HypMLR, MobiusLinear
@@ -32,6 +34,7 @@ __all__ = [
     "ATTENTION_STYLES",
     "HYPERBOLIC_BRANCHES",
     "METRICS",
+    "METRIC_INITS",
     "AttentionStyle",
     "Curvature",
     "DualSpaceAttention",
@@ -50,4 +53,5 @@ __all__ = [
     "PoincareTransformer",
     "PoincareTransformerLayer",
     "ToPoincare",
+    "default_metric_init",
 ]

@@ -26,6 +26,7 @@ __all__ = [
     "AttentionStyle",
     "ATTENTION_STYLES",
     "METRICS",
+    "METRIC_INITS",
     "GraphAttention",
     "MetricAttention",
     "HyperbolicAttention",
@@ -43,9 +44,10 @@ class AttentionStyle:
     ``y = LayerNorm(y)`` if ``layer_norm``; ``y = ReLU(y)`` if ``relu``. ``scaled`` divides the attention scores
     by ``sqrt(d)`` before the softmax.
 
-    Presets (see ``ATTENTION_STYLES``): ``"paper"`` is eqs. (Ak)/(AMk) as printed (no scaling, nothing around
-    the product); ``"published"`` is the authors' code (no scaling, LayerNorm then ReLU, no residual);
-    ``"transformer"`` is the usual post-norm block (scaled, residual, LayerNorm).
+    Presets (see ``ATTENTION_STYLES``): ``"plain"`` is the bare product (no scaling, nothing around it: the
+    GA equations (Ak)/(AMk) of HypLiLoc as printed); ``"layernorm_relu"`` is LayerNorm then ReLU on the output (no
+    scaling, no residual: the HypLiLoc authors' code); ``"transformer"`` is the usual post-norm block (scaled,
+    residual, LayerNorm).
     """
 
     scaled: bool = False
@@ -55,13 +57,15 @@ class AttentionStyle:
 
 
 ATTENTION_STYLES: dict[str, AttentionStyle] = {
-    "paper": AttentionStyle(),
-    "published": AttentionStyle(layer_norm=True, relu=True),
+    "plain": AttentionStyle(),
+    "layernorm_relu": AttentionStyle(layer_norm=True, relu=True),
     "transformer": AttentionStyle(scaled=True, residual=True, layer_norm=True),
 }
 
+#: the constraints ``metric`` of ``MetricAttention`` accepts (None: no metric)
 METRICS = ("free", "symmetric", "positive_definite", "riemannian", None)
-_METRIC_INITS = ("zeros", "identity")
+#: the starts ``metric_init`` accepts; ``default_metric_init`` gives the one each metric can start from
+METRIC_INITS = ("zeros", "identity")
 
 
 def resolve_style(style: str | AttentionStyle) -> AttentionStyle:
@@ -165,13 +169,13 @@ class GraphAttention(_MultiHeadNodeAttention):
         dim: node width ``C`` (input and output).
         heads: number of heads; must divide ``dim``.
         bias: whether the linear map has the bias ``b_k``.
-        style: an ``AttentionStyle`` or a preset name: ``"paper"`` (default, the equations as printed),
-            ``"published"`` (the authors' code: LayerNorm and ReLU on the output), ``"transformer"``.
+        style: an ``AttentionStyle`` or a preset name: ``"plain"`` (default, the equations as printed),
+            ``"layernorm_relu"`` (LayerNorm and ReLU on the output, as the authors' code), ``"transformer"``.
 
     Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool (True for real nodes) -> ``(B, N, C)``.
     """
 
-    def __init__(self, dim: int, heads: int = 8, *, bias: bool = True, style: str | AttentionStyle = "paper") -> None:
+    def __init__(self, dim: int, heads: int = 8, *, bias: bool = True, style: str | AttentionStyle = "plain") -> None:
         super().__init__(dim, heads, bias=bias, style=style)
 
     def _scores(self, h: Tensor) -> Tensor:
@@ -200,8 +204,8 @@ class _LearnableMetric(nn.Module):
         super().__init__()
         if metric not in METRICS or metric is None:
             raise ValueError(f"unknown metric {metric!r}; expected one of {list(METRICS)}")
-        if init not in _METRIC_INITS:
-            raise ValueError(f"unknown metric init {init!r}; expected one of {list(_METRIC_INITS)}")
+        if init not in METRIC_INITS:
+            raise ValueError(f"unknown metric init {init!r}; expected one of {list(METRIC_INITS)}")
         self.metric = metric
         d = size[-1]
         eye = torch.eye(d).expand(size).clone()
@@ -247,7 +251,7 @@ class MetricAttention(_MultiHeadNodeAttention):
             ``"symmetric"``, ``"identity"`` for the positive definite constraints, which cannot start at zeros.
         share_metric: one ``M`` for all heads (the published code, default) or one per head.
         bias: whether the linear map has a bias.
-        style: an ``AttentionStyle`` or preset name (``"paper"``, ``"published"``, ``"transformer"``).
+        style: an ``AttentionStyle`` or preset name (``"plain"``, ``"layernorm_relu"``, ``"transformer"``).
 
     ``metric_matrix`` is the constrained matrix, ``(d, d)`` or ``(heads, d, d)``, or None when ``metric=None``.
 
@@ -263,7 +267,7 @@ class MetricAttention(_MultiHeadNodeAttention):
         metric_init: str | None = None,
         share_metric: bool = True,
         bias: bool = True,
-        style: str | AttentionStyle = "paper",
+        style: str | AttentionStyle = "plain",
     ) -> None:
         super().__init__(dim, heads, bias=bias, style=style)
         if metric not in METRICS:

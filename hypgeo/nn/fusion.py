@@ -18,7 +18,8 @@ from hypgeo.nn.maps import FromPoincare, ToPoincare
 
 __all__ = ["DualSpaceAttention", "HYPERBOLIC_BRANCHES"]
 
-HYPERBOLIC_BRANCHES = ("paper", "geodesic")
+#: the forms ``hyperbolic`` of ``DualSpaceAttention`` accepts (see its docstring)
+HYPERBOLIC_BRANCHES = ("ball_coordinates", "geodesic")
 
 
 class DualSpaceAttention(nn.Module):
@@ -27,8 +28,8 @@ class DualSpaceAttention(nn.Module):
     Branches:
 
     - Euclidean: ``MetricAttention`` on ``F``.
-    - Hyperbolic, ``hyperbolic="paper"`` (the published code): ``F^H = proj(exp_0^c(F))`` and ``MetricAttention``
-      applied to the ball coordinates as if they were Euclidean; no log map back.
+    - Hyperbolic, ``hyperbolic="ball_coordinates"`` (the HypLiLoc authors' code): ``F^H = proj(exp_0^c(F))`` and
+      ``MetricAttention`` applied to the ball coordinates as if they were Euclidean; no log map back.
     - Hyperbolic, ``hyperbolic="geodesic"``: ``HyperbolicAttention`` on ``F^H`` (distance scores, gyromidpoint),
       mapped back with ``log_0^c`` so both branches add in the same (tangent) space.
 
@@ -41,10 +42,10 @@ class DualSpaceAttention(nn.Module):
         heads: attention heads; must divide ``dim``.
         c: curvature of the hyperbolic branch, > 0 (the published code uses 0.1).
         metric, metric_init, share_metric, style: passed to every ``MetricAttention`` (see there); use
-            ``style="published"`` for the authors' LayerNorm + ReLU.
-        hyperbolic: ``"paper"`` or ``"geodesic"``.
+            ``style="layernorm_relu"`` for the authors' LayerNorm + ReLU.
+        hyperbolic: ``"ball_coordinates"`` or ``"geodesic"``.
         clip_r, max_radius: options of the ``ToPoincare`` map into the ball (feature clipping, projection radius).
-        learnable_c: learn ``c`` (as ``exp(log_c)``, starting at ``c``), shared by the branch's sub-layers.
+        learnable_c: learn ``c`` (as ``softplus(isp_c)``, starting at ``c``), shared by the branch's sub-layers.
         euclidean_branch, hyperbolic_branch: set either False for the paper's "w/o Euclidean" / "w/o hyperbolic"
             ablations; at least one must stay.
 
@@ -64,8 +65,8 @@ class DualSpaceAttention(nn.Module):
         metric: str | None = "free",
         metric_init: str | None = None,
         share_metric: bool = True,
-        style: str | AttentionStyle = "paper",
-        hyperbolic: str = "paper",
+        style: str | AttentionStyle = "plain",
+        hyperbolic: str = "ball_coordinates",
         clip_r: float | None = None,
         max_radius: float | None = None,
         learnable_c: bool = False,
@@ -91,7 +92,7 @@ class DualSpaceAttention(nn.Module):
         self.hyperbolic: nn.Module | None = None
         self.from_ball = None
         if hyperbolic_branch:
-            if hyperbolic == "paper":
+            if hyperbolic == "ball_coordinates":
                 self.hyperbolic = metric_attention()
             else:
                 self.hyperbolic = HyperbolicAttention(dim, heads, c)

@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from hypgeo import poincare
 from hypgeo._numerics import as_curvature
+from hypgeo._softplus_curvature import PARAMETER, curvature_of, isp_of, isp_parameter
 
 __all__ = ["Curvature", "ToPoincare", "FromPoincare", "check_curvature", "clip_features"]
 
@@ -41,10 +42,15 @@ def _positive_or_none(name: str, value: float | None) -> float | None:
 
 
 class Curvature(nn.Module):
-    """The curvature parameter ``c > 0`` of a layer: a fixed float, or learnable as ``c = exp(log_c)``.
+    """The curvature parameter ``c > 0`` of a layer: a fixed float, or learnable as ``c = softplus(isp_c)``.
 
     Calling the module returns ``c``: a Python float when fixed (so compiled graphs see a constant), a 0-dim
-    tensor when learnable (differentiable, and positive for any value of the raw parameter ``log_c``).
+    tensor when learnable (differentiable, and positive for any value of the raw parameter ``isp_c``).
+
+    The learnable form is the one of ``hypgeo.PoincareBall`` and ``geoopt.PoincareBall`` (geoopt's softplus
+    parametrisation, ``hypgeo._softplus_curvature``): the parameter ``isp_c`` of a layer's ``...curvature`` and the
+    ``isp_c`` of a ball load into each other. A checkpoint of the earlier ``c = exp(log_c)`` form (a key
+    ``...curvature.log_c``) still loads: the key is converted to the ``isp_c`` of the same ``c`` before loading.
 
     A fixed ``c`` is also a float64 buffer ``c`` (it stays float64 through ``.to(dtype)``), so it is saved in the
     layer's ``state_dict``; loading a checkpoint whose ``c`` differs raises ``ValueError`` naming the key and both
@@ -56,7 +62,8 @@ class Curvature(nn.Module):
         c = check_curvature(c)
         self.learnable = bool(learnable)
         if self.learnable:
-            self.log_c = nn.Parameter(torch.tensor(math.log(c)))
+            self.isp_c = isp_parameter(torch.tensor(c, dtype=torch.float64))
+            self.register_load_state_dict_pre_hook(_isp_from_log_c)
         else:
             self.value = c
             self.register_buffer("c", torch.tensor(c, dtype=torch.float64))
@@ -80,10 +87,20 @@ class Curvature(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self) -> float | Tensor:
-        return torch.exp(self.log_c) if self.learnable else self.value
+        return curvature_of(self.isp_c) if self.learnable else self.value
 
     def extra_repr(self) -> str:
         return "learnable" if self.learnable else f"c={self.value}"
+
+
+def _isp_from_log_c(module: Curvature, state_dict: dict, prefix: str, *args) -> None:
+    """Load-state-dict pre-hook of a learnable ``Curvature``: a key ``prefix + "log_c"`` (the earlier
+    ``c = exp(log_c)`` form) becomes ``prefix + "isp_c"`` of the same ``c``, eq. (2) of ``_softplus_curvature``
+    evaluated in float64 and rounded once to the saved dtype. A state that already has ``isp_c`` is left alone."""
+    old, new = prefix + "log_c", prefix + PARAMETER
+    if old in state_dict and new not in state_dict:
+        log_c = state_dict.pop(old)
+        state_dict[new] = isp_of(torch.exp(log_c.to(torch.float64))).to(log_c.dtype)
 
 
 def clip_features(x: Tensor, r: float, dim: int = -1) -> Tensor:
@@ -101,7 +118,7 @@ class ToPoincare(nn.Module):
 
     Args:
         c: curvature (the ball has curvature ``-c``), > 0.
-        learnable_c: learn ``c`` (as ``exp(log_c)``, so it stays positive).
+        learnable_c: learn ``c`` (as ``softplus(isp_c)``, so it stays positive; see ``Curvature``).
         clip_r: if given (> 0), clip feature norms to ``r`` before the map (Guo et al., CVPR 2022); ``r`` around 1
             to 2.3 keeps gradients away from the vanishing region near the boundary.
         max_radius: if given, project to at most this hyperbolic distance from the origin
@@ -147,7 +164,7 @@ class FromPoincare(nn.Module):
 
     Args:
         c: curvature, > 0; pass the ``c`` of the matching ``ToPoincare`` (``to_ball.c``) to invert it.
-        learnable_c: learn ``c`` (as ``exp(log_c)``).
+        learnable_c: learn ``c`` (as ``softplus(isp_c)``).
         dim: the feature dimension.
 
     Shapes: ``y: (..., D)`` inside the ball -> ``(..., D)``.

@@ -97,3 +97,27 @@ def test_bad_arguments_give_one_error_line(tmp_path, capsys, extra, message):
         module.main(["--out", str(tmp_path), "--dry-run", *extra])
     assert e.value.code == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("form", ["isp_c", "log_c"])
+def test_learnt_curvatures_reads_the_current_and_the_earlier_parametrisation(tmp_path, form):
+    """``softplus(isp_c)`` of each block's curvature, or ``exp(log_c)`` in a checkpoint of the earlier form; one value
+    per fusion block (not one per sub-layer sharing it), in block order; none for a fixed curvature."""
+    import torch
+
+    from hypliloc.checkpoint import FORMAT
+    from hypliloc.model import build_model
+
+    module = load_benchmark("hyperbolic_branch")
+    model = build_model("tiny", hyperbolic="geodesic", learnable_curvature=True, fusion_blocks=3)
+    wanted = [0.05, 0.3, 2.0]
+    state = {}
+    for key, value in model.state_dict().items():
+        if key.endswith("curvature.isp_c"):
+            c = torch.tensor(wanted[int(key.split(".")[1])], dtype=torch.float64)
+            key, value = (key, c + torch.log(-torch.expm1(-c))) if form == "isp_c" else (key[:-5] + "log_c", c.log())
+        state[key] = value
+    torch.save({"format": FORMAT, "model": state}, tmp_path / "best.pt")
+    assert module.learnt_curvatures(tmp_path / "best.pt") == pytest.approx(wanted, rel=1e-12)
+    torch.save({"format": FORMAT, "model": build_model("tiny").state_dict()}, tmp_path / "fixed.pt")
+    assert module.learnt_curvatures(tmp_path / "fixed.pt") == []

@@ -15,8 +15,8 @@ import torch
 from torch._dynamo.testing import CompileCounterWithBackend
 from torch._dynamo.utils import counters
 
-from tests.hypgeo.nn.test_func_layers import LAYERS, _layer, _points
 from tests.hypgeo.cases import CASES
+from tests.hypgeo.nn.layer_cases import LAYERS, make_layer, node_points
 
 BACKEND = os.environ.get("HYPGEO_DYNAMIC_BACKEND", "eager")
 BATCHES = (6, 7, 9)  # sizes no other axis of the inputs has (Dynamo would guard on the equality)
@@ -72,14 +72,14 @@ def test_op_compiles_once_for_every_batch_size(name, c_kind):
 
 @pytest.mark.parametrize("name", sorted(LAYERS))
 def test_layer_compiles_once_for_every_batch_size(name):
-    layer = _layer(name)
+    layer = make_layer(name)
     torch._dynamo.reset()
     counters.clear()
     cnt = CompileCounterWithBackend(BACKEND)
     compiled = torch.compile(layer, backend=cnt, fullgraph=True, dynamic=True)
     counts = []
     for b in BATCHES:
-        x = _points(b, seed=b).requires_grad_(True)
+        x = node_points(b, seed=b).requires_grad_(True)
         out = compiled(x)
         grads = torch.autograd.grad(out.square().sum(), [x, *layer.parameters()])
         counts.append(cnt.frame_count)

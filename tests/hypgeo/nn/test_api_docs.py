@@ -20,4 +20,7 @@ def test_doc_has_snippets_for_every_public_layer():
 
 @pytest.mark.parametrize("code", SNIPPETS, ids=[f"snippet{i}" for i in range(len(SNIPPETS))])
 def test_snippet_runs(code):
+    import torch
+
+    torch.manual_seed(0)  # the snippets draw random weights and inputs: the same draw in every run
     exec(compile(code, str(API), "exec"), {})

@@ -35,10 +35,10 @@ def _layers():
     torch.manual_seed(0)
     return [
         GraphAttention(C, H),
-        GraphAttention(C, H, style="published"),
+        GraphAttention(C, H, style="layernorm_relu"),
         GraphAttention(C, H, style="transformer"),
         MetricAttention(C, H),
-        _randomise(MetricAttention(C, H, metric="symmetric", style="published")),
+        _randomise(MetricAttention(C, H, metric="symmetric", style="layernorm_relu")),
         _randomise(MetricAttention(C, H, metric="positive_definite", metric_init="identity", share_metric=False)),
         _randomise(MetricAttention(C, H, metric="riemannian", metric_init="identity")),
         MetricAttention(C, H, metric=None),
@@ -67,7 +67,7 @@ def test_shapes_with_and_without_mask(layer):
     assert torch.isfinite(out).all()
 
 
-def test_graph_attention_paper_form_matches_the_equations():
+def test_graph_attention_plain_style_matches_the_equations():
     layer = GraphAttention(C, H)
     x = _nodes(dtype=torch.float64)
     layer = layer.double()
@@ -85,8 +85,8 @@ def test_metric_attention_matches_eq_amk(share):
     torch.testing.assert_close(layer(x), ref)
 
 
-def test_published_style_is_layernorm_then_relu():
-    layer = GraphAttention(C, H, style="published").double()
+def test_layernorm_relu_style_is_layernorm_then_relu():
+    layer = GraphAttention(C, H, style="layernorm_relu").double()
     x = _nodes(dtype=torch.float64)
     core = _explicit(x, layer.proj.weight, layer.proj.bias, H)
     ref = torch.relu(torch.nn.functional.layer_norm(core, (C,), layer.norm.weight, layer.norm.bias))
@@ -239,13 +239,13 @@ def test_the_default_init_suits_every_metric(metric, start):
 
 
 def test_float64_and_dtype_follow_module():
-    layer = MetricAttention(C, H, style="published").to(torch.float64)
+    layer = MetricAttention(C, H, style="layernorm_relu").to(torch.float64)
     out = layer(_nodes(dtype=torch.float64), mask=_mask())
     assert out.dtype == torch.float64
 
 
 def test_bfloat16_runs():
-    layer = MetricAttention(C, H, style="published", metric_init="identity").to(torch.bfloat16)
+    layer = MetricAttention(C, H, style="layernorm_relu", metric_init="identity").to(torch.bfloat16)
     out = layer(_nodes(dtype=torch.bfloat16), mask=_mask())
     assert out.dtype == torch.bfloat16 and torch.isfinite(out.float()).all()
 
@@ -279,7 +279,7 @@ def test_bad_inputs_raise():
 
 @pytest.mark.parametrize(
     "layer",
-    [GraphAttention(8, 2, style="published"), MetricAttention(8, 2, metric="positive_definite", metric_init="identity")],
+    [GraphAttention(8, 2, style="layernorm_relu"), MetricAttention(8, 2, metric="positive_definite", metric_init="identity")],
     ids=lambda m: type(m).__name__,
 )
 def test_compiles_fullgraph(layer):

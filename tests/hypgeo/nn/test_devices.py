@@ -30,10 +30,10 @@ from hypgeo.nn import (
 )
 
 LAYERS = {
-    "GraphAttention": lambda: GraphAttention(8, 2, style="published"),
+    "GraphAttention": lambda: GraphAttention(8, 2, style="layernorm_relu"),
     "MetricAttention": lambda: MetricAttention(8, 2, metric="positive_definite", metric_init="identity"),
     "HyperbolicAttention": lambda: HyperbolicAttention(8, 2, 0.5),
-    "DualSpacePaper": lambda: DualSpaceAttention(8, 2),
+    "DualSpaceBallCoordinates": lambda: DualSpaceAttention(8, 2),
     "DualSpaceGeodesic": lambda: DualSpaceAttention(8, 2, hyperbolic="geodesic"),
     "ToPoincare": lambda: ToPoincare(0.1, clip_r=1.0),
     # a learnable c is a tensor, which the old ops read on the host to check it: impossible on meta

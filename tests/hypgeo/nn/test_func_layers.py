@@ -8,71 +8,18 @@ import torch
 import torch.autograd.forward_ad as fwAD
 from torch.func import functional_call, grad, jacfwd, jacrev, vmap
 
-from hypgeo import poincare
-from hypgeo.nn import (
-    DualSpaceAttention,
-    FromPoincare,
-    GraphAttention,
-    HyperbolicAttention,
-    HypMLR,
-    MetricAttention,
-    MobiusLinear,
-    PoincareBatchNorm,
-    PoincareFeedForward,
-    PoincareLayerNorm,
-    PoincareLinear,
-    PoincareMultiheadAttention,
-    PoincareTransformer,
-    ToPoincare,
-)
-
-F64 = torch.float64
-
-LAYERS = {
-    "GraphAttention": lambda: GraphAttention(8, 2, style="published"),
-    "MetricAttention": lambda: MetricAttention(8, 2, metric="positive_definite", metric_init="identity"),
-    "HyperbolicAttention": lambda: HyperbolicAttention(8, 2, 0.5),
-    "DualSpacePaper": lambda: DualSpaceAttention(8, 2),
-    "DualSpaceGeodesic": lambda: DualSpaceAttention(8, 2, hyperbolic="geodesic"),
-    "ToPoincare": lambda: ToPoincare(0.7, clip_r=1.0),
-    "ToPoincareLearnable": lambda: ToPoincare(0.7, learnable_c=True, max_radius=3.0),
-    "FromPoincare": lambda: FromPoincare(0.5, learnable_c=True),
-    "MobiusLinear": lambda: MobiusLinear(8, 3, c=0.5),
-    "HypMLR": lambda: HypMLR(8, 3, c=0.5),
-    "PoincareLinear": lambda: PoincareLinear(8, 3, c=0.5),
-    "PoincareLayerNorm": lambda: PoincareLayerNorm(8, c=0.5),
-    # in training mode batch norm couples the samples (and updates its running statistics): eval mode here
-    "PoincareBatchNormEval": lambda: PoincareBatchNorm(8, c=0.5).eval(),
-    "PoincareMultiheadAttention": lambda: PoincareMultiheadAttention(8, 2, c=0.5),
-    "PoincareFeedForward": lambda: PoincareFeedForward(8, 12, c=0.5),
-    "PoincareTransformer": lambda: PoincareTransformer(8, 1, 2, c=0.5, ffn_dim=12),
-}
-
-
-def _layer(name):
-    torch.manual_seed(0)
-    layer = LAYERS[name]().double()
-    # non-zero Mobius biases / gyroplane offsets, so their gradients are generic
-    with torch.no_grad():
-        for p in layer.parameters():
-            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel()), dtype=F64))
-    return layer
-
-
-def _points(batch, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    return poincare.expmap0(torch.randn(batch, 5, 8, generator=g, dtype=F64) * 0.7, c=0.5)
+from tests.hypgeo.nn.layer_cases import F64, LAYERS, make_layer, node_points
 
 
 def test_learnable_variants_learn_c():
     for name in ("ToPoincareLearnable", "FromPoincare"):
-        assert "curvature.log_c" in dict(_layer(name).named_parameters())
+        assert "curvature.isp_c" in dict(make_layer(name).named_parameters())
 
 
 @pytest.mark.parametrize("name", sorted(LAYERS))
 def test_per_sample_gradients_match_a_loop(name):
-    layer = _layer(name)
-    xs = _points(3)
+    layer = make_layer(name)
+    xs = node_points(3)
     params = {k: v.detach() for k, v in layer.named_parameters()}
     buffers = dict(layer.named_buffers())
 
@@ -91,8 +38,8 @@ def test_per_sample_gradients_match_a_loop(name):
 
 @pytest.mark.parametrize("name", sorted(LAYERS))
 def test_vmap_and_jacobians_match_eager(name):
-    layer = _layer(name)
-    xs = _points(2, seed=2)
+    layer = make_layer(name)
+    xs = node_points(2, seed=2)
     ref = torch.stack([layer(xs[i : i + 1])[0] for i in range(2)])
     torch.testing.assert_close(vmap(lambda x: layer(x.unsqueeze(0))[0])(xs), ref, rtol=1e-10, atol=1e-12)
     x = xs[:1]

@@ -1,5 +1,7 @@
 """DualSpaceAttention: the paper's space-specific interaction, both hyperbolic forms, ablations, masks, errors."""
 
+import copy
+
 import pytest
 import torch
 
@@ -32,7 +34,7 @@ def _variants():
     torch.manual_seed(0)
     return [
         DualSpaceAttention(C, H),
-        DualSpaceAttention(C, H, style="published"),
+        DualSpaceAttention(C, H, style="layernorm_relu"),
         DualSpaceAttention(C, H, hyperbolic="geodesic", metric_init="identity"),
         DualSpaceAttention(C, H, euclidean_branch=False),
         DualSpaceAttention(C, H, hyperbolic_branch=False),
@@ -40,8 +42,8 @@ def _variants():
     ]
 
 
-def test_paper_form_is_weighted_sum_of_metric_attention_on_f_and_exp0_f():
-    layer = _randomise(DualSpaceAttention(C, H, c=0.1, style="published")).double()
+def test_ball_coordinates_form_is_weighted_sum_of_metric_attention_on_f_and_exp0_f():
+    layer = _randomise(DualSpaceAttention(C, H, c=0.1, style="layernorm_relu")).double()
     x = _nodes(dtype=torch.float64)
     assert isinstance(layer.euclidean, MetricAttention) and isinstance(layer.hyperbolic, MetricAttention)
     f_h = poincare.project(poincare.expmap0(x, c=0.1), c=0.1)
@@ -60,7 +62,7 @@ def test_geodesic_form_maps_back_with_log0():
 
 
 def test_published_defaults():
-    layer = DualSpaceAttention(512, 8, style="published")
+    layer = DualSpaceAttention(512, 8, style="layernorm_relu")
     assert layer.to_ball.c == 0.1
     torch.testing.assert_close(layer.branch_weights.detach(), torch.ones(2))
     for branch in (layer.euclidean, layer.hyperbolic):
@@ -131,25 +133,25 @@ def test_heads_must_divide_dim():
         DualSpaceAttention(16, 5)
 
 
-@pytest.mark.parametrize("hyperbolic", ["paper", "geodesic"])
+@pytest.mark.parametrize("hyperbolic", ["ball_coordinates", "geodesic"])
 def test_compiles_fullgraph(hyperbolic):
-    layer = DualSpaceAttention(8, 2, hyperbolic=hyperbolic, style="published")
+    layer = DualSpaceAttention(8, 2, hyperbolic=hyperbolic, style="layernorm_relu")
     x = torch.randn(2, 5, 8)
     mask = torch.tensor([[True] * 5, [True, False, True, True, False]])
     compiled = torch.compile(layer, fullgraph=True, backend="aot_eager")
     torch.testing.assert_close(compiled(x, mask=mask), layer(x, mask=mask))
 
 
-@pytest.mark.parametrize("hyperbolic", ["paper", "geodesic"])
+@pytest.mark.parametrize("hyperbolic", ["ball_coordinates", "geodesic"])
 def test_learnable_c_is_one_value_for_the_whole_branch(hyperbolic):
     layer = DualSpaceAttention(C, H, c=0.3, hyperbolic=hyperbolic, learnable_c=True).double()
     subs = [m for m in (layer.to_ball, layer.hyperbolic, layer.from_ball) if hasattr(m, "curvature")]
-    assert len(subs) == (1 if hyperbolic == "paper" else 3)
+    assert len(subs) == (1 if hyperbolic == "ball_coordinates" else 3)
     assert all(m.curvature is layer.to_ball.curvature for m in subs)
-    assert sum(1 for name, _ in layer.named_parameters() if name.endswith("log_c")) == 1
+    assert sum(1 for name, _ in layer.named_parameters() if name.endswith("isp_c")) == 1
     opt = torch.optim.SGD(layer.parameters(), lr=0.5)
     layer(_nodes(dtype=torch.float64)).square().sum().backward()
-    grad = layer.to_ball.curvature.log_c.grad
+    grad = layer.to_ball.curvature.isp_c.grad
     assert grad is not None and grad.abs() > 0
     opt.step()
     c = float(layer.c.detach())
@@ -157,9 +159,26 @@ def test_learnable_c_is_one_value_for_the_whole_branch(hyperbolic):
     assert all(float(m.curvature().detach()) == c for m in subs)  # moved together
     # the whole branch now computes at the new c: equal to a fixed-c layer built with it and the same weights
     fixed = DualSpaceAttention(C, H, c=c, hyperbolic=hyperbolic).double()
-    fixed.load_state_dict({k: v for k, v in layer.state_dict().items() if not k.endswith("log_c")}, strict=False)
+    fixed.load_state_dict({k: v for k, v in layer.state_dict().items() if not k.endswith("isp_c")}, strict=False)
     x = _nodes(seed=3, dtype=torch.float64)
     torch.testing.assert_close(layer(x), fixed(x))
+
+
+def test_the_shared_curvature_gets_the_gradient_of_every_sub_layer():
+    """c acts in the exp map, the distances and the log map: the one parameter's gradient is the sum of the gradients
+    three separate curvatures (one per sub-layer, same value and weights) get, and none of them is zero."""
+    torch.manual_seed(0)
+    shared = _randomise(DualSpaceAttention(C, H, c=0.3, hyperbolic="geodesic", learnable_c=True)).double()
+    separate = copy.deepcopy(shared)
+    separate.hyperbolic.curvature = copy.deepcopy(shared.to_ball.curvature)
+    separate.from_ball.curvature = copy.deepcopy(shared.to_ball.curvature)
+    x = _nodes(dtype=torch.float64)
+    torch.testing.assert_close(separate(x), shared(x))
+    shared(x).square().sum().backward()
+    separate(x).square().sum().backward()
+    grads = [m.curvature.isp_c.grad for m in (separate.to_ball, separate.hyperbolic, separate.from_ball)]
+    assert all(g is not None and g.abs() > 0 for g in grads)
+    torch.testing.assert_close(shared.to_ball.curvature.isp_c.grad, sum(grads))
 
 
 def test_fixed_c_state_dict_keys_unchanged_by_the_shared_curvature():
@@ -168,7 +187,7 @@ def test_fixed_c_state_dict_keys_unchanged_by_the_shared_curvature():
 
 
 def test_ball_x_feeds_only_the_hyperbolic_branch():
-    layer = _randomise(DualSpaceAttention(C, H, c=0.1, style="published")).double()
+    layer = _randomise(DualSpaceAttention(C, H, c=0.1, style="layernorm_relu")).double()
     x = _nodes(dtype=torch.float64)
     raw = 5.0 * _nodes(seed=4, dtype=torch.float64)
     w = layer.branch_weights

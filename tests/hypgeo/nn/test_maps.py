@@ -1,11 +1,15 @@
-"""ToPoincare / FromPoincare: the exp and log maps at 0, clipping, learnable curvature, errors."""
+"""ToPoincare / FromPoincare: the exp and log maps at 0, clipping, learnable curvature (its parametrisation, shared
+with PoincareBall, and old checkpoints), errors."""
 
 import math
 
+import geoopt
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from hypgeo import poincare
+from hypgeo import PoincareBall, poincare
 from hypgeo.nn import Curvature, FromPoincare, ToPoincare
 from hypgeo.nn.maps import clip_features
 
@@ -69,9 +73,9 @@ def test_learnable_curvature_gets_gradients_and_stays_positive():
     torch.testing.assert_close(layer.c, torch.tensor(0.5))
     x = _x(dtype=torch.float32)
     layer(x).pow(2).sum().backward()
-    assert layer.curvature.log_c.grad is not None and layer.curvature.log_c.grad != 0
+    assert layer.curvature.isp_c.grad is not None and layer.curvature.isp_c.grad != 0
     with torch.no_grad():
-        layer.curvature.log_c.fill_(-50.0)
+        layer.curvature.isp_c.fill_(-50.0)
     assert layer.c > 0
 
 
@@ -130,4 +134,61 @@ def test_learnable_curvature_compiles_fullgraph_and_backpropagates():
     compiled = torch.compile(layer, fullgraph=True, backend="aot_eager")
     torch.testing.assert_close(compiled(x), layer(x))
     compiled(x).square().sum().backward()
-    assert torch.isfinite(layer.curvature.log_c.grad) and layer.curvature.log_c.grad != 0
+    assert torch.isfinite(layer.curvature.isp_c.grad) and layer.curvature.isp_c.grad != 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(c=st.floats(min_value=1e-3, max_value=500.0))
+def test_learnable_curvature_is_the_poincare_balls_parametrisation(c):
+    """One parametrisation (geoopt's ``c = softplus(isp_c)``): a layer's learnable curvature, ``hypgeo.PoincareBall``
+    and ``geoopt.PoincareBall`` load each other's state and then hold the same ``c``, with the same gradient."""
+    layer = Curvature(c, learnable=True)
+    assert list(layer.state_dict()) == ["isp_c"]
+    ours, theirs = PoincareBall(1.0, learnable=True), geoopt.PoincareBall(1.0, learnable=True)
+    ours.load_state_dict(layer.state_dict())
+    theirs.load_state_dict(layer.state_dict())
+    for ball in (ours, theirs):
+        assert torch.equal(ball.c, layer())
+        assert float(ball.c.detach()) == pytest.approx(c, rel=1e-6)
+    back = Curvature(1.0, learnable=True)
+    back.load_state_dict(theirs.state_dict())
+    assert torch.equal(back(), layer())
+    g_layer = torch.autograd.grad(layer(), layer.isp_c)[0]
+    g_ball = torch.autograd.grad(ours.c, ours.isp_c)[0]
+    assert torch.equal(g_layer, g_ball) and 0 < float(g_layer) <= 1  # d softplus / d isp = sigmoid(isp)
+
+
+@settings(max_examples=25, deadline=None)
+@given(c=st.floats(min_value=1e-3, max_value=500.0), dtype=st.sampled_from([torch.float32, torch.float64]))
+def test_a_checkpoint_of_the_earlier_exp_log_c_form_loads_as_the_same_c(c, dtype):
+    """``...curvature.log_c`` (``c = exp(log_c)``, the earlier form) loads strictly, converted to the ``isp_c`` of
+    the same ``c`` (to the parameter's float32 rounding), at every prefix a layer holds it under."""
+    log_c = torch.tensor(math.log(c), dtype=dtype)
+    saved = float(torch.exp(log_c.double()))
+    layer = ToPoincare(1.0, learnable_c=True)
+    result = layer.load_state_dict({"curvature.log_c": log_c})
+    assert not result.missing_keys and not result.unexpected_keys
+    assert float(layer.c.detach()) == pytest.approx(saved, rel=1e-6)  # isp_c rounded to float32 once
+    assert list(layer.state_dict()) == ["curvature.isp_c"]
+
+
+def test_an_old_checkpoint_of_a_shared_curvature_loads_under_every_prefix():
+    """A geodesic DualSpaceAttention saved its one learnable c under three prefixes: all three convert, strictly,
+    and the layer then computes what a fixed-c layer at that c with the same weights does."""
+    from hypgeo.nn import DualSpaceAttention
+
+    torch.manual_seed(0)
+    saved = DualSpaceAttention(8, 2, c=0.1, hyperbolic="geodesic", learnable_c=True).double()
+    state = saved.state_dict()
+    prefixes = [k[: -len("isp_c")] for k in state if k.endswith("isp_c")]
+    assert prefixes == ["to_ball.curvature.", "hyperbolic.curvature.", "from_ball.curvature."]
+    for p in prefixes:
+        del state[p + "isp_c"]
+        state[p + "log_c"] = torch.tensor(math.log(0.37), dtype=torch.float64)
+    layer = DualSpaceAttention(8, 2, c=1.0, hyperbolic="geodesic", learnable_c=True).double()
+    layer.load_state_dict(state)
+    assert float(layer.c.detach()) == pytest.approx(0.37, rel=1e-12)
+    fixed = DualSpaceAttention(8, 2, c=float(layer.c.detach()), hyperbolic="geodesic").double()
+    fixed.load_state_dict({k: v for k, v in state.items() if not k.endswith("log_c")}, strict=False)
+    x = _x(shape=(2, 5, 8))
+    torch.testing.assert_close(layer(x), fixed(x))

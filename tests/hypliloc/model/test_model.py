@@ -111,10 +111,10 @@ def test_raw_ball_input_maps_the_nodes_before_the_merge_normalisation(layout):
 def test_learnable_curvature_is_learnt_per_block():
     torch.manual_seed(0)
     model = small_model(ball_input="raw", learnable_curvature=True)
-    names = [n for n, _ in model.named_parameters() if n.endswith("log_c")]
-    assert names == [f"blocks.{i}.space.to_ball.curvature.log_c" for i in range(len(model.blocks))]
+    names = [n for n, _ in model.named_parameters() if n.endswith("isp_c")]
+    assert names == [f"blocks.{i}.space.to_ball.curvature.isp_c" for i in range(len(model.blocks))]
     fixed = small_model()
-    assert not [n for n, _ in fixed.named_parameters() if n.endswith("log_c")]
+    assert not [n for n, _ in fixed.named_parameters() if n.endswith("isp_c")]
 
 
 def _pooled_head_inputs(model: HypLiLoc, batch: int = 8) -> dict[str, torch.Tensor]:

@@ -24,6 +24,7 @@ class GlobalAttention(nn.Module):
     """The GA of a SAGA layer, applied ``passes`` times with shared weights, outputs summed.
 
     ``passes = 1``: ``GA(P)`` (the paper); ``passes = 2``: ``GA(P) + GA(GA(P))`` (the published code).
+    ``style``: a ``hypgeo.nn`` attention style (``ModelConfig.nn_attention_style``).
 
     Shapes: ``x: (B, K, C) -> (B, K, C)``.
     """
@@ -60,7 +61,7 @@ class PointBackbone(nn.Module):
         self.ga = None
         if config.graph_attention_3d:
             self.ga = nn.ModuleList(
-                GlobalAttention(w[-1], config.heads, config.attention_style, config.ga_passes)
+                GlobalAttention(w[-1], config.heads, config.nn_attention_style, config.ga_passes)
                 for w in config.sa_mlps
             )
         self.group_all = GroupAll(in_dim, config.global_mlp)

@@ -16,19 +16,22 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from hypgeo.nn import ATTENTION_STYLES, HYPERBOLIC_BRANCHES, METRICS
-from hypgeo.nn.attention import default_metric_init
+from hypgeo.nn import METRIC_INITS, METRICS, default_metric_init
 from hypliloc.model.resnet import output_size
 
-__all__ = ["ModelConfig", "MODEL_PRESETS", "ABLATIONS", "MODALITIES", "DEFAULT_BEV_SHAPE", "bev_shape_for",
-           "get_config"]
+__all__ = ["ModelConfig", "MODEL_PRESETS", "ABLATIONS", "MODALITIES", "DEFAULT_BEV_SHAPE", "ATTENTION_STYLE_PRESETS",
+           "HYPERBOLIC_FORMS", "bev_shape_for", "get_config"]
 
 #: the input modalities, in the order their nodes are merged (eq. merge)
 MODALITIES = ("3d", "sph", "bev")
 #: BEV image used when "bev" is switched on and no shape is given (the paper states none; the data default)
 DEFAULT_BEV_SHAPE = (1, 256, 256)
-#: initialisations of the learnable metric M (``hypgeo.nn.MetricAttention``'s ``metric_init``)
-METRIC_INITS = ("zeros", "identity")
+#: ``attention_style`` -> the ``hypgeo.nn.ATTENTION_STYLES`` preset it builds: the paper's GA equations (Ak)/(AMk)
+#: as printed are the bare product ("plain"); the published code puts LayerNorm then ReLU after it
+ATTENTION_STYLE_PRESETS = {"paper": "plain", "published": "layernorm_relu", "transformer": "transformer"}
+#: ``hyperbolic`` -> the ``hypgeo.nn.DualSpaceAttention`` branch it builds: the paper's (and the published code's)
+#: metric attention on the coordinates of exp_0^c(F) ("ball_coordinates"), or hyperbolic attention ("geodesic")
+HYPERBOLIC_FORMS = {"paper": "ball_coordinates", "geodesic": "geodesic"}
 
 
 def bev_shape_for(modalities: tuple[str, ...], bev_shape: tuple[int, int, int] | None):
@@ -76,7 +79,8 @@ class ModelConfig:
         heads: attention heads of every GA layer (8).
         attention_style: "paper" (eqs. Ak/AMk as printed), "published" (the code: LayerNorm + ReLU after
             each attention) or "transformer" (not HypLiLoc's: scaled scores, a residual and LayerNorm around
-            each attention, for experiments), see ``hypgeo.nn.ATTENTION_STYLES``.
+            each attention, for experiments); the ``hypgeo.nn.ATTENTION_STYLES`` preset each builds is
+            ``ATTENTION_STYLE_PRESETS`` (``nn_attention_style``).
         fusion_blocks: L, the number of feature fusion blocks (2); 0 merges the modalities (eq. merge) and
             pools them without any interaction (the "+ spherical-projection backbone" row of Table 3).
         fusion_layout: "paper" (each block: space-specific + modal-specific interaction + merge, l2-normalised
@@ -88,7 +92,8 @@ class ModelConfig:
             definite constraints); None (the default) takes the one the metric can start from
             (``hypgeo.nn.attention.default_metric_init``: zeros for "free" and "symmetric").
         curvature: c of the Poincare ball of the hyperbolic branch (0.1, as the code).
-        hyperbolic: "paper" (GA on exp_0^c(F) coordinates) or "geodesic" (hyperbolic attention, log map back).
+        hyperbolic: "paper" (GA on exp_0^c(F) coordinates) or "geodesic" (hyperbolic attention, log map back);
+            ``HYPERBOLIC_FORMS`` names the ``hypgeo.nn.DualSpaceAttention`` branch (``nn_hyperbolic``).
         ball_input: what the hyperbolic branch maps with exp_0^c: "merged" (the block's input F, as the paper and
             the code: after eq. merge's l2 normalisation, so every node has norm 1) or "raw" (the same nodes
             before that normalisation, so exp_0 sees their norms; not the paper's, for the branch study of
@@ -207,8 +212,8 @@ class ModelConfig:
             for i, widths in enumerate(self.sa_mlps):
                 if widths[-1] % self.heads:
                     fail("heads", f"must divide the SA layer {i} width {widths[-1]} (graph attention heads)")
-        if self.attention_style not in ATTENTION_STYLES:
-            fail("attention_style", f"expected one of {sorted(ATTENTION_STYLES)}")
+        if self.attention_style not in ATTENTION_STYLE_PRESETS:
+            fail("attention_style", f"expected one of {sorted(ATTENTION_STYLE_PRESETS)}")
         if not isinstance(self.fusion_blocks, int) or self.fusion_blocks < 0:
             fail("fusion_blocks", "expected an int >= 0")
         if self.fusion_layout not in ("paper", "published"):
@@ -222,8 +227,8 @@ class ModelConfig:
             fail("metric_init", f"metric = {self.metric!r} cannot start from it; it needs {needed!r}")
         if not isinstance(self.curvature, (int, float)) or not self.curvature > 0:
             fail("curvature", "expected c > 0")
-        if self.hyperbolic not in HYPERBOLIC_BRANCHES:
-            fail("hyperbolic", f"expected one of {HYPERBOLIC_BRANCHES}")
+        if self.hyperbolic not in HYPERBOLIC_FORMS:
+            fail("hyperbolic", f"expected one of {tuple(HYPERBOLIC_FORMS)}")
         if self.ball_input not in ("merged", "raw"):
             fail("ball_input", "expected 'merged' or 'raw'")
         if not isinstance(self.learnable_curvature, bool):
@@ -249,6 +254,16 @@ class ModelConfig:
     @property
     def use_bev(self) -> bool:
         return "bev" in self.modalities
+
+    @property
+    def nn_attention_style(self) -> str:
+        """The ``hypgeo.nn`` attention style preset that ``attention_style`` names (``ATTENTION_STYLE_PRESETS``)."""
+        return ATTENTION_STYLE_PRESETS[self.attention_style]
+
+    @property
+    def nn_hyperbolic(self) -> str:
+        """The ``hypgeo.nn.DualSpaceAttention`` branch form that ``hyperbolic`` names (``HYPERBOLIC_FORMS``)."""
+        return HYPERBOLIC_FORMS[self.hyperbolic]
 
     @property
     def fused(self) -> bool:

@@ -62,7 +62,8 @@ class PointInteraction(nn.Module):
         dim = config.feature_dim
         self.mlp_in = NodeMLP(dim)
         self.attention = MetricAttention(
-            dim, config.heads, metric=config.metric, metric_init=config.metric_init, style=config.attention_style
+            dim, config.heads, metric=config.metric, metric_init=config.metric_init,
+            style=config.nn_attention_style,
         )
         self.mlp_out = NodeMLP(dim)
 
@@ -110,8 +111,8 @@ class FeatureFusionBlock(nn.Module):
             config.curvature,
             metric=config.metric,
             metric_init=config.metric_init,
-            style=config.attention_style,
-            hyperbolic=config.hyperbolic,
+            style=config.nn_attention_style,
+            hyperbolic=config.nn_hyperbolic,
             learnable_c=config.learnable_curvature,
             euclidean_branch=config.euclidean_branch,
             hyperbolic_branch=config.hyperbolic_branch,
