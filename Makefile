@@ -1,12 +1,14 @@
-# The README's two commands live here: `make demo` (the main job) and `make test` (the suite).
+# The README's two commands live here: `make demo` (the main job) and `make test` (the suite); `make docs` builds
+# the documentation site with the API reference generated from the docstrings (warnings are errors).
 # Everything installs into .venv; torch is installed first and pinned, so nothing pulls a CUDA build.
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 TORCH   := torch==2.13.0
 STAMP   := $(VENV)/.installed
+DOCS_STAMP := $(VENV)/.docs-installed
 
-.PHONY: install demo geometry test bench clean
+.PHONY: install demo geometry test bench docs clean
 
 $(STAMP): pyproject.toml examples/hypliloc/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -25,6 +27,15 @@ geometry: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
+
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/pip install -q -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+# --strict: a docstring griffe cannot parse (a malformed section, an argument the signature lacks) fails; the
+# site goes to build/site (mkdocs.yml)
+docs: $(DOCS_STAMP)
+	$(BIN)/mkdocs build --strict
 
 bench: $(STAMP)
 	$(BIN)/python -m pytest -q -m benchmark tests

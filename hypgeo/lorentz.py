@@ -111,7 +111,7 @@ def lorentz_to_poincare(y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: 
 
     Raises:
         ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates, or a point with ``y_0 <= 0`` (lower sheet)
-        or non-finite coordinates.
+            or non-finite coordinates.
     """
     cv = as_curvature(c)
     if y.size(dim) < 2:
@@ -177,7 +177,8 @@ def lorentz_inner(u: torch.Tensor, v: torch.Tensor, *, dim: int = -1, keepdim: b
     r"""Minkowski inner product :math:`\langle u, v\rangle_L = -u_0 v_0 + \sum_{i \ge 1} u_i v_i`.
 
     Args:
-        u, v: ``(..., D + 1)`` broadcastable vectors, time coordinate first along ``dim``.
+        u: ``(..., D + 1)`` vector, time coordinate first along ``dim``.
+        v: ``(..., D + 1)`` vector broadcastable with ``u``, same layout.
         dim: the coordinate dimension.
         keepdim: keep ``dim`` (with size 1) in the result.
 
@@ -209,7 +210,8 @@ def lorentz_dist(
     the gradient at ``x = y`` is 0.
 
     Args:
-        x, y: ``(..., D + 1)`` broadcastable points on the upper sheet, time coordinate first along ``dim``.
+        x: ``(..., D + 1)`` point on the upper sheet, time coordinate first along ``dim``.
+        y: ``(..., D + 1)`` point broadcastable with ``x``, same layout.
         c: curvature magnitude (float or broadcastable tensor, > 0).
         dim: the coordinate dimension.
         keepdim: keep ``dim`` (with size 1) in the result.

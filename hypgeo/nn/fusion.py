@@ -41,13 +41,16 @@ class DualSpaceAttention(nn.Module):
         dim: node width ``C``.
         heads: attention heads; must divide ``dim``.
         c: curvature of the hyperbolic branch, > 0 (the published code uses 0.1).
-        metric, metric_init, share_metric, style: passed to every ``MetricAttention`` (see there); use
-            ``style="layernorm_relu"`` for the authors' LayerNorm + ReLU.
+        metric: passed to every ``MetricAttention`` (see there), as are the next three.
+        metric_init: the start of ``M`` (None: the one ``metric`` can start from).
+        share_metric: one ``M`` for all heads, or one per head.
+        style: what surrounds the attention product; ``"layernorm_relu"`` is the authors' LayerNorm + ReLU.
         hyperbolic: ``"ball_coordinates"`` or ``"geodesic"``.
-        clip_r, max_radius: options of the ``ToPoincare`` map into the ball (feature clipping, projection radius).
+        clip_r: feature clipping radius of the ``ToPoincare`` map into the ball (None: no clipping).
+        max_radius: projection radius of that map (None: the dtype's default boundary).
         learnable_c: learn ``c`` (as ``softplus(isp_c)``, starting at ``c``), shared by the branch's sub-layers.
-        euclidean_branch, hyperbolic_branch: set either False for the paper's "w/o Euclidean" / "w/o hyperbolic"
-            ablations; at least one must stay.
+        euclidean_branch: False drops the Euclidean branch (the paper's "w/o Euclidean" ablation).
+        hyperbolic_branch: False drops the hyperbolic branch ("w/o hyperbolic"); at least one branch must stay.
 
     ``branch_weights`` holds :math:`(w^E, w^H)` (only the weights of the branches in use), initialised to ones.
 

@@ -38,7 +38,8 @@ class MobiusLinear(nn.Module):
     :math:`b = \exp^c_0(b_0)` a ball point stored through its tangent vector ``b_0`` at the origin.
 
     Args:
-        in_features, out_features: widths of the input and output ball points.
+        in_features: width of the input ball points.
+        out_features: width of the output ball points.
         c: curvature (> 0) of both balls.
         bias: whether to add the Mobius bias ``b``.
 

@@ -39,7 +39,8 @@ class PoincareLinear(nn.Module):
     :math:`r = 0`.
 
     Args:
-        in_features, out_features: widths of the input and output ball points (positive ints).
+        in_features: width of the input ball points (a positive int).
+        out_features: width of the output ball points (a positive int).
         c: curvature (> 0) of both balls.
         bias: learn the offsets :math:`r_k` (False: every gyroplane passes through the origin).
 

@@ -10,6 +10,8 @@ real tokens' outputs; their own outputs are the origin.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
@@ -258,7 +260,7 @@ class PoincareTransformer(nn.Module):
     Shapes: ``x: (B, N, D)`` ball points, ``mask: (B, N)`` bool or None -> ``(B, N, D)`` ball points.
     """
 
-    def __init__(self, dim: int, depth: int, heads: int = 8, *, c: float = 1.0, **layer_kwargs) -> None:
+    def __init__(self, dim: int, depth: int, heads: int = 8, *, c: float = 1.0, **layer_kwargs: Any) -> None:
         super().__init__()
         self.depth = _check_features("depth", depth)
         self.layers = nn.ModuleList(
