@@ -329,12 +329,12 @@ def test_bad_shapes_and_arguments_raise_value_error():
 
 def test_log_sinhc_and_ycoth_against_mpmath():
     mpmath = pytest.importorskip("mpmath")
-    mpmath.mp.dps = 40
     y = torch.tensor([1e-9, 1e-5, 1e-3, 0.1, 0.3, 0.49, 0.5, 0.51, 1.0, 3.0, 15.0, 40.0, 400.0], dtype=F64)
     a, b = hd._log_sinhc(y), hd._ycoth_m1(y)
     for i, v in enumerate(y.tolist()):
-        m = mpmath.mpf(v)
-        ra = mpmath.log(mpmath.sinh(m) / m)
-        rb = m * mpmath.coth(m) - 1
+        with mpmath.workdps(40):  # local: mpmath's precision is global, and other modules need more
+            m = mpmath.mpf(v)
+            ra = mpmath.log(mpmath.sinh(m) / m)
+            rb = m * mpmath.coth(m) - 1
         assert abs(float(a[i]) - float(ra)) <= 1e-14 * abs(float(ra)), (v, float(a[i]), float(ra))
         assert abs(float(b[i]) - float(rb)) <= 1e-14 * abs(float(rb)), (v, float(b[i]), float(rb))

@@ -25,9 +25,17 @@ from hypgeo import poincare as P
 from hypgeo._numerics import boundary_margin, max_radius, min_gap
 from hypgeo.nn import HypMLR
 
-mp.mp.dps = 50
 F64 = torch.float64
 K = 8
+
+
+@pytest.fixture(autouse=True)
+def _fifty_digits():
+    """The exact endpoints near radius 36 need 50 digits (gaps of 1e-32): set per test, since mpmath's precision is
+    global and a module imported later in the same worker may have set another."""
+    with mp.workdps(50):
+        yield
+
 
 #: start radii (sqrt(c)-scaled) tested per dtype: float32 to 16 (its boundary is 16.6); float64 to 24, the radius
 #: up to which a float64 point's own gap is known to 1e-5 (see docs/numerics.md: beyond it the norm's rounding)
