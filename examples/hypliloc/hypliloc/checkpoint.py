@@ -91,15 +91,51 @@ class ResumePoint:
 def restore_training_state(state: dict, *, model: torch.nn.Module, loss: torch.nn.Module,
                            optimizer: torch.optim.Optimizer, scheduler) -> ResumePoint:
     """Load a resumable checkpoint (:func:`training_state` with an optimizer) into the run's objects, set every
-    global RNG to its saved state, and return where the run continues."""
+    global RNG to its saved state, and return where the run continues.
+
+    A checkpoint of the earlier learnable curvature ``c = exp(log_c)`` (keys ``...curvature.log_c``) resumes as
+    ``c = softplus(isp_c)``: the module's load hook converts the value, and :func:`_carry_curvature_moments`
+    converts the optimiser's moments of that parameter."""
     model.load_state_dict(state["model"])
     loss.load_state_dict(state["loss"])
     optimizer.load_state_dict(state["optimizer"])
+    _carry_curvature_moments(model, optimizer, [k for k in state["model"] if k.endswith(".log_c")])
     scheduler.load_state_dict(state["scheduler"])
     point = ResumePoint(int(state["epoch"]), int(state["step"]), dict(state["best"]), int(state.get("batch", 0)),
                         state.get("partial"))
     set_rng_state(state["rng"])
     return point
+
+
+#: per-parameter optimiser state that is linear / quadratic in the gradient (Adam, AdamW, SGD with momentum)
+_LINEAR_MOMENTS = ("exp_avg", "momentum_buffer")
+_QUADRATIC_MOMENTS = ("exp_avg_sq", "max_exp_avg_sq")
+
+
+def _carry_curvature_moments(model: torch.nn.Module, optimizer: torch.optim.Optimizer, log_c_keys: list[str]) -> None:
+    r"""Express the optimiser's moments of each converted ``log_c`` in the new parameter ``isp_c``.
+
+    With :math:`\log c = \log \operatorname{softplus}(\mathrm{isp}_c)` the chain rule gives
+    :math:`g_{\mathrm{isp}} = s\, g_{\log c}` with :math:`s = \sigma(\mathrm{isp}_c) / \operatorname{softplus}(
+    \mathrm{isp}_c)` at the loaded value, so first moments are multiplied by ``s`` and second moments by ``s^2``:
+    Adam's next step is then the one the old run would have taken, mapped into ``isp_c``.
+    """
+    done: set[int] = set()  # a curvature shared by several sub-layers has one key per sub-layer, one state
+    for key in log_c_keys:
+        param = model.get_parameter(key[: -len("log_c")] + "isp_c")
+        moments = optimizer.state.get(param)
+        if not moments or id(param) in done:
+            continue
+        done.add(id(param))
+        with torch.no_grad():
+            isp = param.detach().double()
+            s = (torch.sigmoid(isp) / torch.nn.functional.softplus(isp)).item()
+            for name in _LINEAR_MOMENTS:
+                if name in moments:
+                    moments[name].mul_(s)
+            for name in _QUADRATIC_MOMENTS:
+                if name in moments:
+                    moments[name].mul_(s * s)
 
 
 def atomic_save(obj, path: str | os.PathLike) -> Path:

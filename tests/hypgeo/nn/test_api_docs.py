@@ -22,5 +22,7 @@ def test_doc_has_snippets_for_every_public_layer():
 def test_snippet_runs(code):
     import torch
 
-    torch.manual_seed(0)  # the snippets draw random weights and inputs: the same draw in every run
+    # a snippet that draws from torch's global generator sees the same numbers whatever ran before it in the
+    # process (its assertions are checked for these draws)
+    torch.manual_seed(0)
     exec(compile(code, str(API), "exec"), {})
