@@ -72,20 +72,17 @@ def _earlier_curvature_form(model: torch.nn.Module, optimizer: torch.optim.Optim
     import copy
 
     model_state, opt_state = {}, copy.deepcopy(optimizer.state_dict())
-    index = {id(p): i for i, p in enumerate(optimizer.param_groups[0]["params"])}
     for name, value in model.state_dict().items():
-        if not name.endswith("isp_c"):
-            model_state[name] = value
-            continue
-        isp = value.double()
-        s = (torch.sigmoid(isp) / torch.nn.functional.softplus(isp)).item()
-        model_state[name[: -len("isp_c")] + "log_c"] = torch.log(torch.nn.functional.softplus(isp)).to(value.dtype)
-        moments = opt_state["state"][index[id(model.get_parameter(name))]]
-        if id(moments) not in {id(m) for m in model_state.get("_done", [])}:
-            moments["exp_avg"] = moments["exp_avg"] / s
-            moments["exp_avg_sq"] = moments["exp_avg_sq"] / (s * s)
-            model_state.setdefault("_done", []).append(moments)
-    model_state.pop("_done", None)
+        if name.endswith("isp_c"):
+            value = torch.log(torch.nn.functional.softplus(value.double())).to(value.dtype)
+            name = name[: -len("isp_c")] + "log_c"
+        model_state[name] = value
+    for i, param in enumerate(optimizer.param_groups[0]["params"]):  # each parameter once, however many keys
+        if any(param is p for n, p in model.named_parameters() if n.endswith("isp_c")):
+            isp = param.detach().double()
+            s = (torch.sigmoid(isp) / torch.nn.functional.softplus(isp)).item()
+            opt_state["state"][i]["exp_avg"] = opt_state["state"][i]["exp_avg"] / s
+            opt_state["state"][i]["exp_avg_sq"] = opt_state["state"][i]["exp_avg_sq"] / (s * s)
     return model_state, opt_state
 
 
