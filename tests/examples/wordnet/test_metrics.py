@@ -47,9 +47,12 @@ def closures_and_points(draw):
     pairs = {(relabel[a], relabel[b]) for a, b in pairs}
     n = len(used)
     dim = draw(st.integers(1, 3))
-    # Coordinates on a coarse grid inside the unit ball make exact ties common.
+    # Coordinates on a coarse grid inside the unit ball make exact ties common. The grid step is 1/8 (a power of
+    # two), so every squared Euclidean distance is a multiple of 1/64 held exactly in float64: equal distances are
+    # equal bit for bit in both evaluations (with a step like 1/(4 sqrt(3)) two distances equal on paper differ in
+    # their last bit, one way in torch and the other in numpy, and the rank of a tie depended on the rounding).
     grid = draw(st.lists(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim), min_size=n, max_size=n))
-    pts = np.array(grid, dtype=np.float64) / (4.0 * np.sqrt(dim))
+    pts = np.array(grid, dtype=np.float64) / 8.0
     return n, pairs, pts
 
 
