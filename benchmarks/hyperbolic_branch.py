@@ -33,15 +33,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling scripts below, however this one is loaded
 
-import ablation  # noqa: E402  (run state, train + evaluate, mean / std)
 import significance  # noqa: E402  (Welch's test)
 
 from hypliloc.config import TrainConfig, get_preset, parse_key_values  # noqa: E402
+from hypliloc.study import format_mean_std, mean_std, run_state, stamped, timed_run  # noqa: E402
 from hypliloc.train import NonFiniteLossError  # noqa: E402
 
 #: ModelConfig overrides of each variant, on top of the tiny preset's own
@@ -54,10 +53,6 @@ VARIANTS = {
 DEFAULT_EPOCHS = 8
 DEFAULT_SEEDS = 3
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
-
-
-def _log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
 def run_config(variant: str, seed: int, epochs: int, overrides: dict | None = None) -> TrainConfig:
@@ -107,7 +102,7 @@ def collect(out: Path, variants: list[str], seeds: list[int]) -> dict:
 def _summary(values: list[float]) -> tuple[float, float, int] | None:
     if len(values) < 2:
         return None
-    m, s = ablation.mean_std(values)
+    m, s = mean_std(values)
     return m, s, len(values)
 
 
@@ -126,7 +121,7 @@ def report(runs: dict, variants: list[str], seeds: list[int], command: str) -> s
         per_seed = runs.get(v, {}).get("seeds", {})
         failed = runs.get(v, {}).get("failed", {})
         done = sorted(per_seed)
-        cells = [ablation.format_mean_std([per_seed[s]["metrics"]["mean"][k] for s in done]) for k in STATS]
+        cells = [format_mean_std([per_seed[s]["metrics"]["mean"][k] for s in done]) for k in STATS]
         seed_t = ", ".join(f"{per_seed[s]['metrics']['mean']['t_mean']:.2f}" for s in done) or "not yet run"
         cs = "; ".join(", ".join(f"{c:.3g}" for c in per_seed[s]["c"]) for s in done if per_seed[s]["c"]) or "fixed 0.1"
         if failed:
@@ -191,10 +186,10 @@ def main(argv: list[str] | None = None) -> int:
     for seed in seeds:  # seed-major: every variant gets its first seed before any gets a second
         for v in args.variants:
             directory = out / v / f"seed{seed}"
-            state = ablation.run_state(directory, run_config(v, seed, args.epochs, overrides))
+            state = run_state(directory, run_config(v, seed, args.epochs, overrides))
             if state != "done" and not (directory / "failed.json").is_file():
                 todo.append((v, seed, state))
-    _log(f"{len(todo)} runs to do: " + ", ".join(f"{v}/seed{s} ({st})" for v, s, st in todo))
+    stamped(f"{len(todo)} runs to do: " + ", ".join(f"{v}/seed{s} ({st})" for v, s, st in todo))
     if todo and not args.dry_run:
         from hypliloc.sim.simulator import PRESETS, simulate
         from hypliloc.train import prepare_data
@@ -208,24 +203,16 @@ def main(argv: list[str] | None = None) -> int:
                                  cache=str(data / "hypliloc_cache"), progress=False)
         for v, seed, _ in todo:
             directory = out / v / f"seed{seed}"
-            _log(f"training {v} seed {seed} into {directory}")
-            t0 = time.perf_counter()
+            stamped(f"training {v} seed {seed} into {directory}")
             try:
-                result = ablation.train_and_evaluate(run_config(v, seed, args.epochs, overrides), Path(cache),
-                                                     directory)
+                timed_run(run_config(v, seed, args.epochs, overrides), Path(cache), directory, f"{v} seed {seed}")
             except (NonFiniteLossError, RuntimeError) as e:  # RuntimeError: a training process's, re-raised
                 if not isinstance(e, NonFiniteLossError) and "NonFiniteLossError" not in str(e):
                     raise
                 directory.mkdir(parents=True, exist_ok=True)
                 (directory / "failed.json").write_text(json.dumps({"error": str(e)}, indent=2) + "\n")
-                _log(f"{v} seed {seed} diverged (recorded in {directory / 'failed.json'}): {e}")
+                stamped(f"{v} seed {seed} diverged (recorded in {directory / 'failed.json'}): {e}")
                 continue
-            wall = time.perf_counter() - t0
-            (directory / "timing.json").write_text(json.dumps({"wall_s": wall, **{k: result[k] for k in (
-                "train_s", "eval_s", "epochs_trained")}}, indent=2) + "\n")
-            m = result["metrics"]["mean"]
-            _log(f"{v} seed {seed}: t {m['t_mean']:.2f}/{m['t_median']:.2f} m r {m['r_mean']:.2f}/"
-                 f"{m['r_median']:.2f} deg in {wall:.0f} s")
     if args.dry_run:
         return 0
     runs = collect(out, args.variants, seeds)

@@ -35,14 +35,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling scripts below, however this one is loaded
-
-import ablation  # noqa: E402  (run state, train + evaluate)
-
-from hypliloc.config import TrainConfig, get_preset, parse_key_values  # noqa: E402
+from hypliloc.config import TrainConfig, get_preset, parse_key_values
+from hypliloc.study import run_state, stamped, timed_run
 
 #: ``MODEL`` of a spec -> (model preset, ModelConfig overrides)
 MODELS = {
@@ -79,10 +75,6 @@ def run_config(model: str, epochs: int, overrides: dict | None = None) -> TrainC
 
 def run_name(model: str, epochs: int) -> str:
     return f"{model}-e{epochs}"
-
-
-def _log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
 def epoch_records(directory: Path) -> list[dict]:
@@ -220,11 +212,11 @@ def main(argv: list[str] | None = None) -> int:
         bad = sorted({"model", "model_overrides", "epochs", "eval_every"} & set(overrides))
         if bad:
             raise ValueError(f"--override may not set {bad}: the run specs set them")
-        states = {spec: ablation.run_state(out / run_name(*spec), run_config(*spec, overrides)) for spec in specs}
+        states = {spec: run_state(out / run_name(*spec), run_config(*spec, overrides)) for spec in specs}
     except ValueError as e:
         parser.error(str(e))
     todo = [spec for spec in specs if states[spec] != "done"]
-    _log(f"{len(todo)} runs to do: " + ", ".join(f"{run_name(*s)} ({states[s]})" for s in todo))
+    stamped(f"{len(todo)} runs to do: " + ", ".join(f"{run_name(*s)} ({states[s]})" for s in todo))
     if todo and not args.dry_run:
         from hypliloc.sim.simulator import simulate
         from hypliloc.train import prepare_data
@@ -235,19 +227,12 @@ def main(argv: list[str] | None = None) -> int:
         for spec in todo:
             config = run_config(*spec, overrides)
             if config.model not in caches:
-                _log(f"preprocessing for the {config.model} model (reused when cached)")
+                stamped(f"preprocessing for the {config.model} model (reused when cached)")
                 caches[config.model] = Path(prepare_data("sim", str(data), config,
                                                          cache=str(data / "hypliloc_cache"), progress=False))
             directory = out / run_name(*spec)
-            _log(f"training {run_name(*spec)} into {directory}")
-            t0 = time.perf_counter()
-            result = ablation.train_and_evaluate(config, caches[config.model], directory)
-            wall = time.perf_counter() - t0
-            (directory / "timing.json").write_text(json.dumps({"wall_s": wall, **{k: result[k] for k in (
-                "train_s", "eval_s", "epochs_trained")}}, indent=2) + "\n")
-            m = result["metrics"]["mean"]
-            _log(f"{run_name(*spec)}: t {m['t_mean']:.2f}/{m['t_median']:.2f} m r {m['r_mean']:.2f}/"
-                 f"{m['r_median']:.2f} deg in {wall:.0f} s")
+            stamped(f"training {run_name(*spec)} into {directory}")
+            timed_run(config, caches[config.model], directory, run_name(*spec))
     if args.dry_run:
         return 0
     runs = collect(out, specs)

@@ -53,6 +53,7 @@ def test_a_second_call_trains_nothing(study, capsys):
 
 def test_a_diverged_run_is_recorded_reported_and_not_retried(study, monkeypatch, tmp_path, capsys):
     module, root, argv = study
+    import hypliloc.study
     from hypliloc.train import NonFiniteLossError
 
     calls = []
@@ -61,7 +62,7 @@ def test_a_diverged_run_is_recorded_reported_and_not_retried(study, monkeypatch,
         calls.append(directory)
         raise RuntimeError("training process 0 of 2 failed: NonFiniteLossError: loss is nan at epoch 1")
 
-    monkeypatch.setattr(module.ablation, "train_and_evaluate", diverge)
+    monkeypatch.setattr(hypliloc.study, "train_and_evaluate", diverge)
     out = tmp_path / "runs"
     args = [*argv, "--out", str(out), "--seeds", "1", "--variants", "paper", "none"]
     assert module.main(args) == 0
@@ -69,7 +70,7 @@ def test_a_diverged_run_is_recorded_reported_and_not_retried(study, monkeypatch,
     assert "| `none` | 0/1 | not yet run | not yet run | not yet run | not yet run | not yet run; diverged: seed 0 |" \
         in (out / "results.md").read_text()
     assert module.main(args) == 0 and len(calls) == 2  # not retried
-    monkeypatch.setattr(module.ablation, "train_and_evaluate",
+    monkeypatch.setattr(hypliloc.study, "train_and_evaluate",
                         lambda *a, **k: (_ for _ in ()).throw(RuntimeError("disk full")))
     (out / "paper" / "seed0" / "failed.json").unlink()
     with pytest.raises(RuntimeError, match="disk full"):  # any other error stops the study

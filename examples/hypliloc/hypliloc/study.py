@@ -6,6 +6,7 @@ A study run lives in a directory ``RUN/``::
     RUN/model.json             the run's whole resolved ModelConfig (config.json names only the preset)
     RUN/train/                 ``hypliloc train`` output (config.json, last.pt, best.pt, log.jsonl, ...)
     RUN/eval/metrics.json      ``hypliloc evaluate`` output of ``train/best.pt`` on the test split
+    RUN/timing.json            wall, training and evaluation seconds of the last call (:func:`timed_run`)
 
 and is in one of three states (:func:`run_state`): ``"fresh"`` (nothing trained), ``"partial"`` (a ``last.pt``,
 not yet evaluated: training resumes exactly, :func:`hypliloc.train.train` with ``resume=True``) or ``"done"``
@@ -149,6 +150,29 @@ def train_and_evaluate(config: TrainConfig, cache: Path, directory: Path, *, pro
         batch_size=config.eval_batch_size, device=eval_device(config), plot=False, verbose=False,
     )
     return {"metrics": metrics, "train_s": train_s, "eval_s": time.perf_counter() - t0, "epochs_trained": trained}
+
+
+def stamped(msg: str) -> None:
+    """Print ``[HH:MM:SS] msg`` to stdout, flushed (the progress lines of the study scripts)."""
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def timed_run(config: TrainConfig, cache: Path, directory: Path, name: str,
+              log: Callable[[str], None] = stamped) -> dict:
+    """:func:`train_and_evaluate`, timed: writes ``directory/timing.json`` (``{"wall_s", "train_s", "eval_s",
+    "epochs_trained"}``) and logs ``name``'s test errors (mean / median) and wall time through ``log``.
+
+    Returns :func:`train_and_evaluate`'s dict with ``"wall_s"`` added. Raises what it raises.
+    """
+    t0 = time.perf_counter()
+    result = train_and_evaluate(config, cache, directory)
+    result["wall_s"] = time.perf_counter() - t0
+    timing = {k: result[k] for k in ("wall_s", "train_s", "eval_s", "epochs_trained")}
+    (directory / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
+    m = result["metrics"]["mean"]
+    log(f"{name}: t {m['t_mean']:.2f}/{m['t_median']:.2f} m r {m['r_mean']:.2f}/{m['r_median']:.2f} deg "
+        f"in {result['wall_s']:.0f} s")
+    return result
 
 
 def shared_name(name: str, order: Iterable[str], network: Callable[[str], Hashable]) -> str:
