@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from hypgeo._numerics import TINY, Curvature, as_curvature, boundary_margin, clamp_inside_, sq_norm64
+from hypgeo._numerics import Float64Curvature, TINY, as_curvature, boundary_margin, clamp_inside_, sq_norm64
 
 __all__ = [
     "poincare_to_lorentz",
@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 
-def _check_inside(sq_norm: torch.Tensor, cv: Curvature, what: str) -> torch.Tensor:
+def _check_inside(sq_norm: torch.Tensor, cv: Float64Curvature, what: str) -> torch.Tensor:
     """Return ``c * |x|^2`` (float64) from a float64 squared norm; raise if any is not strictly below 1."""
     cx2 = cv.c * sq_norm
     bad = ~(cx2.detach() < 1.0)
@@ -55,7 +55,7 @@ def _check_inside(sq_norm: torch.Tensor, cv: Curvature, what: str) -> torch.Tens
     return cx2
 
 
-def _to_ball(y64: torch.Tensor, cv: Curvature, dtype: torch.dtype, dim: int) -> torch.Tensor:
+def _to_ball(y64: torch.Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> torch.Tensor:
     """Round a float64 ball point to ``dtype``, then move rows the rounding put beyond the default boundary
     ``sqrt(c)|x| <= 1 - eps(dtype)`` back inside (:func:`hypgeo._numerics.clamp_inside_`; a constant for autograd)."""
     sc = cv.sqrt_c.detach() if isinstance(cv.sqrt_c, torch.Tensor) else cv.sqrt_c
@@ -111,7 +111,7 @@ def lorentz_to_poincare(y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: 
 
     Raises:
         ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates, or a point with ``y_0 <= 0`` (lower sheet)
-        or non-finite coordinates.
+            or non-finite coordinates.
     """
     cv = as_curvature(c)
     if y.size(dim) < 2:
@@ -177,7 +177,8 @@ def lorentz_inner(u: torch.Tensor, v: torch.Tensor, *, dim: int = -1, keepdim: b
     r"""Minkowski inner product :math:`\langle u, v\rangle_L = -u_0 v_0 + \sum_{i \ge 1} u_i v_i`.
 
     Args:
-        u, v: ``(..., D + 1)`` broadcastable vectors, time coordinate first along ``dim``.
+        u: ``(..., D + 1)`` vector, time coordinate first along ``dim``.
+        v: ``(..., D + 1)`` vector broadcastable with ``u``, same layout.
         dim: the coordinate dimension.
         keepdim: keep ``dim`` (with size 1) in the result.
 
@@ -209,7 +210,8 @@ def lorentz_dist(
     the gradient at ``x = y`` is 0.
 
     Args:
-        x, y: ``(..., D + 1)`` broadcastable points on the upper sheet, time coordinate first along ``dim``.
+        x: ``(..., D + 1)`` point on the upper sheet, time coordinate first along ``dim``.
+        y: ``(..., D + 1)`` point broadcastable with ``x``, same layout.
         c: curvature magnitude (float or broadcastable tensor, > 0).
         dim: the coordinate dimension.
         keepdim: keep ``dim`` (with size 1) in the result.

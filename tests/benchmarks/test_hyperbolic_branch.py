@@ -53,6 +53,7 @@ def test_a_second_call_trains_nothing(study, capsys):
 
 def test_a_diverged_run_is_recorded_reported_and_not_retried(study, monkeypatch, tmp_path, capsys):
     module, root, argv = study
+    import hypliloc.study
     from hypliloc.train import NonFiniteLossError
 
     calls = []
@@ -61,7 +62,7 @@ def test_a_diverged_run_is_recorded_reported_and_not_retried(study, monkeypatch,
         calls.append(directory)
         raise RuntimeError("training process 0 of 2 failed: NonFiniteLossError: loss is nan at epoch 1")
 
-    monkeypatch.setattr(module.ablation, "train_and_evaluate", diverge)
+    monkeypatch.setattr(hypliloc.study, "train_and_evaluate", diverge)
     out = tmp_path / "runs"
     args = [*argv, "--out", str(out), "--seeds", "1", "--variants", "paper", "none"]
     assert module.main(args) == 0
@@ -69,7 +70,7 @@ def test_a_diverged_run_is_recorded_reported_and_not_retried(study, monkeypatch,
     assert "| `none` | 0/1 | not yet run | not yet run | not yet run | not yet run | not yet run; diverged: seed 0 |" \
         in (out / "results.md").read_text()
     assert module.main(args) == 0 and len(calls) == 2  # not retried
-    monkeypatch.setattr(module.ablation, "train_and_evaluate",
+    monkeypatch.setattr(hypliloc.study, "train_and_evaluate",
                         lambda *a, **k: (_ for _ in ()).throw(RuntimeError("disk full")))
     (out / "paper" / "seed0" / "failed.json").unlink()
     with pytest.raises(RuntimeError, match="disk full"):  # any other error stops the study
@@ -97,3 +98,27 @@ def test_bad_arguments_give_one_error_line(tmp_path, capsys, extra, message):
         module.main(["--out", str(tmp_path), "--dry-run", *extra])
     assert e.value.code == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("form", ["isp_c", "log_c"])
+def test_learnt_curvatures_reads_the_current_and_the_earlier_parametrisation(tmp_path, form):
+    """``softplus(isp_c)`` of each block's curvature, or ``exp(log_c)`` in a checkpoint of the earlier form; one value
+    per fusion block (not one per sub-layer sharing it), in block order; none for a fixed curvature."""
+    import torch
+
+    from hypliloc.checkpoint import FORMAT
+    from hypliloc.model import build_model
+
+    module = load_benchmark("hyperbolic_branch")
+    model = build_model("tiny", hyperbolic="geodesic", learnable_curvature=True, fusion_blocks=3)
+    wanted = [0.05, 0.3, 2.0]
+    state = {}
+    for key, value in model.state_dict().items():
+        if key.endswith("curvature.isp_c"):
+            c = torch.tensor(wanted[int(key.split(".")[1])], dtype=torch.float64)
+            key, value = (key, c + torch.log(-torch.expm1(-c))) if form == "isp_c" else (key[:-5] + "log_c", c.log())
+        state[key] = value
+    torch.save({"format": FORMAT, "model": state}, tmp_path / "best.pt")
+    assert module.learnt_curvatures(tmp_path / "best.pt") == pytest.approx(wanted, rel=1e-12)
+    torch.save({"format": FORMAT, "model": build_model("tiny").state_dict()}, tmp_path / "fixed.pt")
+    assert module.learnt_curvatures(tmp_path / "fixed.pt") == []
