@@ -16,23 +16,17 @@ at the map into the ball of every fusion block's space-specific interaction (``D
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from hypliloc.config import parse_key_values
-from hypliloc.data.dataset import LidarPoseDataset
-from hypliloc.model import build_model
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling script below, however this one is loaded
 
+from head_inputs import load_model  # noqa: E402  (a trained network or a fresh one of a preset)
 
-def load_model(args) -> torch.nn.Module:
-    if args.checkpoint:
-        from hypliloc.checkpoint import load_checkpoint
-        from hypliloc.evaluate import model_from_checkpoint
-
-        return model_from_checkpoint(load_checkpoint(args.checkpoint))
-    torch.manual_seed(0)
-    return build_model(args.preset, **parse_key_values(args.model, "--model"))
+from hypliloc.data.dataset import LidarPoseDataset  # noqa: E402
 
 
 def main() -> None:
@@ -45,7 +39,7 @@ def main() -> None:
     parser.add_argument("--scans", type=int, default=64, help="scans to run (default 64)")
     args = parser.parse_args()
 
-    model = load_model(args).eval()
+    model = load_model(args.checkpoint, args.preset, args.model).eval()
     cfg = model.config
     records: dict[int, dict[str, list[np.ndarray]]] = {}
     hooks = []

@@ -1,25 +1,9 @@
 """benchmarks/head_inputs.py: the pose heads' input statistics on a small cache."""
 
-import json
-
 import numpy as np
 import pytest
 
 from tests.benchmarks.scripts import load_benchmark, markdown_table
-from tests.hypliloc.writers import oxford_run
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    """A cache for the tiny model (1024 points, 32 x 360 image) of three small runs."""
-    from hypliloc.data import preprocess as pp
-
-    root = tmp_path_factory.mktemp("city")
-    rng = np.random.default_rng(0)
-    for k, run in enumerate(("run-a", "run-b", "run-c")):
-        oxford_run(root / run, rng, n_scans=4, n_points=1100, t0=1_000_000_000 + k * 10_000_000)
-    (root / "splits.json").write_text(json.dumps({"train": ["run-a", "run-b"], "val": ["run-c"], "test": ["run-c"]}))
-    return pp.preprocess("sim", root, config=pp.PRESETS["tiny"], workers=1, progress=False)
 
 
 def _rows(capsys):
@@ -29,9 +13,9 @@ def _rows(capsys):
 
 
 @pytest.mark.parametrize("layout", ["paper", "published"])
-def test_every_head_is_reported_and_the_paper_layout_feeds_the_fused_head_unit_vectors(cache, capsys, layout):
+def test_every_head_is_reported_and_the_paper_layout_feeds_the_fused_head_unit_vectors(tiny_cache, capsys, layout):
     module = load_benchmark("head_inputs")
-    assert module.main(["--cache", str(cache), "--preset", "tiny", "--model", f"fusion_layout='{layout}'",
+    assert module.main(["--cache", str(tiny_cache), "--preset", "tiny", "--model", f"fusion_layout='{layout}'",
                         "--scans", "8", "--batch-size", "3"]) == 0
     rows = _rows(capsys)
     assert set(rows) == {"3d", "sph", "fused"}
@@ -44,11 +28,11 @@ def test_every_head_is_reported_and_the_paper_layout_feeds_the_fused_head_unit_v
         assert rows["fused"][2] > 1.0
 
 
-def test_bad_arguments_exit_with_one_error_line(cache, capsys):
+def test_bad_arguments_exit_with_one_error_line(tiny_cache, capsys):
     module = load_benchmark("head_inputs")
     with pytest.raises(SystemExit) as e:
-        module.main(["--cache", str(cache), "--scans", "1"])
+        module.main(["--cache", str(tiny_cache), "--scans", "1"])
     assert e.value.code == 2 and "error: --scans must be >= 2" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
-        module.main(["--cache", str(cache / "missing"), "--preset", "tiny"])
+        module.main(["--cache", str(tiny_cache / "missing"), "--preset", "tiny"])
     assert e.value.code == 2 and "missing" in capsys.readouterr().err
