@@ -17,7 +17,7 @@ In the paper's fusion layout (``fusion_layout="paper"``) the last merge l2-norma
 head's ``p`` is a mean of unit vectors: ``|p|_2 <= 1`` and each channel of the order of ``1 / sqrt(C)``.
 
 ``python benchmarks/head_inputs.py --cache CACHE [--checkpoint best.pt | --preset paper --model KEY=VALUE ...]
-[--split train] [--scans 64] [--batch-size 16]``: a fresh network runs in training mode (the batch-norm
+[--split train] [--scans 64] [--batch-size 16]`` (scans drawn with seed 0): a fresh network runs in training mode (the batch-norm
 statistics of its batches, as its first steps see them), a trained one in evaluation mode.
 """
 
@@ -89,14 +89,22 @@ def table(stats: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def network_arguments(description: str, *, preset: str, split: str) -> argparse.ArgumentParser:
+    """A parser of which network runs on which scans: ``--cache``, ``--split``, ``--checkpoint`` (a trained
+    network) or ``--preset`` / ``--model`` (a fresh one, :func:`load_model`), ``--scans``; defaults ``preset``
+    and ``split``."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--cache", required=True, help="a preprocessing cache matching the network's inputs")
-    parser.add_argument("--split", default="train", choices=("train", "val", "test"))
+    parser.add_argument("--split", default=split, choices=("train", "val", "test"))
     parser.add_argument("--checkpoint", help="a trained best.pt / last.pt (default: a fresh network)")
-    parser.add_argument("--preset", default="paper", help="model preset of a fresh network (default paper)")
+    parser.add_argument("--preset", default=preset, help=f"model preset of a fresh network (default {preset})")
     parser.add_argument("--model", nargs="*", default=[], metavar="KEY=VALUE", help="ModelConfig overrides")
-    parser.add_argument("--scans", type=int, default=64, help="scans to run, drawn with seed 0 (default 64)")
+    parser.add_argument("--scans", type=int, default=64, help="scans to run (default 64)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = network_arguments(__doc__.splitlines()[0], preset="paper", split="train")
     parser.add_argument("--batch-size", type=int, default=16)
     args = parser.parse_args(argv)
     if args.scans < 2 or args.batch_size < 1:

@@ -15,7 +15,6 @@ at the map into the ball of every fusion block's space-specific interaction (``D
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -24,20 +23,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling script below, however this one is loaded
 
-from head_inputs import load_model  # noqa: E402  (a trained network or a fresh one of a preset)
+from head_inputs import load_model, network_arguments  # noqa: E402  (a trained network or a fresh one)
 
 from hypliloc.data.dataset import LidarPoseDataset  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cache", required=True, help="a preprocessing cache matching the network's inputs")
-    parser.add_argument("--split", default="val", choices=("train", "val", "test"))
-    parser.add_argument("--checkpoint", help="a trained best.pt / last.pt (default: a fresh network)")
-    parser.add_argument("--preset", default="tiny", help="model preset of a fresh network (default tiny)")
-    parser.add_argument("--model", nargs="*", default=[], metavar="KEY=VALUE", help="ModelConfig overrides")
-    parser.add_argument("--scans", type=int, default=64, help="scans to run (default 64)")
-    args = parser.parse_args()
+    args = network_arguments(__doc__.splitlines()[0], preset="tiny", split="val").parse_args()
 
     model = load_model(args.checkpoint, args.preset, args.model).eval()
     cfg = model.config
