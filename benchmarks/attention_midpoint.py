@@ -28,9 +28,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import datetime
-import os
-import platform
 import statistics
 import sys
 import time
@@ -42,6 +39,10 @@ import torch
 import hypgeo
 from hypgeo import poincare
 from hypgeo.nn import DualSpaceAttention
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
+
+import timing_cli  # noqa: E402  (options, report head, printing and writing)
 
 WARMUP = 2
 VARIANTS = ("paper", "geodesic_old", "geodesic_new")
@@ -133,32 +134,9 @@ def measure(name: str, size: Size, repeats: int, device: torch.device, seed: int
     return {"name": name, "size": size, **med, "max_gap": gap}
 
 
-def _machine(device: torch.device) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    where = f"{cpu}, {os.cpu_count()} logical cores"
-    if device.type == "cuda":
-        where = f"{torch.cuda.get_device_name(device)} (host: {where})"
-    return (
-        f"{where}, torch {torch.__version__} (intra-op threads: {torch.get_num_threads()}), "
-        f"hypgeo {hypgeo.__version__}, Python {platform.python_version()}; "
-        f"1-minute load average at the start: {load:.2f}"
-    )
-
-
 def render(rows: list[dict], repeats: int, command: str, started: str, machine: str) -> str:
-    lines = [
-        "# DualSpaceAttention: geodesic branch (gyromidpoint by matmul vs broadcast) beside the paper branch",
-        "",
-        f"Command: `{command}`  ",
-        f"Started: {started}  ",
-        f"Machine: {machine}",
-        "",
+    title = "DualSpaceAttention: geodesic branch (gyromidpoint by matmul vs broadcast) beside the paper branch"
+    lines = timing_cli.report_head(title, command, started, machine) + [
         f"Forward + backward of the whole layer, float32, median of {repeats} after {WARMUP} warm-up calls, the "
         "variants alternating in one process. `old`: the geodesic branch with the broadcast "
         "`weighted_midpoint(v.unsqueeze(-3), w)`; `new`: with `attention_midpoint` (shipped).",
@@ -180,31 +158,16 @@ def render(rows: list[dict], repeats: int, command: str, started: str, machine: 
 def main(argv: Sequence[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=["paper", "tiny"])
-    parser.add_argument("--repeats", type=int, help="timed repeats (median reported); default 7 (2 with --quick)")
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
-    parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
-    args = parser.parse_args(argv)
+    timing_cli.add_options(parser, repeats_help="timed repeats (median reported); default 7 (2 with --quick)")
+    args = timing_cli.parse(parser, argv)
     repeats = args.repeats if args.repeats is not None else (2 if args.quick else 7)
-    if repeats < 1:
-        parser.error(f"--repeats must be >= 1, got {repeats}")
-    if args.threads is not None:
-        if args.threads < 1:
-            parser.error(f"--threads must be >= 1, got {args.threads}")
-        torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     sizes = {"quick": QUICK} if args.quick else {k: SIZES[k] for k in args.sizes}
-    command = "python benchmarks/attention_midpoint.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-    started = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    machine = _machine(device)
+    command = timing_cli.command(__file__, argv)
+    started, machine = timing_cli.now(), timing_cli.machine(hypgeo, device=device)
     rows = [measure(name, size, repeats, device) for name, size in sizes.items()]
-    report = render(rows, repeats, command, started, machine)
-    print(report, end="")
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
-    return report
+    return timing_cli.publish(render(rows, repeats, command, started, machine), args.out)
 
 
 if __name__ == "__main__":

@@ -27,10 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import math
-import os
-import platform
 import statistics
 import sys
 import time
@@ -44,6 +41,10 @@ import torch
 import hypgeo
 from hypgeo import poincare as P
 from hypgeo.distributions import RiemannianNormal, WrappedNormal, _log_normalizer, _radial_plan, _radial_sample
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
+
+import timing_cli  # noqa: E402  (options, report head, printing and writing)
 
 F32, F64 = torch.float32, torch.float64
 RADII = (0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 15.0)
@@ -248,29 +249,8 @@ def cost_table(cfg: BenchConfig) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------------------ report
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (
-        f"{cpu}, {os.cpu_count()} logical cores, torch {torch.__version__} (intra-op threads: "
-        f"{torch.get_num_threads()}), geoopt {geoopt.__version__}, hypgeo {hypgeo.__version__}, "
-        f"Python {platform.python_version()}; 1-minute load average at the start: {load:.2f}"
-    )
-
-
 def render(cfg, lp, lz, setup, smp, cost, command, started, machine) -> str:
-    lines = [
-        "# hypgeo.distributions: accuracy and cost",
-        "",
-        f"Command: `{command}`  ",
-        f"Started: {started}  ",
-        f"Machine: {machine}",
-        "",
+    lines = timing_cli.report_head("hypgeo.distributions: accuracy and cost", command, started, machine) + [
         f"## float32 log_prob against {cfg.mp_digits}-digit mpmath (c = 1, {cfg.per_radius} points per distance)",
         "",
         "Largest `|lp - ref| / max(1, |ref|)`; r = distance of the point from `loc`.",
@@ -330,8 +310,8 @@ def render(cfg, lp, lz, setup, smp, cost, command, started, machine) -> str:
 
 
 def run(cfg: BenchConfig, command: str) -> str:
-    started = f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
-    machine = _machine()
+    started = timing_cli.now()
+    machine = timing_cli.machine(geoopt, hypgeo)
     with mpmath.workdps(cfg.mp_digits):
         lp, lz, smp = log_prob_table(cfg), log_z_table(cfg), sampler_table(cfg)
     return render(cfg, lp, lz, setup_table(cfg), smp, cost_table(cfg), command, started, machine)
@@ -339,27 +319,10 @@ def run(cfg: BenchConfig, command: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
-    parser.add_argument("--repeats", type=int, help="timing repeats (median reported)")
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
-    args = parser.parse_args(argv)
-    if args.threads is not None:
-        if args.threads < 1:
-            parser.error(f"--threads must be >= 1, got {args.threads}")
-        torch.set_num_threads(args.threads)
-    cfg = PRESETS["quick" if args.quick else "full"]
-    if args.repeats is not None:
-        if args.repeats < 1:
-            parser.error(f"--repeats must be >= 1, got {args.repeats}")
-        cfg = dataclasses.replace(cfg, repeats=args.repeats)
-    command = "python benchmarks/distributions.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = run(cfg, command.strip())
-    print(report, end="")
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
-    return report
+    timing_cli.add_options(parser, repeats_help="timing repeats (median reported)")
+    args = timing_cli.parse(parser, argv)
+    report = run(timing_cli.preset(PRESETS, args), timing_cli.command(__file__, argv))
+    return timing_cli.publish(report, args.out)
 
 
 if __name__ == "__main__":

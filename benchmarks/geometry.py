@@ -25,9 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
-import os
-import platform
 import statistics
 import sys
 import time
@@ -39,6 +36,10 @@ import mpmath
 import torch
 
 import hypgeo
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
+
+import timing_cli  # noqa: E402  (options, report head, printing and writing)
 
 # The radii the accuracy table reports (hyperbolic distance from the origin, c = 1).
 RADII = (1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0)
@@ -236,33 +237,11 @@ def speed_table(cfg: BenchConfig) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------------------- report
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (
-        f"{cpu}, {os.cpu_count()} logical cores, torch {torch.__version__} "
-        f"(intra-op threads: {torch.get_num_threads()}), "
-        f"geoopt {geoopt.__version__}, hypgeo {hypgeo.__version__}, Python {platform.python_version()}; "
-        f"1-minute load average at the start: {load:.2f}"
-    )
-
-
 def render(
     cfg: BenchConfig, acc: list[dict], rng: list[dict], speed: list[dict], command: str, started: str, machine: str
 ) -> str:
     """The three tables as one markdown document; ``started`` and ``machine`` are taken before measuring."""
-    lines = [
-        "# Poincare ball geometry: hypgeo beside geoopt",
-        "",
-        f"Command: `{command}`  ",
-        f"Started: {started}  ",
-        f"Machine: {machine}",
-        "",
+    lines = timing_cli.report_head("Poincare ball geometry: hypgeo beside geoopt", command, started, machine) + [
         f"## Accuracy (float32 inputs, c = 1, D = {cfg.accuracy_dim}, {cfg.accuracy_points} points per radius)",
         "",
         f"Largest relative error against {cfg.mp_digits}-digit mpmath on the same float32 inputs; `dist` between "
@@ -304,8 +283,8 @@ def render(
 
 def run(cfg: BenchConfig, command: str) -> str:
     """Measure all three tables and return the markdown report."""
-    started = f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
-    machine = _machine()
+    started = timing_cli.now()
+    machine = timing_cli.machine(geoopt, hypgeo)
     return render(cfg, accuracy_table(cfg), range_table(cfg), speed_table(cfg), command, started, machine)
 
 
@@ -322,27 +301,10 @@ def write_into_docs(path: Path, report: str, threads: int) -> None:
 
 def main(argv: Sequence[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
-    parser.add_argument("--repeats", type=int, help="speed repeats (median reported); default 5 (2 with --quick)")
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
+    timing_cli.add_options(parser, repeats_help="speed repeats (median reported); default 5 (2 with --quick)")
     parser.add_argument("--docs", type=Path, help="also write the report between this file's markers for the thread count")
-    args = parser.parse_args(argv)
-    if args.threads is not None:
-        if args.threads < 1:
-            parser.error(f"--threads must be >= 1, got {args.threads}")
-        torch.set_num_threads(args.threads)
-    cfg = PRESETS["quick" if args.quick else "full"]
-    if args.repeats is not None:
-        if args.repeats < 1:
-            parser.error(f"--repeats must be >= 1, got {args.repeats}")
-        cfg = dataclasses.replace(cfg, repeats=args.repeats)
-    command = "python benchmarks/geometry.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = run(cfg, command.strip())
-    print(report, end="")
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
+    args = timing_cli.parse(parser, argv)
+    report = timing_cli.publish(run(timing_cli.preset(PRESETS, args), timing_cli.command(__file__, argv)), args.out)
     if args.docs is not None:
         write_into_docs(args.docs, report, torch.get_num_threads())
     return report

@@ -18,7 +18,6 @@ With ``--threads 1`` no op is blocked and the two hypgeo variants are the same c
 from __future__ import annotations
 
 import argparse
-import datetime
 import importlib.util
 import os
 import statistics
@@ -30,6 +29,10 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import hypgeo._rowwise as rowwise_engine
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
+
+import timing_cli  # noqa: E402  (options, printing and writing)
 
 
 def _geometry():
@@ -144,28 +147,16 @@ def render(
 
 def main(argv: Sequence[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
     parser.add_argument("--rows", type=int, default=262_144, help="rows of the (rows, 64) inputs")
-    parser.add_argument("--repeats", type=int, default=5, help="timed repeats per variant (median reported)")
-    parser.add_argument("--out", type=Path, help="also write the markdown report here (parents are created)")
-    args = parser.parse_args(argv)
-    for name in ("threads", "rows", "repeats"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            parser.error(f"--{name} must be >= 1, got {value}")
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    started = f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
+    timing_cli.add_options(parser, quick=False, repeats=5, repeats_help="timed repeats per variant (median reported)")
+    args = timing_cli.parse(parser, argv, "rows")
+    started = timing_cli.now()
     load_start = os.getloadavg()[0]
     results = measure(args.rows, args.repeats)
     counts = count_row_ops(args.rows)
-    command = "python benchmarks/row_blocks.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = render(results, counts, command.strip(), started, load_start, os.getloadavg()[0], args.rows, args.repeats)
-    print(report, end="")
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
-    return report
+    command = timing_cli.command(__file__, argv)
+    report = render(results, counts, command, started, load_start, os.getloadavg()[0], args.rows, args.repeats)
+    return timing_cli.publish(report, args.out)
 
 
 if __name__ == "__main__":

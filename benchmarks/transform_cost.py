@@ -37,6 +37,10 @@ import torch
 
 from hypgeo import poincare
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
+
+import timing_cli  # noqa: E402  (options, report head, printing and writing)
+
 OPS: dict[str, tuple[tuple[str, ...], Callable, Callable]] = {
     # name -> (inputs, hypgeo op, geoopt method of a ball)
     "mobius_add": (("x", "y"), lambda x, y: poincare.mobius_add(x, y), lambda b, x, y: b.mobius_add(x, y)),
@@ -113,14 +117,12 @@ def measure(rows: int, dim: int, repeats: int, compile_: bool) -> list[dict]:
 def render(results: list[dict], command: str, rows: int, dim: int, repeats: int) -> str:
     modes = [m for m in ("eager", "vjp", "compile", "geoopt") if m in results[0]]
     load = f"{os.getloadavg()[0]:.2f}" if hasattr(os, "getloadavg") else "n/a"
-    lines = [
-        "# What composing with PyTorch costs: hypgeo's ops eager, under torch.func.vjp and compiled",
-        "",
-        f"Command: `{command}`  ",
-        f"Started: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}  ",
-        f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__} (intra-op threads: "
-        f"{torch.get_num_threads()}), geoopt {geoopt.__version__}; 1-minute load average at the end: {load}",
-        "",
+    machine = (
+        f"{platform.processor() or platform.machine()}, torch {torch.__version__} (intra-op threads: "
+        f"{torch.get_num_threads()}), geoopt {geoopt.__version__}; 1-minute load average at the end: {load}"
+    )
+    title = "What composing with PyTorch costs: hypgeo's ops eager, under torch.func.vjp and compiled"
+    lines = timing_cli.report_head(title, command, timing_cli.now(), machine) + [
         f"Forward + backward, {rows:,} x {dim} float32, median of {repeats} after {WARMUP} warm-up calls (ms); "
         "`x / eager` is the mode's time over the eager fast form's.",
         "",
@@ -139,28 +141,14 @@ def render(results: list[dict], command: str, rows: int, dim: int, repeats: int)
 
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own choice)")
-    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--rows", type=int, default=262_144)
     parser.add_argument("--dim", type=int, default=64)
     parser.add_argument("--no-compile", action="store_true", help="leave out the compiled mode")
-    parser.add_argument("--out", type=Path, help="also write the markdown report here")
-    args = parser.parse_args(argv)
-    for flag, value in (("--repeats", args.repeats), ("--rows", args.rows), ("--dim", args.dim)):
-        if value < 1:
-            parser.error(f"{flag} must be >= 1, got {value}")
-    if args.threads is not None:
-        if args.threads < 1:
-            parser.error(f"--threads must be >= 1, got {args.threads}")
-        torch.set_num_threads(args.threads)  # a benchmark script's own process, not the library
-    command = "python benchmarks/transform_cost.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = render(measure(args.rows, args.dim, args.repeats, not args.no_compile), command.strip(), args.rows,
-                    args.dim, args.repeats)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
-    print(report)
-    return report
+    timing_cli.add_options(parser, quick=False, repeats=5, repeats_help="timed repeats per mode (median reported)")
+    args = timing_cli.parse(parser, argv, "rows", "dim")
+    results = measure(args.rows, args.dim, args.repeats, not args.no_compile)
+    return timing_cli.publish(render(results, timing_cli.command(__file__, argv), args.rows, args.dim, args.repeats),
+                              args.out)
 
 
 if __name__ == "__main__":

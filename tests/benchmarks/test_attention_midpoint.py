@@ -1,8 +1,6 @@
 """Smoke test of benchmarks/attention_midpoint.py: the CLI runs at --quick sizes, its table is consistent, and the
 old formula it times is the function the layer computes."""
 
-import pytest
-
 from hypgeo import poincare
 from tests.benchmarks.scripts import load_benchmark
 
@@ -26,10 +24,3 @@ def test_quick_report(tmp_path):
     for ratio, a, b in ((cells[8], old, paper), (cells[9], new, paper), (cells[10], old, new)):
         assert (a - 0.05) / (b + 0.05) - 0.01 <= float(ratio.rstrip("x")) <= (a + 0.05) / max(b - 0.05, 1e-9) + 0.01
     assert float(cells[11]) < 1e-5
-
-
-@pytest.mark.parametrize("argv, message", [(["--repeats", "0"], "--repeats"), (["--threads", "0"], "--threads")])
-def test_bad_arguments_are_refused(argv, message, capsys):
-    with pytest.raises(SystemExit):
-        _load().main(argv)
-    assert message in capsys.readouterr().err

@@ -43,13 +43,6 @@ def test_quick_report_meets_the_accuracy_and_range_targets(report):
     assert min(reach[("float64", "hypgeo")]) >= 36.0
 
 
-@pytest.mark.parametrize("flag", ["--repeats", "--threads"])
-def test_bad_counts_are_rejected(capsys, flag):
-    with pytest.raises(SystemExit):
-        _load().main(["--quick", flag, "0"])
-    assert f"{flag} must be >= 1, got 0" in capsys.readouterr().err
-
-
 def test_report_is_written_between_the_docs_markers_for_its_thread_count(tmp_path):
     geometry = _load()
     doc = tmp_path / "numerics.md"

@@ -2,8 +2,6 @@
 
 import re
 
-import pytest
-
 from tests.benchmarks.scripts import load_benchmark
 
 
@@ -21,11 +19,3 @@ def test_ratios_and_compile_seconds_come_from_the_measured_times():
     results = [{"op": "dist", "eager": 0.010, "vjp": 0.025, "compile": 0.005, "geoopt": 0.040, "compile_s": 12.34}]
     report = module.render(results, "cmd", 8, 2, 1)
     assert "| dist | 10.0 | 25.0 | 5.0 | 40.0 | 2.50x | 0.50x | 4.00x | 12.3 |" in report, report
-
-
-@pytest.mark.parametrize("flag", ["--repeats", "--rows", "--dim", "--threads"])
-def test_non_positive_sizes_are_refused(flag, capsys):
-    module = load_benchmark("transform_cost")
-    with pytest.raises(SystemExit) as e:
-        module.main([flag, "0", "--no-compile"])
-    assert e.value.code == 2 and flag in capsys.readouterr().err
