@@ -39,6 +39,7 @@ import hypgeo
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
 
+import doc_markers  # noqa: E402  (the report written into a docs file)
 import timing_cli  # noqa: E402  (options, report head, printing and writing)
 
 # The radii the accuracy table reports (hyperbolic distance from the origin, c = 1).
@@ -289,14 +290,10 @@ def run(cfg: BenchConfig, command: str) -> str:
 
 
 def write_into_docs(path: Path, report: str, threads: int) -> None:
-    """Replace the text between ``<!-- geometry-threads-{threads}:begin -->`` and its ``:end`` marker in ``path``
-    with ``report``; ValueError naming the file and the marker if the pair is missing."""
-    begin, end = f"<!-- geometry-threads-{threads}:begin -->", f"<!-- geometry-threads-{threads}:end -->"
-    text = path.read_text()
-    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
-        raise ValueError(f"{path}: needs exactly one {begin} ... {end} pair for a run with {threads} thread(s)")
-    head, rest = text.split(begin)
-    path.write_text(head + begin + "\n" + report + rest[rest.index(end) :])
+    """Write ``report`` into ``path`` between the markers of a run with ``threads`` intra-op threads,
+    ``<!-- geometry-threads-{threads}:begin -->`` and its ``:end`` (ValueError naming the file and the markers if
+    the pair is missing)."""
+    doc_markers.write_between_markers(path, f"geometry-threads-{threads}", report)
 
 
 def main(argv: Sequence[str] | None = None) -> str:

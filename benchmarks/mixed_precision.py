@@ -40,6 +40,9 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module doc_markers
+
+import doc_markers  # noqa: E402  (the tables written into a docs file)
 
 from hypgeo import poincare  # noqa: E402
 from hypgeo._numerics import max_radius  # noqa: E402
@@ -58,7 +61,6 @@ from hypgeo.nn import (  # noqa: E402
 
 BF16_EPS = torch.finfo(torch.bfloat16).eps
 D, N = 16, 8
-MARK = ("<!-- mixed-precision:begin -->", "<!-- mixed-precision:end -->")
 
 
 def points(rows: int, max_r: float, seed: int, dtype=torch.float32) -> torch.Tensor:
@@ -251,16 +253,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--docs", type=Path, default=None, help="write the tables into this file between the markers")
     args = p.parse_args(argv)
     if args.rows < N or args.rows % N:
-        raise ValueError(f"--rows must be a positive multiple of {N}, got {args.rows}")
+        p.error(f"--rows must be a positive multiple of {N}, got {args.rows}")
     torch.set_num_threads(1)
     text = markdown(autocast_rows(args.rows, args.seed), storage_rows(args.rows, args.seed), args)
     print(text)
     if args.docs is not None:
-        doc = args.docs.read_text()
-        if MARK[0] not in doc or MARK[1] not in doc:
-            raise ValueError(f"{args.docs} has no {MARK[0]} ... {MARK[1]} markers")
-        before, rest = doc.split(MARK[0], 1)
-        args.docs.write_text(before + MARK[0] + "\n" + text + MARK[1] + rest.split(MARK[1], 1)[1])
+        doc_markers.write_between_markers(args.docs, "mixed-precision", text)
     return 0
 
 
