@@ -1,6 +1,7 @@
-"""Train the Poincare transformer, a Euclidean transformer of the same parameter count, and the Poincare
-transformer under bfloat16 autocast on ancestor detection in a deep tree; 3 seeds each; write a table and
-results.json (one record per run: model, precision, seed, metric, value, seconds).
+"""Train the Poincare transformer (Mobius-addition residuals), the same with gyromidpoint residuals, a Euclidean
+transformer of the same parameter count, and the Poincare transformer under bfloat16 autocast on ancestor detection
+in a deep tree; 3 seeds each; write a table and results.json (one record per run: model, precision, seed, metric,
+value, seconds).
 
     python examples/tree_transformer/run.py            # the committed results (CPU minutes)
     python examples/tree_transformer/run.py --tiny     # a few steps, for the tests
@@ -26,7 +27,8 @@ from tree_transformer.models import TokenScorer, parameter_count  # noqa: E402
 from tree_transformer.task import make_task  # noqa: E402
 
 #: (model, precision) of each configuration, in table order.
-CONFIGS = (("poincare", "float32"), ("euclidean", "float32"), ("poincare", "bf16-autocast"))
+CONFIGS = (("poincare", "float32"), ("poincare-midpoint", "float32"), ("euclidean", "float32"),
+           ("poincare", "bf16-autocast"))
 METRIC = "test_accuracy"
 
 
@@ -109,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         args.steps, args.batch, args.depth_tree, args.tokens, args.test_sets, args.dim = 3, 8, 5, 6, 16, 8
     for name in ("steps", "batch", "test_sets", "threads"):
         if getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     torch.set_num_threads(args.threads)
     task = make_task(args.branching, args.depth_tree, args.tokens)
     records = []

@@ -1,8 +1,9 @@
-"""The two encoders, with one parameter budget: node embeddings, a pre-norm transformer, a per-token logit.
+"""The encoders, with one parameter budget: node embeddings, a pre-norm transformer, a per-token logit.
 
 ``"poincare"``: embeddings are tangent vectors at the origin, mapped to the ball (``expmap0``), encoded by
-:class:`hypgeo.nn.PoincareTransformer` (HNN++ layers, layer norm on the ball, Mobius residuals), mapped back
-(``logmap0``) and scored by a linear head. ``"euclidean"``: the same embeddings and head around
+:class:`hypgeo.nn.PoincareTransformer` (HNN++ layers, layer norm on the ball, Mobius residuals
+``x (+)_c f(x)``), mapped back (``logmap0``) and scored by a linear head. ``"poincare-midpoint"``: the same with
+gyromidpoint residuals ``mid_c(x, f(x))`` (:class:`hypgeo.nn.PoincareResidual`'s two forms). ``"euclidean"``: the same embeddings and head around
 ``torch.nn.TransformerEncoder`` (pre-norm, no dropout) of the same width, heads and feed-forward width. The
 parameter counts differ only by the Poincare attention's inverse temperature (one scalar per layer).
 """
@@ -17,14 +18,16 @@ from hypgeo.nn import PoincareTransformer
 
 __all__ = ["MODELS", "TokenScorer", "parameter_count"]
 
-MODELS = ("poincare", "euclidean")
+MODELS = ("poincare", "poincare-midpoint", "euclidean")
+#: the residual form of each Poincare model
+RESIDUAL = {"poincare": "add", "poincare-midpoint": "midpoint"}
 
 
 class TokenScorer(nn.Module):
     """``ids: (B, N)`` int64 node ids (token 0 the query) -> logits ``(B, N)``: is token j an ancestor of token 0.
 
     Args:
-        model: ``"poincare"`` or ``"euclidean"``.
+        model: ``"poincare"``, ``"poincare-midpoint"`` or ``"euclidean"``.
         nodes: number of node ids.
         dim, depth, heads, ffn_dim: the encoder's width, layers, heads and feed-forward width.
     """
@@ -37,8 +40,8 @@ class TokenScorer(nn.Module):
         self.embed = nn.Embedding(nodes, dim)
         nn.init.normal_(self.embed.weight, std=0.5)
         self.query_flag = nn.Parameter(torch.zeros(dim))
-        if model == "poincare":
-            self.encoder = PoincareTransformer(dim, depth, heads, ffn_dim=ffn_dim)
+        if model in RESIDUAL:
+            self.encoder = PoincareTransformer(dim, depth, heads, ffn_dim=ffn_dim, residual=RESIDUAL[model])
         else:
             layer = nn.TransformerEncoderLayer(dim, heads, ffn_dim, dropout=0.0, batch_first=True, norm_first=True)
             self.encoder = nn.TransformerEncoder(layer, depth, enable_nested_tensor=False)
@@ -47,7 +50,7 @@ class TokenScorer(nn.Module):
     def forward(self, ids: Tensor) -> Tensor:
         h = self.embed(ids)
         h = torch.cat([h[:, :1] + self.query_flag, h[:, 1:]], dim=1)
-        if self.model == "poincare":
+        if self.model in RESIDUAL:
             h = poincare.logmap0(self.encoder(poincare.expmap0(h)))
         else:
             h = self.encoder(h)

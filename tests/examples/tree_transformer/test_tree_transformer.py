@@ -56,5 +56,18 @@ def test_bad_arguments_raise():
         make_task(tokens=2)
     with pytest.raises(ValueError, match="unknown model"):
         TokenScorer("lorentz", 10)
-    with pytest.raises(ValueError, match="--steps"):
+
+
+
+def test_a_bad_count_exits_with_one_error_line(capsys):
+    with pytest.raises(SystemExit) as e:
         run.main(["--steps", "0"])
+    assert e.value.code == 2 and capsys.readouterr().err.strip().splitlines()[-1].endswith(
+        "error: --steps must be >= 1, got 0")
+
+
+def test_the_midpoint_model_uses_midpoint_residuals_and_the_same_parameters():
+    add, mid = TokenScorer("poincare", 63, 8, 2, 2, 16), TokenScorer("poincare-midpoint", 63, 8, 2, 2, 16)
+    assert {layer.residual.mode for layer in add.encoder.layers} == {"add"}
+    assert {layer.residual.mode for layer in mid.encoder.layers} == {"midpoint"}
+    assert parameter_count(add) == parameter_count(mid)
