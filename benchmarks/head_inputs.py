@@ -51,8 +51,11 @@ def head_statistics(model: torch.nn.Module, batches) -> dict[str, dict[str, floa
     batches), as the module docstring defines them; ``model`` in the mode it is in (nothing is trained)."""
     pooled: dict[str, list[torch.Tensor]] = {name: [] for name in model.heads}
     outputs: dict[str, dict[str, list[torch.Tensor]]] = {name: {"t": [], "q": []} for name in model.heads}
+    # the input of the first layer of each head's translation MLP is the pooled p itself (the rotation MLP reads
+    # the same p), so the pooling is the head's own, not repeated here
     hooks = [
-        head.register_forward_pre_hook(lambda m, args, name=name: pooled[name].append(args[0].mean(dim=1).double()))
+        head.translation[0].register_forward_pre_hook(
+            lambda m, args, name=name: pooled[name].append(args[0].detach().double()))
         for name, head in model.heads.items()
     ]
     try:

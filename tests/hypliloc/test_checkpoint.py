@@ -77,8 +77,9 @@ def _earlier_curvature_form(model: torch.nn.Module, optimizer: torch.optim.Optim
             value = torch.log(torch.nn.functional.softplus(value.double())).to(value.dtype)
             name = name[: -len("isp_c")] + "log_c"
         model_state[name] = value
+    curvatures = {id(p) for n, p in model.named_parameters() if n.endswith("isp_c")}
     for i, param in enumerate(optimizer.param_groups[0]["params"]):  # each parameter once, however many keys
-        if any(param is p for n, p in model.named_parameters() if n.endswith("isp_c")):
+        if id(param) in curvatures:
             isp = param.detach().double()
             s = (torch.sigmoid(isp) / torch.nn.functional.softplus(isp)).item()
             opt_state["state"][i]["exp_avg"] = opt_state["state"][i]["exp_avg"] / s
