@@ -1,7 +1,8 @@
 """Train the Poincare transformer (Mobius-addition residuals), the same with gyromidpoint residuals, a Euclidean
 transformer of the same parameter count, and the Poincare transformer under bfloat16 autocast on ancestor detection
-in a deep tree; 3 seeds each; write a table and results.json (one record per run: model, precision, seed, metric,
-value, seconds).
+in a deep tree, at each encoder width of ``--dims``; 3 seeds each; write a table (mean +- std over the seeds and
+Welch's two-sided p against the Poincare float32 row of the same width) and results.json (one record per run:
+model, precision, dim, seed, metric, value, seconds, parameters).
 
     python examples/tree_transformer/run.py            # the committed results (CPU minutes)
     python examples/tree_transformer/run.py --tiny     # a few steps, for the tests
@@ -22,6 +23,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))  # significance.py: Welch's test
+
+import significance  # noqa: E402
 
 from tree_transformer.models import TokenScorer, parameter_count  # noqa: E402
 from tree_transformer.task import make_task  # noqa: E402
@@ -38,11 +42,12 @@ def _precision(precision: str):
     return contextlib.nullcontext()
 
 
-def train_one(task, model: str, precision: str, seed: int, args) -> dict:
-    """Train one model from ``seed``; returns its record (test accuracy over ``args.test_sets`` held-out sets)."""
+def train_one(task, model: str, precision: str, dim: int, seed: int, args) -> dict:
+    """Train one model of width ``dim`` (feed-forward ``args.ffn_mult * dim``) from ``seed``; returns its record
+    (test accuracy over ``args.test_sets`` held-out sets)."""
     torch.manual_seed(seed)
     gen = np.random.default_rng(seed)
-    net = TokenScorer(model, task.tree.n, args.dim, args.depth, args.heads, args.ffn_dim)
+    net = TokenScorer(model, task.tree.n, dim, args.depth, args.heads, args.ffn_mult * dim)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     start = time.perf_counter()
     for _ in range(args.steps):
@@ -64,28 +69,37 @@ def train_one(task, model: str, precision: str, seed: int, args) -> dict:
             correct += int((pred == labels[:, 1:]).sum())
             total += labels[:, 1:].numel()
     seconds = time.perf_counter() - start
-    return {"model": model, "precision": precision, "seed": seed, "metric": METRIC, "value": correct / total,
+    return {"model": model, "precision": precision, "dim": dim, "seed": seed, "metric": METRIC, "value": correct / total,
             "seconds": round(seconds, 2), "parameters": parameter_count(net)}
 
 
 def table(records: list[dict], args, command: str) -> str:
-    """Markdown table: mean +- std of the metric and of the wall time over seeds, per configuration."""
+    """Markdown table: per width and configuration, mean +- std of the metric and of the wall time over seeds, and
+    Welch's two-sided p of the metric against the ``poincare / float32`` row of the same width."""
     lines = [
         f"Ancestor detection, balanced tree (branching {args.branching}, depth {args.depth_tree}), {args.tokens} tokens "
-        f"per set, held-out query nodes; {args.steps} Adam steps of {args.batch} sets, lr {args.lr}; width {args.dim}, "
-        f"{args.depth} layers, {args.heads} heads, feed-forward {args.ffn_dim}; seeds {args.seeds}. "
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.machine()}. Command: `{command}`.",
+        f"per set, held-out query nodes; {args.steps} Adam steps of {args.batch} sets, lr {args.lr}; widths "
+        f"{args.dims}, {args.depth} layers, {args.heads} heads, feed-forward {args.ffn_mult} x width; seeds "
+        f"{args.seeds}. p: Welch's two-sided test against the poincare / float32 row of the same width "
+        f"(benchmarks/significance.py). torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"{platform.machine()}. Command: `{command}`.",
         "",
-        "| model | precision | parameters | test accuracy (mean +- std) | seconds per run (mean +- std) |",
-        "|---|---|---|---|---|",
+        "| width | model | precision | parameters | test accuracy (mean +- std) | p | seconds per run (mean +- std) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for model, precision in CONFIGS:
-        rows = [r for r in records if r["model"] == model and r["precision"] == precision]
-        vals, secs = [r["value"] for r in rows], [r["seconds"] for r in rows]
-        sd = statistics.stdev(vals) if len(vals) > 1 else 0.0
-        ss = statistics.stdev(secs) if len(secs) > 1 else 0.0
-        lines.append(f"| {model} | {precision} | {rows[0]['parameters']} | {statistics.mean(vals):.4f} +- {sd:.4f} "
-                     f"| {statistics.mean(secs):.1f} +- {ss:.1f} |")
+    for dim in args.dims:
+        summaries = {}
+        for model, precision in CONFIGS:
+            rows = [r for r in records if r["dim"] == dim and r["model"] == model and r["precision"] == precision]
+            vals, secs = [r["value"] for r in rows], [r["seconds"] for r in rows]
+            sd = statistics.stdev(vals) if len(vals) > 1 else 0.0
+            ss = statistics.stdev(secs) if len(secs) > 1 else 0.0
+            summaries[model, precision] = (statistics.mean(vals), sd, len(vals))
+            reference = summaries[CONFIGS[0]]
+            comparable = (model, precision) != CONFIGS[0] and len(vals) > 1 and reference[1] + sd > 0
+            p = f"{significance.welch(summaries[model, precision], reference)[2]:.3f}" if comparable else "-"
+            lines.append(f"| {dim} | {model} | {precision} | {rows[0]['parameters']} | {statistics.mean(vals):.4f} "
+                         f"+- {sd:.4f} | {p} | {statistics.mean(secs):.1f} +- {ss:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -99,26 +113,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--branching", type=int, default=2)
     p.add_argument("--depth-tree", type=int, default=8)
     p.add_argument("--tokens", type=int, default=12)
-    p.add_argument("--dim", type=int, default=16)
+    p.add_argument("--dims", type=int, nargs="+", default=None, help="encoder widths (default 4 8 16; 8 with --tiny)")
     p.add_argument("--depth", type=int, default=2)
     p.add_argument("--heads", type=int, default=2)
-    p.add_argument("--ffn-dim", type=int, default=32)
+    p.add_argument("--ffn-mult", type=int, default=2, help="feed-forward width / encoder width (default 2)")
     p.add_argument("--test-sets", type=int, default=2048)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     args = p.parse_args(argv)
     if args.tiny:
-        args.steps, args.batch, args.depth_tree, args.tokens, args.test_sets, args.dim = 3, 8, 5, 6, 16, 8
-    for name in ("steps", "batch", "test_sets", "threads"):
+        args.steps, args.batch, args.depth_tree, args.tokens, args.test_sets = 3, 8, 5, 6, 16
+    if args.dims is None:
+        args.dims = [8] if args.tiny else [4, 8, 16]
+    for name in ("steps", "batch", "test_sets", "threads", "ffn_mult", "heads", "depth"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    for dim in args.dims:
+        if dim < 1 or dim % args.heads:
+            p.error(f"--dims: every width must be a positive multiple of --heads {args.heads}, got {dim}")
     torch.set_num_threads(args.threads)
     task = make_task(args.branching, args.depth_tree, args.tokens)
     records = []
-    for model, precision in CONFIGS:
-        for seed in args.seeds:
-            records.append(train_one(task, model, precision, seed, args))
-            print(json.dumps(records[-1]), flush=True)
+    for dim in args.dims:
+        for model, precision in CONFIGS:
+            for seed in args.seeds:
+                records.append(train_one(task, model, precision, dim, seed, args))
+                print(json.dumps(records[-1]), flush=True)
     command = "python examples/tree_transformer/run.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(records, indent=1) + "\n")

@@ -1,6 +1,7 @@
 """examples/tree_transformer: the task's labels, the models' parameter budget, and a tiny run of the script."""
 
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -40,15 +41,27 @@ def test_models_have_the_same_parameters_but_one_temperature_per_layer(depth):
 
 
 def test_tiny_run_writes_one_record_per_run_and_the_table(tmp_path):
-    assert run.main(["--tiny", "--seeds", "0", "1", "--out", str(tmp_path)]) == 0
+    assert run.main(["--tiny", "--seeds", "0", "1", "--dims", "4", "6", "--out", str(tmp_path)]) == 0
     records = json.loads((tmp_path / "results.json").read_text())
-    assert len(records) == len(run.CONFIGS) * 2
+    assert len(records) == len(run.CONFIGS) * 2 * 2
     for r in records:
-        assert {"model", "precision", "seed", "metric", "value", "seconds"} <= set(r)
+        assert {"model", "precision", "dim", "seed", "metric", "value", "seconds"} <= set(r)
         assert 0.0 <= r["value"] <= 1.0 and r["seconds"] > 0
-    assert {(r["model"], r["precision"]) for r in records} == set(run.CONFIGS)
+    assert {(r["model"], r["precision"], r["dim"]) for r in records} == {c + (d,) for c in run.CONFIGS for d in (4, 6)}
     table = (tmp_path / "results.md").read_text()
-    assert table.count("\n| ") == len(run.CONFIGS) + 1  # header and one row per configuration
+    assert table.count("\n| ") == 2 * len(run.CONFIGS) + 1  # header and one row per width and configuration
+    # Each p is Welch's test of the row's seeds against the Poincare float32 row of the same width.
+    for line in table.splitlines()[4:]:
+        width, model, precision, _, acc, p, _ = [c.strip() for c in line.strip("|").split("|")]
+        if (model, precision) == run.CONFIGS[0]:
+            assert p == "-"
+            continue
+        def summary(m, pr):
+            vals = [r["value"] for r in records if (r["model"], r["precision"], r["dim"]) == (m, pr, int(width))]
+            return statistics.mean(vals), statistics.stdev(vals), len(vals)
+        a, b = summary(model, precision), summary(*run.CONFIGS[0])
+        assert acc.startswith(f"{a[0]:.4f}")
+        assert p == ("-" if a[1] + b[1] == 0 else f"{run.significance.welch(a, b)[2]:.3f}")
 
 
 def test_bad_arguments_raise():
@@ -59,11 +72,16 @@ def test_bad_arguments_raise():
 
 
 
-def test_a_bad_count_exits_with_one_error_line(capsys):
+@pytest.mark.parametrize("argv, message", [
+    (["--steps", "0"], "error: --steps must be >= 1, got 0"),
+    (["--ffn-mult", "0"], "error: --ffn-mult must be >= 1, got 0"),
+    (["--dims", "8", "5"], "error: --dims: every width must be a positive multiple of --heads 2, got 5"),
+    (["--dims", "0"], "error: --dims: every width must be a positive multiple of --heads 2, got 0"),
+])
+def test_a_bad_count_exits_with_one_error_line(capsys, argv, message):
     with pytest.raises(SystemExit) as e:
-        run.main(["--steps", "0"])
-    assert e.value.code == 2 and capsys.readouterr().err.strip().splitlines()[-1].endswith(
-        "error: --steps must be >= 1, got 0")
+        run.main(argv)
+    assert e.value.code == 2 and capsys.readouterr().err.strip().splitlines()[-1].endswith(message)
 
 
 def test_the_midpoint_model_uses_midpoint_residuals_and_the_same_parameters():
