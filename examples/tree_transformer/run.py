@@ -28,18 +28,37 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))  # s
 import significance  # noqa: E402
 
 from tree_transformer.models import TokenScorer, parameter_count  # noqa: E402
-from tree_transformer.task import make_task  # noqa: E402
+from tree_transformer.task import SPLITS, make_task  # noqa: E402
 
 #: (model, precision) of each configuration, in table order.
 CONFIGS = (("poincare", "float32"), ("poincare-midpoint", "float32"), ("euclidean", "float32"),
            ("poincare", "bf16-autocast"))
 METRIC = "test_accuracy"
+SPLIT_TEXT = {"queries": "held-out query nodes",
+              "reconstruction": "reconstruction (every query node in train and test, fresh test sets)"}
 
 
 def _precision(precision: str):
     if precision == "bf16-autocast":
         return torch.autocast("cpu", dtype=torch.bfloat16)
     return contextlib.nullcontext()
+
+
+def test_batches(task, seed: int, args):
+    """The held-out batches of ``seed``: ``max(1, args.test_sets // args.batch)`` batches of ``args.batch`` sets."""
+    gen = np.random.default_rng(10_000 + seed)
+    for _ in range(max(1, args.test_sets // args.batch)):
+        yield task.sample("test", args.batch, gen)
+
+
+def constant_accuracy(task, args) -> float:
+    """Accuracy of answering "not an ancestor" for every token, on the test batches of every seed."""
+    wrong = total = 0
+    for seed in args.seeds:
+        for _, labels in test_batches(task, seed, args):
+            wrong += int(labels[:, 1:].sum())
+            total += labels[:, 1:].numel()
+    return 1.0 - wrong / total
 
 
 def train_one(task, model: str, precision: str, dim: int, seed: int, args) -> dict:
@@ -60,11 +79,9 @@ def train_one(task, model: str, precision: str, dim: int, seed: int, args) -> di
         if not torch.isfinite(loss):
             raise RuntimeError(f"{model}/{precision}/seed {seed}: non-finite loss {float(loss)}")
         opt.step()
-    test_gen = np.random.default_rng(10_000 + seed)
     correct = total = 0
     with torch.no_grad(), _precision(precision):
-        for _ in range(max(1, args.test_sets // args.batch)):
-            ids, labels = task.sample("test", args.batch, test_gen)
+        for ids, labels in test_batches(task, seed, args):
             pred = (net(ids)[:, 1:] > 0).float()
             correct += int((pred == labels[:, 1:]).sum())
             total += labels[:, 1:].numel()
@@ -73,12 +90,12 @@ def train_one(task, model: str, precision: str, dim: int, seed: int, args) -> di
             "seconds": round(seconds, 2), "parameters": parameter_count(net)}
 
 
-def table(records: list[dict], args, command: str) -> str:
+def table(records: list[dict], args, command: str, baseline: float) -> str:
     """Markdown table: per width and configuration, mean +- std of the metric and of the wall time over seeds, and
     Welch's two-sided p of the metric against the ``poincare / float32`` row of the same width."""
     lines = [
         f"Ancestor detection, balanced tree (branching {args.branching}, depth {args.depth_tree}), {args.tokens} tokens "
-        f"per set, held-out query nodes; {args.steps} Adam steps of {args.batch} sets, lr {args.lr}; widths "
+        f"per set, {SPLIT_TEXT[args.split]}; answering 'not an ancestor' everywhere scores {baseline:.4f}; {args.steps} Adam steps of {args.batch} sets, lr {args.lr}; widths "
         f"{args.dims}, {args.depth} layers, {args.heads} heads, feed-forward {args.ffn_mult} x width; seeds "
         f"{args.seeds}. p: Welch's two-sided test against the poincare / float32 row of the same width "
         f"(benchmarks/significance.py). torch {torch.__version__}, {torch.get_num_threads()} threads, "
@@ -98,8 +115,9 @@ def table(records: list[dict], args, command: str) -> str:
             reference = summaries[CONFIGS[0]]
             comparable = (model, precision) != CONFIGS[0] and len(vals) > 1 and reference[1] + sd > 0
             p = f"{significance.welch(summaries[model, precision], reference)[2]:.3f}" if comparable else "-"
-            lines.append(f"| {dim} | {model} | {precision} | {rows[0]['parameters']} | {statistics.mean(vals):.4f} "
-                         f"+- {sd:.4f} | {p} | {statistics.mean(secs):.1f} +- {ss:.1f} |")
+            spread = (f" +- {sd:.4f}", f" +- {ss:.1f}") if len(vals) > 1 else (" (1 seed)", "")
+            lines.append(f"| {dim} | {model} | {precision} | {rows[0]['parameters']} | {statistics.mean(vals):.4f}"
+                         f"{spread[0]} | {p} | {statistics.mean(secs):.1f}{spread[1]} |")
     return "\n".join(lines) + "\n"
 
 
@@ -113,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--branching", type=int, default=2)
     p.add_argument("--depth-tree", type=int, default=8)
     p.add_argument("--tokens", type=int, default=12)
+    p.add_argument("--split", choices=SPLITS, default="queries",
+                   help="queries: held-out query nodes (default); reconstruction: every query node in train and test")
     p.add_argument("--dims", type=int, nargs="+", default=None, help="encoder widths (default 4 8 16; 8 with --tiny)")
     p.add_argument("--depth", type=int, default=2)
     p.add_argument("--heads", type=int, default=2)
@@ -132,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         if dim < 1 or dim % args.heads:
             p.error(f"--dims: every width must be a positive multiple of --heads {args.heads}, got {dim}")
     torch.set_num_threads(args.threads)
-    task = make_task(args.branching, args.depth_tree, args.tokens)
+    task = make_task(args.branching, args.depth_tree, args.tokens, split=args.split)
     records = []
     for dim in args.dims:
         for model, precision in CONFIGS:
@@ -142,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python examples/tree_transformer/run.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(records, indent=1) + "\n")
-    text = table(records, args, command.strip())
+    text = table(records, args, command.strip(), constant_accuracy(task, args))
     (args.out / "results.md").write_text(text)
     print(text)
     return 0

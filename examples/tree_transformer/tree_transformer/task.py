@@ -3,8 +3,13 @@
 Tree: ``balanced_tree(branching, depth)`` of ``examples/tree_embedding`` (a deep hierarchy: 511 nodes at branching 2,
 depth 8). One example is ``N`` node ids: token 0 the query ``q`` (a node at depth >= 3), then up to ``N // 2`` of
 its strict ancestors and random non-ancestors (never ``q``), in random order; label 1 for an ancestor of ``q``.
-Query nodes are split into train and test, so the test measures whether the learned node embeddings encode the
-hierarchy (ancestry of queries never seen as queries), not memorised pairs.
+Two splits of the query nodes:
+
+- ``"queries"``: the query nodes are split into train and test, so the test measures whether the learned node
+  embeddings encode the hierarchy (ancestry of queries never seen as queries), not memorised pairs;
+- ``"reconstruction"``: every query node is a train and a test query, and the test sets are fresh draws: the test
+  measures how well the learned embeddings represent the whole ancestor relation (the reconstruction setting of
+  Nickel and Kiela 2017, section 4.1), which is where a narrow embedding's geometry binds.
 """
 
 from __future__ import annotations
@@ -20,7 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tree_embedding"))
 
 from tree_embedding.trees import Tree, balanced_tree  # noqa: E402
 
-__all__ = ["TreeTask", "make_task"]
+__all__ = ["SPLITS", "TreeTask", "make_task"]
+
+SPLITS = ("queries", "reconstruction")
 
 
 @dataclass(frozen=True)
@@ -53,8 +60,13 @@ class TreeTask:
         return torch.from_numpy(ids), torch.from_numpy(labels)
 
 
-def make_task(branching: int = 2, depth: int = 8, tokens: int = 12, test_fraction: float = 0.2, seed: int = 0) -> TreeTask:
-    """Build the tree and split its query nodes (depth >= 3) into train and test with ``seed``."""
+def make_task(branching: int = 2, depth: int = 8, tokens: int = 12, test_fraction: float = 0.2, seed: int = 0,
+              split: str = "queries") -> TreeTask:
+    """Build the tree and choose its query nodes (depth >= 3): split into train and test with ``seed``
+    (``split="queries"``, a ``test_fraction`` of them for the test) or all of them for both
+    (``split="reconstruction"``; ``test_fraction`` unused)."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
     if not isinstance(tokens, int) or tokens < 4:
         raise ValueError(f"tokens must be an int >= 4, got {tokens!r}")
     if not 0.0 < test_fraction < 1.0:
@@ -66,6 +78,8 @@ def make_task(branching: int = 2, depth: int = 8, tokens: int = 12, test_fractio
     candidates = np.flatnonzero(tree.depth >= 3)
     if candidates.size < 2:
         raise ValueError(f"depth={depth} leaves fewer than 2 nodes at depth >= 3; use depth >= 4")
+    if split == "reconstruction":
+        return TreeTask(tree, anc, candidates, candidates, tokens)
     perm = np.random.default_rng(seed).permutation(candidates)
     n_test = max(1, int(round(test_fraction * perm.size)))
     return TreeTask(tree, anc, np.sort(perm[n_test:]), np.sort(perm[:n_test]), tokens)

@@ -34,6 +34,21 @@ def test_labels_mark_exactly_the_ancestors_of_the_query_and_splits_are_disjoint(
             assert lab[1:].sum() >= 1
 
 
+def test_reconstruction_split_uses_every_query_node_for_both():
+    held, rec = make_task(depth=6, tokens=8, seed=3), make_task(depth=6, tokens=8, seed=3, split="reconstruction")
+    every = np.sort(np.concatenate([held.train_queries, held.test_queries]))
+    assert np.array_equal(rec.train_queries, every) and np.array_equal(rec.test_queries, every)
+    assert set(every) == set(np.flatnonzero(rec.tree.depth >= 3))
+
+
+def test_constant_accuracy_is_the_share_of_non_ancestors_in_the_test_batches():
+    task = make_task(depth=6, tokens=8)
+    args = run.argparse.Namespace(seeds=[0, 1], test_sets=64, batch=16)
+    labels = torch.cat([lab[:, 1:] for s in args.seeds for _, lab in run.test_batches(task, s, args)])
+    assert labels.shape == (2 * 4 * 16, 7)
+    assert run.constant_accuracy(task, args) == pytest.approx(1.0 - float(labels.mean()))
+
+
 @pytest.mark.parametrize("depth", [1, 2])
 def test_models_have_the_same_parameters_but_one_temperature_per_layer(depth):
     counts = {m: parameter_count(TokenScorer(m, 63, 8, depth, 2, 16)) for m in ("poincare", "euclidean")}
@@ -67,6 +82,8 @@ def test_tiny_run_writes_one_record_per_run_and_the_table(tmp_path):
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="tokens"):
         make_task(tokens=2)
+    with pytest.raises(ValueError, match="unknown split 'pairs'"):
+        make_task(split="pairs")
     with pytest.raises(ValueError, match="unknown model"):
         TokenScorer("lorentz", 10)
 
