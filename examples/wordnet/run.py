@@ -22,7 +22,7 @@ import torch
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from wordnet_embed.closure import Hierarchy, mammal_closure, noun_closure  # noqa: E402
+from wordnet_embed.closure import Hierarchy, load_closure, mammal_closure, noun_closure  # noqa: E402
 from wordnet_embed.database import DEFAULT_DIR, WordNetMissing, open_wordnet  # noqa: E402
 from wordnet_embed.metrics import reconstruction  # noqa: E402
 from wordnet_embed.report import (  # noqa: E402
@@ -45,12 +45,6 @@ TUNING_GRID = (1.0, 5.0, 15.0, 50.0)
 ROWS = (("hypgeo", "paper", "float32"), ("geoopt", "paper", "float32"), ("hypgeo", "paper", "float64"),
         ("euclidean", "paper", "float32"), ("euclidean", "tuned", "float32"))
 _SETTINGS = ("epochs_planned", "batch", "negatives", "lr", "burnin", "burnin_lr_factor", "init_scale")
-
-
-def load_hierarchy(data: str, wordnet_dir: Path) -> Hierarchy:
-    with open_wordnet(wordnet_dir) as reader:
-        nouns = noun_closure(reader)
-    return nouns if data == "nouns" else mammal_closure(nouns)
 
 
 def row_config(base: TrainConfig, impl: str, variant: str, dtype: str, dim: int, seed: int) -> TrainConfig:
@@ -123,7 +117,7 @@ def plot_mammals(args, hierarchies: dict[str, Hierarchy] | None) -> None:
     if not panels:
         return
     if hierarchies is None or "mammals" not in hierarchies:
-        hierarchies = {"mammals": load_hierarchy("mammals", args.wordnet_dir)}
+        hierarchies = {"mammals": load_closure("mammals", args.wordnet_dir)}
     plot_embeddings(args.picture, hierarchies["mammals"], panels)
     print(f"wrote {args.picture}")
 
@@ -137,7 +131,7 @@ def cmd_counts(args) -> None:
 
 
 def cmd_grid(args, data: str, rows, dims, seeds, stop_after=None) -> None:
-    hierarchy = load_hierarchy(data, args.wordnet_dir)
+    hierarchy = load_closure(data, args.wordnet_dir)
     base = dataclasses.replace(PRESETS[data], **({"epochs": args.epochs} if args.epochs else {}))
     records = load_records(args.results)
     for seed in seeds:  # seed-major: a stopped grid has every dimension for its first seeds
@@ -153,7 +147,7 @@ def cmd_grid(args, data: str, rows, dims, seeds, stop_after=None) -> None:
 
 
 def cmd_tune(args) -> None:
-    hierarchy = load_hierarchy("mammals", args.wordnet_dir)
+    hierarchy = load_closure("mammals", args.wordnet_dir)
     base = dataclasses.replace(PRESETS["mammals"], epochs=50)
     lines = ["| lr | mean rank | MAP |", "|---|---|---|"]
     for lr in TUNING_GRID:

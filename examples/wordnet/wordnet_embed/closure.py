@@ -23,9 +23,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["Hierarchy", "noun_closure", "subtree", "mammal_closure", "MAMMAL_ROOT", "MAMMAL_DROPPED_HYPONYMS"]
+from wordnet_embed.database import open_wordnet
+
+__all__ = ["Hierarchy", "noun_closure", "subtree", "mammal_closure", "load_closure", "MAMMAL_ROOT",
+           "MAMMAL_DROPPED_HYPONYMS"]
 
 MAMMAL_ROOT = "mammal.n.01"
 #: Hyponyms whose pairs the released mammal filter drops (its ``^tusker.n.01`` and ``^female_mammal.n.01``).
@@ -115,3 +120,12 @@ def subtree(closure: Hierarchy, root: str, name: str, drop_hyponyms: tuple[str, 
 def mammal_closure(nouns: Hierarchy) -> Hierarchy:
     """The mammal subtree of the released scripts (1,180 nodes, 6,540 pairs on WordNet 3.0)."""
     return subtree(nouns, MAMMAL_ROOT, "mammals", MAMMAL_DROPPED_HYPONYMS)
+
+
+def load_closure(data: str, wordnet_dir: Path) -> Hierarchy:
+    """The ``"nouns"`` closure or its ``"mammals"`` subtree, read from the WordNet database in ``wordnet_dir``."""
+    if data not in ("nouns", "mammals"):
+        raise ValueError(f"unknown closure {data!r}; expected 'nouns' or 'mammals'")
+    with open_wordnet(wordnet_dir) as reader:
+        nouns = noun_closure(reader)
+    return nouns if data == "nouns" else mammal_closure(nouns)

@@ -33,7 +33,7 @@ import torch
 from hypgeo import poincare
 from wordnet_embed.closure import Hierarchy
 
-__all__ = ["Reconstruction", "GEOMETRIES", "pairwise_distances", "reconstruction"]
+__all__ = ["Reconstruction", "GEOMETRIES", "pairwise_distances", "reconstruction", "pair_ranks"]
 
 GEOMETRIES = ("poincare", "euclidean")
 
@@ -59,8 +59,10 @@ def pairwise_distances(x: torch.Tensor, y: torch.Tensor, geometry: str) -> torch
     raise ValueError(f"unknown geometry {geometry!r}; expected one of {list(GEOMETRIES)}")
 
 
-def reconstruction(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *, chunk: int = 256) -> Reconstruction:
-    """Mean rank and MAP of ``points: (n, D)`` (row ``i`` embeds ``hierarchy.names[i]``) for ``hierarchy``."""
+def _ranked_chunks(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, chunk: int, pick: torch.Tensor | None):
+    """For chunks of the hyponyms (all of them, or the positions ``pick`` into their sorted list), yield
+    ``(rank, ratio, valid, count)``: ``(c, width)`` ranks ``1 + n_le - p_le`` and precisions ``p_le / n_le`` of each
+    row's sorted hypernym distances, the mask of real (unpadded) slots, and each row's hypernym count ``(c,)``."""
     n = hierarchy.n
     if points.dim() != 2 or points.shape[0] != n:
         raise ValueError(f"points must be ({n}, D) for the {hierarchy.name!r} hierarchy, got {tuple(points.shape)}")
@@ -71,17 +73,16 @@ def reconstruction(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *,
     edges = torch.as_tensor(hierarchy.edges)
     sources, counts = torch.unique_consecutive(edges[:, 0], return_counts=True)
     starts = torch.cumsum(counts, 0) - counts
+    if pick is not None:
+        sources, counts, starts = sources[pick], counts[pick], starts[pick]
     x = points.detach().to(torch.float64)
-    rank_sum = 0
-    ap_sum = 0.0
     for lo in range(0, sources.numel(), chunk):
         src, cnt, first = sources[lo : lo + chunk], counts[lo : lo + chunk], starts[lo : lo + chunk]
         c, width = src.numel(), int(cnt.max())
         d = pairwise_distances(x[src], x, geometry)  # (c, n)
         if not bool(torch.isfinite(d).all()):
             raise ValueError(f"non-finite {geometry} distances among the points (rows {int(src[0])}..{int(src[-1])})")
-        rows = torch.arange(c)
-        d[rows, src] = float("inf")  # u itself is never counted
+        d[torch.arange(c), src] = float("inf")  # u itself is never counted
         # Padded (c, width) hypernym distances, sorted per row; the padding (+inf) sorts last.
         slot = torch.arange(width)
         valid = slot[None, :] < cnt[:, None]
@@ -93,8 +94,25 @@ def reconstruction(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *,
         hist = torch.zeros(c, width + 1, dtype=torch.int64).scatter_add_(1, bucket, torch.ones_like(bucket))
         n_le = hist.cumsum(1)[:, :width]
         p_le = torch.searchsorted(pos, pos, right=True)
-        rank_sum += int(((n_le - p_le + 1) * valid).sum())
         ratio = torch.where(valid, p_le.to(torch.float64) / n_le.clamp(min=1).to(torch.float64), 0.0)
+        yield n_le - p_le + 1, ratio, valid, cnt
+
+
+def reconstruction(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *, chunk: int = 256) -> Reconstruction:
+    """Mean rank and MAP of ``points: (n, D)`` (row ``i`` embeds ``hierarchy.names[i]``) for ``hierarchy``."""
+    rank_sum, ap_sum, sources = 0, 0.0, 0
+    for rank, ratio, valid, cnt in _ranked_chunks(points, hierarchy, geometry, chunk, None):
+        rank_sum += int((rank * valid).sum())
         ap_sum += float((ratio.sum(1) / cnt.to(torch.float64)).sum())
-    pairs = int(edges.shape[0])
-    return Reconstruction(rank_sum / pairs, ap_sum / sources.numel(), pairs, int(sources.numel()))
+        sources += cnt.numel()
+    pairs = int(hierarchy.edges.shape[0])
+    return Reconstruction(rank_sum / pairs, ap_sum / sources, pairs, sources)
+
+
+def pair_ranks(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *, hyponyms: torch.Tensor | None = None,
+               chunk: int = 256) -> torch.Tensor:
+    """The rank of every closure pair of the hyponyms at positions ``hyponyms`` of the sorted hyponym list (all of
+    them by default), as a flat int64 tensor (one entry per pair, in no particular order): the ranks whose mean is
+    :func:`reconstruction`'s mean rank."""
+    out = [rank[valid] for rank, _, valid, _ in _ranked_chunks(points, hierarchy, geometry, chunk, hyponyms)]
+    return torch.cat(out) if out else torch.zeros(0, dtype=torch.int64)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from hypgeo import poincare
 from wordnet_embed.closure import Hierarchy
-from wordnet_embed.metrics import reconstruction
+from wordnet_embed.metrics import pair_ranks, reconstruction
 
 
 def brute_force(points: np.ndarray, pairs: set, n: int, geometry: str) -> tuple[float, float]:
@@ -68,6 +68,31 @@ def test_reconstruction_equals_brute_force(case, geometry, chunk):
     assert got.mean_rank == pytest.approx(want[0], rel=1e-12)
     assert got.map == pytest.approx(want[1], rel=1e-12)
     assert got.pairs == len(pairs) and got.sources == len({a for a, _ in pairs})
+
+
+def brute_force_ranks(points: np.ndarray, pairs: set, hyponyms: list, geometry: str) -> list:
+    """Every pair's rank (1 + non-hypernyms of u at distance <= d(u, v)) for the hyponyms u listed."""
+    x = torch.as_tensor(points, dtype=torch.float64)
+    d = (poincare.cdist(x, x) if geometry == "poincare" else torch.cdist(x, x)).numpy()
+    n = len(points)
+    out = []
+    for u in hyponyms:
+        pos = {b for a, b in pairs if a == u}
+        out += [1 + sum(1 for w in range(n) if w != u and w not in pos and d[u, w] <= d[u, v]) for v in pos]
+    return sorted(out)
+
+
+@given(closures_and_points(), st.sampled_from(["poincare", "euclidean"]), st.integers(1, 5), st.data())
+def test_pair_ranks_equal_brute_force_for_any_subset_of_hyponyms(case, geometry, chunk, data):
+    n, pairs, pts = case
+    hyponyms = sorted({a for a, _ in pairs})
+    pick = data.draw(st.lists(st.integers(0, len(hyponyms) - 1), unique=True, min_size=1))
+    got = pair_ranks(torch.as_tensor(pts), _hierarchy(n, pairs), geometry, hyponyms=torch.tensor(pick), chunk=chunk)
+    want = brute_force_ranks(pts, pairs, [hyponyms[i] for i in pick], geometry)
+    assert sorted(got.tolist()) == want
+    every = pair_ranks(torch.as_tensor(pts), _hierarchy(n, pairs), geometry, chunk=chunk)
+    assert float(every.double().mean()) == pytest.approx(
+        reconstruction(torch.as_tensor(pts), _hierarchy(n, pairs), geometry).mean_rank, rel=1e-12)
 
 
 @given(closures_and_points())

@@ -136,3 +136,33 @@ def test_grid_keeps_the_records_another_process_wrote_meanwhile(tmp_path, wordne
     assert code == 0
     records = json.loads((out / "results.json").read_text())
     assert len(records) == 4 and other in records
+
+
+_PROFILE_SPEC = importlib.util.spec_from_file_location(
+    "wordnet_rank_profile", Path(__file__).resolve().parents[3] / "examples" / "wordnet" / "rank_profile.py")
+rank_profile = importlib.util.module_from_spec(_PROFILE_SPEC)
+_PROFILE_SPEC.loader.exec_module(rank_profile)
+
+
+def test_rank_profile_of_every_hyponym_gives_each_run_its_recorded_mean_rank(tmp_path, wordnet_dir, capsys):
+    code, out = _cli(tmp_path, wordnet_dir)
+    assert code == 0
+    recorded = {f"{r['impl']}-{r['variant']}-{r['dtype']}-d{r['dim']}-s{r['seed']}": r
+                for r in json.loads((out / "results.json").read_text())}
+    capsys.readouterr()
+    assert rank_profile.main(["--data", "mammals", "--workdir", str(tmp_path / "work"), "--wordnet-dir",
+                              str(wordnet_dir), "--sample", "0"]) == 0
+    rows = [line.strip("|").split("|") for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and
+            not line.startswith("| checkpoint")]
+    assert {r[0].strip() for r in rows} == set(recorded)
+    for r in rows:
+        rec = recorded[r[0].strip()]
+        assert int(r[2]) == rec["pairs"] and float(r[3]) == pytest.approx(rec["mean_rank"], abs=0.05)
+        near = r[9].strip()
+        assert near == "-" if rec["impl"] == "euclidean" else 0.0 < float(near.rstrip("%")) <= 100.0
+
+
+def test_rank_profile_without_checkpoints_is_one_error_line(tmp_path, wordnet_dir, capsys):
+    with pytest.raises(SystemExit) as e:
+        rank_profile.main(["--workdir", str(tmp_path), "--wordnet-dir", str(wordnet_dir)])
+    assert e.value.code == 2 and "error: no checkpoints in" in capsys.readouterr().err
