@@ -44,7 +44,7 @@ def _precision(precision: str):
     return contextlib.nullcontext()
 
 
-def test_batches(task, seed: int, args):
+def held_out_batches(task, seed: int, args):
     """The held-out batches of ``seed``: ``max(1, args.test_sets // args.batch)`` batches of ``args.batch`` sets."""
     gen = np.random.default_rng(10_000 + seed)
     for _ in range(max(1, args.test_sets // args.batch)):
@@ -55,7 +55,7 @@ def constant_accuracy(task, args) -> float:
     """Accuracy of answering "not an ancestor" for every token, on the test batches of every seed."""
     wrong = total = 0
     for seed in args.seeds:
-        for _, labels in test_batches(task, seed, args):
+        for _, labels in held_out_batches(task, seed, args):
             wrong += int(labels[:, 1:].sum())
             total += labels[:, 1:].numel()
     return 1.0 - wrong / total
@@ -81,7 +81,7 @@ def train_one(task, model: str, precision: str, dim: int, seed: int, args) -> di
         opt.step()
     correct = total = 0
     with torch.no_grad(), _precision(precision):
-        for ids, labels in test_batches(task, seed, args):
+        for ids, labels in held_out_batches(task, seed, args):
             pred = (net(ids)[:, 1:] > 0).float()
             correct += int((pred == labels[:, 1:]).sum())
             total += labels[:, 1:].numel()
@@ -95,8 +95,8 @@ def table(records: list[dict], args, command: str, baseline: float) -> str:
     Welch's two-sided p of the metric against the ``poincare / float32`` row of the same width."""
     lines = [
         f"Ancestor detection, balanced tree (branching {args.branching}, depth {args.depth_tree}), {args.tokens} tokens "
-        f"per set, {SPLIT_TEXT[args.split]}; answering 'not an ancestor' everywhere scores {baseline:.4f}; {args.steps} Adam steps of {args.batch} sets, lr {args.lr}; widths "
-        f"{args.dims}, {args.depth} layers, {args.heads} heads, feed-forward {args.ffn_mult} x width; seeds "
+        f"per set, {SPLIT_TEXT[args.split]}; answering 'not an ancestor' everywhere scores {baseline:.4f}; "
+        f"{args.steps} Adam steps of {args.batch} sets, lr {args.lr}; widths {args.dims}, {args.depth} layers, {args.heads} heads, feed-forward {args.ffn_mult} x width; seeds "
         f"{args.seeds}. p: Welch's two-sided test against the poincare / float32 row of the same width "
         f"(benchmarks/significance.py). torch {torch.__version__}, {torch.get_num_threads()} threads, "
         f"{platform.machine()}. Command: `{command}`.",
@@ -112,7 +112,7 @@ def table(records: list[dict], args, command: str, baseline: float) -> str:
             sd = statistics.stdev(vals) if len(vals) > 1 else 0.0
             ss = statistics.stdev(secs) if len(secs) > 1 else 0.0
             summaries[model, precision] = (statistics.mean(vals), sd, len(vals))
-            reference = summaries[CONFIGS[0]]
+            reference = summaries[CONFIGS[0]]  # CONFIGS[0] comes first, so it is there from the first row on
             comparable = (model, precision) != CONFIGS[0] and len(vals) > 1 and reference[1] + sd > 0
             p = f"{significance.welch(summaries[model, precision], reference)[2]:.3f}" if comparable else "-"
             spread = (f" +- {sd:.4f}", f" +- {ss:.1f}") if len(vals) > 1 else (" (1 seed)", "")

@@ -44,7 +44,7 @@ def test_reconstruction_split_uses_every_query_node_for_both():
 def test_constant_accuracy_is_the_share_of_non_ancestors_in_the_test_batches():
     task = make_task(depth=6, tokens=8)
     args = run.argparse.Namespace(seeds=[0, 1], test_sets=64, batch=16)
-    labels = torch.cat([lab[:, 1:] for s in args.seeds for _, lab in run.test_batches(task, s, args)])
+    labels = torch.cat([lab[:, 1:] for s in args.seeds for _, lab in run.held_out_batches(task, s, args)])
     assert labels.shape == (2 * 4 * 16, 7)
     assert run.constant_accuracy(task, args) == pytest.approx(1.0 - float(labels.mean()))
 
