@@ -18,8 +18,8 @@ code's unigram table); afterwards negatives are uniform.
 
 Euclidean rows: ``variant="paper"`` is the paper's baseline as its 2017 code has it (squared Euclidean distance,
 rows kept in the closed unit ball, plain SGD; the 2017 code renormalises a row to norm 1 when it is looked up, here
-a row is renormalised after each step that moved it, so the final points satisfy the constraint too); ``variant="tuned"`` uses the Euclidean distance itself,
-unconstrained.
+a row is renormalised after each step that moved it, so the final points satisfy the constraint too, by
+:func:`renorm_rows_`); ``variant="tuned"`` uses the Euclidean distance itself, unconstrained.
 
 Every implementation starts from the same points (uniform in ``[-init_scale, init_scale]``, drawn in float64 and
 rounded to the run's dtype) and sees the same batches and negatives: one seeded ``torch.Generator`` drives all
@@ -45,7 +45,8 @@ from hypgeo import poincare
 from hypgeo.manifold import PoincareBall
 from wordnet_embed.closure import Hierarchy
 
-__all__ = ["IMPLS", "VARIANTS", "DTYPES", "TrainConfig", "Trained", "NegativeSampler", "train", "max_radius"]
+__all__ = ["IMPLS", "VARIANTS", "DTYPES", "TrainConfig", "Trained", "NegativeSampler", "renorm_rows_", "train",
+           "max_radius"]
 
 IMPLS = ("hypgeo", "geoopt", "euclidean")
 VARIANTS = ("paper", "tuned")
@@ -146,6 +147,22 @@ def _model(config: TrainConfig) -> tuple[geoopt.Manifold | None, Callable, float
     return None, lambda x, y: torch.linalg.vector_norm(x - y, dim=-1), None
 
 
+def renorm_rows_(weight: torch.Tensor, rows: torch.Tensor, max_norm: float) -> None:
+    r"""Scale each row ``weight[r]``, ``r`` in ``rows`` (distinct ids), whose 2-norm exceeds ``max_norm`` by
+    ``max_norm / (|w_r| + 1e-7)``, in place.
+
+    The same numbers, bit for bit, as ``torch.embedding_renorm_(weight, rows, max_norm, 2)`` (its scale is formed
+    in float64 and rounded to the weight's dtype; ``test_renorm_rows_is_embedding_renorm_bit_for_bit``), in one
+    gather and one scatter instead of a loop over the rows: on the nouns (82,115 x 5, 26,000 ids a batch) 3 ms
+    against 42 ms a batch, which made the paper's Euclidean row three times slower than the others.
+    """
+    with torch.no_grad():
+        x = weight[rows]
+        norm = torch.linalg.vector_norm(x, dim=-1, keepdim=True)
+        scale = (max_norm / (norm.double() + 1e-7)).to(weight.dtype)
+        weight[rows] = torch.where(norm > max_norm, x * scale, x)
+
+
 def _save_atomic(path: Path, state: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -212,8 +229,7 @@ def train(
             loss.backward()
             opt.step()
             if max_norm is not None:
-                with torch.no_grad():
-                    torch.embedding_renorm_(weight, ids.unique(), max_norm, 2.0)
+                renorm_rows_(weight, ids.unique(), max_norm)
             total += float(loss.detach())
             steps += 1
         seconds += time.perf_counter() - t0

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from wordnet_fixture import SYNSETS, brute_force_closure
 
 from wordnet_embed.closure import Hierarchy, subtree
-from wordnet_embed.train import NegativeSampler, TrainConfig, _model, max_radius, train
+from wordnet_embed.train import NegativeSampler, TrainConfig, _model, max_radius, renorm_rows_, train
 
 FIXTURE = Hierarchy.from_pairs("fixture", brute_force_closure(SYNSETS))
 TINY = TrainConfig(epochs=4, batch=8, negatives=6, lr=1.0, burnin=1)
@@ -27,6 +27,19 @@ def test_admissible_negatives_are_exactly_the_non_hypernyms_other_than_u(seed):
     pairs = {tuple(p) for p in FIXTURE.edges.tolist()}
     want = torch.tensor([[int(b) != int(a) and (int(a), int(b)) not in pairs for b in row] for a, row in zip(u, w)])
     assert torch.equal(sampler.admissible(u, w), want)
+
+
+@given(st.integers(0, 2**31 - 1), st.sampled_from([torch.float32, torch.float64]), st.integers(1, 12),
+       st.floats(0.05, 4.0), st.sampled_from([0.5, 1.0, 2.0]))
+def test_renorm_rows_is_embedding_renorm_bit_for_bit(seed, dtype, dim, spread, max_norm):
+    gen = torch.Generator().manual_seed(seed)
+    weight = (spread * torch.randn(300, dim, generator=gen, dtype=torch.float64)).to(dtype)
+    rows = torch.randint(300, (40, 9), generator=gen).unique()
+    want = weight.clone()
+    torch.embedding_renorm_(want, rows, max_norm, 2.0)
+    renorm_rows_(weight, rows, max_norm)
+    assert torch.equal(weight, want)
+    assert (torch.linalg.vector_norm(weight[rows].double(), dim=-1) <= max_norm * (1 + 1e-6)).all()
 
 
 def test_burnin_draws_follow_the_damped_hypernym_counts():
