@@ -25,22 +25,12 @@ sys.path.insert(0, str(HERE))
 from wordnet_embed.closure import Hierarchy, load_closure, mammal_closure, noun_closure  # noqa: E402
 from wordnet_embed.database import DEFAULT_DIR, WordNetMissing, open_wordnet  # noqa: E402
 from wordnet_embed.metrics import reconstruction  # noqa: E402
+from wordnet_embed.presets import PRESETS, TUNED_EUCLIDEAN_LR, TUNING_GRID  # noqa: E402
 from wordnet_embed.report import (  # noqa: E402
     load_records, markdown_table, plot_embeddings, record, record_key, save_records, upsert,
 )
 from wordnet_embed.train import TrainConfig, train  # noqa: E402
 
-#: The budgets. Mammals: the released recipe takes 300 epochs of batches of 10 pairs at lr 0.3 (0.03 per pair);
-#: on 2 shared cores we take 50 epochs of batches of 50 at lr 15 (0.3 per pair), ten times the step for a sixth of
-#: the epochs. Nouns: the same step per pair (150 / 500) and a hub of the same weight (entity.n.01 is a hypernym
-#: in 11 % of the noun pairs, mammal.n.01 in 18 % of the mammal pairs).
-PRESETS = {
-    "mammals": TrainConfig(epochs=50, batch=50, negatives=50, lr=15.0, burnin=10),
-    "nouns": TrainConfig(epochs=50, batch=500, negatives=50, lr=150.0, burnin=2),
-}
-#: The tuned Euclidean row's learning rate, chosen by ``tune-euclidean`` (mammals, d = 5, seed 0; see README).
-TUNED_EUCLIDEAN_LR = 15.0
-TUNING_GRID = (1.0, 5.0, 15.0, 50.0)
 #: The rows of a comparison: (impl, variant, dtype).
 ROWS = (("hypgeo", "paper", "float32"), ("geoopt", "paper", "float32"), ("hypgeo", "paper", "float64"),
         ("euclidean", "paper", "float32"), ("euclidean", "tuned", "float32"))

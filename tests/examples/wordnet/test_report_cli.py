@@ -166,3 +166,47 @@ def test_rank_profile_without_checkpoints_is_one_error_line(tmp_path, wordnet_di
     with pytest.raises(SystemExit) as e:
         rank_profile.main(["--workdir", str(tmp_path), "--wordnet-dir", str(wordnet_dir)])
     assert e.value.code == 2 and "error: no checkpoints in" in capsys.readouterr().err
+
+
+_RECIPE_SPEC = importlib.util.spec_from_file_location(
+    "wordnet_recipe_check", Path(__file__).resolve().parents[3] / "examples" / "wordnet" / "recipe_check.py")
+recipe_check = importlib.util.module_from_spec(_RECIPE_SPEC)
+_RECIPE_SPEC.loader.exec_module(recipe_check)
+
+
+def test_released_recipe_is_train_mammals_sh():
+    r = recipe_check.RECIPES["released"]
+    assert (r.lr, r.epochs, r.negatives, r.burnin, r.batch, r.burnin_lr_factor) == (0.3, 300, 50, 20, 10, 0.1)
+    assert recipe_check.RECIPES["preset"] == run.PRESETS["mammals"]
+
+
+def test_recipe_check_trains_both_budgets_records_them_and_skips_them_on_a_rerun(tmp_path, wordnet_dir, monkeypatch):
+    argv = ["--wordnet-dir", str(wordnet_dir), "--dims", "2", "--impls", "hypgeo", "--epochs-scale", "0.02",
+            "--json", str(tmp_path / "check.json"), "--table", str(tmp_path / "check.md")]
+    assert recipe_check.main(argv) == 0
+    records = json.loads((tmp_path / "check.json").read_text())
+    assert sorted(r["recipe"] for r in records) == ["preset", "released"]
+    for r in records:
+        base = recipe_check.RECIPES[r["recipe"]]
+        assert r["config"]["epochs"] == max(1, round(base.epochs * 0.02)) and r["config"]["batch"] == base.batch
+        assert r["config"]["lr"] == base.lr and r["config"]["impl"] == "hypgeo" and r["config"]["dim"] == 2
+        assert 1.0 <= r["mean_rank"] and 0.0 < r["map"] <= 1.0
+    table = (tmp_path / "check.md").read_text()
+    assert table.count("| hypgeo float32 | 2 | 0 |") == 2
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a recorded run was trained again")
+
+    monkeypatch.setattr(recipe_check, "train", no_training)
+    assert recipe_check.main(argv) == 0
+    assert json.loads((tmp_path / "check.json").read_text()) == records
+
+
+def test_recipe_check_bad_arguments_exit_2(tmp_path, capsys):
+    for bad in (["--dims", "0"], ["--epochs-scale", "0"], ["--impls", "lorentz"]):
+        with pytest.raises(SystemExit) as e:
+            recipe_check.main(bad)
+        assert e.value.code == 2
+    assert "error:" in capsys.readouterr().err
+    assert recipe_check.main(["--wordnet-dir", str(tmp_path / "absent"), "--json", str(tmp_path / "c.json")]) == 2
+    assert capsys.readouterr().err.startswith("error: ") and not (tmp_path / "c.json").exists()

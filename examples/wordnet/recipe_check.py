@@ -1,0 +1,109 @@
+"""Does the shortened budget of run.py cost accuracy? The mammal preset against the released mammal recipe.
+
+    python examples/wordnet/recipe_check.py               # hypgeo and geoopt float32, d = 5 and 10, seed 0 (~45 min)
+
+run.py trains 50 epochs of batches of 50 pairs at lr 15 (a step of 0.3 per pair) where the released
+``train-mammals.sh`` of Nickel and Kiela takes 300 epochs of batches of 10 at lr 0.3 (0.03 per pair), 20 burn-in
+epochs at a tenth of the rate; the noun preset scales the same shortcut up. This script trains both budgets with the
+same trainer (``wordnet_embed.train``: same loss, negatives, burn-in sampling and optimiser; it does not copy the
+released code's clipping of each Riemannian gradient row to norm 5 nor its ball radius 1 - 1e-5) and evaluates both
+exactly, so the two rows differ in the budget only. Each finished run is kept in ``recipe_check.json`` beside this
+file (a rerun skips it when its settings match), and the table is written to ``recipe_check.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from wordnet_embed.closure import load_closure  # noqa: E402
+from wordnet_embed.database import DEFAULT_DIR, WordNetMissing  # noqa: E402
+from wordnet_embed.metrics import reconstruction  # noqa: E402
+from wordnet_embed.presets import PRESETS, RELEASED_MAMMALS  # noqa: E402
+from wordnet_embed.train import TrainConfig, max_radius, train  # noqa: E402
+
+#: The budgets compared: run.py's mammal preset and ``train-mammals.sh`` of the released code.
+RECIPES = {"preset": PRESETS["mammals"], "released": RELEASED_MAMMALS}
+
+
+def run_record(hierarchy, recipe: str, cfg: TrainConfig) -> dict:
+    """Train and evaluate one run; the record holds its full config."""
+    trained = train(hierarchy, cfg)
+    scores = reconstruction(trained.points, hierarchy, "poincare")
+    return {"recipe": recipe, "config": dataclasses.asdict(cfg), "mean_rank": scores.mean_rank, "map": scores.map,
+            "max_radius": max_radius(trained), "final_loss": trained.losses[-1], "seconds": trained.seconds,
+            "steps": cfg.epochs * -(-hierarchy.edges.shape[0] // cfg.batch)}
+
+
+def table(records: list[dict]) -> str:
+    lines = ["| impl | dim | seed | recipe | epochs x batch @ lr | steps | mean rank | MAP | max radius | final loss "
+             "| train s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    order = sorted(records, key=lambda r: (r["config"]["impl"], r["config"]["dim"], r["config"]["seed"], r["recipe"]))
+    for r in order:
+        c = r["config"]
+        lines.append(f"| {c['impl']} {c['dtype']} | {c['dim']} | {c['seed']} | {r['recipe']} | {c['epochs']} x "
+                     f"{c['batch']} @ {c['lr']:g} | {r['steps']} | {r['mean_rank']:.2f} | {r['map']:.3f} | "
+                     f"{r['max_radius']:.2f} | {r['final_loss']:.4f} | {r['seconds']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--impls", nargs="+", choices=["hypgeo", "geoopt"], default=["hypgeo", "geoopt"])
+    parser.add_argument("--dims", type=int, nargs="+", default=[5, 10])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--recipes", nargs="+", choices=sorted(RECIPES), default=sorted(RECIPES))
+    parser.add_argument("--epochs-scale", type=float, default=1.0,
+                        help="multiply every recipe's epochs and burn-in by this (a quick look; default 1)")
+    parser.add_argument("--wordnet-dir", type=Path, default=DEFAULT_DIR)
+    parser.add_argument("--data", choices=["mammals"], default="mammals")
+    parser.add_argument("--json", type=Path, default=HERE / "recipe_check.json")
+    parser.add_argument("--table", type=Path, default=HERE / "recipe_check.md")
+    args = parser.parse_args(argv)
+    if any(d < 1 for d in args.dims):
+        parser.error(f"--dims must be >= 1, got {args.dims}")
+    if not args.epochs_scale > 0:
+        parser.error(f"--epochs-scale must be > 0, got {args.epochs_scale}")
+    torch.set_num_threads(1)
+    try:
+        hierarchy = load_closure(args.data, args.wordnet_dir)
+    except WordNetMissing as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    records = json.loads(args.json.read_text()) if args.json.exists() else []
+    for seed in args.seeds:
+        for dim in args.dims:
+            for impl in args.impls:
+                for recipe in args.recipes:
+                    base = RECIPES[recipe]
+                    cfg = dataclasses.replace(
+                        base, impl=impl, dim=dim, seed=seed, dtype="float32",
+                        epochs=max(1, round(base.epochs * args.epochs_scale)),
+                        burnin=round(base.burnin * args.epochs_scale))
+                    if any(r["config"] == dataclasses.asdict(cfg) for r in records):
+                        continue
+                    rec = run_record(hierarchy, recipe, cfg)
+                    print(f"{impl} d={dim} seed {seed} {recipe}: mean rank {rec['mean_rank']:.2f} MAP "
+                          f"{rec['map']:.3f} ({rec['seconds']:.0f} s)", flush=True)
+                    records = [r for r in records if r["config"] != rec["config"]] + [rec]
+                    tmp = args.json.with_name(args.json.name + ".tmp")
+                    tmp.write_text(json.dumps(records, indent=1) + "\n")
+                    tmp.replace(args.json)
+    args.table.write_text("# The mammal preset of run.py against the released mammal recipe\n\n"
+                          "Written by `examples/wordnet/recipe_check.py` from `recipe_check.json`; see its docstring. "
+                          "Reconstruction of the mammal closure, exact over all nodes; one run per row.\n\n"
+                          + table(records))
+    print(f"wrote {args.table}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
