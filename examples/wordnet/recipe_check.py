@@ -8,7 +8,8 @@ epochs at a tenth of the rate; the noun preset scales the same shortcut up. This
 same trainer (``wordnet_embed.train``: same loss, negatives, burn-in sampling and optimiser; it does not copy the
 released code's clipping of each Riemannian gradient row to norm 5 nor its ball radius 1 - 1e-5) and evaluates both
 exactly, so the two rows differ in the budget only. Each finished run is kept in ``recipe_check.json`` beside this
-file (a rerun skips it when its settings match), and the table is written to ``recipe_check.md``.
+file (a rerun skips it when its settings match; the file is reread before each record is added, so calls for
+different impls can run at once), and the table is written to ``recipe_check.md``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -41,6 +43,10 @@ def run_record(hierarchy, recipe: str, cfg: TrainConfig) -> dict:
     return {"recipe": recipe, "config": dataclasses.asdict(cfg), "mean_rank": scores.mean_rank, "map": scores.map,
             "max_radius": max_radius(trained), "final_loss": trained.losses[-1], "seconds": trained.seconds,
             "steps": cfg.epochs * -(-hierarchy.edges.shape[0] // cfg.batch)}
+
+
+def _load(path: Path) -> list[dict]:
+    return json.loads(path.read_text()) if path.exists() else []
 
 
 def table(records: list[dict]) -> str:
@@ -78,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     except WordNetMissing as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    records = json.loads(args.json.read_text()) if args.json.exists() else []
+    records = _load(args.json)
     for seed in args.seeds:
         for dim in args.dims:
             for impl in args.impls:
@@ -93,14 +99,15 @@ def main(argv: list[str] | None = None) -> int:
                     rec = run_record(hierarchy, recipe, cfg)
                     print(f"{impl} d={dim} seed {seed} {recipe}: mean rank {rec['mean_rank']:.2f} MAP "
                           f"{rec['map']:.3f} ({rec['seconds']:.0f} s)", flush=True)
-                    records = [r for r in records if r["config"] != rec["config"]] + [rec]
-                    tmp = args.json.with_name(args.json.name + ".tmp")
+                    # Reread: another call (the other impl, say) may have recorded runs meanwhile.
+                    records = [r for r in _load(args.json) if r["config"] != rec["config"]] + [rec]
+                    tmp = args.json.with_name(f"{args.json.name}.{os.getpid()}.tmp")
                     tmp.write_text(json.dumps(records, indent=1) + "\n")
                     tmp.replace(args.json)
     args.table.write_text("# The mammal preset of run.py against the released mammal recipe\n\n"
                           "Written by `examples/wordnet/recipe_check.py` from `recipe_check.json`; see its docstring. "
                           "Reconstruction of the mammal closure, exact over all nodes; one run per row.\n\n"
-                          + table(records))
+                          + table(_load(args.json)))
     print(f"wrote {args.table}")
     return 0
 

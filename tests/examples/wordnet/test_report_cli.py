@@ -210,3 +210,23 @@ def test_recipe_check_bad_arguments_exit_2(tmp_path, capsys):
     assert "error:" in capsys.readouterr().err
     assert recipe_check.main(["--wordnet-dir", str(tmp_path / "absent"), "--json", str(tmp_path / "c.json")]) == 2
     assert capsys.readouterr().err.startswith("error: ") and not (tmp_path / "c.json").exists()
+
+
+def test_recipe_check_keeps_the_records_another_call_wrote_meanwhile(tmp_path, wordnet_dir):
+    common = ["--wordnet-dir", str(wordnet_dir), "--dims", "2", "--recipes", "preset", "--epochs-scale", "0.02",
+              "--json", str(tmp_path / "check.json"), "--table", str(tmp_path / "check.md")]
+    real_train = recipe_check.train
+
+    def train_and_let_the_other_call_finish(*args, **kwargs):
+        recipe_check.train = real_train
+        assert recipe_check.main(common + ["--impls", "geoopt"]) == 0
+        return real_train(*args, **kwargs)
+
+    recipe_check.train = train_and_let_the_other_call_finish
+    try:
+        assert recipe_check.main(common + ["--impls", "hypgeo"]) == 0
+    finally:
+        recipe_check.train = real_train
+    records = json.loads((tmp_path / "check.json").read_text())
+    assert sorted(r["config"]["impl"] for r in records) == ["geoopt", "hypgeo"]
+    assert "geoopt float32" in (tmp_path / "check.md").read_text()
