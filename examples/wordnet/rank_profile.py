@@ -6,8 +6,8 @@ For every checkpoint of ``--data`` in ``--workdir`` (``run.py`` writes them), th
 ``--sample`` hyponyms drawn with ``--seed`` (the same hyponyms for every checkpoint; ``--sample 0``: all of them),
 exact as in ``wordnet_embed.metrics.reconstruction``: their mean, median, 90th and 99th percentiles, the share of
 pairs ranked first, the share of the rank sum carried by the worst tenth of the pairs, and for the balls the share
-of points within 0.5 of the run's largest hyperbolic radius (points piled up against a boundary). Prints a markdown
-table.
+of points within 0.5 of the run's largest hyperbolic radius (points piled up against a boundary), and that largest
+radius (hyperbolic for the balls, the Euclidean norm otherwise). Prints a markdown table.
 """
 
 from __future__ import annotations
@@ -40,6 +40,9 @@ def profile(points: torch.Tensor, config: TrainConfig, hierarchy, pick: torch.Te
     if geometry == "poincare":
         radius = poincare.dist0(points.double())
         row["near_max"] = float((radius > radius.max() - 0.5).double().mean())
+    else:
+        radius = torch.linalg.vector_norm(points.double(), dim=-1)
+    row["max_radius"] = float(radius.max())
     return row
 
 
@@ -68,14 +71,15 @@ def main(argv: list[str] | None = None) -> int:
         pick = torch.randperm(hyponyms, generator=torch.Generator().manual_seed(args.seed))[: args.sample].sort().values
     print(f"{args.data}: {'all' if pick is None else args.sample} of {hyponyms} hyponyms (seed {args.seed})\n")
     print("| checkpoint | epochs | pairs | mean rank | median | p90 | p99 | ranked first | rank sum in worst 10 % "
-          "| points within 0.5 of max radius |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| points within 0.5 of max radius | max radius |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for path in checkpoints:
         state = torch.load(path, weights_only=True)
         r = profile(state["points"], TrainConfig(**state["config"]), hierarchy, pick)
         near = "-" if r["near_max"] is None else f"{r['near_max']:.2%}"
-        print(f"| {path.stem} | {state['epoch']} | {r['pairs']} | {r['mean']:.1f} | {r['median']:.0f} | {r['p90']:.0f} | "
-              f"{r['p99']:.0f} | {r['first']:.1%} | {r['worst_tenth']:.1%} | {near} |", flush=True)
+        print(f"| {path.stem} | {state['epoch']} | {r['pairs']} | {r['mean']:.1f} | {r['median']:.0f} | "
+              f"{r['p90']:.0f} | {r['p99']:.0f} | {r['first']:.1%} | {r['worst_tenth']:.1%} | {near} | "
+              f"{r['max_radius']:.2f} |", flush=True)
     return 0
 
 

@@ -8,8 +8,9 @@ __all__ = ["PRESETS", "RELEASED_MAMMALS", "TUNED_EUCLIDEAN_LR", "TUNING_GRID"]
 
 #: run.py's budgets. Mammals: the released recipe (``RELEASED_MAMMALS``) takes 300 epochs of batches of 10 pairs
 #: at lr 0.3 (0.03 per pair); on 2 shared cores we take 50 epochs of batches of 50 at lr 15 (0.3 per pair), ten
-#: times the step for a sixth of the epochs (``recipe_check.py`` measures what that costs). Nouns: the same step per pair (150 / 500) and a hub of the same weight (entity.n.01 is a hypernym
-#: in 11 % of the noun pairs, mammal.n.01 in 18 % of the mammal pairs).
+#: times the step for a sixth of the epochs (``recipe_check.py`` measures what that costs). Nouns: the same step
+#: per pair (150 / 500) and a hub of the same weight (entity.n.01 is a hypernym in 11 % of the noun pairs,
+#: mammal.n.01 in 18 % of the mammal pairs).
 PRESETS = {
     "mammals": TrainConfig(epochs=50, batch=50, negatives=50, lr=15.0, burnin=10),
     "nouns": TrainConfig(epochs=50, batch=500, negatives=50, lr=150.0, burnin=2),

@@ -160,6 +160,7 @@ def test_rank_profile_of_every_hyponym_gives_each_run_its_recorded_mean_rank(tmp
         assert int(r[2]) == rec["pairs"] and float(r[3]) == pytest.approx(rec["mean_rank"], abs=0.05)
         near = r[9].strip()
         assert near == "-" if rec["impl"] == "euclidean" else 0.0 < float(near.rstrip("%")) <= 100.0
+        assert float(r[10]) == pytest.approx(rec["max_radius"], abs=0.005)
 
 
 def test_rank_profile_without_checkpoints_is_one_error_line(tmp_path, wordnet_dir, capsys):
