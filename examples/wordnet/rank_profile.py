@@ -7,7 +7,9 @@ For every checkpoint of ``--data`` in ``--workdir`` (``run.py`` writes them), th
 exact as in ``wordnet_embed.metrics.reconstruction``: their mean, median, 90th and 99th percentiles, the share of
 pairs ranked first, the share of the rank sum carried by the worst tenth of the pairs, and for the balls the share
 of points within 0.5 of the run's largest hyperbolic radius (points piled up against a boundary), and that largest
-radius (hyperbolic for the balls, the Euclidean norm otherwise). Prints a markdown table.
+radius (hyperbolic for the balls, the Euclidean norm otherwise); and the costliest hypernym: the node whose pairs
+(as the hypernym) carry the largest share of the rank sum, with that share, its radius and its pair count (one
+misplaced hub can decide a mean rank). Prints a markdown table.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from wordnet_embed.train import TrainConfig  # noqa: E402
 def profile(points: torch.Tensor, config: TrainConfig, hierarchy, pick: torch.Tensor | None) -> dict:
     """The row of one checkpoint (see the module docstring)."""
     geometry = "euclidean" if config.impl == "euclidean" else "poincare"
-    ranks = pair_ranks(points, hierarchy, geometry, hyponyms=pick).double()
+    ranks, hypernyms = pair_ranks(points, hierarchy, geometry, hyponyms=pick, with_hypernyms=True)
+    ranks = ranks.double()
     worst = ranks.sort(descending=True).values[: max(1, ranks.numel() // 10)]
     row = {"pairs": ranks.numel(), "mean": float(ranks.mean()), "median": float(ranks.median()),
            "p90": float(torch.quantile(ranks, 0.9)), "p99": float(torch.quantile(ranks, 0.99)),
@@ -43,6 +46,10 @@ def profile(points: torch.Tensor, config: TrainConfig, hierarchy, pick: torch.Te
     else:
         radius = torch.linalg.vector_norm(points.double(), dim=-1)
     row["max_radius"] = float(radius.max())
+    per_hypernym = torch.bincount(hypernyms, weights=ranks, minlength=hierarchy.n)
+    top = int(per_hypernym.argmax())
+    row["costliest"] = {"name": hierarchy.names[top], "share": float(per_hypernym[top] / ranks.sum()),
+                        "radius": float(radius[top]), "pairs": int((hypernyms == top).sum())}
     return row
 
 
@@ -71,15 +78,17 @@ def main(argv: list[str] | None = None) -> int:
         pick = torch.randperm(hyponyms, generator=torch.Generator().manual_seed(args.seed))[: args.sample].sort().values
     print(f"{args.data}: {'all' if pick is None else args.sample} of {hyponyms} hyponyms (seed {args.seed})\n")
     print("| checkpoint | epochs | pairs | mean rank | median | p90 | p99 | ranked first | rank sum in worst 10 % "
-          "| points within 0.5 of max radius | max radius |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| points within 0.5 of max radius | max radius | costliest hypernym (radius, pairs): share of rank sum |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in checkpoints:
         state = torch.load(path, weights_only=True)
         r = profile(state["points"], TrainConfig(**state["config"]), hierarchy, pick)
         near = "-" if r["near_max"] is None else f"{r['near_max']:.2%}"
+        top = r["costliest"]
         print(f"| {path.stem} | {state['epoch']} | {r['pairs']} | {r['mean']:.1f} | {r['median']:.0f} | "
               f"{r['p90']:.0f} | {r['p99']:.0f} | {r['first']:.1%} | {r['worst_tenth']:.1%} | {near} | "
-              f"{r['max_radius']:.2f} |", flush=True)
+              f"{r['max_radius']:.2f} | {top['name']} ({top['radius']:.2f}, {top['pairs']}): {top['share']:.1%} |",
+              flush=True)
     return 0
 
 

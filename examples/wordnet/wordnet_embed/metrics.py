@@ -61,8 +61,9 @@ def pairwise_distances(x: torch.Tensor, y: torch.Tensor, geometry: str) -> torch
 
 def _ranked_chunks(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, chunk: int, pick: torch.Tensor | None):
     """For chunks of the hyponyms (all of them, or the positions ``pick`` into their sorted list), yield
-    ``(rank, ratio, valid, count)``: ``(c, width)`` ranks ``1 + n_le - p_le`` and precisions ``p_le / n_le`` of each
-    row's sorted hypernym distances, the mask of real (unpadded) slots, and each row's hypernym count ``(c,)``."""
+    ``(rank, ratio, valid, count, hyper)``: ``(c, width)`` ranks ``1 + n_le - p_le`` and precisions ``p_le / n_le`` of
+    each row's sorted hypernym distances, the mask of real (unpadded) slots, each row's hypernym count ``(c,)``, and
+    ``(c, width)`` the hypernym in each slot (padding slots hold an arbitrary id)."""
     n = hierarchy.n
     if points.dim() != 2 or points.shape[0] != n:
         raise ValueError(f"points must be ({n}, D) for the {hierarchy.name!r} hierarchy, got {tuple(points.shape)}")
@@ -88,20 +89,21 @@ def _ranked_chunks(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, ch
         valid = slot[None, :] < cnt[:, None]
         hyper = edges[(first[:, None] + slot[None, :]).clamp(max=edges.shape[0] - 1), 1]
         pos = torch.where(valid, d.gather(1, hyper), torch.full((), float("inf"), dtype=d.dtype))
-        pos = pos.sort(dim=1).values
+        pos, order = pos.sort(dim=1)
+        hyper = hyper.gather(1, order)
         # Each w lands in bucket b = #(hypernym distances < d(u, w)); it counts for every sorted hypernym k >= b.
         bucket = torch.searchsorted(pos, d, right=False)  # (c, n) in [0, width]
         hist = torch.zeros(c, width + 1, dtype=torch.int64).scatter_add_(1, bucket, torch.ones_like(bucket))
         n_le = hist.cumsum(1)[:, :width]
         p_le = torch.searchsorted(pos, pos, right=True)
         ratio = torch.where(valid, p_le.to(torch.float64) / n_le.clamp(min=1).to(torch.float64), 0.0)
-        yield n_le - p_le + 1, ratio, valid, cnt
+        yield n_le - p_le + 1, ratio, valid, cnt, hyper
 
 
 def reconstruction(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *, chunk: int = 256) -> Reconstruction:
     """Mean rank and MAP of ``points: (n, D)`` (row ``i`` embeds ``hierarchy.names[i]``) for ``hierarchy``."""
     rank_sum, ap_sum, sources = 0, 0.0, 0
-    for rank, ratio, valid, cnt in _ranked_chunks(points, hierarchy, geometry, chunk, None):
+    for rank, ratio, valid, cnt, _ in _ranked_chunks(points, hierarchy, geometry, chunk, None):
         rank_sum += int((rank * valid).sum())
         ap_sum += float((ratio.sum(1) / cnt.to(torch.float64)).sum())
         sources += cnt.numel()
@@ -110,9 +112,14 @@ def reconstruction(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *,
 
 
 def pair_ranks(points: torch.Tensor, hierarchy: Hierarchy, geometry: str, *, hyponyms: torch.Tensor | None = None,
-               chunk: int = 256) -> torch.Tensor:
+               chunk: int = 256, with_hypernyms: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """The rank of every closure pair of the hyponyms at positions ``hyponyms`` of the sorted hyponym list (all of
     them by default), as a flat int64 tensor (one entry per pair, in no particular order): the ranks whose mean is
-    :func:`reconstruction`'s mean rank."""
-    out = [rank[valid] for rank, _, valid, _ in _ranked_chunks(points, hierarchy, geometry, chunk, hyponyms)]
-    return torch.cat(out) if out else torch.zeros(0, dtype=torch.int64)
+    :func:`reconstruction`'s mean rank. With ``with_hypernyms``, also the pairs' hypernyms, aligned with the ranks."""
+    ranks, hypers = [], []
+    for rank, _, valid, _, hyper in _ranked_chunks(points, hierarchy, geometry, chunk, hyponyms):
+        ranks.append(rank[valid])
+        hypers.append(hyper[valid])
+    empty = torch.zeros(0, dtype=torch.int64)
+    out = (torch.cat(ranks) if ranks else empty, torch.cat(hypers) if hypers else empty)
+    return out if with_hypernyms else out[0]

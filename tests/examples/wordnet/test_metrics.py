@@ -70,15 +70,17 @@ def test_reconstruction_equals_brute_force(case, geometry, chunk):
     assert got.pairs == len(pairs) and got.sources == len({a for a, _ in pairs})
 
 
-def brute_force_ranks(points: np.ndarray, pairs: set, hyponyms: list, geometry: str) -> list:
-    """Every pair's rank (1 + non-hypernyms of u at distance <= d(u, v)) for the hyponyms u listed."""
+def brute_force_ranks(points: np.ndarray, pairs: set, hyponyms: list, geometry: str, with_hypernyms=False) -> list:
+    """Every pair's rank (1 + non-hypernyms of u at distance <= d(u, v)) for the hyponyms u listed, sorted; with
+    ``with_hypernyms`` the sorted ``(hypernym, rank)`` of every pair."""
     x = torch.as_tensor(points, dtype=torch.float64)
     d = (poincare.cdist(x, x) if geometry == "poincare" else torch.cdist(x, x)).numpy()
     n = len(points)
     out = []
     for u in hyponyms:
         pos = {b for a, b in pairs if a == u}
-        out += [1 + sum(1 for w in range(n) if w != u and w not in pos and d[u, w] <= d[u, v]) for v in pos]
+        ranks = [1 + sum(1 for w in range(n) if w != u and w not in pos and d[u, w] <= d[u, v]) for v in pos]
+        out += list(zip(pos, ranks)) if with_hypernyms else ranks
     return sorted(out)
 
 
@@ -90,6 +92,11 @@ def test_pair_ranks_equal_brute_force_for_any_subset_of_hyponyms(case, geometry,
     got = pair_ranks(torch.as_tensor(pts), _hierarchy(n, pairs), geometry, hyponyms=torch.tensor(pick), chunk=chunk)
     want = brute_force_ranks(pts, pairs, [hyponyms[i] for i in pick], geometry)
     assert sorted(got.tolist()) == want
+    ranks, hypernyms = pair_ranks(torch.as_tensor(pts), _hierarchy(n, pairs), geometry, hyponyms=torch.tensor(pick),
+                                  chunk=chunk, with_hypernyms=True)
+    assert torch.equal(ranks, got)
+    assert sorted(zip(hypernyms.tolist(), ranks.tolist())) == brute_force_ranks(
+        pts, pairs, [hyponyms[i] for i in pick], geometry, with_hypernyms=True)
     every = pair_ranks(torch.as_tensor(pts), _hierarchy(n, pairs), geometry, chunk=chunk)
     assert float(every.double().mean()) == pytest.approx(
         reconstruction(torch.as_tensor(pts), _hierarchy(n, pairs), geometry).mean_rank, rel=1e-12)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from wordnet_fixture import SYNSETS, brute_force_closure
 
 from wordnet_embed.closure import Hierarchy
@@ -231,3 +232,25 @@ def test_recipe_check_keeps_the_records_another_call_wrote_meanwhile(tmp_path, w
     records = json.loads((tmp_path / "check.json").read_text())
     assert sorted(r["config"]["impl"] for r in records) == ["geoopt", "hypgeo"]
     assert "geoopt float32" in (tmp_path / "check.md").read_text()
+
+
+@pytest.mark.parametrize("impl", ["hypgeo", "euclidean"])
+def test_rank_profile_names_a_hub_thrown_far_out_as_the_costliest_hypernym(impl):
+    # A star: hub 0 is the hypernym of leaves 1..6, leaf k also has its own parent 6 + k. Well placed, the hub sits
+    # at the centre; thrown out past every leaf, it is ranked last by each of its hyponyms.
+    pairs = [(k, 0) for k in range(1, 7)] + [(k, 6 + k) for k in range(1, 7)]
+    h = Hierarchy.from_pairs("star", [(f"s{a}", f"s{b}") for a, b in pairs])
+    hub = h.index["s0"]
+    angle = torch.linspace(0, 6.0, 13, dtype=torch.float64)
+    points = 0.5 * torch.stack([angle.cos(), angle.sin()], dim=1)
+    for k in range(1, 7):  # each leaf next to its own parent
+        points[h.index[f"s{6 + k}"]] = 0.9 * points[h.index[f"s{k}"]]
+    points[hub] = torch.tensor([0.0, 0.0])
+    good = rank_profile.profile(points, run.TrainConfig(impl=impl), h, None)
+    points[hub] = torch.tensor([0.0, -0.95])
+    bad = rank_profile.profile(points, run.TrainConfig(impl=impl), h, None)
+    assert bad["costliest"]["name"] == "s0" and bad["costliest"]["pairs"] == 6
+    assert bad["costliest"]["share"] > good["costliest"]["share"] and bad["mean"] > good["mean"]
+    radius = float(torch.linalg.vector_norm(points[hub])) if impl == "euclidean" else float(
+        rank_profile.poincare.dist0(points[hub]))
+    assert bad["costliest"]["radius"] == pytest.approx(radius)
