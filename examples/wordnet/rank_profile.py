@@ -9,7 +9,9 @@ pairs ranked first, the share of the rank sum carried by the worst tenth of the 
 of points within 0.5 of the run's largest hyperbolic radius (points piled up against a boundary), and that largest
 radius (hyperbolic for the balls, the Euclidean norm otherwise); and the costliest hypernym: the node whose pairs
 (as the hypernym) carry the largest share of the rank sum, with that share, its radius and its pair count (one
-misplaced hub can decide a mean rank). Prints a markdown table.
+misplaced hub can decide a mean rank). Prints a markdown table; with ``--radii``, a second one with the radii of
+the nodes named. Staged training (``run.py nouns ... --stop-after 1``) and a call after each stage follows a node
+out epoch by epoch.
 """
 
 from __future__ import annotations
@@ -53,6 +55,14 @@ def profile(points: torch.Tensor, config: TrainConfig, hierarchy, pick: torch.Te
     return row
 
 
+def radius_of(state: dict, node: int) -> float:
+    """A checkpoint's radius of one node: hyperbolic for the balls, the Euclidean norm otherwise."""
+    x = state["points"][node].double()
+    if TrainConfig(**state["config"]).impl == "euclidean":
+        return float(torch.linalg.vector_norm(x))
+    return float(poincare.dist0(x))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", choices=["mammals", "nouns"], default="nouns")
@@ -60,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wordnet-dir", type=Path, default=DEFAULT_DIR)
     parser.add_argument("--sample", type=int, default=1500, help="hyponyms to rank (0: all; default 1500)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--radii", nargs="+", default=[], metavar="SYNSET",
+                        help="also print these nodes' radii in every checkpoint (e.g. social_group.n.01)")
     args = parser.parse_args(argv)
     if args.sample < 0:
         parser.error(f"--sample must be >= 0, got {args.sample}")
@@ -72,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     except WordNetMissing as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if unknown := [name for name in args.radii if name not in hierarchy.index]:
+        parser.error(f"--radii: {unknown} are not nodes of the {args.data} closure")
     hyponyms = torch.unique(torch.as_tensor(hierarchy.edges[:, 0])).numel()
     pick = None
     if 0 < args.sample < hyponyms:
@@ -80,8 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     print("| checkpoint | epochs | pairs | mean rank | median | p90 | p99 | ranked first | rank sum in worst 10 % "
           "| points within 0.5 of max radius | max radius | costliest hypernym (radius, pairs): share of rank sum |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    radii = []
     for path in checkpoints:
         state = torch.load(path, weights_only=True)
+        radii.append((path.stem, state["epoch"], [radius_of(state, hierarchy.index[n]) for n in args.radii]))
         r = profile(state["points"], TrainConfig(**state["config"]), hierarchy, pick)
         near = "-" if r["near_max"] is None else f"{r['near_max']:.2%}"
         top = r["costliest"]
@@ -89,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['p90']:.0f} | {r['p99']:.0f} | {r['first']:.1%} | {r['worst_tenth']:.1%} | {near} | "
               f"{r['max_radius']:.2f} | {top['name']} ({top['radius']:.2f}, {top['pairs']}): {top['share']:.1%} |",
               flush=True)
+    if args.radii:
+        print("\n| checkpoint | epochs | " + " | ".join(args.radii) + " |")
+        print("|---|---|" + "---|" * len(args.radii))
+        for stem, epoch, values in radii:
+            print(f"| {stem} | {epoch} | " + " | ".join(f"{v:.2f}" for v in values) + " |")
     return 0
 
 

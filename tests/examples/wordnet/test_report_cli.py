@@ -254,3 +254,26 @@ def test_rank_profile_names_a_hub_thrown_far_out_as_the_costliest_hypernym(impl)
     radius = float(torch.linalg.vector_norm(points[hub])) if impl == "euclidean" else float(
         rank_profile.poincare.dist0(points[hub]))
     assert bad["costliest"]["radius"] == pytest.approx(radius)
+
+
+def test_rank_profile_radii_of_named_nodes_and_an_unknown_name(tmp_path, wordnet_dir, capsys):
+    code, out = _cli(tmp_path, wordnet_dir)
+    assert code == 0
+    capsys.readouterr()
+    argv = ["--data", "mammals", "--workdir", str(tmp_path / "work"), "--wordnet-dir", str(wordnet_dir)]
+    hierarchy = run.load_closure("mammals", wordnet_dir)
+    name = hierarchy.names[0]
+    assert rank_profile.main(argv + ["--radii", name]) == 0
+    lines = capsys.readouterr().out.split(f"| checkpoint | epochs | {name} |")[1].strip().splitlines()[1:]
+    checkpoints = sorted((tmp_path / "work" / "mammals").glob("*.pt"))
+    assert len(lines) == len(checkpoints)
+    for line, path in zip(lines, checkpoints):
+        state = torch.load(path, weights_only=True)
+        x = state["points"][0].double()
+        want = float(torch.linalg.vector_norm(x)) if state["config"]["impl"] == "euclidean" else float(
+            rank_profile.poincare.dist0(x))
+        assert line.startswith(f"| {path.stem} | {state['epoch']} |") and float(line.split("|")[3]) == pytest.approx(
+            want, abs=0.005)
+    with pytest.raises(SystemExit) as e:
+        rank_profile.main(argv + ["--radii", "unicorn.n.01"])
+    assert e.value.code == 2 and "unicorn.n.01" in capsys.readouterr().err
