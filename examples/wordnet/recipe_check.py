@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import json
 import os
+import statistics
 import sys
 from pathlib import Path
 
@@ -25,6 +26,9 @@ import torch
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parents[1] / "benchmarks"))  # significance.py: Welch's test
+
+import significance  # noqa: E402
 
 from wordnet_embed.closure import load_closure  # noqa: E402
 from wordnet_embed.database import DEFAULT_DIR, WordNetMissing  # noqa: E402
@@ -59,6 +63,36 @@ def table(records: list[dict]) -> str:
                      f"{c['batch']} @ {c['lr']:g} | {r['steps']} | {r['mean_rank']:.2f} | {r['map']:.3f} | "
                      f"{r['max_radius']:.2f} | {r['final_loss']:.4f} | {r['seconds']:.0f} |")
     return "\n".join(lines) + "\n"
+
+
+def seed_summary(records: list[dict]) -> str:
+    """Per impl and dim with at least two seeds of both recipes: mean +- std over the seeds of mean rank and MAP,
+    and Welch's two-sided p of the difference (benchmarks/significance.py); empty when no pair qualifies."""
+    groups: dict[tuple, dict[str, list[dict]]] = {}
+    for r in records:
+        c = r["config"]
+        groups.setdefault((c["impl"], c["dim"]), {}).setdefault(r["recipe"], []).append(r)
+    lines = []
+    for (impl, dim), by in sorted(groups.items()):
+        a, b = by.get("preset", []), by.get("released", [])
+        if len(a) < 2 or len(b) < 2:
+            continue
+        cells = []
+        for metric, fmt in (("mean_rank", ".3f"), ("map", ".4f")):
+            sa, sb = ([x[metric] for x in rows] for rows in (a, b))
+            ma, mb = (statistics.mean(v) for v in (sa, sb))
+            da, db = (statistics.stdev(v) for v in (sa, sb))
+            if da == db == 0:
+                p = "-"
+            else:
+                p = f"{significance.welch((ma, da, len(sa)), (mb, db, len(sb)))[2]:.3g}"
+            cells += [f"{ma:{fmt}} +- {da:{fmt}}", f"{mb:{fmt}} +- {db:{fmt}}", p]
+        lines.append(f"| {impl} float32 | {dim} | {len(a)} / {len(b)} | " + " | ".join(cells) + " |")
+    if not lines:
+        return ""
+    return ("\nOver the seeds (mean +- std; p: Welch's two-sided test, preset against released):\n\n"
+            "| impl | dim | seeds (preset / released) | preset mean rank | released mean rank | p | preset MAP "
+            "| released MAP | p |\n|---|---|---|---|---|---|---|---|---|\n" + "\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     args.table.write_text("# The mammal preset of run.py against the released mammal recipe\n\n"
                           "Written by `examples/wordnet/recipe_check.py` from `recipe_check.json`; see its docstring. "
                           "Reconstruction of the mammal closure, exact over all nodes; one run per row.\n\n"
-                          + table(_load(args.json)))
+                          + table(_load(args.json)) + seed_summary(_load(args.json)))
     print(f"wrote {args.table}")
     return 0
 

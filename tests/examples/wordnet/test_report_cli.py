@@ -277,3 +277,19 @@ def test_rank_profile_radii_of_named_nodes_and_an_unknown_name(tmp_path, wordnet
     with pytest.raises(SystemExit) as e:
         rank_profile.main(argv + ["--radii", "unicorn.n.01"])
     assert e.value.code == 2 and "unicorn.n.01" in capsys.readouterr().err
+
+
+def test_recipe_check_seed_summary_is_welch_on_the_records():
+    def rec(recipe, seed, rank, ap):
+        return {"recipe": recipe, "config": {"impl": "hypgeo", "dim": 5, "seed": seed}, "mean_rank": rank, "map": ap}
+
+    records = [rec("preset", 0, 1.4, 0.95), rec("preset", 1, 1.5, 0.96), rec("preset", 2, 1.45, 0.955),
+               rec("released", 0, 1.2, 0.94), rec("released", 1, 1.22, 0.94)]
+    line = recipe_check.seed_summary(records).strip().splitlines()[-1]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[:2] == ["hypgeo float32", "5"] and cells[2] == "3 / 2"
+    want = recipe_check.significance.welch((1.45, 0.05, 3), (1.21, float(np.std([1.2, 1.22], ddof=1)), 2))[2]
+    assert float(cells[5]) == pytest.approx(want, rel=1e-2)
+    assert float(cells[8]) == pytest.approx(recipe_check.significance.welch((0.955, 0.005, 3), (0.94, 0.0, 2))[2],
+                                            rel=1e-2)  # the released MAPs are equal: the preset's spread alone
+    assert recipe_check.seed_summary(records[:4]) == ""  # one released seed: no test
