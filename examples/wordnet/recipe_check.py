@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import statistics
 import sys
 from pathlib import Path
@@ -34,6 +33,7 @@ from wordnet_embed.closure import load_closure  # noqa: E402
 from wordnet_embed.database import DEFAULT_DIR, WordNetMissing  # noqa: E402
 from wordnet_embed.metrics import reconstruction  # noqa: E402
 from wordnet_embed.presets import PRESETS, RELEASED_MAMMALS  # noqa: E402
+from wordnet_embed.report import load_records, write_atomic  # noqa: E402
 from wordnet_embed.train import TrainConfig, max_radius, train  # noqa: E402
 
 #: The budgets compared: run.py's mammal preset and ``train-mammals.sh`` of the released code.
@@ -47,10 +47,6 @@ def run_record(hierarchy, recipe: str, cfg: TrainConfig) -> dict:
     return {"recipe": recipe, "config": dataclasses.asdict(cfg), "mean_rank": scores.mean_rank, "map": scores.map,
             "max_radius": max_radius(trained), "final_loss": trained.losses[-1], "seconds": trained.seconds,
             "steps": cfg.epochs * -(-hierarchy.edges.shape[0] // cfg.batch)}
-
-
-def _load(path: Path) -> list[dict]:
-    return json.loads(path.read_text()) if path.exists() else []
 
 
 def table(records: list[dict]) -> str:
@@ -118,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     except WordNetMissing as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    records = _load(args.json)
+    records = load_records(args.json)
     for seed in args.seeds:
         for dim in args.dims:
             for impl in args.impls:
@@ -134,14 +130,13 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{impl} d={dim} seed {seed} {recipe}: mean rank {rec['mean_rank']:.2f} MAP "
                           f"{rec['map']:.3f} ({rec['seconds']:.0f} s)", flush=True)
                     # Reread: another call (the other impl, say) may have recorded runs meanwhile.
-                    records = [r for r in _load(args.json) if r["config"] != rec["config"]] + [rec]
-                    tmp = args.json.with_name(f"{args.json.name}.{os.getpid()}.tmp")
-                    tmp.write_text(json.dumps(records, indent=1) + "\n")
-                    tmp.replace(args.json)
+                    records = [r for r in load_records(args.json) if r["config"] != rec["config"]] + [rec]
+                    write_atomic(args.json, json.dumps(records, indent=1) + "\n")
+    records = load_records(args.json)
     args.table.write_text("# The mammal preset of run.py against the released mammal recipe\n\n"
                           "Written by `examples/wordnet/recipe_check.py` from `recipe_check.json`; see its docstring. "
                           "Reconstruction of the mammal closure, exact over all nodes; one run per row.\n\n"
-                          + table(_load(args.json)) + seed_summary(_load(args.json)))
+                          + table(records) + seed_summary(records))
     print(f"wrote {args.table}")
     return 0
 

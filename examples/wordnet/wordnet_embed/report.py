@@ -23,7 +23,7 @@ from wordnet_embed.closure import Hierarchy
 from wordnet_embed.metrics import Reconstruction
 from wordnet_embed.train import Trained, max_radius
 
-__all__ = ["PAPER", "record", "record_key", "load_records", "upsert", "save_records", "markdown_table",
+__all__ = ["PAPER", "record", "record_key", "load_records", "upsert", "save_records", "write_atomic", "markdown_table",
            "plot_embeddings", "direct_hypernyms"]
 
 #: Nickel and Kiela (NeurIPS 2017), Table 1, WordNet reconstruction (mean rank, MAP), the rows we run.
@@ -69,9 +69,11 @@ def upsert(records: list[dict], rec: dict) -> list[dict]:
     return [r for r in records if record_key(r) != record_key(rec)] + [rec]
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file of this process, then ``os.replace``: a reader (or another
+    process writing the same file) never sees a half-written file."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
 
@@ -79,7 +81,7 @@ def _write_atomic(path: Path, text: str) -> None:
 def save_records(path: Path, records: list[dict]) -> None:
     ordered = sorted(records, key=lambda r: (r["data"] != "mammals", r["dim"], r["impl"], r["variant"], r["dtype"],
                                              r["seed"]))
-    _write_atomic(path, json.dumps(ordered, indent=1) + "\n")
+    write_atomic(path, json.dumps(ordered, indent=1) + "\n")
 
 
 def _mean_std(values: list[float], fmt: str) -> str:
