@@ -143,19 +143,24 @@ def test_compiles_fullgraph(hyperbolic):
 
 
 @pytest.mark.parametrize("hyperbolic", ["ball_coordinates", "geodesic"])
-def test_learnable_c_is_one_value_for_the_whole_branch(hyperbolic):
+@pytest.mark.parametrize("seed", range(4))
+def test_learnable_c_is_one_value_for_the_whole_branch(hyperbolic, seed):
+    # Seeded, so the weights do not depend on which tests ran before in the worker. The step is small (lr 0.05):
+    # a step of lr 0.5 grows the weights until the attention is so ill-conditioned that the one-ulp difference
+    # between exp_0 at a float c and at a tensor c grows to O(1) in the output (seen for 1 seed in 20).
+    torch.manual_seed(seed)
     layer = DualSpaceAttention(C, H, c=0.3, hyperbolic=hyperbolic, learnable_c=True).double()
     subs = [m for m in (layer.to_ball, layer.hyperbolic, layer.from_ball) if hasattr(m, "curvature")]
     assert len(subs) == (1 if hyperbolic == "ball_coordinates" else 3)
     assert all(m.curvature is layer.to_ball.curvature for m in subs)
     assert sum(1 for name, _ in layer.named_parameters() if name.endswith("isp_c")) == 1
-    opt = torch.optim.SGD(layer.parameters(), lr=0.5)
+    opt = torch.optim.SGD(layer.parameters(), lr=0.05)
     layer(_nodes(dtype=torch.float64)).square().sum().backward()
     grad = layer.to_ball.curvature.isp_c.grad
     assert grad is not None and grad.abs() > 0
     opt.step()
     c = float(layer.c.detach())
-    assert c != pytest.approx(0.3, abs=1e-9)
+    assert c != pytest.approx(0.3, abs=1e-5)
     assert all(float(m.curvature().detach()) == c for m in subs)  # moved together
     # the whole branch now computes at the new c: equal to a fixed-c layer built with it and the same weights
     fixed = DualSpaceAttention(C, H, c=c, hyperbolic=hyperbolic).double()

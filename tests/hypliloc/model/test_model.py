@@ -68,11 +68,27 @@ EXTRA_VARIANTS = {
 }
 
 
+def _metrics_off_their_start(model: HypLiLoc, seed: int = 1) -> HypLiLoc:
+    """Every learnable metric moved off its initial value by a small random matrix (std 0.05).
+
+    A metric started at zeros makes its attention uniform, so every node the space-specific stage returns is the
+    same vector (``test_zero_metric_makes_the_space_stage_return_one_node``); the modal stage's metric then meets
+    identical nodes and its gradient is exactly zero by symmetry, however it is wired. Moving the metrics tests the
+    wiring rather than that symmetry.
+    """
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if ".metric." in name:
+                p.add_(0.05 * torch.randn(p.shape, generator=g))
+    return model
+
+
 @pytest.mark.parametrize("variant", [*sorted(ABLATIONS), *EXTRA_VARIANTS])
 def test_gradients_reach_every_parameter(variant):
     extra = EXTRA_VARIANTS
     torch.manual_seed(0)
-    model = small_model(variant if variant in ABLATIONS else None, **extra.get(variant, {}))
+    model = _metrics_off_their_start(small_model(variant if variant in ABLATIONS else None, **extra.get(variant, {})))
     points, image, bev = inputs(3)  # an odd batch: the L1 gradient of an output bias cannot cancel to zero
     out = model(points, image, bev)
     mods = model.config.modalities
@@ -83,6 +99,25 @@ def test_gradients_reach_every_parameter(variant):
     loss.backward()
     dead = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not dead
+
+
+def test_zero_metric_makes_the_space_stage_return_one_node():
+    """The published start (metric zeros): uniform attention in both branches of the space-specific stage, so it
+    maps every node of a scan to the same vector, and the modal stage's metric gets an exactly zero first gradient
+    (on any CPU kernel; a non-zero value there is rounding)."""
+    torch.manual_seed(0)
+    model = small_model()
+    assert model.config.metric_init == "zeros"
+    seen = {}
+    model.blocks[0].space.register_forward_hook(lambda _, args, out: seen.update(inp=args[0], out=out))
+    points, image, bev = inputs(3)
+    loss, _ = PoseLoss()(model(points, image, bev), torch.randn(3, 3), torch.randn(3, 3))
+    spread = lambda x: (x - x.mean(dim=1, keepdim=True)).abs().amax()  # noqa: E731
+    assert spread(seen["inp"]) > 0.1
+    assert spread(seen["out"]) <= 16 * torch.finfo(torch.float32).eps * seen["out"].abs().amax()
+    loss.backward()
+    modal_metric = model.blocks[0].modal[0].attention.metric.weight.grad
+    assert modal_metric.abs().amax() <= 1e-4 * model.blocks[0].space.euclidean.metric.weight.grad.abs().amax()
 
 
 @pytest.mark.parametrize("layout", ["published", "paper"])
