@@ -10,7 +10,8 @@ Presets:
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
 * ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 11 epochs (validated every 2), global batch
   32 over two local processes of one intra-op thread each (``processes=2``, :mod:`hypliloc.launch`; data loaded in
-  the training processes), Adam lr 1e-3 without weight decay, cosine schedule, bfloat16 autocast, the loss's
+  the training processes), Adam lr 1e-3 without weight decay, cosine schedule, bfloat16 autocast where the machine
+  computes it natively and float32 elsewhere (``amp="auto"``, :mod:`hypliloc.precision`), the loss's
   initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2 at the start); the cache's 1024 points
   sampled uniformly at random and the model's centroids the first K of them (``sampling="prefix"``). Chosen from
   runs on the default city (16 training runs at 0.5 s, 7569 scans; docs/hypliloc.md, "The demo"): one process of
@@ -41,7 +42,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 SCHEDULES = ("step", "cosine", "constant")
-AMP_MODES = ("none", "bf16")
+AMP_MODES = ("auto", "none", "bf16")
 NONFINITE_POLICIES = ("raise", "skip")
 DEVICES = ("auto", "cpu", "cuda")
 
@@ -77,8 +78,9 @@ class TrainConfig:
     #: start); ``batch_size`` is the global batch, split between them. Not used under torchrun, which sets the count
     processes: int = 1
     num_workers: int = 2
-    #: "bf16": torch.autocast bfloat16 in forward (CPU AMX or GPU); "none": float32
-    amp: str = "none"
+    #: "auto": "bf16" where the device computes bfloat16 natively, else "none" (hypliloc.precision, decided when a
+    #: run starts or resumes); "bf16": torch.autocast bfloat16 in forward (slow where emulated); "none": float32
+    amp: str = "auto"
     #: max global gradient norm; 0 disables clipping
     grad_clip: float = 0.0
     #: validate (and maybe write best.pt) every this many epochs, and after the last epoch
@@ -156,7 +158,7 @@ PRESETS: dict[str, TrainConfig] = {
         threads=1,
         processes=2,
         num_workers=0,
-        amp="bf16",
+        amp="auto",
         eval_every=2,
     ),
 }
