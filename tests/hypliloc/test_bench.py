@@ -34,6 +34,24 @@ def test_cli_json_runs_both_models_in_subprocesses():
     for key in ("fps", "latency_ms", "peak_memory_mb", "base_fps", "device"):
         assert key in r and r[key] is not None
     assert r["base_params_m"] < r["params_m"] and r["preset"] == "tiny"
+    # the machine and the precision decided for it (--amp auto: bfloat16 only where native)
+    assert r["cpu_capability"] == torch.backends.cpu.get_cpu_capability() and r["cpu_model"]
+    assert r["threads"] == 1 and isinstance(r["bf16_native"], bool) and r["bf16_native_reason"]
+    assert r["precision"]["requested"] == "auto" and r["bf16"] == r["bf16_native"]
+    assert r["precision"]["resolved"] == ("bf16" if r["bf16_native"] else "none")
+    assert proc.stderr.startswith("precision: ")
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--bf16", "--amp", "none"], "--bf16 is --amp bf16; it contradicts --amp none"),
+    (["--device", "gpu"], "unknown device 'gpu'"),
+    (["--threads", "0"], "--threads must be >= 1"),
+] + ([] if torch.cuda.is_available() else [(["--device", "cuda"], "torch.cuda.is_available() is False")]))
+def test_cli_mistakes_are_one_error_line(flags, message):
+    proc = subprocess.run([sys.executable, "-m", "hypliloc", "bench", "--preset", "tiny", "--runs", "1", *flags],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.splitlines() == [proc.stderr.strip()] and message in proc.stderr
 
 
 def test_module_times_cover_the_forward():

@@ -20,6 +20,16 @@ first row of the paper's Table 3). ``--compile`` runs both through ``torch.compi
 and reports the compile time; with ``sampling="fps"`` the unrolled sampling loops make that compile long.
 ``--profile`` adds, on stderr, the time per top-level module and the top operators by self CPU time
 (``torch.profiler``) of the eager model.
+
+Precision: ``--amp auto`` (the default) is bfloat16 autocast where the device computes bfloat16 natively and
+float32 elsewhere (:func:`hypliloc.precision.resolve_amp`); ``--amp none`` is float32, ``--amp bf16`` (or its
+shorthand ``--bf16``) bfloat16 wherever it runs. The decision is printed on stderr and kept in the result
+(``"precision"``, ``"bf16"``). Each result names the machine it was measured on: ``cpu_model``
+(``/proc/cpuinfo``'s "model name", else ``platform.processor()``), ``cpu_capability``
+(``torch.backends.cpu.get_cpu_capability()``, the ATen kernels in use), ``threads``, and ``bf16_native`` with
+``bf16_native_reason`` (:func:`hypliloc.precision.bf16_native`); bfloat16 asked for where it is not native prints
+one warning line with the slowdown measured on such a CPU. ``--device`` is ``cpu``, ``cuda`` or ``cuda:K``; a CUDA
+device on a machine without CUDA is refused before any model is built.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ import contextlib
 import json
 import math
 import os
+import platform
 import statistics
 import subprocess
 import sys
@@ -36,6 +47,10 @@ import time
 from pathlib import Path
 
 import torch
+
+from hypliloc.config import AMP_MODES
+from hypliloc.distributed import resolve_device
+from hypliloc.precision import announce, bf16_native, precision_record
 
 
 def _status_kb(field: str) -> int | None:
@@ -55,6 +70,18 @@ def _reset_peak_rss() -> bool:
         return True
     except OSError:
         return False
+
+
+def cpu_model() -> str:
+    """The CPU's name: the first "model name" of ``/proc/cpuinfo``, else ``platform.processor()``, else
+    "unknown"."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def inference_context(device_type: str, bf16: bool) -> contextlib.ExitStack:
@@ -180,6 +207,7 @@ def measure(
         extra_mb = None if hwm is None or rss_before is None else (hwm - rss_before) / 1024
         method = "VmHWM after clear_refs reset" if reset else "VmHWM of the process (no reset possible)"
     latency = statistics.median(times) * 1000
+    native, why = bf16_native(dev)
     return {
         "preset": preset,
         "variant": variant or "full",
@@ -194,6 +222,10 @@ def measure(
         "compile_s": compile_s,
         "threads": torch.get_num_threads(),
         "device": str(dev) if cuda else f"cpu ({os.cpu_count()} cores)",
+        "cpu_model": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "bf16_native": native,
+        "bf16_native_reason": why,
     }
 
 
@@ -223,7 +255,7 @@ def bench(
     *,
     runs: int = 50,
     warmup: int = 10,
-    bf16: bool = False,
+    amp: str = "auto",
     channels_last: bool = False,
     threads: int | None = None,
     device: str = "cpu",
@@ -233,13 +265,26 @@ def bench(
 ) -> dict:
     """The preset and its base model, each in a fresh subprocess; one flat result dict (see the module doc).
 
-    The preset, its overrides and the counts are checked here first, so a mistake is one error, not a failed
-    subprocess."""
+    The preset, its overrides, the counts and the device are checked here first, so a mistake is one error, not a
+    failed subprocess; then ``amp`` is decided for the device (``"auto"``: bfloat16 where native, else float32) and
+    the precision line (and for bfloat16 where it is not native, the warning) goes to stderr
+    (:func:`hypliloc.precision.announce`).
+
+    Raises:
+        ValueError: an unknown preset or override, ``runs < 1``, ``warmup < 0``, an ``amp`` outside ``AMP_MODES``,
+            or a device this machine lacks (named).
+    """
     from hypliloc.model import get_config
 
     get_config(preset, **(overrides or {}))
     if runs < 1 or warmup < 0:
         raise ValueError(f"--runs must be >= 1 and --warmup >= 0; got {runs} and {warmup}")
+    if threads is not None and threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {threads}")
+    resolve_device(device)
+    precision = precision_record(amp, device)
+    announce(precision)
+    bf16 = precision["resolved"] == "bf16"
     opts = dict(runs=runs, warmup=warmup, bf16=bf16, channels_last=channels_last, threads=threads, device=device,
                 overrides=overrides, compile=compile)
     full = _measure_in_subprocess(preset, None, opts)
@@ -247,7 +292,7 @@ def bench(
     result = dict(full)
     result.update({f"base_{k}": base[k] for k in ("fps", "latency_ms", "cpu_time_ms", "peak_memory_mb", "params_m",
                                                   "compile_s")})
-    result.update({"bf16": bf16, "channels_last": channels_last, "compile": compile, "overrides": overrides or {},
+    result.update({"bf16": bf16, "precision": precision, "channels_last": channels_last, "compile": compile, "overrides": overrides or {},
                    "runs": runs, "warmup": warmup})
     return result
 
@@ -329,7 +374,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="paper", help="model preset (default: paper)")
     parser.add_argument("--runs", type=int, default=50, help="timed forward passes (default: 50)")
     parser.add_argument("--warmup", type=int, default=10, help="untimed forward passes first (default: 10)")
-    parser.add_argument("--bf16", action="store_true", help="torch.autocast bfloat16 (AMX on this CPU)")
+    parser.add_argument("--amp", choices=AMP_MODES, default=None,
+                        help="auto: torch.autocast bfloat16 where the device computes it natively (a CPU with AVX-512 "
+                             "kernels and AMX or AVX512-BF16, a GPU of compute capability 8.0+), float32 elsewhere; "
+                             "none: float32; bf16: bfloat16 wherever (default: auto; the JSON's bf16_native says)")
+    parser.add_argument("--bf16", action="store_true", help="shorthand for --amp bf16")
     parser.add_argument("--channels-last", action="store_true", help="channels-last weights and images")
     parser.add_argument("--compile", action="store_true",
                         help="torch.compile (inductor, weights frozen); the JSON gives the compile time compile_s")
@@ -343,16 +392,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
 
 
+def requested_amp(args: argparse.Namespace) -> str:
+    """The ``--amp`` mode the flags ask for: ``--bf16`` is ``bf16``, nothing is ``auto``.
+
+    Raises:
+        ValueError: ``--bf16`` together with an ``--amp`` other than ``bf16``.
+    """
+    if args.bf16 and args.amp not in (None, "bf16"):
+        raise ValueError(f"--bf16 is --amp bf16; it contradicts --amp {args.amp}")
+    return "bf16" if args.bf16 else (args.amp or "auto")
+
+
 def run(args: argparse.Namespace) -> int:
     from hypliloc.config import parse_key_values
 
-    common = dict(runs=args.runs, warmup=args.warmup, bf16=args.bf16, channels_last=args.channels_last,
-                  threads=args.threads, device=args.device, overrides=parse_key_values(args.override, "--override"),
-                  compile=args.compile)
-    if args.worker:
-        print(json.dumps(measure(args.preset, args.variant, **common)))
+    common = dict(runs=args.runs, warmup=args.warmup, channels_last=args.channels_last, threads=args.threads,
+                  device=args.device, overrides=parse_key_values(args.override, "--override"), compile=args.compile)
+    amp = requested_amp(args)
+    if args.worker:  # the parent decided: the worker gets --bf16 or nothing
+        print(json.dumps(measure(args.preset, args.variant, bf16=amp == "bf16", **common)))
         return 0
-    result = bench(args.preset, **common)
+    result = bench(args.preset, amp=amp, **common)
     if args.json:
         print(json.dumps(result))
     else:
@@ -360,10 +420,13 @@ def run(args: argparse.Namespace) -> int:
             f"{args.preset}: {result['fps']:.1f} FPS ({result['latency_ms']:.2f} ms median), peak memory "
             f"{result['peak_memory_mb']:.0f} MB, {result['params_m']:.2f} M parameters, on {result['device']}\n"
             f"base model: {result['base_fps']:.1f} FPS ({result['base_latency_ms']:.2f} ms), "
-            f"{result['base_params_m']:.2f} M parameters"
+            f"{result['base_params_m']:.2f} M parameters\n"
+            f"{'bfloat16 autocast' if result['bf16'] else 'float32'}, {result['threads']} threads, on {result['cpu_model']} "
+            f"(ATen {result['cpu_capability']}); bfloat16 native: {'yes' if result['bf16_native'] else 'no'} "
+            f"({result['bf16_native_reason']})"
         )
     if args.profile:  # the eager model (a compiled one's operators are inductor's kernels)
-        print(profile_report(args.preset, bf16=args.bf16, channels_last=args.channels_last, threads=args.threads,
+        print(profile_report(args.preset, bf16=result["bf16"], channels_last=args.channels_last, threads=args.threads,
                              overrides=common["overrides"]), file=sys.stderr)
     return 0
 

@@ -6,9 +6,11 @@ Steps, each reused when already done (so a second run only re-evaluates):
 2. preprocessing for the tiny model (1024 points, a 32 x 360 range image) into ``data/hypliloc_cache``;
 3. ``hypliloc.train.train`` with the ``tiny`` training preset into ``out/train`` (two training processes, see
    :mod:`hypliloc.launch`; resumed from ``last.pt`` if an earlier demo was interrupted; best epoch by the
-   *validation* run);
-4. ``hypliloc.evaluate.evaluate`` of ``best.pt`` on the two held-out test runs: ``out/metrics.json`` and
-   ``out/trajectory.png``;
+   *validation* run); the preset's ``amp="auto"`` trains in bfloat16 where this machine computes it natively and
+   in float32 elsewhere, said in one ``precision:`` line by the training (:mod:`hypliloc.precision`);
+4. ``hypliloc.evaluate.evaluate`` of ``best.pt`` on the two held-out test runs, in the precision ``amp="auto"``
+   gives here (its line printed only when the training was reused, so a demo prints one):
+   ``out/metrics.json`` and ``out/trajectory.png``;
 
 then prints the model's mean errors beside the constant-mean-pose baseline's.
 
@@ -80,7 +82,8 @@ def run_demo(
 
     t0 = time.perf_counter()
     _log("4/4 evaluating best.pt (chosen on the validation run) on the test runs")
-    result = evaluate(train_dir / "best.pt", cache, out_dir, split="test", batch_size=config.eval_batch_size)
+    result = evaluate(train_dir / "best.pt", cache, out_dir, split="test", batch_size=config.eval_batch_size,
+                      amp=config.amp, announce_precision=state == "done")
     timings["evaluate_s"] = time.perf_counter() - t0
     (out_dir / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
 

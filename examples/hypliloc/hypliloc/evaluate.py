@@ -10,7 +10,9 @@ Outputs in ``--out``:
   "baseline_runs": {...}, "retrieval": {...}, "retrieval_runs": {...}, "retrieval_descriptor", "outlier_filter":
   {...}, "error_filter": {...}, "heads": {HEAD: {...}}, "split", "checkpoint", "epoch", "cache", "cache_key",
   "trained_on"}`` (the checkpoint's absolute path, the evaluated cache, its key and the key trained on);
-* ``run.json``: provenance (:mod:`hypliloc.provenance`); ``config.toml``: the flags as resolved (``--config``);
+* ``run.json``: provenance (:mod:`hypliloc.provenance`), with the autocast precision decided for ``--amp``
+  (``"precision"``: ``auto`` is bfloat16 where the device computes it natively, else float32;
+  :mod:`hypliloc.precision`); ``config.toml``: the flags as resolved (``--config``);
   (metres, degrees; ``mean`` is the unweighted mean over runs, ``baseline`` the same for the constant predictor
   of the training runs' mean pose, ``retrieval`` for the pose of the nearest training scan by range image
   (:mod:`hypliloc.retrieval`): the model should land between "knows nothing" and "looks it up");
@@ -40,11 +42,13 @@ from tqdm import tqdm
 from hypliloc import checkpoint as ckpt_io
 from hypliloc import metrics as M
 from hypliloc.checkpoint import load_checkpoint, other_data_message
+from hypliloc.config import AMP_MODES
 from hypliloc.data import poses
 from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import resolve_device
 from hypliloc.inputs import check_cache_fits, model_inputs, model_modalities
-from hypliloc.provenance import run_record, write_run_json
+from hypliloc.precision import announce, precision_record, resolve_amp
+from hypliloc.provenance import record_precision, run_record, write_run_json
 from hypliloc.retrieval import RANGE_IMAGE_DESCRIPTOR, retrieve
 
 
@@ -64,8 +68,11 @@ def predict(
     Returns numpy arrays ``t_pred, t_gt: (N, 3)`` (normalised; the prediction is the model's answer, the fused
     head), ``u_pred, u_gt: (N, 3)`` (log-quaternions), ``run: (N,)`` run names, and ``heads``: ``{name: {"t_pred",
     "u_pred"}}`` for every head of the output (diagnostics: which branch learned what). ``progress``: a progress
-    bar on stderr.
+    bar on stderr. ``amp``: ``"bf16"`` (bfloat16 autocast) or ``"none"``, a decided mode (``"auto"`` is resolved
+    first: :func:`hypliloc.precision.resolve_amp`).
     """
+    if amp not in ("none", "bf16"):
+        raise ValueError(f"predict needs amp 'none' or 'bf16', got {amp!r} (resolve 'auto' first)")
     device = torch.device(device)
     was_training = model.training
     model.eval()
@@ -129,8 +136,10 @@ def pose_errors(pred: dict, stats: PoseStats, truth: tuple) -> dict:
 
 def validate(model: nn.Module, dataset, stats: PoseStats, config, device) -> dict:
     """The validation summary the training loop logs: the mean over validation runs of the four statistics,
-    plus ``"runs"`` per run and ``"heads"`` (the same means for every head of the model)."""
-    raw = predict(model, dataset, batch_size=config.eval_batch_size, device=device, amp=config.amp)
+    plus ``"runs"`` per run and ``"heads"`` (the same means for every head of the model); in the precision
+    ``config.amp`` resolves to on ``device`` (:func:`hypliloc.precision.resolve_amp`, as the training step)."""
+    amp, _ = resolve_amp(config.amp, device)
+    raw = predict(model, dataset, batch_size=config.eval_batch_size, device=device, amp=amp)
     truth = ground_truth(dataset)
     pred = pose_errors(raw, stats, truth)
     res = M.per_run_metrics(pred["t_err"], pred["r_err"], pred["run"])
@@ -213,7 +222,7 @@ def evaluate(
     split: str = "test",
     batch_size: int = 32,
     device: str = "auto",
-    amp: str = "none",
+    amp: str = "auto",
     plot: bool = True,
     model: nn.Module | None = None,
     datasets: dict | None = None,
@@ -221,6 +230,7 @@ def evaluate(
     other_data: bool = False,
     command: list[str] | None = None,
     progress: bool = False,
+    announce_precision: bool = True,
 ) -> dict:
     """Evaluate ``checkpoint`` on ``split`` of the cache ``data``; write metrics.json (+ trajectory.png,
     predictions.npz) in ``out_dir``; return the metrics dict. ``model`` / ``datasets`` ({"train", split}) replace
@@ -228,7 +238,10 @@ def evaluate(
 
     The ground truth and the baseline always come from the cache's own poses; predictions are de-normalised with
     the checkpoint's training statistics. A cache other than the one trained on (another
-    :func:`hypliloc.data.preprocess.cache_key`) is refused naming both keys, unless ``other_data``."""
+    :func:`hypliloc.data.preprocess.cache_key`) is refused naming both keys, unless ``other_data``. ``amp``:
+    ``"auto"`` (bfloat16 autocast where ``device`` computes it natively, else float32), ``"bf16"`` or ``"none"``;
+    the decision is recorded in run.json and, with ``announce_precision``, printed on stderr after the checks
+    (:func:`hypliloc.precision.announce`)."""
     if split not in ("test", "val"):
         raise ValueError(f"split must be 'test' or 'val', got {split!r}")
     state = load_checkpoint(checkpoint)
@@ -241,6 +254,7 @@ def evaluate(
     else:
         model.load_state_dict(state["model"])
     device = resolve_device(device)
+    precision = precision_record(amp, device)
     model.to(device)
     if datasets is None:
         from hypliloc.data.dataset import LidarPoseDataset
@@ -254,7 +268,10 @@ def evaluate(
     if mismatch and verbose:
         print(f"note: {mismatch}; evaluating anyway (--other-data): ground truth and baseline from this data")
     stats = PoseStats.of(state["stats"])
-    raw = predict(model, datasets[split], batch_size=batch_size, device=device, amp=amp, progress=progress)
+    if announce_precision:
+        announce(precision)
+    raw = predict(model, datasets[split], batch_size=batch_size, device=device, amp=precision["resolved"],
+                  progress=progress)
     truth = ground_truth(datasets[split])
     pred = pose_errors(raw, stats, truth)
     t_train, q_train = ground_truth(datasets["train"])
@@ -272,6 +289,7 @@ def evaluate(
         "evaluate": {"checkpoint": result["checkpoint"], "split": split, "batch_size": batch_size, "amp": amp,
                      "other_data": other_data},
         "train": state["config"]}))
+    record_precision(out_dir, precision)
     np.savez(
         out_dir / "predictions.npz",
         **{k: pred[k] for k in ("t_pred_m", "t_gt_m", "q_pred", "q_gt", "t_err", "r_err", "run")},
@@ -299,7 +317,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=32, help="evaluation batch size (default: 32)")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
                         help="torch device; auto: cuda when available (default: auto, as hypliloc train)")
-    parser.add_argument("--bf16", action="store_true", help="bfloat16 autocast in the forward pass")
+    parser.add_argument("--amp", default="auto", choices=AMP_MODES,
+                        help="bfloat16 autocast in the forward pass: auto (where the device computes bfloat16 "
+                             "natively, else float32), bf16 or none (float32) (default: auto)")
     parser.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -322,7 +342,7 @@ def run(args: argparse.Namespace) -> int:
         split=args.split,
         batch_size=args.batch_size,
         device=args.device,
-        amp="bf16" if args.bf16 else "none",
+        amp=args.amp,
         plot=not args.no_plot,
         other_data=args.other_data,
         command=getattr(args, "argv", None),

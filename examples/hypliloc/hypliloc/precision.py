@@ -49,8 +49,14 @@ def bf16_native(device: torch.device | str) -> tuple[bool, str]:
       / ``torch.cpu._is_avx512_bf16_supported``, private: absent ones count as False). ``ONEDNN_MAX_CPU_ISA`` set to
       an ISA below AVX512_CORE_BF16 (``AVX2``, ``AVX512_CORE``, ...) makes it not native too.
     * any other device type: not native (nothing is checked).
+
+    Raises:
+        ValueError: ``device`` names no torch device (named).
     """
-    device = torch.device(device)
+    try:
+        device = torch.device(device)
+    except RuntimeError as err:
+        raise ValueError(f"unknown device {device!r}: {err}") from err
     if device.type == "cuda":
         if not torch.cuda.is_available():
             return False, "CUDA is not available"
@@ -80,8 +86,8 @@ def _choose(requested: str, native: bool, why: str) -> tuple[str, str]:
     if requested == "auto":
         return ("bf16" if native else "none"), f"auto: {why}"
     if requested == "none":
-        return "none", "amp='none' requested"
-    return "bf16", (f"amp='bf16' requested; {why}" if native else f"amp='bf16' requested, though {why}")
+        return "none", "requested"
+    return "bf16", (f"requested; {why}" if native else f"requested, though {why}")
 
 
 def resolve_amp(requested: str, device: torch.device | str) -> tuple[str, str]:

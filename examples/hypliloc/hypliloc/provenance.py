@@ -8,7 +8,9 @@
 
 ``configs`` holds the resolved settings (the TrainConfig, the model's ModelConfig, the cache's PreprocessConfig).
 A resumed run appends a shorter record (command, time, commit, the epoch and step it continued from) to
-``"resumes"`` instead of replacing the first.
+``"resumes"`` instead of replacing the first. :func:`record_precision` adds ``"precision": {"requested",
+"resolved", "reason", "bf16_native"}`` (:func:`hypliloc.precision.precision_record`) to the latest of these: the
+autocast precision asked for (``"auto"`` as configured) and what it became on the machine that ran it.
 """
 
 from __future__ import annotations
@@ -91,5 +93,21 @@ def write_run_json(out_dir, record: dict, resumed: dict | None = None) -> Path:
             {"command": record["command"], "started": record["started"], "git": record["git"], **resumed}
         )
         record = existing
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    return path
+
+
+def record_precision(out_dir, precision: dict) -> Path:
+    """Add ``"precision"`` (:func:`hypliloc.precision.precision_record`) to ``out_dir/run.json``: at its top level,
+    or when the run has been resumed, to its latest ``"resumes"`` entry (a resume decides again on its machine).
+
+    Raises:
+        FileNotFoundError: there is no run.json in ``out_dir`` yet (:func:`write_run_json` first).
+    """
+    path = Path(out_dir) / "run.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no run.json to record the precision in")
+    record = json.loads(path.read_text())
+    (record["resumes"][-1] if record.get("resumes") else record)["precision"] = precision
     path.write_text(json.dumps(record, indent=2) + "\n")
     return path
