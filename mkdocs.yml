@@ -20,6 +20,7 @@ nav:
   - "HypLiLoc simulator": simulator.md
   - "HypLiLoc results": results.md
   - "Reproducing on Oxford": reproduce-oxford.md
+  - "Device check (CUDA)": device-check.md
 validation:
   links:
     # The pages are read on GitHub too, and cite the code by relative links out of docs/ (e.g.

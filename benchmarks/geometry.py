@@ -9,12 +9,14 @@ One run measures three tables and prints them as markdown (and writes them with 
    and after ``expmap0`` of a huge tangent vector, per dtype, measured by mpmath on the returned coordinates.
 3. Speed: forward + backward (``out.sum().backward()``) of mobius_add, expmap, expmap0, logmap0 and dist on
    262,144 x 64 float32 points, hypgeo.PoincareBall and geoopt.PoincareBall alternating in one process; median
-   of ``--repeats`` runs after two warm-up calls, and the ratio geoopt / hypgeo.
+   of ``--repeats`` runs after two warm-up calls, and the ratio geoopt / hypgeo. ``--device`` (e.g. ``cuda``) and
+   ``--speed-dtype bfloat16`` move this table's points and balls to another device and dtype (on CUDA each timed
+   call is bracketed by ``torch.cuda.synchronize``); the accuracy and range tables stay on the CPU.
 
 Usage::
 
     python benchmarks/geometry.py [--out runs/demo/geometry.md] [--quick] [--repeats N] [--threads N]
-                                  [--docs docs/numerics.md]
+                                  [--docs docs/numerics.md] [--device cuda] [--speed-dtype bfloat16]
 
 ``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing). ``--docs PATH`` also writes the report
 into ``PATH`` between the markers ``<!-- geometry-threads-N:begin -->`` and ``<!-- geometry-threads-N:end -->``,
@@ -63,6 +65,8 @@ class BenchConfig:
     repeats: int = 5
     seed: int = 0
     mp_digits: int = 60
+    device: str = "cpu"  # of the speed table
+    speed_dtype: str = "float32"  # of the speed table's points (and geoopt's curvature): float32 or bfloat16
 
 
 PRESETS = {
@@ -212,16 +216,22 @@ def _speed_call(ball, op: str, t: dict[str, torch.Tensor]) -> Callable[[], torch
 def _time_forward_backward(fn: Callable[[], torch.Tensor], leaves: Sequence[torch.Tensor]) -> float:
     for leaf in leaves:
         leaf.grad = None
+    cuda = leaves[0].device.type == "cuda"
+    if cuda:  # CUDA kernels run asynchronously: time from an idle device to the end of the backward kernels
+        torch.cuda.synchronize(leaves[0].device)
     start = time.perf_counter()
     fn().sum().backward()
+    if cuda:
+        torch.cuda.synchronize(leaves[0].device)
     return time.perf_counter() - start
 
 
 def speed_table(cfg: BenchConfig) -> list[dict]:
     """Median forward+backward seconds per op and library; the libraries alternate within every repeat so both
     see the same machine load."""
-    balls = make_balls(torch.float32)
-    inputs = {k: v.requires_grad_(True) for k, v in _speed_inputs(cfg).items()}
+    dtype = getattr(torch, cfg.speed_dtype)
+    balls = {lib: ball.to(cfg.device) for lib, ball in make_balls(dtype).items()}
+    inputs = {k: v.to(cfg.device, dtype).requires_grad_(True) for k, v in _speed_inputs(cfg).items()}
     leaves = list(inputs.values())
     rows = []
     for op in SPEED_OPS:
@@ -269,8 +279,9 @@ def render(
         lines.append(f"| {row['dtype']} | {row['library']} | {row['projx']:.2f} | {row['expmap0']:.2f} |")
     lines += [
         "",
-        f"## Speed (forward + backward, {cfg.speed_rows:,} x {cfg.speed_dim} float32, "
-        f"median of {cfg.repeats} after {WARMUP} warm-up calls, same process)",
+        f"## Speed (forward + backward, {cfg.speed_rows:,} x {cfg.speed_dim} {cfg.speed_dtype}"
+        + ("" if cfg.device == "cpu" else f" on {cfg.device}")
+        + f", median of {cfg.repeats} after {WARMUP} warm-up calls, same process)",
         "",
         "| op | geoopt ms | hypgeo ms | geoopt / hypgeo |",
         "|---|---|---|---|",
@@ -285,7 +296,7 @@ def render(
 def run(cfg: BenchConfig, command: str) -> str:
     """Measure all three tables and return the markdown report."""
     started = timing_cli.now()
-    machine = timing_cli.machine(geoopt, hypgeo)
+    machine = timing_cli.machine(geoopt, hypgeo, device=torch.device(cfg.device))
     return render(cfg, accuracy_table(cfg), range_table(cfg), speed_table(cfg), command, started, machine)
 
 
@@ -300,8 +311,18 @@ def main(argv: Sequence[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     timing_cli.add_options(parser, repeats_help="speed repeats (median reported); default 5 (2 with --quick)")
     parser.add_argument("--docs", type=Path, help="also write the report between this file's markers for the thread count")
+    parser.add_argument("--device", default="cpu", help="torch device of the speed table, e.g. cuda (default cpu)")
+    parser.add_argument("--speed-dtype", default="float32", choices=("float32", "bfloat16"),
+                        help="dtype of the speed table's points (default float32)")
     args = timing_cli.parse(parser, argv)
-    report = timing_cli.publish(run(timing_cli.preset(PRESETS, args), timing_cli.command(__file__, argv)), args.out)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as err:
+        parser.error(f"--device: {' '.join(str(err).split())}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        parser.error(f"--device {args.device}: torch.cuda.is_available() is False")
+    cfg = dataclasses.replace(timing_cli.preset(PRESETS, args), device=args.device, speed_dtype=args.speed_dtype)
+    report = timing_cli.publish(run(cfg, timing_cli.command(__file__, argv)), args.out)
     if args.docs is not None:
         write_into_docs(args.docs, report, torch.get_num_threads())
     return report
