@@ -6,7 +6,8 @@ Parts (``--parts``, a comma list; default all four, run in this order):
   backward on the GPU against the CPU, the ops off the CPU, the training command's device error);
 * ``geometry``: ``benchmarks/geometry.py --device cuda``, its speed table (hypgeo beside geoopt, forward +
   backward) once in float32 and once in bfloat16 (``--speed-dtype``); the accuracy and range tables stay on the CPU;
-* ``bench``: ``hypliloc bench --json --device cuda`` of the ``paper`` and ``tiny`` presets, float32 and ``--bf16``;
+* ``bench``: ``hypliloc bench --json --device cuda`` of the ``paper`` and ``tiny`` presets, float32 (``--amp none``:
+  bench's default ``auto`` would pick bfloat16 on a GPU that has it) and bfloat16 (``--amp bf16``);
 * ``train``: ``hypliloc simulate`` of a small city (``--sim-preset``, default ``small``) under ``--work``, then
   ``hypliloc train`` of the ``tiny`` preset for 2 epochs on it on the GPU (one process; preprocessing included).
 
@@ -155,8 +156,8 @@ def plan(part: str, device: str, work: Path, sim_preset: str, python: str = sys.
         sizes = ["--runs", "2", "--warmup", "1"] if cpu else []
         # the paper preset's forward costs several times the tiny one's
         return [Step([python, "-m", "hypliloc", "bench", "--preset", preset, "--device", device, "--json", *sizes,
-                      *(["--bf16"] if bf16 else [])], weight=2.0 if preset == "paper" else 1.0, read=_bench_json)
-                for preset in BENCH_PRESETS[device] for bf16 in (False, True)]
+                      "--amp", amp], weight=2.0 if preset == "paper" else 1.0, read=_bench_json)
+                for preset in BENCH_PRESETS[device] for amp in ("none", "bf16")]
     if part == "train":
         sim = work / "sim"
         simulate = [python, "-m", "hypliloc", "simulate", "--out", str(sim), "--preset", sim_preset, "--overwrite",

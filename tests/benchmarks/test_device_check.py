@@ -211,7 +211,8 @@ def test_allow_cpu_runs_the_tests_part_for_real(dc, no_cuda, tmp_path):
 
 def test_the_commands_are_ones_their_scripts_accept(dc, tmp_path):
     """Every hypliloc command of the CUDA plan parses with hypliloc's own parser, and names the device; bench
-    covers paper and tiny in float32 and bf16; train runs the tiny preset 2 epochs on the simulated city."""
+    covers paper and tiny in float32 and bf16, each named; train runs the tiny preset 2 epochs on the simulated
+    city."""
     from hypliloc.cli import build_parser
 
     for part in ("bench", "train"):
@@ -219,10 +220,12 @@ def test_the_commands_are_ones_their_scripts_accept(dc, tmp_path):
             command = step.argv[3]
             args = build_parser(only=command).parse_args(step.argv[3:])
             assert getattr(args, "device", "cuda") == "cuda"
-    bench = [step.argv for step in dc.plan("bench", "cuda", tmp_path, "small")]
-    assert sorted((a[a.index("--preset") + 1], "--bf16" in a) for a in bench) == [
-        ("paper", False), ("paper", True), ("tiny", False), ("tiny", True)]
-    assert all("--json" in a for a in bench)
+    bench = [build_parser(only="bench").parse_args(step.argv[3:])
+             for step in dc.plan("bench", "cuda", tmp_path, "small")]
+    # float32 named as such: bench's default (auto) would choose bfloat16 on a GPU that computes it
+    assert sorted((a.preset, a.amp) for a in bench) == [("paper", "bf16"), ("paper", "none"), ("tiny", "bf16"),
+                                                        ("tiny", "none")]
+    assert all(a.json for a in bench)
     simulate, train = (step.argv for step in dc.plan("train", "cuda", tmp_path, "small"))
     assert simulate[simulate.index("--preset") + 1] == "small"
     assert train[train.index("--preset") + 1] == "tiny" and train[train.index("--epochs") + 1] == "2"
