@@ -4,9 +4,13 @@ Each variant trains the same network (fresh copy, same seed) on the same real ba
 steps; variants take turns, ``--rounds`` times, so a machine whose load changes meanwhile slows them alike. Printed
 per variant: the median step time and samples/s, and the ratio to the first variant. Variants:
 
-* ``fp32``: float32, as ``hypliloc train`` runs by default;
+* ``fp32``: float32, as ``hypliloc train`` runs where bfloat16 is not native (``amp="auto"``): the network as
+  ``build_model`` gives it (ResNet trunks in channels-last layout, :mod:`hypliloc.model.speedups`) and the fused
+  Adam of :func:`hypliloc.train.make_optimizer`;
+* ``fp32-nchw``: fp32 with the ResNet trunks turned back into plain ``ResNet`` in the default (NCHW) layout;
+* ``fp32-adam-loop``: fp32 with ``torch.optim.Adam``'s per-parameter loop instead of its fused kernel;
 * ``bf16``: ``torch.autocast("cpu", dtype=torch.bfloat16)`` around the forward pass (``--amp bf16``);
-* ``bf16+cl``: bf16 with the images and the network in channels-last memory format;
+* ``bf16+cl``: bf16 with the images and the whole network in channels-last memory format;
 * ``prefix``: fp32 with ``sampling="prefix"`` (the first K points as centroids instead of farthest point sampling;
   with the training augmentation's random point order that is random sampling);
 * ``bf16+prefix``: both;
@@ -15,7 +19,9 @@ per variant: the median step time and samples/s, and the ratio to the first vari
   eager). Its warm-up step is the compilation: printed as "first step", compiled into an empty inductor cache (a
   fresh temporary ``TORCHINDUCTOR_CACHE_DIR``, as on a new machine) unless ``--warm-cache``.
 
-``--threads`` sets torch's intra-op threads for all of them.
+``--threads`` sets torch's intra-op threads for all of them. Each step's CPU time is measured beside its wall time
+(with one thread it is the work itself, which other jobs on the machine change less); the header names the CPU
+(model, ATen capability, whether bfloat16 is native) and the thread count.
 
 ``python benchmarks/train_speed.py --cache CACHE [--preset tiny] [--batch 16] [--threads 1] [--steps 6 --rounds 3]
 [--variants ...] [--warm-cache]``
@@ -31,12 +37,29 @@ import time
 
 import torch
 
+from hypliloc.config import TrainConfig
 from hypliloc.data.dataset import LidarPoseDataset
 from hypliloc.loss import PoseLoss
 from hypliloc.model import build_model
+from hypliloc.model.resnet import ResNet
+from hypliloc.model.speedups import ChannelsLastResNet
+from hypliloc.precision import bf16_native
+from hypliloc.provenance import cpu_model
+from hypliloc.train import make_optimizer
+
+
+def plain_trunks(model: torch.nn.Module) -> torch.nn.Module:
+    """Undo the channels-last trunks of :func:`hypliloc.model.speedups.apply`: plain ``ResNet`` in NCHW layout."""
+    for module in model.modules():
+        if type(module) is ChannelsLastResNet:
+            module.__class__ = ResNet
+            module.to(memory_format=torch.contiguous_format)
+    return model
 
 VARIANTS = {
     "fp32": dict(amp=False, channels_last=False, model={}),
+    "fp32-nchw": dict(amp=False, channels_last=False, model={}, nchw=True),
+    "fp32-adam-loop": dict(amp=False, channels_last=False, model={}, adam_loop=True),
     "bf16": dict(amp=True, channels_last=False, model={}),
     "bf16+cl": dict(amp=True, channels_last=True, model={}),
     "prefix": dict(amp=False, channels_last=False, model={"sampling": "prefix"}),
@@ -75,12 +98,18 @@ def main() -> None:
         v = VARIANTS[name]
         torch.manual_seed(0)
         model = build_model(args.preset, **v["model"])
+        if v.get("nchw"):
+            plain_trunks(model)
         if v["channels_last"]:
             model = model.to(memory_format=torch.channels_last)
         if v.get("compile"):
             model = torch.compile(model)
         loss_fn = PoseLoss(0.0, 0.0)
-        opt = torch.optim.Adam([*model.parameters(), *loss_fn.parameters()], lr=1e-3)
+        params = [*model.parameters(), *loss_fn.parameters()]
+        if v.get("adam_loop"):
+            opt = torch.optim.Adam(params, lr=1e-3, foreach=False)
+        else:
+            opt = make_optimizer(params, TrainConfig(lr=1e-3, weight_decay=0.0))
         runners[name] = (model, loss_fn, opt, v)
 
     def step(name: str, batch: dict) -> None:
@@ -101,20 +130,28 @@ def main() -> None:
         step(name, batches[0])
         first_step[name] = time.perf_counter() - t0
     times: dict[str, list[float]] = {name: [] for name in runners}
+    cpu: dict[str, list[float]] = {name: [] for name in runners}
     for _ in range(args.rounds):
         for name in runners:
             for batch in batches:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 step(name, batch)
                 times[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
 
     first = statistics.median(times[args.variants[0]])
-    print(f"{args.preset}, batch {args.batch}, {args.threads} thread(s), {args.rounds} x {args.steps} steps per variant\n")
-    print("| variant | median step (s) | samples/s | speed vs " + args.variants[0] + " | first step (s) |")
-    print("|---|---|---|---|---|")
+    first_cpu = statistics.median(cpu[args.variants[0]])
+    native, why = bf16_native("cpu")
+    print(f"{args.preset}, batch {args.batch}, {args.threads} thread(s), {args.rounds} x {args.steps} steps per variant, "
+          f"torch {torch.__version__}, on {cpu_model()} (ATen {torch.backends.cpu.get_cpu_capability()}; bfloat16 "
+          f"native: {'yes' if native else 'no'}: {why})\n")
+    print(f"| variant | median step (s) | samples/s | speed vs {args.variants[0]} | median step CPU (s) | CPU time vs "
+          f"{args.variants[0]} | first step (s) |")
+    print("|---|---|---|---|---|---|---|")
     for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"| {name} | {med:.3f} | {args.batch / med:.1f} | {first / med:.2f}x | {first_step[name]:.1f} |")
+        med, med_cpu = statistics.median(ts), statistics.median(cpu[name])
+        print(f"| {name} | {med:.3f} | {args.batch / med:.1f} | {first / med:.2f}x | {med_cpu:.3f} | "
+              f"{first_cpu / med_cpu:.2f}x | {first_step[name]:.1f} |")
 
 
 if __name__ == "__main__":

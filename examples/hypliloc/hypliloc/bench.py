@@ -25,7 +25,7 @@ Precision: ``--amp auto`` (the default) is bfloat16 autocast where the device co
 float32 elsewhere (:func:`hypliloc.precision.resolve_amp`); ``--amp none`` is float32, ``--amp bf16`` (or its
 shorthand ``--bf16``) bfloat16 wherever it runs. The decision is printed on stderr and kept in the result
 (``"precision"``, ``"bf16"``). Each result names the machine it was measured on: ``cpu_model``
-(``/proc/cpuinfo``'s "model name", else ``platform.processor()``), ``cpu_capability``
+(:func:`hypliloc.provenance.cpu_model`), ``cpu_capability``
 (``torch.backends.cpu.get_cpu_capability()``, the ATen kernels in use), ``threads``, and ``bf16_native`` with
 ``bf16_native_reason`` (:func:`hypliloc.precision.bf16_native`); bfloat16 asked for where it is not native prints
 one warning line with the slowdown measured on such a CPU. ``--device`` is ``cpu``, ``cuda`` or ``cuda:K``; a CUDA
@@ -39,7 +39,6 @@ import contextlib
 import json
 import math
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -51,6 +50,7 @@ import torch
 from hypliloc.config import AMP_MODES
 from hypliloc.distributed import resolve_device
 from hypliloc.precision import announce, bf16_native, precision_record
+from hypliloc.provenance import cpu_model
 
 
 def _status_kb(field: str) -> int | None:
@@ -70,18 +70,6 @@ def _reset_peak_rss() -> bool:
         return True
     except OSError:
         return False
-
-
-def cpu_model() -> str:
-    """The CPU's name: the first "model name" of ``/proc/cpuinfo``, else ``platform.processor()``, else
-    "unknown"."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def inference_context(device_type: str, bf16: bool) -> contextlib.ExitStack:

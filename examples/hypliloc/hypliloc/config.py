@@ -8,7 +8,7 @@ Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
   schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 11 epochs (validated every 2), global batch
+* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 8 epochs (validated every 2), global batch
   32 over two local processes of one intra-op thread each (``processes=2``, :mod:`hypliloc.launch`; data loaded in
   the training processes), Adam lr 1e-3 without weight decay, cosine schedule, bfloat16 autocast where the machine
   computes it natively and float32 elsewhere (``amp="auto"``, :mod:`hypliloc.precision`), the loss's
@@ -149,7 +149,7 @@ PRESETS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(
         model="tiny",
         preprocess={"sampling": "random"},
-        epochs=11,
+        epochs=8,
         batch_size=32,
         lr=1e-3,
         weight_decay=0.0,

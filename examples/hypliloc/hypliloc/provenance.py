@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -63,6 +64,28 @@ def cache_identity(cache) -> dict:
             "dataset": settings.get("dataset"), "preprocess": settings.get("config")}
 
 
+def cpu_model() -> str:
+    """The CPU's name: the first "model name" of ``/proc/cpuinfo``, else ``platform.processor()``, else
+    "unknown"."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine() -> dict:
+    """What a time was measured on: ``{"cpu_model", "cpu_capability", "cores", "threads"}``: the CPU's name
+    (:func:`cpu_model`), the ATen kernels in use (``torch.backends.cpu.get_cpu_capability()``: ``AVX2``,
+    ``AVX512``, ...; ``ATEN_CPU_CAPABILITY`` lowers it), ``os.cpu_count()`` and torch's intra-op threads."""
+    import torch
+
+    return {"cpu_model": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cores": os.cpu_count(), "threads": torch.get_num_threads()}
+
+
 def now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
@@ -78,6 +101,7 @@ def run_record(command: list[str] | None, device, cache, configs: dict) -> dict:
         "versions": versions(),
         "host": platform.node(),
         "device": str(device),
+        "machine": machine(),
         "data": {k: data[k] for k in ("cache", "cache_key", "root", "dataset")},
         "configs": {**configs, "preprocess": data["preprocess"]},
     }

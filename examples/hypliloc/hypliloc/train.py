@@ -9,7 +9,7 @@ validation mean translation error. The output directory holds::
     config.json   the TrainConfig of the run
     config.toml   the same, with the cache, as a file for ``--config`` (hypliloc.configfile)
     run.json      provenance: command line, git commit, versions, device, data and cache key, resolved configs
-                  (hypliloc.provenance), plus one entry per resume
+                  (hypliloc.provenance), the autocast precision decided, plus one entry per resume
     log.jsonl     one JSON object per epoch: train loss terms, samples/s, lr, validation errors
     learning_curve.png  validation errors per validated epoch and the training loss (after every validation)
     steps.csv     one row per optimiser step: loss terms, lr, samples/s (hypliloc.scalars)
@@ -23,6 +23,12 @@ validation mean translation error. The output directory holds::
 One line per epoch (loss, samples/s, validation errors, ETA) goes to stderr whether or not progress bars are shown.
 A training split smaller than ``batch_size`` trains with full batches of its size (rounded down to a multiple of
 the process count; :func:`effective_batch_size`), said on stderr and recorded in run.json.
+
+Precision: ``amp="auto"`` is decided in :func:`setup` before the model is built, for the device the run uses
+(:mod:`hypliloc.precision`: bfloat16 autocast where that device computes bfloat16 natively, float32 elsewhere).
+Rank 0 prints the decision and its reason once (with a warning for ``amp="bf16"`` where bfloat16 is emulated) and
+records it in run.json (``"precision"``); every process computes in rank 0's precision. config.json keeps what was
+asked for (``"auto"``), so a resume decides again on the machine it runs on (recorded in its ``"resumes"`` entry).
 
 Optimisation (paper Sec. 4.1): Adam on the network *and* the loss's learnable weights ``s_x, s_q``, weight decay
 ``weight_decay`` on all of them, StepLR / cosine / constant learning rate stepped per epoch. ``batch_size`` is the
@@ -58,6 +64,8 @@ from hypliloc.config import TrainConfig, add_config_arguments, config_from_args
 from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import DistInfo, env_local_rank, env_world_size, resolve_device, setup_distributed
 from hypliloc.inputs import batch_to, check_cache_fits, model_inputs, model_modalities
+from hypliloc.precision import announce, precision_record
+from hypliloc.provenance import record_precision
 from hypliloc.samplers import SkipSampler, WeightedShardSampler, epoch_generator, turn_weights
 from hypliloc.scalars import ScalarLog
 
@@ -77,10 +85,13 @@ class TrainStep(nn.Module):
     """``(batch) -> (loss, logs)``: the network's forward and the pose loss, under optional bf16 autocast.
 
     ``batch`` holds ``points: (B, N, 3)``, ``image: (B, C, H, W)`` (optional ``bev``), targets ``t, q: (B, 3)``.
-    The loss is computed in float32 on float32 copies of the outputs.
+    The loss is computed in float32 on float32 copies of the outputs. ``amp`` is a decided mode, ``"bf16"`` or
+    ``"none"`` (``"auto"`` is resolved first: :func:`hypliloc.precision.resolve_amp`).
     """
 
     def __init__(self, model: nn.Module, loss_fn: nn.Module, amp: str = "none"):
+        if amp not in ("none", "bf16"):
+            raise ValueError(f"TrainStep needs amp 'none' or 'bf16', got {amp!r} (resolve 'auto' first)")
         super().__init__()
         self.model = model
         self.loss_fn = loss_fn
@@ -137,7 +148,10 @@ def pose_stats(dataset) -> PoseStats:
 
 
 def make_optimizer(params, config: TrainConfig) -> torch.optim.Optimizer:
-    return torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
+    """Adam (paper Sec. 4.1) in its fused form: one kernel over all the parameters per step, the same update as
+    the per-parameter loop up to float rounding (the tiny preset's optimiser step: see docs/hypliloc.md, "Where the
+    training step's time goes")."""
+    return torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay, fused=True)
 
 
 def make_scheduler(optimizer, config: TrainConfig):
@@ -317,8 +331,10 @@ def train(
 
 def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss_fn, datasets, validate,
           overwrite: bool, command) -> Run:
-    """Device and process group, the seeds, the data, model, loss, optimiser and scheduler (restored from
-    ``last.pt`` on ``resume``), the start-up files of the run directory (rank 0) and the epoch sampler."""
+    """Device and process group, the seeds, the precision (``config.amp`` decided for this device before the model
+    is built; rank 0's is used by every process), the data, model, loss, optimiser and scheduler (restored from
+    ``last.pt`` on ``resume``), the start-up files of the run directory and the precision line (rank 0) and the
+    epoch sampler."""
     if config.threads:
         torch.set_num_threads(config.threads)
     device = resolve_device(config.device, env_local_rank())
@@ -338,6 +354,11 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
         if not Path(data).exists():
             raise FileNotFoundError(f"preprocessed cache not found: {data}")
         check_cache_fits(data, config.model, config.model_overrides)
+    precision = precision_record(config.amp, device)
+    if info.enabled:  # one precision for all: the one rank 0 prints and records
+        box = [precision]
+        dist.broadcast_object_list(box, src=0)
+        precision = box[0]
     if model is None:
         model = build_model_from_config(config)
     if loss_fn is None:
@@ -353,7 +374,7 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
     if validate is None:
         from hypliloc.evaluate import validate
 
-    step_module = TrainStep(model, loss_fn, amp=config.amp).to(device)
+    step_module = TrainStep(model, loss_fn, amp=precision["resolved"]).to(device)
     optimizer = make_optimizer(step_module.parameters(), config)
     scheduler = make_scheduler(optimizer, config)
     run = Run(config=config, out_dir=out_dir, device=device, info=info, step_module=step_module, net=step_module,
@@ -374,12 +395,14 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
                   + f", step {point.step}; continuing at {where}", file=sys.stderr, flush=True)
 
     if info.is_main:
+        announce(precision)  # after every check, so a user error stays the only line
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
         rundir.write_resolved_config(out_dir, config, data)
         resumed = {"epoch": run.start_epoch, "batch": run.start_batch, "step": run.global_step} if resume else None
         rundir.write_provenance(out_dir, config, command, device, run.identity["cache"], batch_size,
                                 info.world_size, resumed=resumed)
+        record_precision(out_dir, precision)
         rundir.truncate_log(run.log_path, run.start_epoch)
         run.scalars = ScalarLog(out_dir, resume_step=run.global_step, resume_epoch=run.start_epoch)
 

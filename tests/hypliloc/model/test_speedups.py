@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from hypliloc.model import build_model, speedups
 from hypliloc.model.resnet import BasicBlock, ResNet, resnet18
-from hypliloc.model.speedups import ChannelsLastMaxPool2d, TrimmedConv2d, live_taps
+from hypliloc.model.speedups import ChannelsLastResNet, TrimmedConv2d, live_taps
 
 
 # -- TrimmedConv2d: the kernel taps that only meet the zero padding are left out --------------------------------
@@ -123,7 +123,7 @@ def test_resnet_state_dict_keys_are_those_of_plain_convolutions():
 
 
 def test_resnet_inference_path_equals_the_autograd_path():
-    # inference: trimmed kernels cached, max-pool in channels-last; with autograd: sliced kernels, plain max-pool
+    # inference: trimmed kernels cached; with autograd: sliced kernels (both in channels-last layout)
     torch.manual_seed(0)
     net = speedups.apply(resnet18(in_channels=1, width=8)).eval()
     x = torch.randn(2, 1, 32, 720)
@@ -143,27 +143,45 @@ def test_trimmed_block_compiles_fullgraph():
         torch.testing.assert_close(compiled(x), block(x))
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("shape", [(32, 360), (17, 45), (2, 64), (1, 33)])
-def test_applied_speedups_compute_the_plain_resnet(shape):
-    """The same weights give the same outputs and gradients, in training and at inference."""
+def test_applied_speedups_compute_the_plain_resnet(shape, dtype):
+    """The same weights give the same outputs and gradients, in training and at inference.
+
+    In float64 to 1e-10 of the outputs' scale (for the gradients, of the largest gradient): the same function. In
+    float32 (the kernels training runs) to 100 float32 epsilons of that scale: the channels-last kernels and the trimmed sums round in another
+    order, and batch norm over two samples in training mode magnifies it."""
     torch.manual_seed(0)
-    plain = ResNet((1, 1, 1, 1), in_channels=1, width=8)
+    plain = ResNet((1, 1, 1, 1), in_channels=1, width=8).to(dtype)
     fast = speedups.apply(copy.deepcopy(plain))
     assert set(fast.state_dict()) == set(plain.state_dict())
-    assert isinstance(fast.maxpool, ChannelsLastMaxPool2d) and isinstance(fast.layer4[0].conv1, TrimmedConv2d)
-    assert type(plain.layer4[0].conv1) is torch.nn.Conv2d and type(plain.maxpool) is torch.nn.MaxPool2d
-    x = torch.randn(2, 1, *shape)
+    assert type(fast) is ChannelsLastResNet and isinstance(fast.layer4[0].conv1, TrimmedConv2d)
+    assert fast.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    assert type(plain) is ResNet and type(plain.layer4[0].conv1) is torch.nn.Conv2d
+    assert plain.conv1.weight.is_contiguous()
+    rel = 1e-10 if dtype == torch.float64 else 100 * torch.finfo(torch.float32).eps
+
+    def close(a, b, scale, msg=None):
+        torch.testing.assert_close(a, b, rtol=rel, atol=rel * scale, msg=msg)
+
+    x = torch.randn(2, 1, *shape, dtype=dtype)
     y_plain, y_fast = plain(x), fast(x)
-    torch.testing.assert_close(y_fast, y_plain, rtol=1e-5, atol=1e-5)
+    close(y_fast, y_plain, float(y_plain.detach().abs().max()))
     y_plain.square().sum().backward()
     y_fast.square().sum().backward()
+    grad_scale = max(float(p.grad.abs().max()) for p in plain.parameters())  # the backward's rounding is of this size
     for (name, a), b in zip(fast.named_parameters(), plain.parameters()):
-        torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-4, msg=name)
+        close(a.grad, b.grad, grad_scale, msg=name)
     plain.eval(), fast.eval()
     with torch.inference_mode():
-        torch.testing.assert_close(fast(x), plain(x), rtol=1e-5, atol=1e-5)
-        pooled = torch.randn(2, 8, *shape)
-        assert torch.equal(fast.maxpool(pooled), plain.maxpool(pooled))  # a max is exact
+        y = plain(x)
+        close(fast(x), y, float(y.abs().max()))
+    # the state dict of one loads into the other, either way, keeping each one's layout
+    fast.load_state_dict(plain.state_dict())
+    plain.load_state_dict(fast.state_dict())
+    assert fast.conv1.weight.is_contiguous(memory_format=torch.channels_last) and plain.conv1.weight.is_contiguous()
+    with pytest.raises(ValueError, match=r"\(B, 1, H, W\)"):
+        fast(torch.randn(1, *shape, dtype=dtype))
 
 
 def test_the_network_carries_the_speedups_and_plain_weights_load():

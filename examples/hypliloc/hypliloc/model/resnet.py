@@ -3,7 +3,7 @@
 Written for this project in the layout of torchvision's ``resnet.py`` (a block class, a network class, small
 builders) and with the same parameter names, so an ImageNet state dict saved by torchvision loads with
 :func:`load_imagenet_weights`. ``in_channels`` defaults to 1 (the range image); the output stride is 32. The
-CPU speed-ups the HypLiLoc network applies to it (trimmed kernels, a channels-last max-pool) are in
+CPU speed-ups the HypLiLoc network applies to it (trimmed kernels, channels-last layout) are in
 :mod:`hypliloc.model.speedups`.
 
 Shapes: ``x: (B, in_channels, H, W) -> (B, 8 * width, H', W')`` with ``(H', W') = output_size(H, W)``.

@@ -1,11 +1,12 @@
 """CPU speed-ups of the ResNet trunks that compute the same function: kernels trimmed to the taps that meet data,
-and the max-pool run in channels-last layout at inference.
+and the trunks run in channels-last layout.
 
 :func:`apply` turns every 3x3 convolution of a :class:`hypliloc.model.resnet.BasicBlock` into a
-:class:`TrimmedConv2d` and every ``nn.MaxPool2d`` into a :class:`ChannelsLastMaxPool2d`, in place: the same
-parameters, state dict keys and initialisation, so a checkpoint loads either way and the outputs agree up to float
-rounding (the trimmed sums lose only zero terms; a max is exact). :class:`hypliloc.model.HypLiLoc` applies it to
-itself, so training and evaluation run the fast forms; a bare ``ResNet`` is the plain network.
+:class:`TrimmedConv2d` and every :class:`hypliloc.model.resnet.ResNet` into a :class:`ChannelsLastResNet`, in
+place: the same parameters, state dict keys and initialisation, so a checkpoint loads either way and the outputs
+agree up to float rounding (the trimmed sums lose only zero terms; the channels-last kernels sum in another
+order). :class:`hypliloc.model.HypLiLoc` applies it to itself, so training and evaluation run the fast forms; a
+bare ``ResNet`` is the plain network.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import functools
 import torch
 from torch import nn
 
-__all__ = ["live_taps", "TrimmedConv2d", "ChannelsLastMaxPool2d", "apply"]
+from hypliloc.model.resnet import BasicBlock, ResNet
+
+__all__ = ["live_taps", "TrimmedConv2d", "ChannelsLastResNet", "apply"]
 
 
 def live_taps(size: int, kernel: int, stride: int, padding: int, dilation: int) -> tuple[int, int, int] | None:
@@ -114,33 +117,35 @@ def _memory_format(w: torch.Tensor) -> torch.memory_format:
     return torch.contiguous_format
 
 
-class ChannelsLastMaxPool2d(nn.MaxPool2d):
-    """``nn.MaxPool2d`` that, on the CPU without autograd recording, pools a contiguous input in channels-last
-    layout and returns it contiguous again: ATen's CPU max-pool vectorises over channels only in that layout,
-    about 5x faster on the ResNet stem's maps, layout changes included (slower in training, so not there). A max
-    is exact: the output is the plain pool's, bit for bit.
+class ChannelsLastResNet(ResNet):
+    """:class:`hypliloc.model.resnet.ResNet` computed in channels-last layout: the input is made channels-last and
+    the weights are kept so (:func:`apply` converts them), so the convolutions, batch norms and the stem's max-pool
+    run oneDNN's and ATen's channels-last CPU kernels, which vectorise over channels: ATen's CPU max-pool does so
+    only in this layout, and the stem's single-channel 7x7 convolution's backward is several times faster in it.
+    The output is a channels-last tensor of the plain trunk's shape and values (up to float rounding).
 
-    Shapes: as ``nn.MaxPool2d``, ``(B, C, H, W) -> (B, C, H', W')``.
+    Measured with ``benchmarks/train_speed.py`` (docs/hypliloc.md, "Where the training step's time goes").
+
+    Shapes: as ``ResNet``, ``(B, C_in, H, W) -> (B, C_out, H', W')``.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.device.type == "cpu" and not (torch.is_grad_enabled() and x.requires_grad) and x.is_contiguous():
-            return super().forward(x.contiguous(memory_format=torch.channels_last)).contiguous()
+        if x.dim() == 4:  # anything else is refused by ResNet.forward, naming the shape
+            x = x.contiguous(memory_format=torch.channels_last)
         return super().forward(x)
 
 
 def apply(model: nn.Module) -> nn.Module:
     """Swap, in place, the 3x3 convolutions of every ``BasicBlock`` of ``model`` for :class:`TrimmedConv2d` and
-    every ``nn.MaxPool2d`` for :class:`ChannelsLastMaxPool2d` (the class alone changes: the parameters, buffers
-    and their values stay); returns ``model``."""
-    from hypliloc.model.resnet import BasicBlock
-
-    for module in model.modules():
+    every ``ResNet`` for :class:`ChannelsLastResNet` with its weights made channels-last (the classes and the
+    weights' strides change: the parameters, buffers and their values stay); returns ``model``."""
+    for module in list(model.modules()):
         if isinstance(module, BasicBlock):
             for conv in (module.conv1, module.conv2):
                 if type(conv) is nn.Conv2d:
                     conv.__class__ = TrimmedConv2d
                     conv._trimmed = None
-        elif type(module) is nn.MaxPool2d:
-            module.__class__ = ChannelsLastMaxPool2d
+        if type(module) is ResNet:
+            module.__class__ = ChannelsLastResNet
+            module.to(memory_format=torch.channels_last)
     return model

@@ -1,0 +1,151 @@
+"""The small committed record of a finished run, which a number in the docs comes from.
+
+A record is a directory (under ``docs/runs/<study>/<run>/`` of the repository) holding, for the demo
+(:func:`write_demo_record`)::
+
+    metrics.json   the evaluation of best.pt on the test runs (hypliloc.evaluate), every head included
+    run.json       the training's provenance (hypliloc.provenance: commit, versions, machine, precision, configs)
+    epochs.csv     one row per epoch: the training loss terms, samples/s, the validation errors
+    config.toml    the training configuration as resolved, a file for ``hypliloc train --config``
+    timings.json   the demo's seconds per step, and the wall seconds of the install and of ``make demo``
+                   when a fresh-clone script measured them (benchmarks/fresh_demo.sh)
+    record.json    the summary the docs quote: the machine, the seconds, the test errors of every head and
+                   of the baselines
+
+Never a checkpoint. Paths inside the copied files are made relative to the run's root (the clone the run was made
+in), so no record names a directory of the machine it ran on: an absolute path outside that root keeps only its
+last two parts, behind ``.../``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["relative_paths", "write_demo_record", "DEMO_FILES"]
+
+#: record file name -> where it lies in the demo's output directory
+DEMO_FILES = {
+    "metrics.json": "metrics.json",
+    "run.json": "train/run.json",
+    "epochs.csv": "train/epochs.csv",
+    "config.toml": "train/config.toml",
+    "timings.json": "timings.json",
+}
+
+
+def relative_paths(value, root: Path):
+    """``value`` (JSON data) with every string that is an absolute path made relative to ``root`` (``"."`` for the
+    root itself); absolute paths elsewhere become ``".../PARENT/NAME"``. Other strings are kept."""
+    if isinstance(value, dict):
+        return {k: relative_paths(v, root) for k, v in value.items()}
+    if isinstance(value, list):
+        return [relative_paths(v, root) for v in value]
+    if isinstance(value, str) and value.startswith("/"):
+        path = Path(value)
+        try:
+            return str(path.relative_to(root)) or "."
+        except ValueError:
+            return ".../" + "/".join(path.parts[-2:])
+    return value
+
+
+def _relative_text(text: str, root: Path) -> str:
+    """A text file's absolute mentions of ``root`` made relative (config.toml names its cache)."""
+    return text.replace(str(root) + "/", "").replace(str(root), ".")
+
+
+def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: dict | None = None) -> dict:
+    """Copy the record of the demo in ``demo_out`` (``python -m hypliloc.demo --out DEMO_OUT``) into ``dest`` and
+    write ``dest/record.json``; returns the summary.
+
+    Args:
+        demo_out: the demo's output directory, holding metrics.json, timings.json and train/.
+        dest: the record directory (created; files of an earlier record there are replaced).
+        root: the directory the run's paths are made relative to (the clone the demo ran in).
+        wall_s: wall seconds measured around the demo, e.g. ``{"install": 95.0, "demo": 640.2}``; kept in
+            timings.json and record.json, with their sum as ``"total"``.
+        env: environment variables the run was made under (``{"ATEN_CPU_CAPABILITY": "avx2"}``), kept as
+            ``"env"`` in timings.json and record.json.
+
+    Raises:
+        FileNotFoundError: a file of :data:`DEMO_FILES` is missing from ``demo_out`` (named): the demo did not finish.
+    """
+    demo_out, dest, root = Path(demo_out), Path(dest), Path(root).resolve()
+    missing = [str(demo_out / src) for src in DEMO_FILES.values() if not (demo_out / src).is_file()]
+    if missing:
+        raise FileNotFoundError(f"not a finished demo: missing {', '.join(missing)}")
+    dest.mkdir(parents=True, exist_ok=True)
+    for name, src in DEMO_FILES.items():
+        text = (demo_out / src).read_text()
+        if name.endswith(".json"):
+            data = relative_paths(json.loads(text), root)
+            if name == "timings.json":
+                if wall_s:
+                    data["wall_s"] = {**wall_s, "total": sum(wall_s.values())}
+                data["env"] = dict(env or {})
+            text = json.dumps(data, indent=2) + "\n"
+        elif name == "config.toml":
+            text = _relative_text(text, root)
+        (dest / name).write_text(text)
+    metrics = json.loads((dest / "metrics.json").read_text())
+    run = json.loads((dest / "run.json").read_text())
+    timings = json.loads((dest / "timings.json").read_text())
+    summary = {
+        "commit": run.get("git"),
+        "versions": run.get("versions"),
+        "machine": run.get("machine"),
+        "precision": run.get("precision"),
+        "env": timings["env"],
+        "seconds": {**{k: v for k, v in timings.items() if k not in ("wall_s", "env")},
+                    **({"wall": timings["wall_s"]} if "wall_s" in timings else {})},
+        "epoch": metrics.get("epoch"),
+        "test": {k: metrics[k] for k in ("mean", "baseline", "retrieval") if k in metrics},
+        "heads": metrics.get("heads", {}),
+    }
+    (dest / "record.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hypliloc.cli import guarded
+
+    parser = argparse.ArgumentParser(prog="python -m hypliloc.record",
+                                     description="copy a finished demo's record into a directory of the repository")
+    parser.add_argument("--demo", required=True, help="the demo's output directory (make demo: runs/demo)")
+    parser.add_argument("--out", required=True, help="the record directory, e.g. docs/runs/demo/amd-epyc-avx2")
+    parser.add_argument("--root", default=".", help="the clone the demo ran in: paths become relative to it")
+    parser.add_argument("--wall", action="append", default=[], metavar="NAME=SECONDS",
+                        help="a wall time measured around the demo, repeatable (install=95 demo=640)")
+    parser.add_argument("--env", action="append", default=[], metavar="VAR=VALUE",
+                        help="an environment variable the run was made under, repeatable")
+    args = parser.parse_args(argv)
+
+    def pairs(items: list[str], flag: str, want: str) -> dict[str, str]:
+        out = {}
+        for item in items:
+            name, sep, value = item.partition("=")
+            if not sep or not name:
+                raise ValueError(f"{flag} wants {want}, got {item!r}")
+            out[name] = value
+        return out
+
+    def run(args) -> int:
+        wall = pairs(args.wall, "--wall", "NAME=SECONDS")
+        for name, value in wall.items():
+            try:
+                wall[name] = float(value)
+            except ValueError:
+                raise ValueError(f"--wall wants NAME=SECONDS, got {name}={value!r}") from None
+        summary = write_demo_record(args.demo, args.out, root=args.root, wall_s=wall or None,
+                                    env=pairs(args.env, "--env", "VAR=VALUE"))
+        print(json.dumps(summary["test"]["mean"]))
+        return 0
+
+    return guarded("python -m hypliloc.record", run, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
