@@ -89,7 +89,7 @@ def test_record_and_announce(monkeypatch):
         assert lines[0].startswith("precision: " + ("bfloat16 autocast" if resolved == "bf16" else "float32"))
         assert len(lines) == (2 if warned else 1)
         if warned:
-            assert lines[1].startswith("warning: ") and "4.9x" in lines[1]
+            assert lines[1].startswith("warning: ") and "5.7x" in lines[1]
     _cpu(monkeypatch, "AVX512", amx=True)
     out = io.StringIO()
     P.announce(P.precision_record("auto", "cpu"), file=out)
@@ -142,3 +142,19 @@ def test_train_decides_auto_before_building_the_model(tmp_path, monkeypatch, cap
 def test_train_step_refuses_an_undecided_mode():
     with pytest.raises(ValueError, match="'auto'"):
         train_module.TrainStep(FakeModel(0.0), FakeLoss(0.0, -3.0), amp="auto")
+
+
+def test_the_warning_quotes_the_committed_measurement():
+    """The slowdown the warning names is the one in docs/runs/train-speed/amd-epyc-avx2.md (benchmarks/train_speed.py
+    on an AVX2-only CPU): its fp32 and bf16 median steps, and their ratio."""
+    import re
+    from pathlib import Path
+
+    record = (Path(__file__).resolve().parents[2] / "docs/runs/train-speed/amd-epyc-avx2.md").read_text()
+    step = {m.group(1): float(m.group(2)) for m in re.finditer(r"^\| (fp32|bf16) \| ([0-9.]+) \|", record, re.M)}
+    out = io.StringIO()
+    P.announce({"requested": "bf16", "resolved": "bf16", "reason": "requested", "bf16_native": False}, file=out)
+    warning = out.getvalue().splitlines()[1]
+    assert "AVX2" in record and "AVX2" in warning
+    assert f"{step['bf16'] / step['fp32']:.1f}x" in warning
+    assert f"{step['bf16']:.2f} against {step['fp32']:.2f} s" in warning

@@ -2,8 +2,8 @@
 
 Where bfloat16 is only emulated it is far slower than float32. Measured on a 2-core AMD EPYC (ATen capability
 AVX2, no AMX or AVX512-BF16) with torch 2.13: one training step of the ``tiny`` preset (batch 16, one thread,
-forward + backward + Adam) took 5428 ms under bfloat16 autocast against 1112 ms in float32 (4.9x), the ``paper``
-preset's batch-1 inference 1896-2091 ms against 128-132 ms (about 15x). So ``amp="auto"`` (``TrainConfig.amp``,
+forward + backward + Adam) took 1.31 s under bfloat16 autocast against 0.23 s in float32, 5.7x
+(``benchmarks/train_speed.py``, docs/runs/train-speed/amd-epyc-avx2.md). So ``amp="auto"`` (``TrainConfig.amp``,
 ``hypliloc evaluate --amp``) picks bfloat16 only where :func:`bf16_native` says the device computes it natively, and
 an explicit ``"bf16"`` on any other device still runs, with one warning line (:func:`announce`).
 
@@ -118,7 +118,6 @@ def announce(record: dict, file=None) -> None:
     print(f"precision: {_NAMES[record['resolved']]} ({record['reason']})", file=file, flush=True)
     if record["resolved"] == "bf16" and not record["bf16_native"]:
         print("warning: bfloat16 autocast without native bfloat16 support is slow: on a 2-core AMD EPYC (AVX2, no "
-              "AMX/AVX512-BF16, torch 2.13) a training step of the tiny preset (batch 16, one thread) took 4.9x as long "
-              "as in float32 (5428 against 1112 ms) and the paper preset's inference about 15x (1896-2091 against "
-              "128-132 ms); float32 is faster here",
+              "AMX/AVX512-BF16, torch 2.13) a training step of the tiny preset (batch 16, one thread) took 5.7x as long "
+              "as in float32 (1.31 against 0.23 s; docs/runs/train-speed/amd-epyc-avx2.md); float32 is faster here",
               file=file, flush=True)
