@@ -21,6 +21,7 @@ nav:
   - "HypLiLoc results": results.md
   - "Reproducing on Oxford": reproduce-oxford.md
   - "Device check (CUDA)": device-check.md
+  - Changelog: changelog.md
 validation:
   links:
     # The pages are read on GitHub too, and cite the code by relative links out of docs/ (e.g.

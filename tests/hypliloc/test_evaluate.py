@@ -28,7 +28,9 @@ def trained(tmp_path_factory):
 
 def test_metrics_json_layout_and_values(trained, tmp_path):
     datasets = {"train": fakes.FakeScans(32, 0), "test": fakes.FakeScans(12, 7)}
-    res = E.evaluate(trained / "last.pt", None, tmp_path, model=fakes.FakeModel(), datasets=datasets, verbose=False)
+    # float32 (amp "none"), as the recomputation below: "auto" picks bfloat16 on a CPU that has it natively
+    res = E.evaluate(trained / "last.pt", None, tmp_path, model=fakes.FakeModel(), datasets=datasets, verbose=False,
+                     amp="none")
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk == json.loads(json.dumps(res))
     keys = {"t_mean", "t_median", "r_mean", "r_median", "n"}

@@ -145,9 +145,11 @@ def measure(
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
+    from hypliloc.model import speedups
+
     dev = torch.device(device)
     torch.manual_seed(0)
-    model = build_bench_model(preset, variant, overrides).eval().to(dev)
+    model = speedups.freeze(build_bench_model(preset, variant, overrides).eval().to(dev))
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
     points, image, bev = make_inputs(model.config, dev, channels_last)
@@ -331,10 +333,12 @@ def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_
     """Markdown: time per top-level module, then torch.profiler's top operators by self CPU time."""
     from torch.profiler import ProfilerActivity, profile
 
+    from hypliloc.model import speedups
+
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
-    model = build_bench_model(preset, overrides=overrides).eval()
+    model = speedups.freeze(build_bench_model(preset, overrides=overrides).eval())
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
     inputs = make_inputs(model.config, torch.device("cpu"), channels_last)

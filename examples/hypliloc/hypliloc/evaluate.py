@@ -47,6 +47,7 @@ from hypliloc.data import poses
 from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import resolve_device
 from hypliloc.inputs import check_cache_fits, model_inputs, model_modalities
+from hypliloc.model import speedups
 from hypliloc.precision import announce, precision_record, resolve_amp
 from hypliloc.provenance import record_precision, run_record, write_run_json
 from hypliloc.retrieval import RANGE_IMAGE_DESCRIPTOR, retrieve
@@ -255,7 +256,7 @@ def evaluate(
         model.load_state_dict(state["model"])
     device = resolve_device(device)
     precision = precision_record(amp, device)
-    model.to(device)
+    speedups.freeze(model.to(device))  # fixed weights: the trimmed kernels may be cached
     if datasets is None:
         from hypliloc.data.dataset import LidarPoseDataset
 

@@ -72,6 +72,7 @@ def test_trimmed_conv_equals_conv_with_gradients(shape, stride, dtype, tol):
 
 def test_trimmed_conv_inference_copy_follows_the_weight():
     plain, trimmed = _pair()
+    speedups.freeze(trimmed)
     x = torch.randn(1, 6, 1, 23)
     with torch.inference_mode():
         first = trimmed(x)
@@ -89,6 +90,7 @@ def test_trimmed_conv_inference_copy_follows_the_weight():
         torch.testing.assert_close(trimmed(x), first, rtol=1e-6, atol=1e-6)
     # a copy made in inference mode is never saved for backward: training after inference still works
     _, trimmed = _pair()
+    speedups.freeze(trimmed)
     xg = x.clone().requires_grad_()
     trimmed.weight.requires_grad_(False)
     with torch.inference_mode():
@@ -100,6 +102,7 @@ def test_trimmed_conv_inference_copy_follows_the_weight():
 def test_trimmed_conv_under_bf16_autocast_and_channels_last():
     plain, trimmed = _pair(in_ch=16, out_ch=8)
     plain, trimmed = plain.to(memory_format=torch.channels_last), trimmed.to(memory_format=torch.channels_last)
+    speedups.freeze(trimmed)
     x = torch.randn(1, 16, 1, 23).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
         y_plain, y_trim = plain(x), trimmed(x)
@@ -108,6 +111,57 @@ def test_trimmed_conv_under_bf16_autocast_and_channels_last():
     torch.testing.assert_close(y_trim.float(), y_plain.float(), rtol=1e-2, atol=1e-2)
     with torch.inference_mode():  # autocast off again: a float32 copy
         torch.testing.assert_close(trimmed(x), plain(x), rtol=1e-6, atol=1e-6)
+
+
+def test_only_a_frozen_layer_caches_and_train_unfreezes_it():
+    _, trimmed = _pair()
+    x = torch.randn(1, 6, 1, 23)
+    with torch.inference_mode():
+        trimmed(x)
+    assert trimmed._trimmed is None  # not frozen: sliced on every call
+    speedups.freeze(trimmed.eval())
+    with torch.inference_mode():
+        trimmed(x)
+    assert trimmed._trimmed is not None
+    trimmed.eval()  # eval() keeps the layer frozen
+    assert trimmed._frozen and trimmed._trimmed is not None
+    trimmed.train()
+    assert not trimmed._frozen and trimmed._trimmed is None
+    with torch.inference_mode():
+        trimmed(x)
+    assert trimmed._trimmed is None
+
+
+def test_validation_between_fused_optimiser_steps_sees_every_step():
+    """The training loop's optimiser (make_optimizer: Adam with fused=True) updates the weights in place without
+    bumping their version counter, so a kernel cached at one validation would outlive the next steps. After
+    every step, the network's output under no_grad in eval mode (as the loop validates) equals that of a fresh
+    network loaded with the same weights; ``freeze`` (evaluate, bench) on top of that caches, and its output
+    equals the fresh network's too."""
+    from hypliloc.config import get_preset
+    from hypliloc.train import make_optimizer
+
+    torch.manual_seed(0)
+    net = speedups.apply(ResNet((1, 1, 1, 1), in_channels=1, width=8))
+    opt = make_optimizer(net.parameters(), get_preset("tiny"))
+    x = torch.randn(2, 1, 17, 45)
+    for _ in range(3):
+        net.train()
+        opt.zero_grad()
+        net(x).square().mean().backward()
+        opt.step()
+        net.eval()
+        fresh = speedups.apply(ResNet((1, 1, 1, 1), in_channels=1, width=8))
+        fresh.load_state_dict(net.state_dict())
+        fresh.eval()
+        with torch.no_grad():
+            torch.testing.assert_close(net(x), fresh(x), rtol=0, atol=0)
+    speedups.freeze(net)
+    with torch.no_grad():
+        y = net(x)
+        assert any(m._trimmed is not None for m in net.modules() if isinstance(m, TrimmedConv2d))
+        torch.testing.assert_close(net(x), y, rtol=0, atol=0)
+        torch.testing.assert_close(y, fresh(x), rtol=1e-6, atol=1e-6)
 
 
 def test_resnet_state_dict_keys_are_those_of_plain_convolutions():
@@ -125,7 +179,7 @@ def test_resnet_state_dict_keys_are_those_of_plain_convolutions():
 def test_resnet_inference_path_equals_the_autograd_path():
     # inference: trimmed kernels cached; with autograd: sliced kernels (both in channels-last layout)
     torch.manual_seed(0)
-    net = speedups.apply(resnet18(in_channels=1, width=8)).eval()
+    net = speedups.freeze(speedups.apply(resnet18(in_channels=1, width=8)).eval())
     x = torch.randn(2, 1, 32, 720)
     with torch.inference_mode():
         fast = net(x)
@@ -148,34 +202,48 @@ def test_trimmed_block_compiles_fullgraph():
 def test_applied_speedups_compute_the_plain_resnet(shape, dtype):
     """The same weights give the same outputs and gradients, in training and at inference.
 
-    In float64 to 1e-10 of the outputs' scale (for the gradients, of the largest gradient): the same function. In
-    float32 (the kernels training runs) to 100 float32 epsilons of that scale: the channels-last kernels and the trimmed sums round in another
-    order, and batch norm over two samples in training mode magnifies it."""
+    Each is compared with the plain network computed in float64 from the same weights and input. In float64 the
+    sped-up network is within 1e-10 of that reference's scale (for a gradient, of the largest gradient): the same
+    function. In float32 (the kernels training runs) its error is at most 200 float32 epsilons of the scale, or
+    twice the plain float32 network's own error where that is larger: the channels-last kernels and the trimmed
+    sums round in another order, and batch norm over two samples in training mode magnifies it. The largest errors
+    are in the stem's weight gradient, a sum over every output position (2 x 9 x 23 = 414 terms per weight at
+    input 17 x 45), which float32 carries to about N epsilons of the terms' size in the worst case: measured at one
+    thread, 119 epsilons for the sped-up network under the AVX2 kernels (the plain one 57) and 92 for each under
+    the AVX-512 ones. (The two float32 networks are not compared with each other: their difference is up to the
+    sum of their errors.)"""
     torch.manual_seed(0)
     plain = ResNet((1, 1, 1, 1), in_channels=1, width=8).to(dtype)
     fast = speedups.apply(copy.deepcopy(plain))
+    exact = copy.deepcopy(plain).double()
     assert set(fast.state_dict()) == set(plain.state_dict())
     assert type(fast) is ChannelsLastResNet and isinstance(fast.layer4[0].conv1, TrimmedConv2d)
     assert fast.conv1.weight.is_contiguous(memory_format=torch.channels_last)
     assert type(plain) is ResNet and type(plain.layer4[0].conv1) is torch.nn.Conv2d
     assert plain.conv1.weight.is_contiguous()
-    rel = 1e-10 if dtype == torch.float64 else 100 * torch.finfo(torch.float32).eps
 
-    def close(a, b, scale, msg=None):
-        torch.testing.assert_close(a, b, rtol=rel, atol=rel * scale, msg=msg)
+    def close(fast_value, plain_value, reference, scale, what):
+        err_fast = float((fast_value.double() - reference).abs().max())
+        if dtype == torch.float64:
+            bound = 1e-10 * scale
+        else:
+            err_plain = float((plain_value.double() - reference).abs().max())
+            bound = max(2 * err_plain, 200 * torch.finfo(torch.float32).eps * scale)
+        assert err_fast <= bound, f"{what}: error {err_fast:.3g} against float64, bound {bound:.3g} (scale {scale:.3g})"
 
     x = torch.randn(2, 1, *shape, dtype=dtype)
-    y_plain, y_fast = plain(x), fast(x)
-    close(y_fast, y_plain, float(y_plain.detach().abs().max()))
-    y_plain.square().sum().backward()
-    y_fast.square().sum().backward()
-    grad_scale = max(float(p.grad.abs().max()) for p in plain.parameters())  # the backward's rounding is of this size
-    for (name, a), b in zip(fast.named_parameters(), plain.parameters()):
-        close(a.grad, b.grad, grad_scale, msg=name)
-    plain.eval(), fast.eval()
+    y_plain, y_fast, y_exact = plain(x), fast(x), exact(x.double())
+    close(y_fast, y_plain, y_exact, float(y_exact.detach().abs().max()), "output")
+    for net, y in ((plain, y_plain), (fast, y_fast), (exact, y_exact)):
+        y.square().sum().backward()
+    grad_scale = max(float(p.grad.abs().max()) for p in exact.parameters())
+    for (name, a), b, ref in zip(fast.named_parameters(), plain.parameters(), exact.parameters()):
+        close(a.grad, b.grad, ref.grad, grad_scale, f"gradient of {name}")
+    for net in (plain, fast, exact):
+        net.eval()
     with torch.inference_mode():
-        y = plain(x)
-        close(fast(x), y, float(y.abs().max()))
+        y = exact(x.double())
+        close(fast(x), plain(x), y, float(y.abs().max()), "inference output")
     # the state dict of one loads into the other, either way, keeping each one's layout
     fast.load_state_dict(plain.state_dict())
     plain.load_state_dict(fast.state_dict())

@@ -18,7 +18,7 @@ from torch import nn
 
 from hypliloc.model.resnet import BasicBlock, ResNet
 
-__all__ = ["live_taps", "TrimmedConv2d", "ChannelsLastResNet", "apply"]
+__all__ = ["live_taps", "TrimmedConv2d", "ChannelsLastResNet", "apply", "freeze"]
 
 
 def live_taps(size: int, kernel: int, stride: int, padding: int, dilation: int) -> tuple[int, int, int] | None:
@@ -66,18 +66,29 @@ class TrimmedConv2d(nn.Conv2d):
     taps are found per input size by :func:`live_taps` (height 1 or width 1 at stride 1, height 2 at stride 2,
     ...); inputs where every tap is live run the plain convolution.
 
-    Parameters, state dict keys and initialisation are those of ``nn.Conv2d``. With autograd recording for the
-    weight (training) the kernel is sliced on every call, so the gradient reaches the live taps and the dead ones
-    get zero, as in the full convolution. Otherwise (inference) the trimmed kernel is kept as a contiguous copy,
-    in the autocast dtype when autocast is on, and reused while the weight is unchanged (same storage, same
-    version counter): slicing it anew would read the whole weight on every call.
+    Parameters, state dict keys and initialisation are those of ``nn.Conv2d``. The kernel is sliced on every call,
+    so the gradient reaches the live taps and the dead ones get zero, as in the full convolution. A layer frozen
+    by :func:`freeze` (evaluation and benchmarks of fixed weights) instead keeps the trimmed kernel as a
+    contiguous copy, in the autocast dtype when autocast is on, when no autograd records the weight, and reuses it
+    while the weight keeps its storage and version counter: that saves reading the whole weight on every call
+    and, under autocast, casting it. Only frozen layers cache because the version
+    counter does not see every update: torch's fused optimisers (``Adam(fused=True)``, ``SGD(fused=True)``, the
+    training loop's) change the parameters in place without bumping it, so a cached copy would outlive the step
+    (validation during training would run stale kernels). ``train()`` unfreezes the layer and drops the copy.
 
     Shapes: as ``nn.Conv2d``, ``(B, C_in, H, W) -> (B, C_out, H', W')``.
     """
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self._frozen = False  # set by freeze(): the trimmed kernel may be cached
         self._trimmed: tuple[tuple, torch.Tensor, torch.Tensor] | None = None  # (key, source weight, kernel)
+
+    def train(self, mode: bool = True) -> "TrimmedConv2d":
+        if mode:  # weights about to change, possibly unseen by the version counter: no cached kernel
+            self._frozen = False
+            self._trimmed = None
+        return super().train(mode)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.padding_mode != "zeros" or isinstance(self.padding, str) or x.dim() < 3:
@@ -94,9 +105,10 @@ class TrimmedConv2d(nn.Conv2d):
         return nn.functional.conv2d(x, weight, self.bias, self.stride, (ph, pw), self.dilation, self.groups)
 
     def _kernel(self, r0: int, r1: int, c0: int, c1: int) -> torch.Tensor:
-        """``weight[:, :, r0:r1, c0:c1]``: a view where autograd records it, else the cached contiguous copy."""
+        """``weight[:, :, r0:r1, c0:c1]``: a view, or in a frozen layer outside autograd the cached contiguous copy."""
         w = self.weight
-        if torch.compiler.is_compiling() or (torch.is_grad_enabled() and w.requires_grad) or torch.is_inference(w):
+        if (not self._frozen or torch.compiler.is_compiling() or (torch.is_grad_enabled() and w.requires_grad)
+                or torch.is_inference(w)):
             return w[:, :, r0:r1, c0:c1]
         device = w.device.type
         dtype = w.dtype
@@ -135,6 +147,16 @@ class ChannelsLastResNet(ResNet):
         return super().forward(x)
 
 
+def freeze(model: nn.Module) -> nn.Module:
+    """Let every :class:`TrimmedConv2d` of ``model`` cache its trimmed kernel (see there): for inference with
+    weights that no optimiser changes (``hypliloc evaluate``, ``hypliloc bench``). ``model.train()`` undoes it.
+    Returns ``model``."""
+    for module in model.modules():
+        if isinstance(module, TrimmedConv2d):
+            module._frozen = True
+    return model
+
+
 def apply(model: nn.Module) -> nn.Module:
     """Swap, in place, the 3x3 convolutions of every ``BasicBlock`` of ``model`` for :class:`TrimmedConv2d` and
     every ``ResNet`` for :class:`ChannelsLastResNet` with its weights made channels-last (the classes and the
@@ -144,6 +166,7 @@ def apply(model: nn.Module) -> nn.Module:
             for conv in (module.conv1, module.conv2):
                 if type(conv) is nn.Conv2d:
                     conv.__class__ = TrimmedConv2d
+                    conv._frozen = False
                     conv._trimmed = None
         if type(module) is ResNet:
             module.__class__ = ChannelsLastResNet
