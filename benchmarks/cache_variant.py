@@ -9,6 +9,8 @@ appends to ``OUT/results.txt``) one line::
 
     RESULT NAME: t MEAN/MEDIAN m r MEAN/MEDIAN deg heads 3d: ..., sph: ..., fused: ... train SECONDS s
 
+``--record DIR`` also writes the run's committed record to ``DIR/NAME`` and skips a run whose record is there.
+
 The 2-epoch probes of docs/hypliloc.md ("The demo", third table) ran on the 16-run default city's full-FPS caches
 (``hypliloc preprocess --dataset sim --root data/sim --num-points 1024 --height 32 --width 360``, add
 ``--rotation-frame world`` for the world-frame one), with the preset of that time pinned by
@@ -27,6 +29,7 @@ from pathlib import Path
 
 from hypliloc.config import get_preset, parse_key_values
 from hypliloc.evaluate import evaluate
+from hypliloc.record import write_run_record
 from hypliloc.train import train
 
 
@@ -38,7 +41,13 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=2)
     parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE", help="TrainConfig fields")
     parser.add_argument("--model", nargs="*", default=[], metavar="KEY=VALUE", help="ModelConfig fields")
+    parser.add_argument("--record", type=Path, metavar="DIR",
+                        help="also write the run's committed record to DIR/NAME (hypliloc.record.write_run_record: "
+                             "metrics.json, run.json, epochs.csv, config.toml); a run whose record exists is skipped")
     args = parser.parse_args()
+    if args.record is not None and (args.record / args.name / "metrics.json").is_file():
+        print(f"{args.record / args.name}: recorded already, skipped")
+        return
 
     base = get_preset("tiny")
     config = dataclasses.replace(
@@ -58,6 +67,8 @@ def main() -> None:
     print(line)
     with open(Path(args.out) / "results.txt", "a") as f:
         f.write(line + "\n")
+    if args.record is not None:
+        write_run_record(out, args.record / args.name, root=Path.cwd())
 
 
 if __name__ == "__main__":

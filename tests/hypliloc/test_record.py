@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hypliloc.record import DEMO_FILES, relative_paths, write_demo_record
+from hypliloc.record import DEMO_FILES, describe_demo, relative_paths, write_demo_record
 
 REPO = Path(__file__).resolve().parents[2]
 RECORDS = sorted(p for p in (REPO / "docs" / "runs" / "demo").glob("*") if p.is_dir())
@@ -57,6 +57,20 @@ def test_demo_record_has_no_absolute_path_and_sums_the_seconds(tmp_path):
     assert json.loads((dest / "record.json").read_text()) == summary
 
 
+def test_describe_demo_names_the_machine_the_time_and_the_errors(tmp_path):
+    summary = write_demo_record(_fake_demo(tmp_path), tmp_path / "record", root=tmp_path,
+                                wall_s={"install": 90.0, "demo": 630.4}, env={"ATEN_CPU_CAPABILITY": "avx2"})
+    assert describe_demo(summary) == (
+        "commit abc, Some CPU (ATen AVX2, float32), 2 cores, env ATEN_CPU_CAPABILITY=avx2: 12 min 0 s in all "
+        "(install 90 s, demo 630 s: simulate 130 s, train 500 s); test mean 12.00 m / 8.00 deg (median 9.00 m / "
+        "2.00 deg) against the constant pose's 140.00 m / 8.00 deg; heads 3d 12.00 m, sph 12.00 m, fused 12.00 m")
+    summary["precision"]["resolved"] = "bf16"
+    del summary["seconds"]["wall"]
+    summary["env"] = {}
+    assert describe_demo(summary).startswith("commit abc, Some CPU (ATen AVX2, bfloat16 autocast), 2 cores: "
+                                             "simulate 130 s, train 500 s; test mean 12.00 m")
+
+
 def test_an_unfinished_demo_is_refused_naming_the_file(tmp_path):
     out = _fake_demo(tmp_path)
     (out / "train" / "epochs.csv").unlink()
@@ -89,3 +103,11 @@ def test_committed_demo_records_are_complete(record):
     for path in record.iterdir():
         text = path.read_text()
         assert "/tmp/" not in text and "/root/" not in text and "/home/" not in text and "/work/" not in text
+
+
+@pytest.mark.parametrize("record", RECORDS, ids=[p.name for p in RECORDS])
+def test_the_readme_quotes_every_committed_demo_record(record):
+    """README.md gives each record's machine, time and errors as hypliloc.record.describe_demo words them."""
+    summary = json.loads((record / "record.json").read_text())
+    readme = " ".join((REPO / "README.md").read_text().split())
+    assert describe_demo(summary) in readme, f"README.md lacks: {describe_demo(summary)}"

@@ -24,7 +24,7 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["relative_paths", "write_demo_record", "DEMO_FILES"]
+__all__ = ["relative_paths", "write_demo_record", "write_run_record", "describe_demo", "DEMO_FILES", "RUN_FILES"]
 
 #: record file name -> where it lies in the demo's output directory
 DEMO_FILES = {
@@ -33,6 +33,15 @@ DEMO_FILES = {
     "epochs.csv": "train/epochs.csv",
     "config.toml": "train/config.toml",
     "timings.json": "timings.json",
+}
+
+
+#: a training run's record (:func:`write_run_record`): record file name -> where it lies in the run's output
+RUN_FILES = {
+    "metrics.json": "metrics.json",
+    "run.json": "train/run.json",
+    "epochs.csv": "train/epochs.csv",
+    "config.toml": "train/config.toml",
 }
 
 
@@ -57,6 +66,32 @@ def _relative_text(text: str, root: Path) -> str:
     return text.replace(str(root) + "/", "").replace(str(root), ".")
 
 
+def _copy_record(files: dict, out: Path, dest: Path, root: Path) -> None:
+    """Copy ``files`` (record name -> path under ``out``) into ``dest``, paths made relative to ``root``."""
+    missing = [str(out / src) for src in files.values() if not (out / src).is_file()]
+    if missing:
+        raise FileNotFoundError(f"not a finished run: missing {', '.join(missing)}")
+    dest.mkdir(parents=True, exist_ok=True)
+    for name, src in files.items():
+        text = (out / src).read_text()
+        if name.endswith(".json"):
+            text = json.dumps(relative_paths(json.loads(text), root), indent=2) + "\n"
+        elif name.endswith(".toml"):
+            text = _relative_text(text, root)
+        (dest / name).write_text(text)
+
+
+def write_run_record(run_out, dest, *, root) -> None:
+    """Copy the record of a trained and evaluated run into ``dest``: :data:`RUN_FILES` from ``run_out`` (which
+    holds metrics.json and train/), paths made relative to ``root``; for a study's probes
+    (``benchmarks/cache_variant.py --record``).
+
+    Raises:
+        FileNotFoundError: a file of :data:`RUN_FILES` is missing from ``run_out`` (named).
+    """
+    _copy_record(RUN_FILES, Path(run_out), Path(dest), Path(root).resolve())
+
+
 def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: dict | None = None) -> dict:
     """Copy the record of the demo in ``demo_out`` (``python -m hypliloc.demo --out DEMO_OUT``) into ``dest`` and
     write ``dest/record.json``; returns the summary.
@@ -77,19 +112,12 @@ def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: 
     missing = [str(demo_out / src) for src in DEMO_FILES.values() if not (demo_out / src).is_file()]
     if missing:
         raise FileNotFoundError(f"not a finished demo: missing {', '.join(missing)}")
-    dest.mkdir(parents=True, exist_ok=True)
-    for name, src in DEMO_FILES.items():
-        text = (demo_out / src).read_text()
-        if name.endswith(".json"):
-            data = relative_paths(json.loads(text), root)
-            if name == "timings.json":
-                if wall_s:
-                    data["wall_s"] = {**wall_s, "total": sum(wall_s.values())}
-                data["env"] = dict(env or {})
-            text = json.dumps(data, indent=2) + "\n"
-        elif name == "config.toml":
-            text = _relative_text(text, root)
-        (dest / name).write_text(text)
+    _copy_record(DEMO_FILES, demo_out, dest, root)
+    timings = json.loads((dest / "timings.json").read_text())
+    if wall_s:
+        timings["wall_s"] = {**wall_s, "total": sum(wall_s.values())}
+    timings["env"] = dict(env or {})
+    (dest / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
     metrics = json.loads((dest / "metrics.json").read_text())
     run = json.loads((dest / "run.json").read_text())
     timings = json.loads((dest / "timings.json").read_text())
@@ -107,6 +135,42 @@ def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: 
     }
     (dest / "record.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _minutes(seconds: float) -> str:
+    m, s = divmod(round(seconds), 60)
+    return f"{m} min {s} s" if m else f"{s} s"
+
+
+def describe_demo(summary: dict) -> str:
+    """The sentence the README gives for a demo record (``record.json``'s summary): the commit, the CPU, its ATen
+    capability, the precision, the environment, the wall time of install and demo with the demo's steps, the fused
+    head's test errors beside the constant-pose baseline, every head's mean translation error. tests/docs ties the README to every committed record with it.
+
+    E.g. ``commit 1cccd69, AMD EPYC (ATen AVX2, float32), 2 cores, env ATEN_CPU_CAPABILITY=avx2: 14 min 2 s in all
+    (install 40 s, demo 802 s: simulate 110 s, preprocess 25 s, train 640 s, evaluate 6 s); test mean 11.00 m /
+    9.00 deg (median 8.00 m / 2.00 deg) against the constant pose's 140.18 m / 89.36 deg; heads 3d 150.00 m, sph
+    20.00 m, fused 11.00 m``.
+    """
+    machine, precision, sec = summary["machine"], summary["precision"], summary["seconds"]
+    amp = "bfloat16 autocast" if precision["resolved"] == "bf16" else "float32"
+    env = " ".join(f"{k}={v}" for k, v in sorted(summary.get("env", {}).items()))
+    env = f", env {env}" if env else ""
+    steps = ", ".join(f"{k[:-2]} {sec[k]:.0f} s" for k in ("simulate_s", "preprocess_s", "train_s", "evaluate_s")
+                      if k in sec)
+    wall = sec.get("wall")
+    if wall:
+        time = f"{_minutes(wall['total'])} in all (install {wall['install']:.0f} s, demo {wall['demo']:.0f} s: {steps})"
+    else:
+        time = steps
+    m, b = summary["test"]["mean"], summary["test"]["baseline"]
+    heads = ", ".join(f"{name} {summary['heads'][name]['t_mean']:.2f} m" for name in ("3d", "sph", "fused")
+                      if name in summary.get("heads", {}))
+    commit = (summary.get("commit") or {}).get("commit", "")[:7]
+    return (f"commit {commit}, {machine['cpu_model']} (ATen {machine['cpu_capability']}, {amp}), {machine['cores']} "
+            f"cores{env}: {time}; test mean {m['t_mean']:.2f} m / {m['r_mean']:.2f} deg (median {m['t_median']:.2f} m / "
+            f"{m['r_median']:.2f} deg) against the constant pose's {b['t_mean']:.2f} m / {b['r_mean']:.2f} deg"
+            + (f"; heads {heads}" if heads else ""))
 
 
 def main(argv: list[str] | None = None) -> int:

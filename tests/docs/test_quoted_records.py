@@ -1,0 +1,38 @@
+"""README.md and docs/hypliloc.md against the committed records they quote: README's comparison of training steps
+("takes X s there against Y s here") is the fp32 median steps of docs/runs/train-speed/amd-epyc-avx2.md (an
+AVX2-only EPYC) and amd-epyc-avx2-forced.md (the demo records' machine running the AVX2 kernels); hypliloc.md's
+probe figures are those of docs/runs/demo-probes."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+RECORDS = ROOT / "docs" / "runs" / "train-speed"
+
+
+def fp32_step(name: str) -> str:
+    """The fp32 row's median step (seconds, as printed) of a train_speed record."""
+    match = re.search(r"^\| fp32 \| ([0-9.]+) \|", (RECORDS / name).read_text(), re.M)
+    assert match, f"{name} has no fp32 row"
+    return match.group(1)
+
+
+def test_the_readme_step_times_are_the_records():
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    there, here = fp32_step("amd-epyc-avx2.md"), fp32_step("amd-epyc-avx2-forced.md")
+    assert f"takes {there} s there against {here} s here with the AVX2 kernels" in readme
+    assert "ATen capability AVX2" in (RECORDS / "amd-epyc-avx2.md").read_text()
+
+
+def test_hypliloc_md_quotes_the_demo_probe_records():
+    """docs/hypliloc.md ("The demo") gives each probe under docs/runs/demo-probes as "`NAME` (...) MEAN / MEDIAN m",
+    read here from the probe's metrics.json."""
+    import json
+
+    doc = " ".join((ROOT / "docs" / "hypliloc.md").read_text().split())
+    probes = sorted((ROOT / "docs" / "runs" / "demo-probes").glob("*/metrics.json"))
+    assert probes
+    for metrics in probes:
+        mean = json.loads(metrics.read_text())["mean"]
+        name = metrics.parent.name
+        assert re.search(rf"`{name}` \([^)]*\) {mean['t_mean']:.2f} / {mean['t_median']:.2f} m", doc), name
