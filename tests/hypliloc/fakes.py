@@ -7,6 +7,7 @@ tests (a helper module, not a test module).
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -14,7 +15,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from hypliloc.config import TrainConfig
+from hypliloc.config import PRESETS
 from hypliloc.train import train
 
 N_POINTS, IMAGE_SHAPE = 24, (1, 4, 6)
@@ -95,9 +96,11 @@ def fake_datasets(n_train=32, n_val=8, nan_at=None):
 
 
 def fake_config(**kw):
+    """The ``paper`` preset's loop settings (one process, torch's threads, the step schedule) sized for the fakes;
+    ``kw`` replaces fields."""
     base = dict(model="fake", epochs=2, batch_size=8, lr=1e-2, num_workers=0, seed=3, eval_every=1, eval_batch_size=8)
     base.update(kw)
-    return TrainConfig(**base)
+    return dataclasses.replace(PRESETS["paper"], **base)
 
 
 def run_fake(config, out, dropout=0.2, **kw):

@@ -1,4 +1,5 @@
-"""hypliloc bench: the JSON it prints, the memory reading, the per-module timing (tiny preset, few runs)."""
+"""hypliloc bench: the JSON it prints (of the default preset, tiny), the memory reading, the per-module timing
+(tiny preset, few runs)."""
 
 from __future__ import annotations
 
@@ -24,9 +25,9 @@ def test_measure_in_process_reports_consistent_numbers():
 
 
 def test_cli_json_runs_both_models_in_subprocesses():
+    # no --preset: bench measures the default preset, tiny (the model hypliloc train trains by default)
     proc = subprocess.run(
-        [sys.executable, "-m", "hypliloc", "bench", "--preset", "tiny", "--json", "--runs", "1", "--warmup", "0",
-         "--threads", "1"],
+        [sys.executable, "-m", "hypliloc", "bench", "--json", "--runs", "1", "--warmup", "0", "--threads", "1"],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]

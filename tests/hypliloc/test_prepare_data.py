@@ -1,12 +1,16 @@
-"""hypliloc.train.prepare_data: the cache is sized for the model, its range image over the whole field of view."""
+"""hypliloc.train.prepare_data: the cache is sized for the model, its range image over the whole field of view;
+``hypliloc preprocess`` then ``hypliloc train`` with no preset fit together."""
 
 import argparse
 import json
+import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from hypliloc.config import get_preset
+from hypliloc.config import PRESETS, get_preset
 from hypliloc.data.dataset import LidarPoseDataset
 from hypliloc.sim.simulator import SimConfig, simulate
 from hypliloc.train import prepare_data
@@ -60,6 +64,25 @@ def test_the_tiny_city_trains_with_the_tiny_preset_as_is(city, tmp_path, capfd):
     result = train(config, cache, tmp_path / "run", progress=False)
     assert result["epoch"] == 1 and (tmp_path / "run" / "best.pt").exists()
     assert f"batches of {n_train - n_train % config.processes} this run" in capfd.readouterr().err
+
+
+def test_preprocess_then_train_with_no_preset(city, tmp_path):
+    # the two commands as a user types them, with nothing but the paths: both take the default preset, tiny, so the
+    # cache fits the model and the whole default run (8 epochs) trains
+    def hypliloc(*argv):
+        proc = subprocess.run([sys.executable, "-m", "hypliloc", *argv], capture_output=True, text=True,
+                              cwd=tmp_path, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return proc.stdout
+
+    out = hypliloc("preprocess", "--dataset", "sim", "--root", str(city))
+    cache = re.search(r"^sim: cached in (.+?): train ", out, re.M).group(1)
+    assert json.loads((tmp_path / cache / "config.json").read_text())["config"]["num_points"] == 1024
+    result = json.loads(hypliloc("train", "--data", cache, "--out", "run").strip().splitlines()[-1])
+    assert result["epoch"] == PRESETS["tiny"].epochs and result["interrupted"] is False
+    assert (tmp_path / "run" / "best.pt").exists()
+    assert json.loads((tmp_path / "run" / "config.json").read_text()) == json.loads(json.dumps(
+        PRESETS["tiny"].to_dict()))
 
 
 def test_simulate_size_flags():

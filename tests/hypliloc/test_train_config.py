@@ -1,4 +1,5 @@
-"""TrainConfig presets, validation and the CLI flags generated from its fields."""
+"""TrainConfig presets, validation, the CLI flags generated from its fields, and the one default preset of every
+command."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ import argparse
 
 import pytest
 
-from hypliloc.config import PRESETS, TrainConfig, add_config_arguments, config_from_args, get_preset
+from hypliloc.config import (DEFAULT_PRESET, PRESETS, TrainConfig, add_config_arguments, config_from_args,
+                             get_preset)
 from hypliloc.train import add_arguments
 
 
@@ -20,8 +22,63 @@ def test_presets():
     paper = PRESETS["paper"]
     assert (paper.epochs, paper.batch_size, paper.lr, paper.weight_decay) == (150, 32, 1e-3, 5e-4)
     assert (paper.schedule, paper.step_size, paper.gamma, paper.model) == ("step", 20, 0.5, "paper")
+    assert (paper.sx_init, paper.sq_init, paper.preprocess) == (0.0, -3.0, {})
+    assert (paper.threads, paper.processes, paper.num_workers, paper.eval_every) == (0, 1, 2, 1)
     assert PRESETS["tiny"].model == "tiny"
     assert TrainConfig.from_dict(paper.to_dict()) == paper
+
+
+def test_the_field_defaults_are_the_tiny_preset():
+    assert DEFAULT_PRESET == "tiny"
+    assert TrainConfig() == PRESETS["tiny"] == PRESETS[DEFAULT_PRESET]
+    tiny = TrainConfig()
+    assert (tiny.model, tiny.preprocess, tiny.epochs, tiny.batch_size, tiny.lr, tiny.weight_decay) == (
+        "tiny", {"sampling": "random"}, 8, 32, 1e-3, 0.0)
+    assert (tiny.schedule, tiny.sq_init, tiny.threads, tiny.processes, tiny.num_workers, tiny.eval_every) == (
+        "cosine", 2.0, 1, 2, 0, 2)
+    # the paper preset is written out: every field it does not name is the tiny recipe's, equal in both
+    differ = {k for k, v in PRESETS["paper"].to_dict().items() if tiny.to_dict()[k] != v}
+    assert differ == {"model", "preprocess", "epochs", "weight_decay", "schedule", "sq_init", "threads", "processes",
+                      "num_workers", "eval_every"}
+    assert TrainConfig().preprocess is not TrainConfig().preprocess  # a fresh dict each time
+
+
+def _default_preset(command, argv):
+    from hypliloc.cli import build_parser
+
+    parser = build_parser(only=command)
+    return getattr(parser.subcommands[command].parse_args(argv), "preset", None)
+
+
+def test_every_command_defaults_to_the_same_preset(tmp_path, monkeypatch):
+    from hypliloc import demo
+    from hypliloc.data import preprocess as pp
+    from hypliloc.train import prepare_data
+
+    root = str(tmp_path)
+    assert _default_preset("preprocess", ["--dataset", "sim", "--root", root]) == DEFAULT_PRESET
+    assert _default_preset("train", ["--data", root, "--out", root]) == DEFAULT_PRESET
+    assert _default_preset("bench", []) == DEFAULT_PRESET  # a model preset: the tiny training preset's model
+    assert PRESETS[DEFAULT_PRESET].model == DEFAULT_PRESET
+    # evaluate takes no preset: the network is the checkpoint's
+    assert _default_preset("evaluate", ["--checkpoint", root, "--data", root, "--out", root]) is None
+    # the demo trains the same preset (stopped as soon as it asks for it)
+    asked = []
+
+    def stop(name, **overrides):
+        asked.append(name)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo, "get_preset", stop)
+    with pytest.raises(KeyboardInterrupt):
+        demo.run_demo(str(tmp_path / "out"), str(tmp_path / "data"))
+    assert asked == [DEFAULT_PRESET]
+    # the cache `hypliloc preprocess` makes without a preset is the one `hypliloc train --dataset` makes for the
+    # default training preset: one key, so either command finds the other's cache
+    made = []
+    monkeypatch.setattr(pp, "preprocess", lambda dataset, root, cache_dir=None, config=None, **kw: made.append(config))
+    prepare_data("sim", root, TrainConfig(), progress=False)
+    assert made == [pp.PRESETS[DEFAULT_PRESET]] and made[0].key() == pp.PRESETS[DEFAULT_PRESET].key()
 
 
 def test_flags_override_the_preset():

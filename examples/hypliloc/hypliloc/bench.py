@@ -363,7 +363,9 @@ def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", default="paper", help="model preset (default: paper)")
+    parser.add_argument("--preset", default="tiny",
+                        help="model preset (default: tiny, the model hypliloc train trains by default; paper: the "
+                             "paper's network)")
     parser.add_argument("--runs", type=int, default=50, help="timed forward passes (default: 50)")
     parser.add_argument("--warmup", type=int, default=10, help="untimed forward passes first (default: 10)")
     parser.add_argument("--amp", choices=AMP_MODES, default=None,

@@ -4,32 +4,41 @@
 cadence) plus the model preset / overrides and the preprocessing overrides, so a run is fully described by its
 ``config.json``. ``--preset NAME`` picks a preset; every field is also a flag (``--batch-size 8``) that overrides it.
 
+One default everywhere: ``DEFAULT_PRESET`` (``tiny``, the recipe that trains on a 2-core CPU) is what
+``hypliloc train`` uses without ``--preset``, and so do ``hypliloc preprocess`` (its ``tiny`` settings are the
+``tiny`` model's input, so the two commands without a preset fit together), ``hypliloc bench`` (the ``tiny`` model)
+and the demo. ``TrainConfig()`` is that preset: its field defaults are the ``tiny`` recipe, and ``PRESETS["paper"]``
+writes the paper's out field by field. The model is another matter: ``hypliloc.model.ModelConfig()`` is the paper's
+network (``MODEL_PRESETS["paper"]``), the reference its field comments and the ablation rows are stated against;
+``TrainConfig().model`` names the ``tiny`` one.
+
 Presets:
 
 * ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
-  schedule of the published code (StepLR, step 20, gamma 0.5), model preset ``paper``.
-* ``tiny``: the ``tiny`` model on the simulated city, for ``make demo``: 8 epochs (validated every 2), global batch
-  32 over two local processes of one intra-op thread each (``processes=2``, :mod:`hypliloc.launch`; data loaded in
-  the training processes), Adam lr 1e-3 without weight decay, cosine schedule, bfloat16 autocast where the machine
-  computes it natively and float32 elsewhere (``amp="auto"``, :mod:`hypliloc.precision`), the loss's
-  initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2 at the start); the cache's 1024 points
-  sampled uniformly at random and the model's centroids the first K of them (``sampling="prefix"``). Chosen from
-  runs on the default city (16 training runs at 0.5 s, 7569 scans; docs/hypliloc.md, "The demo"): one process of
-  one thread at batch 16 trained 78 samples/s and reached a test error of 21 % of the constant pose's in the 5
-  epochs the demo could afford; two processes at global batch 32 train 1.7x as many samples per second (1.4x for
-  one process with two threads), and with the 3D branch's neighbour counts 8 / 4 (the ``tiny`` model) 10 epochs fit
-  the same time and reach 12 %. Random point sampling and prefix centroids cost a fifth of FPS's preprocessing time
-  and 6 % less per step, within seed noise of FPS at 13 epochs. 12 epochs took the fresh-clone demo to 15 min 27 s,
-  so it trains 11. The learnable weights
-  start where translation is not drowned: with ``sq_init = 0`` the rotation weight e^-gamma grows to about 3 while
-  the translation weight stays near 1 (the 3D head's untrained translation error dominates the summed error that
-  lambda tracks): 13 epochs with ``sq_init = 0`` gave a test median of 11.3 m, 12 epochs with ``sq_init = 2`` 8.0 m
-  (9.7 m with 1; yaw jitter of 5 deg traded 2.5 m of translation for a rotation mean within 3x its median). Per
-  sample, batch 32 learns somewhat slower than 16 (2 epochs: 85 against 59-74 m); lr 2e-3 and batch 8 were worse in
-  2-epoch runs, weight decay 5e-4 in a 10-epoch one (18.8 against 16.6 m, one seed each); so were
-  ``yaw_jitter_deg`` 30 or 180, wider heads and ``antipodal_rotation`` in earlier short runs, and 32 runs at 1 s or
-  64 at 2 s instead of 16 at 0.5 s; ``view_shift_m`` 1.5 did not help an under-fitted model and costs 6 ms a
-  sample in the loader.
+  schedule of the published code (StepLR, step 20, gamma 0.5), the published loss weights' start (``sq_init = -3``),
+  model preset ``paper``; torch's default threads, one process, two loader workers, validated every epoch.
+* ``tiny`` (``TrainConfig()``): the ``tiny`` model on the simulated city, for ``make demo``: 8 epochs (validated
+  every 2), global batch 32 over two local processes of one intra-op thread each (``processes=2``,
+  :mod:`hypliloc.launch`; data loaded in the training processes), Adam lr 1e-3 without weight decay, cosine
+  schedule, bfloat16 autocast where the machine computes it natively and float32 elsewhere (``amp="auto"``,
+  :mod:`hypliloc.precision`), the loss's initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2
+  at the start); the cache's 1024 points sampled uniformly at random and the model's centroids the first K of them
+  (``sampling="prefix"``). Chosen from runs on the default city (16 training runs at 0.5 s, 7569 scans;
+  docs/hypliloc.md, "The demo"): one process of one thread at batch 16 trained 78 samples/s and reached a test error
+  of 21 % of the constant pose's in the 5 epochs the demo could afford; two processes at global batch 32 train 1.7x
+  as many samples per second (1.4x for one process with two threads), and with the 3D branch's neighbour counts 8 /
+  4 (the ``tiny`` model) 10 epochs fit the same time and reach 12 %. Random point sampling and prefix centroids cost
+  a fifth of FPS's preprocessing time and 6 % less per step, within seed noise of FPS at 13 epochs. 12 epochs took
+  the fresh-clone demo to 15 min 27 s; 8 fit its 15 minutes on a 2-core AVX2-only CPU in float32 (about 66 s an
+  epoch in two processes there). The learnable weights start where translation is not drowned: with ``sq_init = 0``
+  the rotation weight e^-gamma grows to about 3 while the translation weight stays near 1 (the 3D head's untrained
+  translation error dominates the summed error that lambda tracks): 13 epochs with ``sq_init = 0`` gave a test
+  median of 11.3 m, 12 epochs with ``sq_init = 2`` 8.0 m (9.7 m with 1; yaw jitter of 5 deg traded 2.5 m of
+  translation for a rotation mean within 3x its median). Per sample, batch 32 learns somewhat slower than 16 (2
+  epochs: 85 against 59-74 m); lr 2e-3 and batch 8 were worse in 2-epoch runs, weight decay 5e-4 in a 10-epoch one
+  (18.8 against 16.6 m, one seed each); so were ``yaw_jitter_deg`` 30 or 180, wider heads and ``antipodal_rotation``
+  in earlier short runs, and 32 runs at 1 s or 64 at 2 s instead of 16 at 0.5 s; ``view_shift_m`` 1.5 did not help
+  an under-fitted model and costs 6 ms a sample in the loader.
 """
 
 from __future__ import annotations
@@ -47,44 +56,49 @@ NONFINITE_POLICIES = ("raise", "skip")
 DEVICES = ("auto", "cpu", "cuda")
 
 
+def _tiny_preprocess() -> dict:
+    return {"sampling": "random"}
+
+
 @dataclass(frozen=True)
 class TrainConfig:
-    """Every knob of one training run (see the module docstring for the presets)."""
+    """Every knob of one training run; the field defaults are the ``tiny`` preset (``TrainConfig() ==
+    PRESETS["tiny"]``), ``PRESETS["paper"]`` the paper's recipe (see the module docstring for both)."""
 
     #: model preset for ``hypliloc.model.build_model`` and keyword overrides of its fields
-    model: str = "paper"
+    model: str = "tiny"
     model_overrides: dict = field(default_factory=dict)
     #: overrides of the data team's ``PreprocessConfig`` fields (point count / image size come from the model)
-    preprocess: dict = field(default_factory=dict)
-    epochs: int = 150
+    preprocess: dict = field(default_factory=_tiny_preprocess)
+    epochs: int = 8
     batch_size: int = 32
     lr: float = 1e-3
-    weight_decay: float = 5e-4
+    weight_decay: float = 0.0
     #: "step" (StepLR(step_size, gamma), per epoch), "cosine" (to 0 over ``epochs``) or "constant"
-    schedule: str = "step"
+    schedule: str = "cosine"
     step_size: int = 20
     gamma: float = 0.5
     #: initial values of the loss's learnable weights s_x, s_q (the PoseLoss of the paper's Eq. for L)
     sx_init: float = 0.0
-    sq_init: float = -3.0
+    sq_init: float = 2.0
     #: score each predicted log-quaternion against the nearer of log q* and log(-q*) (``PoseLoss(antipodal=True)``,
     #: no cut at a half turn); False is the paper's loss
     antipodal_rotation: bool = False
     seed: int = 0
     #: torch intra-op threads per process; 0 keeps torch's default (one per core). On a machine shared with other
     #: jobs, 1 avoids threads waiting on each other (measured: 8x faster training on a loaded 2-core machine)
-    threads: int = 0
+    threads: int = 1
     #: training processes on this machine (``hypliloc.launch``: what torchrun --standalone --nproc_per_node would
     #: start); ``batch_size`` is the global batch, split between them. Not used under torchrun, which sets the count
-    processes: int = 1
-    num_workers: int = 2
+    processes: int = 2
+    num_workers: int = 0
     #: "auto": "bf16" where the device computes bfloat16 natively, else "none" (hypliloc.precision, decided when a
     #: run starts or resumes); "bf16": torch.autocast bfloat16 in forward (slow where emulated); "none": float32
     amp: str = "auto"
     #: max global gradient norm; 0 disables clipping
     grad_clip: float = 0.0
     #: validate (and maybe write best.pt) every this many epochs, and after the last epoch
-    eval_every: int = 1
+    eval_every: int = 2
     eval_batch_size: int = 32
     #: what a NaN/Inf loss does: "raise" stops the run naming epoch/step; "skip" drops the batch, counted and logged
     nonfinite: str = "raise"
@@ -144,23 +158,29 @@ class TrainConfig:
         return cls(**d)
 
 
+#: the preset every command uses when none is given (``hypliloc train``, ``hypliloc preprocess``, ``hypliloc bench``,
+#: the demo); ``TrainConfig()`` is this preset
+DEFAULT_PRESET = "tiny"
+
 PRESETS: dict[str, TrainConfig] = {
-    "paper": TrainConfig(),
-    "tiny": TrainConfig(
-        model="tiny",
-        preprocess={"sampling": "random"},
-        epochs=8,
-        batch_size=32,
-        lr=1e-3,
-        weight_decay=0.0,
-        schedule="cosine",
-        sq_init=2.0,
-        threads=1,
-        processes=2,
-        num_workers=0,
-        amp="auto",
-        eval_every=2,
+    "paper": TrainConfig(
+        model="paper",  # the paper's network (hypliloc.model.MODEL_PRESETS["paper"])
+        preprocess={},  # the model's point count and image size, FPS as the published code (prepare_data)
+        epochs=150,  # Sec. 4.1: 150 epochs
+        batch_size=32,  # Sec. 4.1: batch 32
+        lr=1e-3,  # Sec. 4.1: Adam, learning rate 1e-3 (the published code: 1e-4)
+        weight_decay=5e-4,  # Sec. 4.1 and the published code: weight decay 5e-4
+        schedule="step",  # the published code's schedule: StepLR(step_size=20, gamma=0.5) per epoch
+        step_size=20,
+        gamma=0.5,
+        sx_init=0.0,  # the published code's initial loss weights (hypliloc.loss.PoseLoss)
+        sq_init=-3.0,
+        threads=0,  # not the paper's: torch's default threads, one process, two loader workers
+        processes=1,
+        num_workers=2,
+        eval_every=1,  # validated after every epoch
     ),
+    "tiny": TrainConfig(),
 }
 
 
@@ -204,7 +224,10 @@ def _bool(s: str) -> bool:
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """``--preset`` and one ``--field-name`` flag per TrainConfig field (default: the preset's value)."""
     g = parser.add_argument_group("training configuration (--preset, then per-field overrides)")
-    g.add_argument("--preset", default="tiny", choices=sorted(PRESETS), help="training preset (default: tiny)")
+    g.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS),
+                   help=f"training preset (default: {DEFAULT_PRESET}: the tiny model, {PRESETS[DEFAULT_PRESET].epochs} "
+                        f"epochs, sized for a CPU; paper: the paper's recipe, {PRESETS['paper'].epochs} epochs of "
+                        "the paper model)")
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         shown = {n: getattr(p, f.name) for n, p in PRESETS.items()}

@@ -455,16 +455,20 @@ def _print_summary(dataset, cache, counts, done_now, already, skipped, notes):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``hypliloc preprocess`` flags (defaults from the chosen ``--preset``)."""
+    """The ``hypliloc preprocess`` flags (defaults from the chosen ``--preset``, ``tiny`` when none is given: the
+    input of the ``tiny`` model that ``hypliloc train`` trains when it is given no preset either)."""
     parser.add_argument("--dataset", required=True, choices=sorted(DATASETS), help="dataset definition")
     parser.add_argument("--root", required=True, type=Path, help="directory holding the dataset's runs")
     parser.add_argument("--cache", type=Path, default=None, help="cache base directory (default ROOT/hypliloc_cache)")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="settings to start from")
-    parser.add_argument("--num-points", type=int, help="points per scan (paper: 4096)")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="tiny",
+                        help="settings to start from (default: tiny, the input of hypliloc train's default tiny model: "
+                             "1024 random points, 32 x 360 image; paper: 4096 FPS points, 32 x 720, for the paper "
+                             "model)")
+    parser.add_argument("--num-points", type=int, help="points per scan (tiny: 1024, paper: 4096)")
     parser.add_argument("--sampling", choices=("fps", "random"), help="farthest point or uniform random sampling")
     parser.add_argument("--projection", choices=PROJECTIONS, help="image(s) to cache")
-    parser.add_argument("--height", type=int, help="spherical image rows (paper: 64)")
-    parser.add_argument("--width", type=int, help="spherical image columns (paper: 720)")
+    parser.add_argument("--height", type=int, help="spherical image rows (tiny and paper: 32)")
+    parser.add_argument("--width", type=int, help="spherical image columns (tiny: 360, paper: 720)")
     parser.add_argument("--crop-bottom-half", action="store_true", default=None, help="keep the lower half rows")
     parser.add_argument("--fov", type=float, nargs=2, metavar=("UP", "DOWN"), help="vertical field of view, degrees")
     parser.add_argument("--max-range", type=float, help="metres mapped to 1 in the range image")
