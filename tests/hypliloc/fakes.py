@@ -96,9 +96,11 @@ def fake_datasets(n_train=32, n_val=8, nan_at=None):
 
 
 def fake_config(**kw):
-    """The ``paper`` preset's loop settings (one process, torch's threads, the step schedule) sized for the fakes;
-    ``kw`` replaces fields."""
-    base = dict(model="fake", epochs=2, batch_size=8, lr=1e-2, num_workers=0, seed=3, eval_every=1, eval_batch_size=8)
+    """The ``paper`` preset's loop settings (one process, torch's threads, the step schedule) sized for the fakes,
+    in float32 (``amp="none"``: the preset's ``"auto"`` would train bfloat16 on a CPU that has it natively, and the
+    loop's tests compare runs to float32 rounding); ``kw`` replaces fields."""
+    base = dict(model="fake", epochs=2, batch_size=8, lr=1e-2, num_workers=0, seed=3, eval_every=1, eval_batch_size=8,
+                amp="none")
     base.update(kw)
     return dataclasses.replace(PRESETS["paper"], **base)
 

@@ -124,8 +124,7 @@ def test_train_decides_auto_before_building_the_model(tmp_path, monkeypatch, cap
     monkeypatch.setattr(train_module, "precision_record", record)
     monkeypatch.setattr(train_module, "build_model_from_config", build)
     monkeypatch.setattr(train_module, "TrainStep", step)
-    config = fake_config(epochs=1)
-    assert config.amp == "auto"
+    config = fake_config(epochs=1, amp="auto")
     train_module.train(config, None, tmp_path, model=None, loss_fn=FakeLoss(0.0, -3.0), datasets=fake_datasets(),
                        progress=False)
     assert events[:2] == ["precision", "model"]
