@@ -223,11 +223,11 @@ def test_applied_speedups_compute_the_plain_resnet(shape, dtype):
     assert plain.conv1.weight.is_contiguous()
 
     def close(fast_value, plain_value, reference, scale, what):
-        err_fast = float((fast_value.double() - reference).abs().max())
+        err_fast = float((fast_value.detach().double() - reference.detach()).abs().max())
         if dtype == torch.float64:
             bound = 1e-10 * scale
         else:
-            err_plain = float((plain_value.double() - reference).abs().max())
+            err_plain = float((plain_value.detach().double() - reference.detach()).abs().max())
             bound = max(2 * err_plain, 200 * torch.finfo(torch.float32).eps * scale)
         assert err_fast <= bound, f"{what}: error {err_fast:.3g} against float64, bound {bound:.3g} (scale {scale:.3g})"
 
