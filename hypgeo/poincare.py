@@ -254,11 +254,11 @@ _MOBIUS_COADD = RowOp(_rf_mobius_coadd, inputs=("x", "y"), vectors={"x": {"x": 1
 def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius coaddition (Ungar 2009, Def. 2.5; geoopt's ``mobius_coadd``):
 
-    .. math:: x oxplus_c y = x \oplus_c \operatorname{gyr}[x, \ominus_c y]\,y
-              = rac{(1 - c\|y\|^2)\,x + (1 - c\|x\|^2)\,y}{1 - c^2\|x\|^2\|y\|^2},
+    .. math:: x \boxplus_c y = x \oplus_c \operatorname{gyr}[x, \ominus_c y]\,y
+              = \frac{(1 - c\|y\|^2)\,x + (1 - c\|x\|^2)\,y}{1 - c^2\|x\|^2\|y\|^2},
 
     the denominator evaluated as :math:`g_x + g_y - g_x g_y` (positive terms, no cancellation), with the exact
-    gaps :math:`g = 1 - c\|\cdot\|^2`. Commutative; :math:`(x oxplus_c y) \ominus_c y = x`.
+    gaps :math:`g = 1 - c\|\cdot\|^2`. Commutative; :math:`(x \boxplus_c y) \ominus_c y = x`.
     ``x, y: (..., D)`` -> ``(..., D)``.
     """
     check_vectors(dim, x=x, y=y)
@@ -268,7 +268,7 @@ def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1
 
 
 def mobius_cosub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
-    r"""Mobius cosubtraction :math:`x oxminus_c y = x oxplus_c (-y)`; :math:`(x \oplus_c y) oxminus_c y = x`.
+    r"""Mobius cosubtraction :math:`x \boxminus_c y = x \boxplus_c (-y)`; :math:`(x \oplus_c y) \boxminus_c y = x`.
     ``x, y: (..., D)`` -> ``(..., D)``."""
     check_vectors(dim, x=x, y=y)
     return mobius_coadd(x, -y, c=c, dim=dim)
@@ -340,8 +340,8 @@ def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -
 
 
 def _mobius_linear_tail(mx: Tensor, xl: Tensor, cv: Float64Curvature) -> Tensor:
-    r""":math:`rac{1}{\sqrt c}	anhig(rac{\|Mx\|}{\|x\|}\operatorname{artanh}(\sqrt c\|x\|)ig)
-    rac{Mx}{\|Mx\|}` from ``mx = Mx`` (float32 for 16-bit ``x``) and ``xl = x``
+    r""":math:`\frac{1}{\sqrt c}\tanh\big(\frac{\|Mx\|}{\|x\|}\operatorname{artanh}(\sqrt c\|x\|)\big)
+    \frac{Mx}{\|Mx\|}` from ``mx = Mx`` (float32 for 16-bit ``x``) and ``xl = x``
     (vectors last), in the dtype of ``x``, capped at the default boundary."""
     n = norm64(xl, -1)
     q = _artanh_ratio(n, cv, xl.dtype)
@@ -355,8 +355,8 @@ def mobius_pointwise_mul(w: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: 
     r"""Mobius pointwise multiplication (geoopt's ``mobius_pointwise_mul``): :func:`mobius_matvec` with the
     diagonal matrix ``diag(w)``,
 
-    .. math:: w \otimes_c x = rac{1}{\sqrt c}	anh\!\Big(rac{\|w \odot x\|}{\|x\|}
-              \operatorname{artanh}(\sqrt c\|x\|)\Big)rac{w \odot x}{\|w \odot x\|}, \qquad 0 	ext{ if } w \odot x = 0.
+    .. math:: w \otimes_c x = \frac{1}{\sqrt c}\tanh\!\Big(\frac{\|w \odot x\|}{\|x\|}
+              \operatorname{artanh}(\sqrt c\|x\|)\Big)\frac{w \odot x}{\|w \odot x\|}, \qquad 0 \text{ if } w \odot x = 0.
 
     ``w``: broadcasting against ``x: (..., D)`` -> ``(..., D)``.
     """
