@@ -36,3 +36,23 @@ def test_hypliloc_md_quotes_the_demo_probe_records():
         mean = json.loads(metrics.read_text())["mean"]
         name = metrics.parent.name
         assert re.search(rf"`{name}` \([^)]*\) {mean['t_mean']:.2f} / {mean['t_median']:.2f} m", doc), name
+
+
+def test_data_md_gives_the_cache_keys_the_code_computes():
+    import dataclasses
+
+    from hypliloc.data.preprocess import PRESETS
+
+    doc = " ".join((ROOT / "docs" / "data.md").read_text().split())
+    for name, config in PRESETS.items():
+        assert f"`{name}`: `{config.key()}`" in doc, name
+    world = ", ".join(f"`{dataclasses.replace(c, rotation_frame='world').key()}`" for c in PRESETS.values())
+    assert world in doc
+
+
+def test_reproduce_oxford_quotes_the_bench_record():
+    import json
+
+    record = json.loads((ROOT / "docs" / "runs" / "bench" / "amd-epyc-avx512bf16" / "bench.json").read_text())["float32"]
+    doc = " ".join((ROOT / "docs" / "reproduce-oxford.md").read_text().split())
+    assert f"takes {record['latency_ms']:.1f} ms on a 2-core AMD EPYC ({record['cpu_time_ms']:.1f} ms of CPU time" in doc
