@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling scripts 
 import significance  # noqa: E402  (Welch's test)
 
 from hypliloc.config import TrainConfig, get_preset, parse_key_values  # noqa: E402
+from hypliloc.record import relative_paths  # noqa: E402
 from hypliloc.study import format_mean_std, mean_std, run_state, stamped, timed_run  # noqa: E402
 from hypliloc.train import NonFiniteLossError  # noqa: E402
 
@@ -216,8 +217,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         return 0
     runs = collect(out, args.variants, seeds)
+    def shown(path) -> str:  # the report is committed: no directory of this machine in it
+        return relative_paths(str(Path(path).resolve()), Path.cwd().resolve())
+
     command = "python benchmarks/hyperbolic_branch.py " + " ".join(
-        [f"--cache {args.cache}" if args.cache else f"--data {args.data}", f"--out {args.out}", f"--seeds {args.seeds}", f"--epochs {args.epochs}"]
+        [f"--cache {shown(args.cache)}" if args.cache else f"--data {shown(args.data)}", f"--out {shown(args.out)}",
+         f"--seeds {args.seeds}", f"--epochs {args.epochs}"]
         + (["--variants " + " ".join(args.variants)] if args.variants != list(VARIANTS) else [])
         + (["--override " + " ".join(args.override)] if args.override else []))
     text = report(runs, args.variants, seeds, command)

@@ -56,3 +56,14 @@ def test_reproduce_oxford_quotes_the_bench_record():
     record = json.loads((ROOT / "docs" / "runs" / "bench" / "amd-epyc-avx512bf16" / "bench.json").read_text())["float32"]
     doc = " ".join((ROOT / "docs" / "reproduce-oxford.md").read_text().split())
     assert f"takes {record['latency_ms']:.1f} ms on a 2-core AMD EPYC ({record['cpu_time_ms']:.1f} ms of CPU time" in doc
+
+
+def test_no_record_names_a_directory_of_the_machine_it_ran_on():
+    """Every committed record under docs/runs holds paths relative to its run's root (hypliloc.record, the study
+    scripts' reports), never a machine's home, work or temporary directory."""
+    offenders = []
+    for path in (ROOT / "docs" / "runs").rglob("*"):
+        if path.is_file() and path.suffix in (".md", ".json", ".toml", ".csv", ".txt"):
+            text = path.read_text()
+            offenders += [f"{path.relative_to(ROOT)}: {m}" for m in re.findall(r"(?<![\w.])/(?:work|tmp|root|home)/\S*", text)]
+    assert offenders == []
