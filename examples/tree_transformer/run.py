@@ -4,8 +4,13 @@ in a deep tree, at each encoder width of ``--dims``; 3 seeds each; write a table
 Welch's two-sided p against the Poincare float32 row of the same width) and results.json (one record per run:
 model, precision, dim, seed, metric, value, seconds, parameters).
 
-    python examples/tree_transformer/run.py            # the committed results (CPU minutes)
-    python examples/tree_transformer/run.py --tiny     # a few steps, for the tests
+    python examples/tree_transformer/run.py                      # the full run into runs/tree_transformer/
+    python examples/tree_transformer/run.py --update-committed   # the same, rewriting the committed results/
+    python examples/tree_transformer/run.py --tiny --out DIR     # a few steps, for the tests
+
+Records are written to OUT/results.partial.json after every run; OUT/results.json and OUT/results.md are written
+when all runs are done (the partial file is then removed). The committed results/ folder is written only with
+--update-committed.
 """
 
 from __future__ import annotations
@@ -18,6 +23,12 @@ import statistics
 import sys
 import time
 from pathlib import Path
+
+EXAMPLE = Path(__file__).resolve().parent
+REPO = EXAMPLE.parents[1]
+#: where a run writes unless told otherwise (``/runs/`` is git-ignored at the repository root)
+DEFAULT_OUT = REPO / "runs" / "tree_transformer"
+COMMITTED = EXAMPLE / "results"
 
 import numpy as np
 import torch
@@ -139,8 +150,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ffn-mult", type=int, default=2, help="feed-forward width / encoder width (default 2)")
     p.add_argument("--test-sets", type=int, default=2048)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for results.json and results.md (default runs/tree_transformer/ at the repository root, "
+                        "git-ignored)")
+    p.add_argument("--update-committed", action="store_true",
+                   help="write the committed record, examples/tree_transformer/results/ (not with --tiny or --out)")
     args = p.parse_args(argv)
+    if args.update_committed and (args.tiny or args.out is not None):
+        p.error("--update-committed writes examples/tree_transformer/results/; it takes neither --tiny nor --out")
+    if args.out is None:
+        args.out = COMMITTED if args.update_committed else DEFAULT_OUT
+    elif args.out.resolve() == COMMITTED.resolve():
+        p.error(f"--out {args.out} is the committed record; pass --update-committed instead")
+    if args.out.exists() and not args.out.is_dir():
+        p.error(f"--out {args.out} exists and is not a folder")
     if args.tiny:
         args.steps, args.batch, args.depth_tree, args.tokens, args.test_sets = 3, 8, 5, 6, 16
     if args.dims is None:
@@ -148,23 +171,46 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("steps", "batch", "test_sets", "threads", "ffn_mult", "heads", "depth"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not args.lr > 0 or not np.isfinite(args.lr):
+        p.error(f"--lr must be a positive number, got {args.lr}")
+    if args.branching < 2:
+        p.error(f"--branching must be >= 2, got {args.branching}")
+    if args.depth_tree < 3:
+        p.error(f"--depth-tree must be >= 3 (query nodes sit at depth >= 3), got {args.depth_tree}")
+    if not 4 <= args.tokens <= 2 * args.depth_tree + 1:
+        p.error(f"--tokens must be in [4, 2 * --depth-tree + 1 = {2 * args.depth_tree + 1}] (a set holds up to "
+                f"tokens // 2 ancestors of a query, which has at most --depth-tree), got {args.tokens}")
+    if min(args.seeds) < 0 or len(set(args.seeds)) != len(args.seeds):
+        p.error(f"--seeds must be distinct non-negative integers, got {args.seeds}")
     for dim in args.dims:
         if dim < 1 or dim % args.heads:
             p.error(f"--dims: every width must be a positive multiple of --heads {args.heads}, got {dim}")
     torch.set_num_threads(args.threads)
     task = make_task(args.branching, args.depth_tree, args.tokens, split=args.split)
-    records = []
-    for dim in args.dims:
-        for model, precision in CONFIGS:
-            for seed in args.seeds:
-                records.append(train_one(task, model, precision, dim, seed, args))
-                print(json.dumps(records[-1]), flush=True)
-    command = "python examples/tree_transformer/run.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     args.out.mkdir(parents=True, exist_ok=True)
+    partial = args.out / "results.partial.json"
+    records, total, start = [], len(args.dims) * len(CONFIGS) * len(args.seeds), time.perf_counter()
+    try:
+        for dim in args.dims:
+            for model, precision in CONFIGS:
+                for seed in args.seeds:
+                    records.append(train_one(task, model, precision, dim, seed, args))
+                    print(json.dumps(records[-1]), flush=True)
+                    partial.write_text(json.dumps(records, indent=1) + "\n")
+                    print(f"[{len(records)}/{total}] width {dim} {model}/{precision} seed {seed}: "
+                          f"{records[-1]['value']:.4f} ({time.perf_counter() - start:.0f} s so far)",
+                          file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        print(f"interrupted after {len(records)} of {total} runs; their records are in {partial} "
+              "(no resume: rerun the command to start over)", file=sys.stderr)
+        return 130
+    command = "python examples/tree_transformer/run.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     (args.out / "results.json").write_text(json.dumps(records, indent=1) + "\n")
     text = table(records, args, command.strip(), constant_accuracy(task, args))
     (args.out / "results.md").write_text(text)
+    partial.unlink()
     print(text)
+    print(f"wrote {args.out / 'results.json'} and {args.out / 'results.md'}", file=sys.stderr)
     return 0
 
 

@@ -106,3 +106,53 @@ def test_the_midpoint_model_uses_midpoint_residuals_and_the_same_parameters():
     assert {layer.residual.mode for layer in add.encoder.layers} == {"add"}
     assert {layer.residual.mode for layer in mid.encoder.layers} == {"midpoint"}
     assert parameter_count(add) == parameter_count(mid)
+
+
+def _porcelain(folder: Path) -> str:
+    import subprocess
+    return subprocess.run(["git", "status", "--porcelain", "--", str(folder)], cwd=folder, capture_output=True,
+                          text=True, check=True).stdout
+
+
+def test_a_tiny_run_leaves_the_committed_results_alone(tmp_path, monkeypatch):
+    before = _porcelain(EXAMPLE)
+    monkeypatch.setattr(run, "DEFAULT_OUT", tmp_path / "default")
+    assert run.main(["--tiny", "--seeds", "0"]) == 0  # no --out: the default folder, not results/
+    assert sorted(p.name for p in (tmp_path / "default").iterdir()) == ["results.json", "results.md"]
+    assert _porcelain(EXAMPLE) == before
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tiny", "--update-committed"], "it takes neither --tiny nor --out"),
+    (["--out", str(EXAMPLE / "results")], "is the committed record; pass --update-committed instead"),
+    (["--out", str(EXAMPLE / "run.py")], "exists and is not a folder"),
+    (["--lr", "-1"], "error: --lr must be a positive number, got -1.0"),
+    (["--depth-tree", "0"], "error: --depth-tree must be >= 3"),
+    (["--tokens", "1"], "error: --tokens must be in [4, 2 * --depth-tree + 1 = 17]"),
+    (["--tokens", "100"], "got 100"),
+    (["--seeds", "0", "0"], "error: --seeds must be distinct non-negative integers"),
+])
+def test_a_bad_value_is_one_error_line_before_any_work(capsys, monkeypatch, argv, message):
+    monkeypatch.setattr(run, "make_task", lambda *a, **k: pytest.fail("loaded the task"))
+    with pytest.raises(SystemExit) as e:
+        run.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and ": error: " in err[-1] and message in err[-1]
+    assert "Traceback" not in "\n".join(err)
+
+
+def test_ctrl_c_is_one_line_and_keeps_the_finished_runs(tmp_path, monkeypatch, capsys):
+    real, calls = run.train_one, []
+
+    def interrupted(*a):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a)
+
+    monkeypatch.setattr(run, "train_one", interrupted)
+    assert run.main(["--tiny", "--seeds", "0", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("interrupted after 1 of 4 runs") and "Traceback" not in "\n".join(err)
+    assert len(json.loads((tmp_path / "results.partial.json").read_text())) == 1
+    assert not (tmp_path / "results.json").exists()
