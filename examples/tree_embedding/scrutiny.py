@@ -1,7 +1,9 @@
 """Why Euclidean beat the ball on the balanced binary tree (depth 10, 2-d), one change at a time; and how much room
-Sarkar's construction needs. Writes scrutiny.md beside this file.
+Sarkar's construction needs. Writes runs/tree_embedding/scrutiny.md (or --out); the committed scrutiny.md beside
+this file only with --update-committed.
 
     .venv/bin/python examples/tree_embedding/scrutiny.py --jobs 4   # 24 trainings (3 of 9000 steps, 21 of 3000)
+    .venv/bin/python examples/tree_embedding/scrutiny.py --update-committed --jobs 4 --geometries hypgeo euclidean
 
 Every training is independent (its own seeded generator), so ``--jobs`` runs them in that many processes of one
 torch thread each; the table is the same for every ``--jobs``.
@@ -18,12 +20,15 @@ from pathlib import Path
 import torch
 
 HERE = Path(__file__).resolve().parent
+COMMITTED = HERE / "scrutiny.md"
+#: where a run writes unless told otherwise (``/runs/`` is git-ignored at the repository root)
+DEFAULT_OUT = HERE.parents[1] / "runs" / "tree_embedding" / "scrutiny.md"
 sys.path.insert(0, str(HERE))
 
 from hypgeo import poincare  # noqa: E402
 from tree_embedding.combinatorial import sarkar_embedding  # noqa: E402
 from tree_embedding.embed import GEOMETRIES, PRESETS, EmbedConfig, embed_tree, embedded_distances  # noqa: E402
-from tree_embedding.report import reconstruction_scores  # noqa: E402
+from tree_embedding.report import ignore_sigint, reconstruction_scores  # noqa: E402
 from tree_embedding.trees import balanced_tree  # noqa: E402
 
 #: From the former default (symmetric-closure loss, 10 negatives, no burn-in) to the present one, a change at a time:
@@ -63,18 +68,33 @@ def _train_line(task: tuple[str, str, EmbedConfig]) -> str:
     torch.set_num_threads(1)
     tree = balanced_tree(2, 10)
     tree_dist = tree.distances()
-    emb = embed_tree(tree, tree_dist, geometry, cfg)
+    emb = embed_tree(tree, tree_dist, geometry, cfg, progress=f"{label} / {geometry}")
     radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
     return _line(label, geometry, reconstruction_scores(tree, tree_dist, embedded_distances(emb)), radius)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=HERE / "scrutiny.md")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="markdown file to write (default runs/tree_embedding/scrutiny.md at the repository root, "
+                             "git-ignored)")
+    parser.add_argument("--update-committed", action="store_true",
+                        help="write the committed examples/tree_embedding/scrutiny.md (no --steps, no --out)")
     parser.add_argument("--steps", type=int, default=None, help="override the 3000 steps (smoke tests)")
     parser.add_argument("--geometries", nargs="+", choices=GEOMETRIES, default=list(GEOMETRIES))
     parser.add_argument("--jobs", type=int, default=1, help="trainings run at once, one process each")
     args = parser.parse_args(argv)
+    if args.update_committed:
+        if args.out is not None or args.steps is not None:
+            parser.error("--update-committed writes examples/tree_embedding/scrutiny.md at the full step count; "
+                         "it takes no --out or --steps")
+        args.out = COMMITTED
+    elif args.out is None:
+        args.out = DEFAULT_OUT
+    elif args.out.resolve() == COMMITTED:
+        parser.error(f"--out {args.out} is the committed record; pass --update-committed instead")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out} is a folder; give a markdown file")
     for name in ("steps", "jobs"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
@@ -92,10 +112,16 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(sarkar), flush=True)
     tasks = [(label, geometry, cfg) for label, cfg in settings_configs(base) for geometry in args.geometries]
     trained = []
-    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-        for line in pool.imap(_train_line, tasks, chunksize=1):  # in the order of the tasks
-            trained.append(line)
-            print(line, flush=True)
+    try:
+        with multiprocessing.get_context("spawn").Pool(args.jobs, initializer=ignore_sigint) as pool:
+            for line in pool.imap(_train_line, tasks, chunksize=1):  # in the order of the tasks
+                trained.append(line)
+                print(line, flush=True)
+                print(f"[{len(trained)}/{len(tasks)}] trainings done", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        print(f"interrupted after {len(trained)} of {len(tasks)} trainings (their rows are printed above); nothing "
+              f"written to {args.out} (no resume: rerun the command)", file=sys.stderr)
+        return 130
     command = "python examples/tree_embedding/scrutiny.py" + (f" --steps {args.steps}" if args.steps else "")
     if args.geometries != list(GEOMETRIES):
         command += " --geometries " + " ".join(args.geometries)
@@ -104,10 +130,15 @@ def main(argv: list[str] | None = None) -> int:
              f"{base.edge_batch} pairs per step, seed {base.seed}, float32; columns as in results.md.", "",
              "## Training, one change at a time", "", *HEADER, *trained, "",
              "## Sarkar's construction: edge length tau, stored in float64 and in float32", "", *HEADER, *sarkar]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:  # outside the trainings (the Sarkar rows, the scoring): nothing was written
+        print("interrupted; nothing written (no resume: rerun the command)", file=sys.stderr)
+        raise SystemExit(130)

@@ -25,6 +25,7 @@ initialisation and the same sampled pairs (one seeded generator), in float32.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -175,8 +176,11 @@ def _learning_rate(config: EmbedConfig, step: int) -> float:
     return config.lr * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
-def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedConfig = PRESETS["full"]) -> Embedding:
-    """Embed ``tree`` (path lengths ``tree_dist: (n, n)``) in ``geometry``, one of ``GEOMETRIES``."""
+def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedConfig = PRESETS["full"],
+               progress: str | None = None) -> Embedding:
+    """Embed ``tree`` (path lengths ``tree_dist: (n, n)``) in ``geometry``, one of ``GEOMETRIES``. With a
+    ``progress`` label, a line ``label: step k/N, loss ...`` goes to stderr every 1000 steps (not at all for
+    trainings of fewer than 1000 steps)."""
     if geometry not in GEOMETRIES:
         raise ValueError(f"unknown geometry {geometry!r}; expected one of {list(GEOMETRIES)}")
     if config.loss not in LOSSES:
@@ -210,6 +214,9 @@ def embed_tree(tree: Tree, tree_dist: np.ndarray, geometry: str, config: EmbedCo
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
+        if progress is not None and (step + 1) % 1000 == 0:
+            print(f"{progress}: step {step + 1}/{config.steps}, loss {losses[-1]:.4f}, "
+                  f"{time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - start
     tau = float(torch.exp(log_tau.detach())) if config.loss == "stress" else float("nan")
     return Embedding(geometry, points.detach().clone(), tau, seconds, losses)

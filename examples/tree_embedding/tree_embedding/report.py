@@ -10,6 +10,8 @@ graph reconstruction of Sala et al. 2018); with the distortion of path lengths.
 from __future__ import annotations
 
 import multiprocessing
+import signal
+import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -92,13 +94,18 @@ def _trained_row(task: tuple[Tree, str, EmbedConfig]) -> Row:
     torch.set_num_threads(1)
     try:
         tree_dist = tree.distances()
-        emb = embed_tree(tree, tree_dist, geometry, cfg)
+        emb = embed_tree(tree, tree_dist, geometry, cfg, progress=f"{tree.name} dim {cfg.dim} {geometry}")
         dist = embedded_distances(emb)
         radius = float("nan") if geometry == "euclidean" else float(poincare.dist0(emb.points.double()).max())
         scores = reconstruction_scores(tree, tree_dist, dist)
     finally:
         torch.set_num_threads(threads)
     return Row(tree.name, cfg.dim, geometry, *scores, radius, emb.tau, emb.losses[-1], emb.seconds)
+
+
+def ignore_sigint() -> None:
+    """Pool initializer: workers leave Ctrl-C to the parent, which stops the pool (one message, no tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig, jobs: int = 1) -> list[Row]:
@@ -108,11 +115,20 @@ def run_comparison(trees: list[Tree], dims: tuple[int, ...], config: EmbedConfig
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be an int >= 1, got {jobs!r}")
     tasks = [(tree, geometry, replace(config, dim=dim)) for tree in trees for dim in dims for geometry in GEOMETRIES]
+    trained = []
+
+    def done(row: Row) -> None:
+        trained.append(row)
+        print(f"[{len(trained)}/{len(tasks)}] {row.tree} dim {row.dim} {row.geometry}: MAP (hypernyms) "
+              f"{row.map_hypernyms:.3f}, {row.seconds:.1f} s", file=sys.stderr, flush=True)
+
     if jobs == 1:
-        trained = [_trained_row(t) for t in tasks]
+        for t in tasks:
+            done(_trained_row(t))
     else:
-        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-            trained = pool.map(_trained_row, tasks, chunksize=1)
+        with multiprocessing.get_context("spawn").Pool(jobs, initializer=ignore_sigint) as pool:
+            for row in pool.imap(_trained_row, tasks, chunksize=1):  # in the order of the tasks
+                done(row)
     rows = []
     for tree in trees:
         for dim in dims:
