@@ -36,10 +36,18 @@ PRESETS = {
 }
 
 
-def run_comparison(preset: Preset) -> tuple[Hierarchy, list[RunResult]]:
-    """Train every latent of :data:`LATENTS` from every seed on the preset's hierarchy (one dataset for all)."""
+def run_comparison(preset: Preset, done=None, progress: bool = False) -> tuple[Hierarchy, list[RunResult]]:
+    """Train every latent of :data:`LATENTS` from every seed on the preset's hierarchy (one dataset for all).
+    ``done(runs)``, when given, is called with the runs so far after each run; ``progress`` is passed to
+    :func:`train_vae`."""
     data = make_hierarchy(preset.data)
-    return data, [train_vae(data, latent, seed, preset.train) for latent in LATENTS for seed in preset.seeds]
+    runs = []
+    for latent in LATENTS:
+        for seed in preset.seeds:
+            runs.append(train_vae(data, latent, seed, preset.train, progress=progress))
+            if done is not None:
+                done(runs)
+    return data, runs
 
 
 def summary(runs: list[RunResult]) -> dict[str, dict[str, float]]:

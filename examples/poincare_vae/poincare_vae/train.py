@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -69,9 +70,11 @@ def evaluate(model: VAE, x: torch.Tensor, k: int, chunk: int) -> tuple[float, fl
     return float(torch.cat(elbos).mean()), float(torch.cat(lls).mean()), torch.cat(means)
 
 
-def train_vae(data: Hierarchy, latent: str, seed: int, config: TrainConfig = TrainConfig()) -> RunResult:
+def train_vae(data: Hierarchy, latent: str, seed: int, config: TrainConfig = TrainConfig(),
+              progress: bool = False) -> RunResult:
     """Train ``VAE(latent=latent)`` on ``data.x_train`` from ``seed`` (initialisation, minibatches, posterior
-    draws: ``torch.manual_seed(seed)``) and score it on ``data.x_test``."""
+    draws: ``torch.manual_seed(seed)``) and score it on ``data.x_test``. With ``progress``, a line goes to stderr
+    every 500 steps (mean training loss of those steps, elapsed seconds)."""
     torch.manual_seed(seed)
     model = VAE(data.x_train.shape[1], config.latent_dim, config.hidden, latent, config.c)
     opt = geoopt.optim.RiemannianAdam(model.parameters(), lr=config.lr)
@@ -85,5 +88,8 @@ def train_vae(data: Hierarchy, latent: str, seed: int, config: TrainConfig = Tra
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
+        if progress and len(losses) % 500 == 0:
+            print(f"{latent} seed {seed}: step {len(losses)}/{config.steps}, loss {sum(losses[-500:]) / 500:.3f}, "
+                  f"{time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
     elbo, ll, means = evaluate(model, data.x_test, config.eval_k, config.eval_batch)
     return RunResult(latent, seed, elbo, ll, means, time.perf_counter() - start, losses, model)
