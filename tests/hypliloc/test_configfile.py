@@ -79,3 +79,75 @@ def test_bench_and_evaluate_read_their_tables(tmp_path, capsys):
     assert main(["evaluate", "--config", str(f), "--checkpoint", str(tmp_path / "none.pt"), "--data", str(tmp_path),
                  "--out", str(tmp_path / "e")]) == 2
     assert configfile.load(tmp_path / "e" / "config.toml")["evaluate"]["split"] == "val"
+
+
+def _file_error(tmp_path, capsys, text, command="train", extra=()):
+    """Run ``command --config FILE`` with ``text`` as the file: exit 2 and one ``error:`` line, returned."""
+    f = tmp_path / "c.toml"
+    f.write_text(text)
+    argv = [command, "--config", str(f), *extra]
+    if command == "train":
+        argv += ["--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"hypliloc {command}: error: {f}: "), err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+def test_an_unknown_table_is_named_with_the_nearest(tmp_path, capsys):
+    line = _file_error(tmp_path, capsys, "[trian]\nepochs = 1\n")
+    assert "unknown table [trian]; did you mean [train]?" in line
+    line = _file_error(tmp_path, capsys, "[bench]\nruns = 3\n[evalute]\nsplit = 'val'\n", "bench")
+    assert "unknown table [evalute]; did you mean [evaluate]?" in line
+    # a table that is a key of a command's table, written at the top
+    line = _file_error(tmp_path, capsys, "[model_overrides]\nheads = 4\n")
+    assert "unknown table [model_overrides]" in line and "model_overrides is a key of [train]" in line
+
+
+def test_a_key_outside_any_table_is_an_error(tmp_path, capsys):
+    line = _file_error(tmp_path, capsys, "epochs = 1\n[train]\nlr = 0.002\n")
+    assert "epochs = 1 is outside any table; put it under [train]" in line
+    line = _file_error(tmp_path, capsys, "runs = 3\n", "bench")
+    assert "runs = 3 is outside any table; put it under [bench]" in line
+    line = _file_error(tmp_path, capsys, "epohcs = 1\n")
+    assert "no command has a key 'epohcs'; the nearest is epochs of [train]" in line
+
+
+def test_an_unknown_key_names_the_nearest_flag(tmp_path, capsys):
+    line = _file_error(tmp_path, capsys, "[train]\nepohcs = 1\nbatch-sise = 4\n")
+    assert "unknown keys ['epohcs', 'batch-sise']; epohcs: did you mean epochs?; batch-sise: did you mean batch_size?" \
+        in line
+    line = _file_error(tmp_path, capsys, "[bench]\nrunz = 3\n", "bench")
+    assert "runz: did you mean runs?" in line
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("epochs = 1.7", "[train] epochs = 1.7: expected an integer"),
+    ("epochs = true", "[train] epochs = True: expected an integer"),
+    ('epochs = "5"', "[train] epochs = '5': expected an integer"),
+    ('lr = "fast"', "[train] lr = 'fast': expected a number"),
+    ('augment = "yes"', "[train] augment = 'yes': expected true or false"),
+    ("augment = 1", "[train] augment = 1: expected true or false"),
+    ("overwrite = 1", "[train] overwrite = 1: expected true or false"),
+    ("out = 3", "[train] out = 3: expected a string"),
+])
+def test_a_value_of_the_wrong_type_is_one_line(tmp_path, capsys, text, needle):
+    assert needle in _file_error(tmp_path, capsys, f"[train]\n{text}\n")
+
+
+def test_bench_values_are_typed_too(tmp_path, capsys):
+    assert "[bench] runs = 2.5: expected an integer" in _file_error(tmp_path, capsys, "[bench]\nruns = 2.5\n", "bench")
+    assert "[bench] json = 'no': expected true or false" in _file_error(tmp_path, capsys, '[bench]\njson = "no"\n',
+                                                                         "bench")
+
+
+def test_typed_values_become_the_flags_values(tmp_path):
+    f = tmp_path / "run.toml"
+    f.write_text("[train]\nlr = 1\nepochs = 2\naugment = false\nno_progress = true\nout = \"o\"\n")
+    p = _parser()
+    configfile.apply_defaults(p, configfile.load(f)["train"], f, "train")
+    args = p.parse_args([])
+    cfg = config_from_args(args)
+    assert isinstance(cfg.lr, float) and cfg.lr == 1.0  # an integer for a float flag, as --lr 1 gives
+    assert (cfg.epochs, cfg.augment, args.no_progress) == (2, False, True)
