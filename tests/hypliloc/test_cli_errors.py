@@ -109,3 +109,30 @@ def test_evaluate_on_another_cache_is_refused_then_allowed(capsys, tmp_path, tin
     truth = np.load(tmp_path / "e" / "predictions.npz")["t_gt_m"]
     np.testing.assert_allclose(truth, LidarPoseDataset(other, "test").poses[:, :3, 3])  # the other cache's poses
     assert truth[:, 0].min() > LidarPoseDataset(tiny_cache, "test").poses[:, 0, 3].max()  # 30 m north, not mixed
+
+
+def test_key_value_mistakes_are_one_line(capsys, tmp_path):
+    """--model-overrides / --preprocess / bench --override: an unknown key names the nearest field, a value of the
+    wrong type the type wanted; from the command line and from a --config file's tables alike."""
+    train = ["train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]
+    user_error(capsys, train + ["--model-overrides", "nmu_points=512"], "--model-overrides",
+               "unknown ModelConfig field 'nmu_points'; did you mean num_points?")
+    user_error(capsys, train + ["--model-overrides", "heads=1.5"], "--model-overrides", "heads = 1.5: expected an int")
+    user_error(capsys, train + ["--model-overrides", "modalities=3d"], "modalities = '3d': expected a tuple of strings")
+    user_error(capsys, train + ["--model-overrides", "sa_radii=(1, 'x')"], "expected a tuple of numbers")
+    user_error(capsys, train + ["--preprocess", "samplng=random"],
+               "--preprocess", "unknown PreprocessConfig field 'samplng'; did you mean sampling?")
+    user_error(capsys, train + ["--preprocess", "crop_bottom_half=yes"],
+               "crop_bottom_half = 'yes': expected True or False")
+    user_error(capsys, train + ["--preprocess", "fov_deg=(10, 20, 30)"], "expected a tuple of 2 numbers or None")
+    user_error(capsys, ["bench", "--override", "nmu_points=512"],
+               "unknown ModelConfig field 'nmu_points'; did you mean num_points?")
+    user_error(capsys, ["bench", "--override", "heads=1.5"], "heads = 1.5: expected an int")
+    user_error(capsys, ["bench", "--override", "heads"], "--override expects KEY=VALUE")
+    f = tmp_path / "c.toml"
+    f.write_text(f'[train]\ndata = "{tmp_path / "nope"}"\n[train.model_overrides]\nheds = 4\n')
+    user_error(capsys, ["train", "--config", str(f), "--out", str(tmp_path / "o")], "[train.model_overrides]",
+               "unknown ModelConfig field 'heds'; did you mean heads?")
+    f.write_text(f'[train]\ndata = "{tmp_path / "nope"}"\n[train.preprocess]\nheight = 1.5\n')
+    user_error(capsys, ["train", "--config", str(f), "--out", str(tmp_path / "o")], "[train.preprocess]",
+               "height = 1.5: expected an int")

@@ -125,3 +125,39 @@ def test_bad_names():
         TrainConfig.from_dict({"nope": 1})
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse(["--preprocess", "novalue"])
+
+
+def test_check_fields_names_the_nearest_field_and_the_type():
+    import dataclasses
+    import json
+
+    from hypliloc.config import check_fields
+    from hypliloc.data.preprocess import PRESETS as PP_PRESETS, PreprocessConfig
+    from hypliloc.model.config import MODEL_PRESETS, ModelConfig
+
+    for cls, presets in ((ModelConfig, MODEL_PRESETS), (PreprocessConfig, PP_PRESETS)):
+        for preset in presets.values():  # every preset's own values pass, as they are and read back from JSON
+            check_fields(cls, dataclasses.asdict(preset), "x")
+            check_fields(cls, json.loads(json.dumps(dataclasses.asdict(preset))), "x")
+    check_fields(ModelConfig, {"curvature": 1, "sa_radii": [4, 8.5], "metric": None}, "x")  # ints are numbers
+    with pytest.raises(ValueError, match="^--m: unknown ModelConfig field 'hedas'; did you mean heads\\?$"):
+        check_fields(ModelConfig, {"hedas": 4}, "--m")
+    with pytest.raises(ValueError, match="unknown ModelConfig field 'zzz'; known: \\["):
+        check_fields(ModelConfig, {"zzz": 4}, "--m")
+    for bad, wanted in [({"heads": True}, "an int"), ({"heads": "4"}, "an int"), ({"curvature": "0.1"}, "a number"),
+                        ({"learnable_curvature": 1}, "True or False"), ({"image_shape": (1, 32)}, "a tuple of 3 ints"),
+                        ({"sa_mlps": ((64, 64.5),)}, "a tuple of tuples of ints"),
+                        ({"bev_shape": 3}, "a tuple of 3 ints or None")]:
+        with pytest.raises(ValueError, match=f"^--m: {next(iter(bad))} = .*: expected {wanted}$"):
+            check_fields(ModelConfig, bad, "--m")
+    with pytest.raises(ValueError, match="fps_pool = 2.5: expected an int or None"):
+        check_fields(PreprocessConfig, {"fps_pool": 2.5}, "--preprocess")
+
+
+def test_key_value_flags_are_checked_where_applied():
+    with pytest.raises(ValueError, match="--model-overrides .*unknown ModelConfig field 'sampilng'; did you mean "
+                                         "sampling\\?"):
+        parse(["--model-overrides", "sampilng='prefix'"])
+    with pytest.raises(ValueError, match="--preprocess .*width = 1.5: expected an int"):
+        parse(["--preprocess", "width=1.5"])
+    assert parse(["--preprocess", "max_range=100"]).preprocess["max_range"] == 100  # an int is a number

@@ -362,14 +362,14 @@ def get_config(preset: str = "paper", **overrides: Any) -> ModelConfig:
     Switching "bev" on without a ``bev_shape`` uses ``DEFAULT_BEV_SHAPE``.
 
     Raises:
-        ValueError: unknown preset, unknown field (named), or a bad value (named by ``ModelConfig``).
+        ValueError: unknown preset, unknown field (named with the nearest field), a value of the wrong type (named
+            with the type wanted, :func:`hypliloc.config.check_fields`) or a bad value (named by ``ModelConfig``).
     """
     if preset not in MODEL_PRESETS:
         raise ValueError(f"unknown model preset {preset!r}; choose from {sorted(MODEL_PRESETS)}")
-    known = {f.name for f in dataclasses.fields(ModelConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(f"unknown ModelConfig field(s) {unknown}; known fields: {sorted(known)}")
+    from hypliloc.config import check_fields  # unknown field (with the nearest) or a value of the wrong type
+
+    check_fields(ModelConfig, overrides, f"model preset {preset!r}")
     base = MODEL_PRESETS[preset]
     modalities = overrides.get("modalities", base.modalities)
     if "bev" in modalities and "bev_shape" not in overrides:
