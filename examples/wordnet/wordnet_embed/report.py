@@ -24,7 +24,7 @@ from wordnet_embed.metrics import Reconstruction
 from wordnet_embed.train import Trained, max_radius
 
 __all__ = ["PAPER", "record", "record_key", "load_records", "upsert", "save_records", "write_atomic", "markdown_table",
-           "plot_embeddings", "direct_hypernyms"]
+           "plot_embeddings", "direct_hypernyms", "SETTINGS"]
 
 #: Nickel and Kiela (NeurIPS 2017), Table 1, WordNet reconstruction (mean rank, MAP), the rows we run.
 PAPER = {
@@ -35,6 +35,9 @@ PAPER = {
 }
 
 _KEY = ("data", "dim", "impl", "variant", "dtype", "seed")
+#: The training settings a record states beside its key: runs that differ in any of them are different runs (their
+#: own records, their own table rows), never averaged together.
+SETTINGS = ("epochs_planned", "batch", "negatives", "lr", "burnin", "burnin_lr_factor", "init_scale")
 
 
 def record(data: str, hierarchy: Hierarchy, trained: Trained, scores: Reconstruction) -> dict:
@@ -52,7 +55,9 @@ def record(data: str, hierarchy: Hierarchy, trained: Trained, scores: Reconstruc
 
 
 def record_key(rec: dict) -> tuple:
-    return tuple(rec[k] for k in _KEY)
+    """What identifies a run: data, dim, impl, variant, dtype, seed and every training setting (``SETTINGS``; a
+    record without one counts as ``None`` there)."""
+    return tuple(rec[k] for k in _KEY) + tuple(rec.get(k) for k in SETTINGS)
 
 
 def load_records(path: Path) -> list[dict]:
@@ -65,7 +70,8 @@ def load_records(path: Path) -> list[dict]:
 
 
 def upsert(records: list[dict], rec: dict) -> list[dict]:
-    """``records`` with ``rec`` replacing the record of the same run (data, dim, impl, variant, dtype, seed)."""
+    """``records`` with ``rec`` replacing the record of the same run (data, dim, impl, variant, dtype, seed and the
+    training settings: a run of another epoch budget is another record)."""
     return [r for r in records if record_key(r) != record_key(rec)] + [rec]
 
 
@@ -97,8 +103,13 @@ def markdown_table(records: list[dict]) -> str:
     """One row per (data, dim, impl, variant, dtype): mean ± std over the seeds, beside the paper's Table 1."""
     groups = defaultdict(list)
     for r in records:
-        groups[(r["data"], r["dim"], r["impl"], r["variant"], r["dtype"])].append(r)
-    order = sorted(groups, key=lambda g: (g[0] != "mammals", g[1], _ROW_ORDER[(g[2], g[3])], g[4]))
+        groups[(r["data"], r["dim"], r["impl"], r["variant"], r["dtype"], *(r.get(k) for k in SETTINGS))].append(r)
+    # rows of one (data, dim, impl, variant, dtype) that differ in a setting name the settings they differ in
+    siblings = defaultdict(list)
+    for g in groups:
+        siblings[g[:5]].append(g[5:])
+    order = sorted(groups, key=lambda g: (g[0] != "mammals", g[1], _ROW_ORDER[(g[2], g[3])], g[4],
+                                          tuple(-1 if v is None else v for v in g[5:])))
     lines = [
         "| data | dim | impl | dtype | seeds | epochs | mean rank | MAP | paper (rank / MAP) | max radius | "
         "train s (fastest seed) |",
@@ -106,13 +117,16 @@ def markdown_table(records: list[dict]) -> str:
     ]
     for g in order:
         rs = sorted(groups[g], key=lambda r: r["seed"])
-        data, dim, impl, variant, dtype = g
+        data, dim, impl, variant, dtype = g[:5]
         geometry = "euclidean" if impl == "euclidean" else "poincare"
         paper = PAPER.get((data, dim, geometry)) if variant == "paper" else None
         paper_txt = f"{paper[0]} / {paper[1]:.3f}" if paper else "-"
         epochs = sorted({r["epochs"] for r in rs})
         epochs_txt = "/".join(str(e) for e in epochs) + ("" if all(r["complete"] for r in rs) else " (partial)")
         name = impl if impl != "euclidean" else f"euclidean ({variant})"
+        if len(siblings[g[:5]]) > 1:
+            differ = [i for i in range(len(SETTINGS)) if len({s[i] for s in siblings[g[:5]]}) > 1]
+            name += " [" + ", ".join(f"{SETTINGS[i].replace('_', ' ')} {g[5 + i]}" for i in differ) + "]"
         lines.append(
             f"| {data} | {dim} | {name} | {dtype} | {len(rs)} | {epochs_txt} "
             f"| {_mean_std([r['mean_rank'] for r in rs], '.2f')} | {_mean_std([r['map'] for r in rs], '.3f')} "

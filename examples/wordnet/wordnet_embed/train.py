@@ -237,7 +237,7 @@ def train(
         if not torch.isfinite(torch.tensor(losses[-1])):
             raise FloatingPointError(f"{config}: the loss became {losses[-1]} in epoch {epoch}")
         done = epoch + 1
-        if log and (done % checkpoint_every == 0 or done == config.epochs):
+        if log:  # every epoch
             log(f"{config.impl}/{config.variant} {config.dtype} dim {config.dim} seed {config.seed}: epoch {done}, "
                 f"loss {losses[-1]:.4f}, {seconds:.0f} s")
         if checkpoint is not None and (done % checkpoint_every == 0 or done == config.epochs):

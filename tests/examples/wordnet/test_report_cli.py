@@ -79,8 +79,12 @@ def test_mammal_grid_writes_records_table_and_picture_and_resumes(tmp_path, word
     with pytest.raises(SystemExit, match="pass --resume"):
         _cli(tmp_path, wordnet_dir, "--epochs", "4")
     assert _cli(tmp_path, wordnet_dir, "--epochs", "4", "--resume")[0] == 0
+    # The 4-epoch runs are records of their own beside the 3-epoch ones, and rows of their own in the table.
     records = json.loads((out / "results.json").read_text())
-    assert len(records) == 3 and all(r["epochs"] == 4 for r in records)
+    assert sorted(r["epochs"] for r in records) == [3, 3, 3, 4, 4, 4]
+    rows = [ln for ln in (out / "results.md").read_text().splitlines() if ln.startswith("| mammals | 2 |")]
+    assert len(rows) == 6 and all("| 1 |" in ln for ln in rows)  # one seed each: nothing averaged across budgets
+    assert sum("[epochs planned 4]" in ln for ln in rows) == 3 and sum("[epochs planned 3]" in ln for ln in rows) == 3
 
 
 def test_missing_database_exits_with_the_install_hint(tmp_path, capsys):
