@@ -10,21 +10,25 @@ A checkpoint is a plain dict of tensors, dicts, lists, numbers and strings (no p
      "rotation_ref": [4]} (``PoseStats.to_state``; checkpoints from before the rotation reference lack it: identity),
      "data": {"cache": str or None, "cache_key": str or None},
      "batch": int (batches of epoch ``epoch + 1`` already trained; 0 at an epoch's end),
-     "partial": None or {"sums", "n_batches", "skipped", "elapsed"} (that epoch's running means so far)}
+     "partial": None or {"sums", "n_batches", "skipped", "elapsed"} (that epoch's running means so far),
+     "record": None or str (at an epoch's end: that epoch's log.jsonl line, JSON)}
 
 :func:`training_state` builds it and :func:`restore_training_state` loads it back into a run's objects.
-``best.pt`` leaves out ``optimizer``, ``scheduler``, ``rng``, ``batch`` and ``partial`` (weights, configs and data only: it is for evaluating);
+``best.pt`` leaves out ``optimizer``, ``scheduler``, ``rng``, ``batch``, ``partial`` and ``record`` (``RESUME_ONLY``:
+weights, configs and data only: it is for evaluating);
 ``last.pt`` and the ``epoch-<N>.pt`` copies carry everything a resume needs. ``data`` names the preprocessing cache
 trained on and its :func:`hypliloc.data.preprocess.cache_key` (None for data that is no cache, e.g. test fakes;
 checkpoints written before it was recorded lack the entry).
 
 Writing goes to a temporary file in the same directory, is flushed and fsync'ed, then ``os.replace``'d over the
 target (atomic on POSIX), and the directory is fsync'ed: a crash leaves either the old or the new file, never a
-torn one.
+torn one, and a failed write (a full disk) raises :class:`hypliloc.runlock.WriteError` naming the target and leaves
+the old file.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import tempfile
@@ -34,7 +38,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hypliloc.runlock import writing
+
 FORMAT = 1
+
+#: the entries of a resumable checkpoint that best.pt leaves out
+RESUME_ONLY = ("optimizer", "scheduler", "rng", "batch", "partial", "record")
 
 
 def training_state(
@@ -51,13 +60,15 @@ def training_state(
     scheduler=None,
     batch: int = 0,
     partial: dict | None = None,
+    record: dict | None = None,
 ) -> dict:
     """The checkpoint dict of the layout above, after ``epoch`` finished epochs and ``step`` optimiser steps.
 
     ``config`` is ``TrainConfig.to_dict()``, ``stats`` ``PoseStats.to_state()``, ``data`` :func:`data_identity`.
     With ``optimizer`` (and ``scheduler``) given it is a resumable checkpoint (``last.pt``, ``epoch-NNNN.pt``):
     their states, :func:`rng_state`, and where inside epoch ``epoch + 1`` a Ctrl-C stopped (``batch``,
-    ``partial``); without, the weights-only ``best.pt``.
+    ``partial``) and, at an epoch's end, that epoch's log ``record`` (kept as a JSON string, so a resume can write
+    a log line whose append failed); without, the weights-only ``best.pt``.
     """
     state = {
         "format": FORMAT,
@@ -72,7 +83,7 @@ def training_state(
     }
     if optimizer is not None:
         state.update(optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(), rng=rng_state(),
-                     batch=batch, partial=partial)
+                     batch=batch, partial=partial, record=None if record is None else json.dumps(record))
     return state
 
 
@@ -139,25 +150,31 @@ def _carry_curvature_moments(model: torch.nn.Module, optimizer: torch.optim.Opti
 
 
 def atomic_save(obj, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically (temp file + fsync + ``os.replace`` + directory fsync)."""
+    """``torch.save(obj)`` to ``path`` atomically (temp file + fsync + ``os.replace`` + directory fsync).
+
+    Raises:
+        hypliloc.runlock.WriteError: an ``OSError`` on the way (a full disk: ``ENOSPC``), naming ``path``; the
+            temporary file is removed and a previous ``path`` is left as it was.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(obj, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
     return path
 
 

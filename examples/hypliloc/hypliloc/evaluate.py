@@ -41,6 +41,7 @@ from tqdm import tqdm
 
 from hypliloc import checkpoint as ckpt_io
 from hypliloc import metrics as M
+from hypliloc import runlock
 from hypliloc.checkpoint import load_checkpoint, other_data_message
 from hypliloc.config import AMP_MODES
 from hypliloc.data import poses
@@ -284,22 +285,27 @@ def evaluate(
                    "trained_on": (state.get("data") or {}).get("cache_key")})
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
-    write_run_json(out_dir, run_record(command, device, data_id["cache"], {
-        "evaluate": {"checkpoint": result["checkpoint"], "split": split, "batch_size": batch_size, "amp": amp,
-                     "other_data": other_data},
-        "train": state["config"]}))
-    record_precision(out_dir, precision)
-    np.savez(
-        out_dir / "predictions.npz",
-        **{k: pred[k] for k in ("t_pred_m", "t_gt_m", "q_pred", "q_gt", "t_err", "r_err", "run")},
-    )
+    with runlock.writing(out_dir):
+        out_dir.mkdir(parents=True, exist_ok=True)
+    with runlock.writing(out_dir / "metrics.json"):
+        (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    with runlock.writing(out_dir / "run.json"):
+        write_run_json(out_dir, run_record(command, device, data_id["cache"], {
+            "evaluate": {"checkpoint": result["checkpoint"], "split": split, "batch_size": batch_size, "amp": amp,
+                         "other_data": other_data},
+            "train": state["config"]}))
+        record_precision(out_dir, precision)
+    with runlock.writing(out_dir / "predictions.npz"):
+        np.savez(
+            out_dir / "predictions.npz",
+            **{k: pred[k] for k in ("t_pred_m", "t_gt_m", "q_pred", "q_gt", "t_err", "r_err", "run")},
+        )
     if plot:
         from hypliloc.plots import trajectory_figure
 
-        trajectory_figure(pred["t_gt_m"], pred["t_pred_m"], pred["t_err"], pred["run"], out_dir / "trajectory.png",
-                          z_up=bool(getattr(datasets[split], "z_up", False)))
+        with runlock.writing(out_dir / "trajectory.png"):
+            trajectory_figure(pred["t_gt_m"], pred["t_pred_m"], pred["t_err"], pred["run"],
+                              out_dir / "trajectory.png", z_up=bool(getattr(datasets[split], "z_up", False)))
     if verbose:
         print(M.metrics_markdown(result))
         print()
@@ -333,20 +339,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from hypliloc import configfile
 
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    resolved = {k: v for k, v in vars(args).items() if k not in ("command", "argv", "config", "debug")}
-    configfile.write(Path(args.out) / "config.toml", {"evaluate": resolved})
-    evaluate(
-        args.checkpoint,
-        args.data,
-        args.out,
-        split=args.split,
-        batch_size=args.batch_size,
-        device=args.device,
-        amp=args.amp,
-        plot=not args.no_plot,
-        other_data=args.other_data,
-        command=getattr(args, "argv", None),
-        progress=not args.no_progress,
-    )
+    with runlock.hold(args.out, "hypliloc evaluate"):  # one writer per --out (its .lock)
+        resolved = {k: v for k, v in vars(args).items() if k not in ("command", "argv", "config", "debug")}
+        with runlock.writing(Path(args.out) / "config.toml"):
+            configfile.write(Path(args.out) / "config.toml", {"evaluate": resolved})
+        evaluate(
+            args.checkpoint,
+            args.data,
+            args.out,
+            split=args.split,
+            batch_size=args.batch_size,
+            device=args.device,
+            amp=args.amp,
+            plot=not args.no_plot,
+            other_data=args.other_data,
+            command=getattr(args, "argv", None),
+            progress=not args.no_progress,
+        )
     return 0

@@ -16,7 +16,8 @@ Ctrl-C reaches every process of the terminal's process group: each finishes its 
 same step (the loop all-reduces the stop flag), rank 0 writes a resumable ``last.pt``; this process ignores the
 first SIGINT meanwhile and returns rank 0's result (``"interrupted": True``). When a process fails, the others are
 stopped and its error is raised here with its type when that is a built-in ``ValueError`` or ``OSError`` kind (the
-user errors the command line prints as one ``error:`` line), else as a ``RuntimeError`` naming the rank and type.
+user errors the command line prints as one ``error:`` line; a subclass of them as its nearest built-in class,
+with its message), else as a ``RuntimeError`` naming the rank and type.
 """
 
 from __future__ import annotations
@@ -46,7 +47,9 @@ def _worker(rank: int, world: int, port: int, train: Callable[..., dict], kwargs
     try:
         result = train(**kwargs)
     except BaseException as err:  # reported to the parent, which raises it there
-        results.put(("error", rank, type(err).__name__, str(err)))
+        # the nearest built-in class (hypliloc's WriteError / RunDirLocked are OSErrors), with the message as is
+        kind = next(c.__name__ for c in type(err).__mro__ if getattr(builtins, c.__name__, None) is c)
+        results.put(("error", rank, kind, str(err)))
         raise SystemExit(1) from None
     if rank == 0:
         results.put(("result", 0, result))

@@ -3,6 +3,11 @@
 A run directory holds the files listed in :mod:`hypliloc.train`'s docstring. A fresh run refuses a directory that
 holds a run (:func:`claim_run_dir`) unless asked to replace it; a resumed one keeps the epochs its ``last.pt``
 covers (:func:`truncate_log`).
+
+Every write here raises :class:`hypliloc.runlock.WriteError` naming its file when it fails (a full disk), and the
+files a resume reads are replaced whole (a temporary file renamed): config.json, config.toml, run.json, the
+learning curve, the epoch copies and a truncated log.jsonl. A log line or CSV row torn by a failed append is
+dropped when the run resumes (:func:`truncate_log`, :func:`drop_torn_tail`).
 """
 
 from __future__ import annotations
@@ -13,12 +18,15 @@ import os
 import shlex
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 from hypliloc.config import TrainConfig
+from hypliloc.runlock import writing
 
 __all__ = ["RESULT_FILES", "RUN_FILES", "claim_run_dir", "truncate_log", "keep_epoch_copies", "write_provenance",
-           "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint"]
+           "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint", "write_text_atomic",
+           "drop_torn_tail", "append_line"]
 
 
 #: what a run has produced once it trained an epoch (a directory holding any of them, or an epoch-NNNN.pt, holds
@@ -49,38 +57,96 @@ def claim_run_dir(out_dir: Path, overwrite: bool) -> None:
                 (out_dir / name).unlink()
 
 
-def truncate_log(log_path: Path, epochs_done: int) -> None:
-    """Keep only the log lines of epochs ``<= epochs_done`` (a fresh run: none)."""
-    if not log_path.exists():
+def write_text_atomic(path: Path, text: str) -> Path:
+    """``path`` holding ``text``, replaced whole: a temporary file in its directory, fsync'ed, renamed over it (a
+    failed write leaves the old file and no temporary)."""
+    with writing(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+    return path
+
+
+def append_line(path: Path, line: str) -> None:
+    """``line`` and a newline appended to ``path`` (a failure names it)."""
+    with writing(path), open(path, "a") as f:
+        f.write(line + "\n")
+
+
+def drop_torn_tail(path: Path) -> None:
+    """Remove a last line that has no newline (what a failed append leaves) from ``path``, when it exists."""
+    if not path.is_file():
         return
-    keep = []
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        write_text_atomic(path, text[: text.rfind("\n") + 1])
+
+
+def truncate_log(log_path: Path, epochs_done: int) -> list[dict]:
+    """Keep only the log lines of epochs ``<= epochs_done`` (a fresh run: none), and return their records; a torn
+    line (a failed append: not JSON) is dropped. The file is rewritten only when that changes it."""
+    if not log_path.exists():
+        return []
+    keep, records = [], []
     for line in log_path.read_text().splitlines():
-        if line.strip() and json.loads(line)["epoch"] <= epochs_done:
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if record["epoch"] <= epochs_done:
             keep.append(line)
-    log_path.write_text("".join(k + "\n" for k in keep))
+            records.append(record)
+    text = "".join(k + "\n" for k in keep)
+    if text != log_path.read_text():
+        write_text_atomic(log_path, text)
+    return records
 
 
 def keep_epoch_copies(out_dir: Path, last_path: Path, epoch: int, keep_last: int) -> None:
     """With ``keep_last > 0``: ``epoch-NNNN.pt`` for this epoch (a hard link to ``last.pt`` where the file system
-    allows, else a copy), and only the ``keep_last`` latest such files kept."""
+    allows, else a copy to a temporary file renamed when complete), and only the ``keep_last`` latest such files
+    kept (older ones are removed only after the new one is there)."""
     if keep_last <= 0:
         return
     target = out_dir / f"epoch-{epoch:04d}.pt"
-    if target.exists():
-        target.unlink()
-    try:
-        os.link(last_path, target)
-    except OSError:
-        shutil.copyfile(last_path, target)
+    with writing(target):
+        if target.exists():
+            target.unlink()
+        try:
+            os.link(last_path, target)
+        except OSError:
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=out_dir)
+            os.close(fd)
+            try:
+                shutil.copyfile(last_path, tmp)
+                os.replace(tmp, target)
+            except BaseException:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+                raise
     for old in sorted(out_dir.glob("epoch-*.pt"))[:-keep_last]:
         old.unlink()
 
 
 def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache, batch_size: int, world: int,
-                     resumed: dict | None) -> None:
+                     resumed: dict | None, precision: dict | None = None) -> None:
     """run.json (see :mod:`hypliloc.provenance`) with the TrainConfig, the model's resolved ModelConfig (when the
-    preset is a known one) and how the batch was split."""
-    from hypliloc.provenance import run_record, write_run_json
+    preset is a known one), how the batch was split and ``precision`` (:func:`hypliloc.provenance.record_precision`).
+
+    It is built in a temporary directory and renamed over run.json when complete. A resume appends its entry to the
+    existing run.json; one that cannot be read (torn by a failed write) is replaced by this run's record, with a
+    note on stderr."""
+    from hypliloc.provenance import record_precision, run_record, write_run_json
 
     configs = {"train": config.to_dict(), "batch": {"global": batch_size, "processes": world}}
     try:
@@ -90,26 +156,52 @@ def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache,
                                                                                **config.model_overrides))))
     except ValueError:  # a model given by the caller under a name the presets do not know (test fakes)
         configs["model"] = None
-    write_run_json(out_dir, run_record(command, device, cache, configs), resumed=resumed)
+    target = out_dir / "run.json"
+    with writing(target):
+        stage = Path(tempfile.mkdtemp(prefix=".run.json.", dir=out_dir))
+        try:
+            if resumed is not None and target.is_file():
+                try:
+                    json.loads(target.read_text())
+                    shutil.copyfile(target, stage / "run.json")
+                except ValueError:
+                    print(f"note: {target} cannot be read (a write that failed?): it is written anew, without "
+                          f"the earlier runs' entries", file=sys.stderr, flush=True)
+            write_run_json(stage, run_record(command, device, cache, configs), resumed=resumed)
+            if precision is not None:
+                record_precision(stage, precision)
+            with open(stage / "run.json", "rb+") as f:
+                os.fsync(f.fileno())
+            os.replace(stage / "run.json", target)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
 
 
 def write_resolved_config(out_dir: Path, config: TrainConfig, data) -> Path:
     """``OUT/config.toml``: every TrainConfig field as resolved (preset and flags applied) and the cache, as a
-    ``--config`` file that gives this run again (``hypliloc train --config OUT/config.toml --out NEW``)."""
+    ``--config`` file that gives this run again (``hypliloc train --config OUT/config.toml --out NEW``); replaced
+    whole."""
     from hypliloc import configfile
 
     body = {"data": None if data is None else str(data), **config.to_dict()}
-    return configfile.write(out_dir / "config.toml", {"train": body})
+    return write_text_atomic(out_dir / "config.toml", configfile.dumps({"train": body}))
 
 
 def write_learning_curve(log_path: Path, png: Path) -> None:
-    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: a temporary file, then renamed)."""
+    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: a temporary file, then renamed; a
+    failed write leaves the previous figure and no temporary)."""
     from hypliloc.plots import learning_curve_figure
 
     records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
     tmp = png.with_name(f".{png.stem}.{os.getpid()}.tmp.png")
-    learning_curve_figure(records, tmp, title=f"{png.parent.name}: validation error per epoch")
-    os.replace(tmp, png)
+    with writing(png):
+        try:
+            learning_curve_figure(records, tmp, title=f"{png.parent.name}: validation error per epoch")
+            os.replace(tmp, png)
+        except BaseException:
+            if tmp.exists():
+                tmp.unlink()
+            raise
 
 
 def epoch_summary(record: dict, epochs: int, eta_s: float) -> str:

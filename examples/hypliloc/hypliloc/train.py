@@ -42,6 +42,7 @@ Multi-process: ``torchrun --nproc_per_node=2 -m hypliloc.train ...`` (environmen
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -59,13 +60,12 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from tqdm import tqdm
 
 from hypliloc import checkpoint as ckpt_io
-from hypliloc import rundir
+from hypliloc import rundir, runlock
 from hypliloc.config import TrainConfig, add_config_arguments, config_from_args
 from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import DistInfo, env_local_rank, env_world_size, resolve_device, setup_distributed
 from hypliloc.inputs import batch_to, check_cache_fits, model_inputs, model_modalities
 from hypliloc.precision import announce, precision_record
-from hypliloc.provenance import record_precision
 from hypliloc.samplers import SkipSampler, WeightedShardSampler, epoch_generator, turn_weights
 from hypliloc.scalars import ScalarLog
 
@@ -219,10 +219,13 @@ class Run:
     def log_path(self) -> Path:
         return self.out_dir / "log.jsonl"
 
-    def state(self, epochs_done: int, batch: int = 0, partial: dict | None = None, full: bool = True) -> dict:
+    def state(self, epochs_done: int, batch: int = 0, partial: dict | None = None, full: bool = True,
+              record: dict | None = None) -> dict:
         """The checkpoint of this run after ``epochs_done`` epochs (and ``batch`` batches of the next):
-        resumable (``full``) or weights only (best.pt); layout in :mod:`hypliloc.checkpoint`."""
-        resumable = {"optimizer": self.optimizer, "scheduler": self.scheduler, "batch": batch, "partial": partial}
+        resumable (``full``, with that epoch's log ``record`` when given) or weights only (best.pt); layout in
+        :mod:`hypliloc.checkpoint`."""
+        resumable = {"optimizer": self.optimizer, "scheduler": self.scheduler, "batch": batch, "partial": partial,
+                     "record": record}
         return ckpt_io.training_state(
             epoch=epochs_done, step=self.global_step, config=self.config.to_dict(), model=self.step_module.model,
             loss=self.step_module.loss_fn, best=self.best, stats=self.stats.to_state(), data=self.identity,
@@ -258,6 +261,7 @@ def train(
     overwrite: bool = False,
     keep_last: int = 0,
     command: list[str] | None = None,
+    lock: bool = True,
 ) -> dict:
     """Train per ``config`` on the preprocessed cache ``data`` and write ``out_dir`` (see the module docstring).
 
@@ -271,6 +275,10 @@ def train(
     Ctrl-C (SIGINT) finishes the step in progress, writes ``last.pt`` at that step and returns with
     ``"interrupted": True``; a second Ctrl-C stops at once. Returns ``{"epoch", "best", "out_dir", "last",
     "best_path", "interrupted"}``.
+
+    ``lock``: hold ``out_dir``'s lock (:func:`hypliloc.runlock.hold`) while training, taken by rank 0 on behalf of
+    every rank (False: the caller holds it, as the parent of :mod:`hypliloc.launch`'s processes does). A directory
+    another live process writes is refused (:class:`hypliloc.runlock.RunDirLocked`).
     """
     out_dir = Path(out_dir)
     if keep_last < 0:
@@ -283,9 +291,22 @@ def train(
             raise ValueError(f"batch_size={config.batch_size} is not divisible by processes={config.processes}")
         from hypliloc.launch import launch_local
 
-        return launch_local(config.processes, train, dict(
-            config=config, data=data, out_dir=out_dir, resume=resume, progress=progress, stop_after=stop_after,
-            overwrite=overwrite, keep_last=keep_last, command=list(sys.argv if command is None else command)))
+        with runlock.hold(out_dir, "hypliloc train"):  # the spawned ranks write under this process's lock
+            return launch_local(config.processes, train, dict(
+                config=config, data=data, out_dir=out_dir, resume=resume, progress=progress, stop_after=stop_after,
+                overwrite=overwrite, keep_last=keep_last, command=list(sys.argv if command is None else command),
+                lock=False))
+    with contextlib.ExitStack() as held:
+        if lock and (env_world_size() <= 1 or int(os.environ.get("RANK", "0")) == 0):
+            held.enter_context(runlock.hold(out_dir, "hypliloc train"))
+        return _train(config, data, out_dir, resume=resume, model=model, loss_fn=loss_fn, datasets=datasets,
+                      validate=validate, progress=progress, stop_after=stop_after, overwrite=overwrite,
+                      keep_last=keep_last, command=command)
+
+
+def _train(config: TrainConfig, data, out_dir: Path, *, resume, model, loss_fn, datasets, validate, progress,
+           stop_after, overwrite, keep_last, command) -> dict:
+    """:func:`train` in this process, its lock held."""
     run = setup(config, data, out_dir, resume=resume, model=model, loss_fn=loss_fn, datasets=datasets,
                 validate=validate, overwrite=overwrite, command=command)
     info = run.info
@@ -301,7 +322,7 @@ def train(
                 if info.is_main:
                     part = {"sums": result.sums, "n_batches": result.n_batches, "skipped": result.skipped,
                             "elapsed": time.perf_counter() - result.t0}
-                    ckpt_io.atomic_save(run.state(epoch, result.batches, part), run.last_path)
+                    ckpt_io.atomic_save(run.state(epoch, result.batches, part), run.last_path)  # names a failure
                     print(rundir.resume_hint(command, run.last_path, epoch, result.batches, run.global_step),
                           file=sys.stderr, flush=True)
                 break
@@ -396,15 +417,20 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
 
     if info.is_main:
         announce(precision)  # after every check, so a user error stays the only line
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+        with runlock.writing(out_dir):
+            out_dir.mkdir(parents=True, exist_ok=True)
+        rundir.write_text_atomic(out_dir / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
         rundir.write_resolved_config(out_dir, config, data)
         resumed = {"epoch": run.start_epoch, "batch": run.start_batch, "step": run.global_step} if resume else None
         rundir.write_provenance(out_dir, config, command, device, run.identity["cache"], batch_size,
-                                info.world_size, resumed=resumed)
-        record_precision(out_dir, precision)
-        rundir.truncate_log(run.log_path, run.start_epoch)
-        run.scalars = ScalarLog(out_dir, resume_step=run.global_step, resume_epoch=run.start_epoch)
+                                info.world_size, resumed=resumed, precision=precision)
+        logged = rundir.truncate_log(run.log_path, run.start_epoch)
+        for name in ("steps.csv", "epochs.csv"):
+            rundir.drop_torn_tail(out_dir / name)
+        with runlock.writing(out_dir / "steps.csv"), runlock.writing(out_dir / "epochs.csv"):
+            run.scalars = ScalarLog(out_dir, resume_step=run.global_step, resume_epoch=run.start_epoch)
+        if resume:
+            complete_resumed_epoch(run, state, logged)
 
     if info.enabled:
         run.net = nn.parallel.DistributedDataParallel(
@@ -486,9 +512,10 @@ def train_one_epoch(run: Run, epoch: int, stop: "_StopFlag", progress: bool) -> 
             sums[k] = sums.get(k, 0.0) + float(v)
         elapsed = time.perf_counter() - t0
         if info.is_main:
-            run.scalars.step({"step": run.global_step, "epoch": epoch + 1, "batch": i + 1, **logs,
-                              "lr": run.optimizer.param_groups[0]["lr"],
-                              "samples_per_s": run.batch_size / max(time.perf_counter() - t_step, 1e-9)})
+            with runlock.writing(run.out_dir / "steps.csv"):
+                run.scalars.step({"step": run.global_step, "epoch": epoch + 1, "batch": i + 1, **logs,
+                                  "lr": run.optimizer.param_groups[0]["lr"],
+                                  "samples_per_s": run.batch_size / max(time.perf_counter() - t_step, 1e-9)})
         bar.set_postfix(
             loss=f"{sums['loss'] / n_batches:.4f}",
             samples_s=f"{n_batches * run.batch_size / max(elapsed, 1e-9):.1f}",
@@ -549,17 +576,49 @@ def validate_epoch(run: Run, epoch: int, record: dict) -> bool:
 
 
 def save_epoch(run: Run, epoch: int, record: dict, improved: bool, keep_last: int) -> None:
-    """Rank 0 after epoch ``epoch``: best.pt when it ``improved``, last.pt, the kept epoch copies, the log line,
-    the epoch scalars and (after a validation) the learning curve."""
-    if improved:  # best first: a crash in between never leaves last.pt claiming a best.pt not yet written
+    """Rank 0 after epoch ``epoch``: last.pt (with the epoch's log record), best.pt when it ``improved``, the log
+    line, the epoch scalars, the kept epoch copies and (after a validation) the learning curve, in this order.
+
+    last.pt is the point a resume continues from: a write that fails before it leaves the previous epoch's
+    last.pt, and one after it is completed by the resume from last.pt (:func:`complete_resumed_epoch`). Each
+    failure raises :class:`hypliloc.runlock.WriteError` naming its file."""
+    ckpt_io.atomic_save(run.state(epoch + 1, record=record), run.last_path)
+    if improved:
         ckpt_io.atomic_save(run.state(epoch + 1, full=False), run.best_path)
-    ckpt_io.atomic_save(run.state(epoch + 1), run.last_path)
+    rundir.append_line(run.log_path, json.dumps(record))
+    with runlock.writing(run.out_dir / "epochs.csv"):
+        run.scalars.epoch(record)
     rundir.keep_epoch_copies(run.out_dir, run.last_path, epoch + 1, keep_last)
-    with open(run.log_path, "a") as f:
-        f.write(json.dumps(record) + "\n")
-    run.scalars.epoch(record)
     if "val" in record:
         rundir.write_learning_curve(run.log_path, run.out_dir / "learning_curve.png")
+
+
+def complete_resumed_epoch(run: Run, state: dict, logged: list[dict]) -> None:
+    """On resume (rank 0): write what :func:`save_epoch` had not written after ``state`` (last.pt) when a write
+    failed or the process ended there: best.pt when last.pt's epoch is the best one and best.pt is not of that
+    epoch, and that epoch's log line and epochs.csv row when the log (``logged``, as kept) stops before it.
+    Each one done is said on stderr."""
+    epoch, best = int(state["epoch"]), state.get("best") or {}
+    if state.get("batch", 0) == 0 and best.get("epoch") == epoch and epoch > 0:
+        try:
+            have = ckpt_io.load_checkpoint(run.best_path).get("epoch")
+        except (OSError, ValueError):
+            have = None
+        if have != epoch:
+            weights = {k: v for k, v in state.items() if k not in ckpt_io.RESUME_ONLY}
+            ckpt_io.atomic_save(weights, run.best_path)
+            print(f"note: {run.best_path} written from {run.last_path} (epoch {epoch}, the best; the run had "
+                  f"stopped before writing it)", file=sys.stderr, flush=True)
+    record = state.get("record")
+    if record and (not logged or logged[-1]["epoch"] < epoch):
+        record = json.loads(record)
+        rundir.append_line(run.log_path, json.dumps(record))
+        with runlock.writing(run.out_dir / "epochs.csv"):
+            run.scalars.epoch(record)
+        if "val" in record:
+            rundir.write_learning_curve(run.log_path, run.out_dir / "learning_curve.png")
+        print(f"note: the log line of epoch {epoch} written from {run.last_path} (the run had stopped before "
+              f"writing it)", file=sys.stderr, flush=True)
 
 
 def effective_batch_size(n_train: int, batch_size: int, world_size: int) -> int:
