@@ -247,7 +247,8 @@ def _resolve_outputs(parser, args) -> None:
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} exists and is not a folder")
     folder = HERE if args.update_committed else (args.out or DEFAULT_OUT)
-    names = {"results": "results.json", "table": "results.md", "picture": "mammals_2d.png", "tuning": "tuning.md"}
+    names = ({"tuning": "tuning.md"} if args.command == "tune-euclidean" else
+             {"results": "results.json", "table": "results.md", "picture": "mammals_2d.png"})
     committed = {p.resolve() for p in COMMITTED.values()}
     for attr, name in names.items():
         given = getattr(args, attr, None)
