@@ -28,8 +28,9 @@ shorthand ``--bf16``) bfloat16 wherever it runs. The decision is printed on stde
 (:func:`hypliloc.provenance.cpu_model`), ``cpu_capability``
 (``torch.backends.cpu.get_cpu_capability()``, the ATen kernels in use), ``threads``, and ``bf16_native`` with
 ``bf16_native_reason`` (:func:`hypliloc.precision.bf16_native`); bfloat16 asked for where it is not native prints
-one warning line with the slowdown measured on such a CPU. ``--device`` is ``cpu``, ``cuda`` or ``cuda:K``; a CUDA
-device on a machine without CUDA is refused before any model is built.
+one warning line with the slowdown measured on such a CPU. ``--device`` is ``cpu``, ``cuda``, ``cuda:K`` or ``auto``; a
+CUDA device on a machine without CUDA, or a name that is none of these, is refused in one line before any model is
+built (:func:`hypliloc.distributed.resolve_device`).
 """
 
 from __future__ import annotations
@@ -271,7 +272,7 @@ def bench(
         raise ValueError(f"--runs must be >= 1 and --warmup >= 0; got {runs} and {warmup}")
     if threads is not None and threads < 1:
         raise ValueError(f"--threads must be >= 1, got {threads}")
-    resolve_device(device)
+    device = str(resolve_device(device))  # "auto" -> "cuda:0" or "cpu", the name the subprocesses are given
     precision = precision_record(amp, device)
     announce(precision)
     bf16 = precision["resolved"] == "bf16"
@@ -377,7 +378,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compile", action="store_true",
                         help="torch.compile (inductor, weights frozen); the JSON gives the compile time compile_s")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's, the core count)")
-    parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--device", default="cpu",
+                        help="cpu, cuda, cuda:K or auto (cuda where there is one) (default: cpu)")
     parser.add_argument("--override", action="append", metavar="KEY=VALUE",
                         help="ModelConfig field override, repeatable (e.g. sampling='prefix')")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")

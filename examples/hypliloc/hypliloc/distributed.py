@@ -9,6 +9,7 @@ nccl on CUDA. With ``WORLD_SIZE`` unset or 1 the process is alone (rank 0 of 1) 
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 
 import torch
@@ -61,18 +62,26 @@ def resolve_device(name, local_rank: int = 0) -> torch.device:
     """``"auto"`` (cuda when available), ``"cpu"``, ``"cuda"`` (this process's ``local_rank``), ``"cuda:K"`` or a
     ``torch.device``.
 
+    Every command that takes ``--device`` resolves it here before its work starts, so a wrong one is the same one
+    line everywhere (:func:`hypliloc.cli.guarded`).
+
     Raises:
-        ValueError: a CUDA device without CUDA, or a name that is none of these (named).
+        ValueError: a name that is none of these (``gpu``, ``cuda:x``), a CUDA device without CUDA, or a CUDA
+            index this machine does not have (each named).
     """
     name = str(name)
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
+    match = re.fullmatch(r"cuda(?::(\d+))?", name)
+    if match is None and name != "cpu":
+        raise ValueError(f"unknown device {name!r}; use auto, cpu, cuda or cuda:K")
+    if match is not None:
         if not torch.cuda.is_available():
             raise ValueError(f"device={name!r} but torch.cuda.is_available() is False")
-        index = int(name.split(":", 1)[1]) if ":" in name else local_rank
+        index = int(match.group(1)) if match.group(1) is not None else local_rank
+        count = torch.cuda.device_count()
+        if index >= count:
+            raise ValueError(f"device={name!r} (index {index}) but this machine has {count} CUDA device(s)")
         torch.cuda.set_device(index)
         return torch.device("cuda", index)
-    if name != "cpu":
-        raise ValueError(f"unknown device {name!r}; use auto, cpu, cuda or cuda:K")
     return torch.device("cpu")
