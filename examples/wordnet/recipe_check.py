@@ -1,15 +1,18 @@
 """Does the shortened budget of run.py cost accuracy? The mammal preset against the released mammal recipe.
 
     python examples/wordnet/recipe_check.py               # hypgeo and geoopt float32, d = 5 and 10, seed 0 (~45 min)
+    python examples/wordnet/recipe_check.py --update-committed   # the same, into the committed files beside this
 
 run.py trains 50 epochs of batches of 50 pairs at lr 15 (a step of 0.3 per pair) where the released
 ``train-mammals.sh`` of Nickel and Kiela takes 300 epochs of batches of 10 at lr 0.3 (0.03 per pair), 20 burn-in
 epochs at a tenth of the rate; the noun preset scales the same shortcut up. This script trains both budgets with the
 same trainer (``wordnet_embed.train``: same loss, negatives, burn-in sampling and optimiser; it does not copy the
 released code's clipping of each Riemannian gradient row to norm 5 nor its ball radius 1 - 1e-5) and evaluates both
-exactly, so the two rows differ in the budget only. Each finished run is kept in ``recipe_check.json`` beside this
-file (a rerun skips it when its settings match; the file is reread before each record is added, so calls for
-different impls can run at once), and the table is written to ``recipe_check.md``.
+exactly, so the two rows differ in the budget only. Each finished run is kept in ``recipe_check.json`` (a rerun
+skips it when its settings match; the file is reread before each record is added, so calls for different impls can
+run at once), and the table is written to ``recipe_check.md``: both in runs/wordnet/ at the repository root
+(git-ignored) unless --json / --table say otherwise, and the committed pair beside this file only with
+--update-committed (which takes no --json, --table or --epochs-scale).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from pathlib import Path
 import torch
 
 HERE = Path(__file__).resolve().parent
+DEFAULT_OUT = HERE.parents[1] / "runs" / "wordnet"
+COMMITTED = {"json": HERE / "recipe_check.json", "table": HERE / "recipe_check.md"}
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parents[1] / "benchmarks"))  # significance.py: Welch's test
 
@@ -42,7 +47,7 @@ RECIPES = {"preset": PRESETS["mammals"], "released": RELEASED_MAMMALS}
 
 def run_record(hierarchy, recipe: str, cfg: TrainConfig) -> dict:
     """Train and evaluate one run; the record holds its full config."""
-    trained = train(hierarchy, cfg)
+    trained = train(hierarchy, cfg, log=lambda s: print(s, file=sys.stderr, flush=True))
     scores = reconstruction(trained.points, hierarchy, "poincare")
     return {"recipe": recipe, "config": dataclasses.asdict(cfg), "mean_rank": scores.mean_rank, "map": scores.map,
             "max_radius": max_radius(trained), "final_loss": trained.losses[-1], "seconds": trained.seconds,
@@ -62,14 +67,17 @@ def table(records: list[dict]) -> str:
 
 
 def seed_summary(records: list[dict]) -> str:
-    """Per impl and dim with at least two seeds of both recipes: mean +- std over the seeds of mean rank and MAP,
-    and Welch's two-sided p of the difference (benchmarks/significance.py); empty when no pair qualifies."""
+    """Per impl, dim and epoch scale (``--epochs-scale``: runs of different budgets are never averaged together)
+    with at least two seeds of both recipes: mean +- std over the seeds of mean rank and MAP, and Welch's two-sided
+    p of the difference (benchmarks/significance.py); empty when no pair qualifies. A scale other than 1 is named
+    after the impl."""
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in records:
         c = r["config"]
-        groups.setdefault((c["impl"], c["dim"]), {}).setdefault(r["recipe"], []).append(r)
+        scale = round(c["epochs"] / RECIPES[r["recipe"]].epochs, 6)
+        groups.setdefault((c["impl"], c["dim"], scale), {}).setdefault(r["recipe"], []).append(r)
     lines = []
-    for (impl, dim), by in sorted(groups.items()):
+    for (impl, dim, scale), by in sorted(groups.items()):
         a, b = by.get("preset", []), by.get("released", [])
         if len(a) < 2 or len(b) < 2:
             continue
@@ -83,7 +91,8 @@ def seed_summary(records: list[dict]) -> str:
             else:
                 p = f"{significance.welch((ma, da, len(sa)), (mb, db, len(sb)))[2]:.3g}"
             cells += [f"{ma:{fmt}} +- {da:{fmt}}", f"{mb:{fmt}} +- {db:{fmt}}", p]
-        lines.append(f"| {impl} float32 | {dim} | {len(a)} / {len(b)} | " + " | ".join(cells) + " |")
+        name = f"{impl} float32" + ("" if scale == 1 else f" (epochs x {scale:g})")
+        lines.append(f"| {name} | {dim} | {len(a)} / {len(b)} | " + " | ".join(cells) + " |")
     if not lines:
         return ""
     return ("\nOver the seeds (mean +- std; p: Welch's two-sided test, preset against released):\n\n"
@@ -101,9 +110,22 @@ def main(argv: list[str] | None = None) -> int:
                         help="multiply every recipe's epochs and burn-in by this (a quick look; default 1)")
     parser.add_argument("--wordnet-dir", type=Path, default=DEFAULT_DIR)
     parser.add_argument("--data", choices=["mammals"], default="mammals")
-    parser.add_argument("--json", type=Path, default=HERE / "recipe_check.json")
-    parser.add_argument("--table", type=Path, default=HERE / "recipe_check.md")
+    parser.add_argument("--json", type=Path, default=None, help="records (default runs/wordnet/recipe_check.json)")
+    parser.add_argument("--table", type=Path, default=None, help="table (default runs/wordnet/recipe_check.md)")
+    parser.add_argument("--update-committed", action="store_true",
+                        help="write the committed recipe_check.json and recipe_check.md beside this script")
     args = parser.parse_args(argv)
+    if args.update_committed:
+        if args.json is not None or args.table is not None or args.epochs_scale != 1.0:
+            parser.error("--update-committed writes the committed recipe_check.json and .md at the full budgets; "
+                         "it takes no --json, --table or --epochs-scale")
+        args.json, args.table = COMMITTED["json"], COMMITTED["table"]
+    else:
+        for name in ("json", "table"):
+            path = getattr(args, name) or DEFAULT_OUT / COMMITTED[name].name
+            if path.resolve() == COMMITTED[name]:
+                parser.error(f"{path} is a committed file; pass --update-committed to write it")
+            setattr(args, name, path)
     if any(d < 1 for d in args.dims):
         parser.error(f"--dims must be >= 1, got {args.dims}")
     if not args.epochs_scale > 0:
@@ -133,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                     records = [r for r in load_records(args.json) if r["config"] != rec["config"]] + [rec]
                     write_atomic(args.json, json.dumps(records, indent=1) + "\n")
     records = load_records(args.json)
-    args.table.write_text("# The mammal preset of run.py against the released mammal recipe\n\n"
+    write_atomic(args.table, "# The mammal preset of run.py against the released mammal recipe\n\n"
                           "Written by `examples/wordnet/recipe_check.py` from `recipe_check.json`; see its docstring. "
                           "Reconstruction of the mammal closure, exact over all nodes; one run per row.\n\n"
                           + table(records) + seed_summary(records))
@@ -142,4 +164,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:
+        print("interrupted; the finished runs are kept in the --json file and a rerun skips them", file=sys.stderr)
+        raise SystemExit(130)

@@ -285,7 +285,8 @@ def test_rank_profile_radii_of_named_nodes_and_an_unknown_name(tmp_path, wordnet
 
 def test_recipe_check_seed_summary_is_welch_on_the_records():
     def rec(recipe, seed, rank, ap):
-        return {"recipe": recipe, "config": {"impl": "hypgeo", "dim": 5, "seed": seed}, "mean_rank": rank, "map": ap}
+        config = {"impl": "hypgeo", "dim": 5, "seed": seed, "epochs": recipe_check.RECIPES[recipe].epochs}
+        return {"recipe": recipe, "config": config, "mean_rank": rank, "map": ap}
 
     records = [rec("preset", 0, 1.4, 0.95), rec("preset", 1, 1.5, 0.96), rec("preset", 2, 1.45, 0.955),
                rec("released", 0, 1.2, 0.94), rec("released", 1, 1.22, 0.94)]

@@ -85,3 +85,45 @@ def test_ctrl_c_is_one_line_naming_resume(tmp_path, wordnet_dir, monkeypatch, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("interrupted; checkpoints are in") and "--resume" in err[-1]
     assert "Traceback" not in "\n".join(err)
+
+
+_RC_SPEC = importlib.util.spec_from_file_location("wordnet_recipe_check_records", EXAMPLE / "recipe_check.py")
+recipe_check = importlib.util.module_from_spec(_RC_SPEC)
+_RC_SPEC.loader.exec_module(recipe_check)
+
+
+def test_recipe_check_writes_the_default_folder_and_leaves_the_example_alone(tmp_path, wordnet_dir, monkeypatch):
+    before = porcelain()
+    monkeypatch.setattr(recipe_check, "DEFAULT_OUT", tmp_path / "default")
+    argv = ["--wordnet-dir", str(wordnet_dir), "--dims", "2", "--impls", "hypgeo", "--epochs-scale", "0.02"]
+    assert recipe_check.main(argv) == 0
+    assert {p.name for p in (tmp_path / "default").iterdir()} == {"recipe_check.json", "recipe_check.md"}
+    assert porcelain() == before
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--json", str(EXAMPLE / "recipe_check.json")], "is a committed file; pass --update-committed"),
+    (["--table", str(EXAMPLE / "recipe_check.md")], "is a committed file; pass --update-committed"),
+    (["--update-committed", "--epochs-scale", "0.1"], "it takes no --json, --table or --epochs-scale"),
+])
+def test_recipe_check_refuses_the_committed_files_without_the_flag(argv, message, capsys, monkeypatch):
+    monkeypatch.setattr(recipe_check, "load_closure", lambda *a, **k: pytest.fail("loaded WordNet"))
+    with pytest.raises(SystemExit) as e:
+        recipe_check.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and ": error: " in err[-1] and message in err[-1]
+
+
+def test_recipe_check_summary_never_averages_runs_of_different_budgets():
+    def rec(recipe, seed, scale, rank):
+        base = recipe_check.RECIPES[recipe]
+        return {"recipe": recipe, "config": {"impl": "hypgeo", "dim": 5, "seed": seed,
+                                             "epochs": max(1, round(base.epochs * scale))},
+                "mean_rank": rank, "map": 0.5 + rank / 100}
+
+    records = [rec(r, s, scale, rank) for scale, rank in ((1.0, 2.0), (0.1, 9.0)) for r in ("preset", "released")
+               for s, rank in ((0, rank), (1, rank + 1))]
+    lines = [ln for ln in recipe_check.seed_summary(records).splitlines() if ln.startswith("| hypgeo")]
+    assert len(lines) == 2
+    assert "| hypgeo float32 | 5 | 2 / 2 | 2.500 +- 0.707 |" in lines[1]  # full budget: only the scale-1 runs
+    assert lines[0].startswith("| hypgeo float32 (epochs x 0.1) | 5 | 2 / 2 | 9.500 +- 0.707 |")
