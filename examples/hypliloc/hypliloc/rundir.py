@@ -26,7 +26,7 @@ from hypliloc.runlock import writing
 
 __all__ = ["RESULT_FILES", "RUN_FILES", "claim_run_dir", "truncate_log", "keep_epoch_copies", "write_provenance",
            "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint", "write_text_atomic",
-           "drop_torn_tail", "append_line"]
+           "drop_torn_tail", "append_line", "last_value"]
 
 
 #: what a run has produced once it trained an epoch (a directory holding any of them, or an epoch-NNNN.pt, holds
@@ -88,6 +88,17 @@ def drop_torn_tail(path: Path) -> None:
     text = path.read_text()
     if text and not text.endswith("\n"):
         write_text_atomic(path, text[: text.rfind("\n") + 1])
+
+
+def last_value(csv_path: Path, column: str) -> float:
+    """The ``column`` value of ``csv_path``'s last row that has one (0 for a missing or empty file)."""
+    import csv
+
+    if not csv_path.is_file():
+        return 0
+    with open(csv_path, newline="") as f:
+        values = [r[column] for r in csv.DictReader(f) if r.get(column) not in (None, "")]
+    return float(values[-1]) if values else 0
 
 
 def truncate_log(log_path: Path, epochs_done: int) -> list[dict]:

@@ -596,8 +596,8 @@ def save_epoch(run: Run, epoch: int, record: dict, improved: bool, keep_last: in
 def complete_resumed_epoch(run: Run, state: dict, logged: list[dict]) -> None:
     """On resume (rank 0): write what :func:`save_epoch` had not written after ``state`` (last.pt) when a write
     failed or the process ended there: best.pt when last.pt's epoch is the best one and best.pt is not of that
-    epoch, and that epoch's log line and epochs.csv row when the log (``logged``, as kept) stops before it.
-    Each one done is said on stderr."""
+    epoch; that epoch's log line when the log (``logged``, as kept) stops before it; the epochs.csv rows of logged
+    epochs after its last row; and the learning curve (redrawn). Each of the first three done is said on stderr."""
     epoch, best = int(state["epoch"]), state.get("best") or {}
     if state.get("batch", 0) == 0 and best.get("epoch") == epoch and epoch > 0:
         try:
@@ -611,14 +611,20 @@ def complete_resumed_epoch(run: Run, state: dict, logged: list[dict]) -> None:
                   f"stopped before writing it)", file=sys.stderr, flush=True)
     record = state.get("record")
     if record and (not logged or logged[-1]["epoch"] < epoch):
-        record = json.loads(record)
-        rundir.append_line(run.log_path, json.dumps(record))
-        with runlock.writing(run.out_dir / "epochs.csv"):
-            run.scalars.epoch(record)
-        if "val" in record:
-            rundir.write_learning_curve(run.log_path, run.out_dir / "learning_curve.png")
+        logged = [*logged, json.loads(record)]
+        rundir.append_line(run.log_path, json.dumps(logged[-1]))
         print(f"note: the log line of epoch {epoch} written from {run.last_path} (the run had stopped before "
               f"writing it)", file=sys.stderr, flush=True)
+    in_csv = rundir.last_value(run.out_dir / "epochs.csv", "epoch")
+    missing = [r for r in logged if r["epoch"] > in_csv]
+    with runlock.writing(run.out_dir / "epochs.csv"):
+        for r in missing:
+            run.scalars.epoch(r)
+    if missing:
+        print(f"note: epochs.csv completed from log.jsonl (epochs {', '.join(str(r['epoch']) for r in missing)})",
+              file=sys.stderr, flush=True)
+    if any("val" in r for r in logged):
+        rundir.write_learning_curve(run.log_path, run.out_dir / "learning_curve.png")
 
 
 def effective_batch_size(n_train: int, batch_size: int, world_size: int) -> int:
