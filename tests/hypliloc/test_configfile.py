@@ -151,3 +151,17 @@ def test_typed_values_become_the_flags_values(tmp_path):
     cfg = config_from_args(args)
     assert isinstance(cfg.lr, float) and cfg.lr == 1.0  # an integer for a float flag, as --lr 1 gives
     assert (cfg.epochs, cfg.augment, args.no_progress) == (2, False, True)
+
+
+def test_the_written_evaluate_config_passes_the_checks(tmp_path, capsys):
+    """evaluate's OUT/config.toml (every flag as resolved) is read back under the strict checks: the run goes as far
+    as the missing checkpoint, not stopped by its own file."""
+    assert main(["evaluate", "--checkpoint", str(tmp_path / "none.pt"), "--data", str(tmp_path), "--out",
+                 str(tmp_path / "e"), "--split", "val", "--batch-size", "8", "--no-plot"]) == 2
+    capsys.readouterr()
+    written = tmp_path / "e" / "config.toml"
+    assert main(["evaluate", "--config", str(written), "--out", str(tmp_path / "e2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "checkpoint not found" in err[0] and "none.pt" in err[0], err
+    assert configfile.load(tmp_path / "e2" / "config.toml") == {
+        "evaluate": {**configfile.load(written)["evaluate"], "out": str(tmp_path / "e2")}}
