@@ -201,3 +201,39 @@ def test_a_lock_file_that_cannot_be_written_is_one_error_naming_it(tmp_path, mon
     assert not out.exists()  # nothing left that would block the next start
     monkeypatch.undo()
     run_fake(fake_config(epochs=1), out)
+
+
+def test_processes_n_the_spawning_process_holds_the_lock_for_its_ranks(tmp_path, monkeypatch):
+    import hypliloc.launch
+    from hypliloc.train import train
+
+    out, seen = tmp_path / "run", {}
+
+    def launch_local(processes, fn, kwargs):  # instead of spawning: what the ranks would be given
+        seen.update(processes=processes, lock=kwargs["lock"], info=json.loads((out / ".lock").read_text()))
+        return {"interrupted": False}
+
+    monkeypatch.setattr(hypliloc.launch, "launch_local", launch_local)
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    train(fake_config(processes=2), None, out, progress=False)
+    assert seen == {"processes": 2, "lock": False, "info": seen["info"]} and seen["info"]["pid"] == os.getpid()
+    assert not (out / ".lock").exists()
+
+
+def test_a_rank_reports_a_write_error_as_its_built_in_class_with_its_message(monkeypatch):
+    from hypliloc import launch
+
+    class Queue(list):
+        put = list.append
+
+    def failing(**kw):
+        with runlock.writing("/runs/x/last.pt"):
+            raise OSError(errno.ENOSPC)
+
+    for name in ("RANK", "LOCAL_RANK", "WORLD_SIZE", "LOCAL_WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT"):
+        monkeypatch.setenv(name, "0")
+    results = Queue()
+    with pytest.raises(SystemExit):
+        launch._worker(1, 2, 1234, failing, {}, results)
+    assert results == [("error", 1, "OSError",
+                        "cannot write /runs/x/last.pt: No space left on device (errno 28, ENOSPC)")]
