@@ -206,3 +206,37 @@ def test_a_real_full_tmpfs(tmp_path):
     assert again.returncode == 0, again.stderr
     assert [json.loads(x)["epoch"] for x in (kept / "log.jsonl").read_text().splitlines()] == list(range(1, EPOCHS + 1))
     assert [int(r["step"]) for r in csv.DictReader(open(kept / "steps.csv"))] == list(range(1, 4 * EPOCHS + 1))
+
+
+def test_enospc_at_every_write_of_evaluate_is_one_line_naming_the_file(tmp_path, monkeypatch, capsys):
+    from hypliloc import evaluate as E
+    from tests.hypliloc.fakes import FakeModel, FakeScans
+
+    trained = tmp_path / "run"
+    assert _train(trained) == 0
+
+    def evaluate(out):
+        datasets = {"train": FakeScans(32, 0), "test": FakeScans(12, 7)}
+        return guarded("hypliloc evaluate", lambda _: E.evaluate(trained / "last.pt", None, out, model=FakeModel(),
+                                                               datasets=datasets, verbose=False, amp="none") and 0,
+                       None)
+
+    counting = _Injector(tmp_path / "count", -1)
+    monkeypatch.setattr(builtins, "open", counting.open)
+    monkeypatch.setattr(io, "open", counting.open)
+    assert evaluate(tmp_path / "count") == 0
+    monkeypatch.undo()
+    assert counting.count >= 4  # metrics.json, run.json (twice), predictions.npz, trajectory.png
+    capsys.readouterr()
+    for k in range(counting.count):
+        out = tmp_path / f"e-{k}"
+        injector = _Injector(out, k)
+        monkeypatch.setattr(builtins, "open", injector.open)
+        monkeypatch.setattr(io, "open", injector.open)
+        rc = evaluate(out)
+        monkeypatch.undo()
+        lines = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+        assert injector.failed is not None and rc == 2 and len(lines) == 1, (k, injector.failed, lines)
+        assert f"cannot write {_named(injector.failed, out)}: No space left on device" in lines[0], (k, lines)
+        assert evaluate(out) == 0 and not (out / ".lock").exists()  # evaluating again writes it whole
+        assert json.loads((out / "metrics.json").read_text())["epoch"] == EPOCHS
