@@ -237,3 +237,16 @@ def test_a_rank_reports_a_write_error_as_its_built_in_class_with_its_message(mon
         launch._worker(1, 2, 1234, failing, {}, results)
     assert results == [("error", 1, "OSError",
                         "cannot write /runs/x/last.pt: No space left on device (errno 28, ENOSPC)")]
+
+
+def test_writing_names_the_file_and_the_errno_text(tmp_path):
+    with pytest.raises(runlock.WriteError) as got:
+        with runlock.writing(tmp_path / "a.csv", tmp_path / "b.csv"):
+            open(tmp_path / "no" / "b.csv", "w")  # names its own path, which is not one of the two: a.csv
+    assert str(got.value) == f"cannot write {tmp_path / 'a.csv'}: No such file or directory (errno 2, ENOENT)"
+    with pytest.raises(runlock.WriteError, match=r"cannot write .*b\.csv: No space left on device \(errno 28"):
+        with runlock.writing(tmp_path / "a.csv", tmp_path / "b.csv"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "b.csv"))
+    with pytest.raises(runlock.WriteError, match=r"a\.csv: Disk quota exceeded \(errno 122, EDQUOT\)"):
+        with runlock.writing(tmp_path / "a.csv"):
+            raise OSError(errno.EDQUOT)

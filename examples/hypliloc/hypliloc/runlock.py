@@ -66,9 +66,10 @@ def _errno_of(err: OSError) -> int | None:
 
 
 @contextlib.contextmanager
-def writing(path: str | os.PathLike):
+def writing(path: str | os.PathLike, *others: str | os.PathLike):
     """Inside the block an ``OSError`` (other than a :class:`WriteError` or :class:`RunDirLocked`) becomes a
-    :class:`WriteError` naming ``path``."""
+    :class:`WriteError` naming ``path``, or the one of ``others`` that the error names (a block writing several
+    files; an error from ``write`` names none, and is told as ``path``'s)."""
     try:
         yield
     except (WriteError, RunDirLocked):
@@ -76,7 +77,8 @@ def writing(path: str | os.PathLike):
     except OSError as err:
         code = _errno_of(err)
         text = err.strerror or (os.strerror(code) if code is not None else (str(err) or type(err).__name__))
-        raise WriteError(code, text, str(path)) from err
+        named = next((str(o) for o in others if err.filename is not None and str(o) == str(err.filename)), str(path))
+        raise WriteError(code, text, named) from err
 
 
 def _alive(pid: int) -> bool:

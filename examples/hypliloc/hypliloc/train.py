@@ -19,6 +19,10 @@ validation mean translation error. The output directory holds::
     best.pt       weights, configs and data identity of the epoch with the lowest validation mean translation
                   error (no optimizer state)
     epoch-NNNN.pt with --keep-last K, resumable copies of the latest K epochs
+    .lock         while the run writes: its pid, host, start and command (hypliloc.runlock; one writer at a time)
+
+A write that fails (a full disk) ends the run with :class:`hypliloc.runlock.WriteError` naming the file, and leaves
+a directory that ``--resume`` continues or a fresh start reuses (:func:`save_epoch`, :mod:`hypliloc.rundir`).
 
 One line per epoch (loss, samples/s, validation errors, ETA) goes to stderr whether or not progress bars are shown.
 A training split smaller than ``batch_size`` trains with full batches of its size (rounded down to a multiple of
@@ -322,7 +326,7 @@ def _train(config: TrainConfig, data, out_dir: Path, *, resume, model, loss_fn, 
                 if info.is_main:
                     part = {"sums": result.sums, "n_batches": result.n_batches, "skipped": result.skipped,
                             "elapsed": time.perf_counter() - result.t0}
-                    ckpt_io.atomic_save(run.state(epoch, result.batches, part), run.last_path)  # names a failure
+                    ckpt_io.atomic_save(run.state(epoch, result.batches, part), run.last_path)
                     print(rundir.resume_hint(command, run.last_path, epoch, result.batches, run.global_step),
                           file=sys.stderr, flush=True)
                 break
@@ -427,7 +431,7 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
         logged = rundir.truncate_log(run.log_path, run.start_epoch)
         for name in ("steps.csv", "epochs.csv"):
             rundir.drop_torn_tail(out_dir / name)
-        with runlock.writing(out_dir / "steps.csv"), runlock.writing(out_dir / "epochs.csv"):
+        with runlock.writing(out_dir / "steps.csv", out_dir / "epochs.csv"):
             run.scalars = ScalarLog(out_dir, resume_step=run.global_step, resume_epoch=run.start_epoch)
         if resume:
             complete_resumed_epoch(run, state, logged)
