@@ -164,7 +164,8 @@ MOUNTED = textwrap.dedent("""
     from hypliloc.cli import guarded
     from tests.hypliloc.fakes import fake_config, run_fake
     out, resume = sys.argv[1], sys.argv[2] == "resume"
-    sys.exit(guarded("hypliloc train", lambda _: run_fake(fake_config(epochs={epochs}), out, resume=resume)[0]["interrupted"], None))
+    train = lambda _: run_fake(fake_config(epochs={epochs}), out, resume=resume)[0]["interrupted"]
+    sys.exit(guarded("hypliloc train", train, None))
 """)
 
 

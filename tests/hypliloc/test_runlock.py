@@ -41,7 +41,8 @@ TRAINER = textwrap.dedent("""
     while not go.exists():
         time.sleep(0.005)
     data = {{"train": Slow(32, 0, augment=True), "val": FakeScans(8, 1)}}
-    sys.exit(guarded("hypliloc train", lambda _: run_fake(fake_config(epochs=3), sys.argv[1], datasets=data)[0]["interrupted"], None))
+    train = lambda _: run_fake(fake_config(epochs=3), sys.argv[1], datasets=data)[0]["interrupted"]
+    sys.exit(guarded("hypliloc train", train, None))
 """)
 
 #: holds OUT's lock until its stdin closes

@@ -201,7 +201,8 @@ def _release(path: Path, fd: int) -> None:
 
 @contextlib.contextmanager
 def hold(out_dir: str | os.PathLike, command: str):
-    """Hold ``out_dir``'s lock (the directory is created, and removed again when it is still empty) for the block; ``command`` names the writer in the file.
+    """Hold ``out_dir``'s lock for the block (the directory is created, and removed again when it is still empty
+    at the end); ``command`` names the writer in the lock file.
 
     Raises:
         RunDirLocked: another live process holds it (the message names it).
