@@ -165,3 +165,13 @@ def test_the_written_evaluate_config_passes_the_checks(tmp_path, capsys):
     assert len(err) == 1 and "checkpoint not found" in err[0] and "none.pt" in err[0], err
     assert configfile.load(tmp_path / "e2" / "config.toml") == {
         "evaluate": {**configfile.load(written)["evaluate"], "out": str(tmp_path / "e2")}}
+
+
+def test_the_config_commands_are_the_cli_modules():
+    """configfile names the modules of the commands that take --config itself (it imports nothing of the CLI, so
+    the two modules form no circle); they are the modules hypliloc.cli dispatches to."""
+    from hypliloc import cli
+
+    assert set(cli.CONFIG_COMMANDS) == set(configfile.CONFIG_COMMANDS)
+    for command, module in configfile.CONFIG_COMMANDS.items():
+        assert cli.COMMANDS[command][0] == module

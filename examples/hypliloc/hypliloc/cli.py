@@ -16,6 +16,8 @@ import argparse
 import importlib
 import sys
 
+from hypliloc.configfile import CONFIG_COMMANDS as CONFIG_FILE_MODULES
+
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("hypliloc.sim.simulator", "simulate a city and LiDAR runs, written in the Oxford layout"),
@@ -27,8 +29,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-#: subcommands that take ``--config FILE`` (hypliloc.configfile)
-CONFIG_COMMANDS = ("train", "evaluate", "bench")
+#: subcommands that take ``--config FILE`` (their list lives in hypliloc.configfile, which reads the files)
+CONFIG_COMMANDS = tuple(CONFIG_FILE_MODULES)
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -18,7 +18,7 @@ Every value becomes the flag's default, so a flag given on the command line over
 flags: a table that names no command (``[trian]``), a key outside any table, a key that is no flag of the command
 and a value of the wrong type (``epochs = 1.7``, ``augment = "yes"``) are each an error naming the key or table
 and, where one is near, the valid name meant (``difflib``); the ``KEY=VALUE`` tables are checked against the
-fields they set (:func:`hypliloc.config.check_fields`).
+fields they set (:func:`hypliloc.fieldcheck.check_fields`).
 Writing (:func:`dumps`) covers what the settings hold: tables, strings, booleans, integers, floats, arrays; TOML
 has no null, so a ``None`` is written as a comment and left to the default.
 """
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import importlib
 import json
 import math
 import sys
@@ -53,10 +54,20 @@ def load(path) -> dict:
     return data
 
 
-def _commands() -> tuple[str, ...]:
-    from hypliloc.cli import CONFIG_COMMANDS
+#: the subcommands that take ``--config FILE`` -> the module whose ``add_arguments`` defines their flags (the same
+#: modules as ``hypliloc.cli.COMMANDS``; held here so that this module needs nothing from the CLI)
+CONFIG_COMMANDS: dict[str, str] = {"train": "hypliloc.train", "evaluate": "hypliloc.evaluate", "bench": "hypliloc.bench"}
 
-    return CONFIG_COMMANDS
+
+def _commands() -> tuple[str, ...]:
+    return tuple(CONFIG_COMMANDS)
+
+
+def _flags(command: str) -> set[str]:
+    """The destinations of ``command``'s flags (its module's ``add_arguments``, plus ``--debug``)."""
+    parser = argparse.ArgumentParser(add_help=False)
+    importlib.import_module(CONFIG_COMMANDS[command]).add_arguments(parser)
+    return {a.dest for a in parser._actions} | {"debug"}
 
 
 def nearest(word: str, choices) -> str | None:
@@ -68,13 +79,8 @@ def nearest(word: str, choices) -> str | None:
 def _flag_owners(key: str) -> tuple[list[str], str | None, str | None]:
     """The commands with a flag ``key``; else the nearest flag of any command and that command (an error's hint:
     it builds each command's parser, importing its module)."""
-    from hypliloc.cli import build_parser
-
     dest = key.replace("-", "_")
-    dests = {}
-    for command in _commands():
-        parser = build_parser(only=command).subcommands[command]
-        dests[command] = {a.dest for a in parser._actions if a.dest not in ("help", "config")}
+    dests = {command: _flags(command) for command in _commands()}
     owners = [c for c, d in dests.items() if dest in d]
     if owners:
         return owners, None, None

@@ -363,11 +363,11 @@ def get_config(preset: str = "paper", **overrides: Any) -> ModelConfig:
 
     Raises:
         ValueError: unknown preset, unknown field (named with the nearest field), a value of the wrong type (named
-            with the type wanted, :func:`hypliloc.config.check_fields`) or a bad value (named by ``ModelConfig``).
+            with the type wanted, :func:`hypliloc.fieldcheck.check_fields`) or a bad value (named by ``ModelConfig``).
     """
     if preset not in MODEL_PRESETS:
         raise ValueError(f"unknown model preset {preset!r}; choose from {sorted(MODEL_PRESETS)}")
-    from hypliloc.config import check_fields  # unknown field (with the nearest) or a value of the wrong type
+    from hypliloc.fieldcheck import check_fields  # unknown field (with the nearest) or a value of the wrong type
 
     check_fields(ModelConfig, overrides, f"model preset {preset!r}")
     base = MODEL_PRESETS[preset]
