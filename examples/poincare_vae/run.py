@@ -64,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python examples/poincare_vae/run.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     args.out.mkdir(parents=True, exist_ok=True)
     partial = args.out / "runs.partial.json"
+    partial.unlink(missing_ok=True)  # a file left by an earlier, interrupted run is not this run's
     start = time.perf_counter()
     try:
         data, runs = run_comparison(preset, done=lambda runs: _partial(partial, runs), progress=True)

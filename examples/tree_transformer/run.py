@@ -189,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     task = make_task(args.branching, args.depth_tree, args.tokens, split=args.split)
     args.out.mkdir(parents=True, exist_ok=True)
     partial = args.out / "results.partial.json"
+    partial.unlink(missing_ok=True)  # a file left by an earlier, interrupted run is not this run's
     records, total, start = [], len(args.dims) * len(CONFIGS) * len(args.seeds), time.perf_counter()
     try:
         for dim in args.dims:
@@ -201,8 +202,9 @@ def main(argv: list[str] | None = None) -> int:
                           f"{records[-1]['value']:.4f} ({time.perf_counter() - start:.0f} s so far)",
                           file=sys.stderr, flush=True)
     except KeyboardInterrupt:
-        print(f"interrupted after {len(records)} of {total} runs; their records are in {partial} "
-              "(no resume: rerun the command to start over)", file=sys.stderr)
+        kept = f"their records are in {partial}" if records else "nothing written"
+        print(f"interrupted after {len(records)} of {total} runs; {kept} (no resume: rerun the command to start "
+              "over)", file=sys.stderr)
         return 130
     command = "python examples/tree_transformer/run.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     (args.out / "results.json").write_text(json.dumps(records, indent=1) + "\n")
