@@ -53,8 +53,9 @@ def main(argv: list[str] | None = None) -> int:
         args.out = COMMITTED
     elif args.out is None:
         parser.error("--out is required (or --update-committed to rewrite the committed results/)")
-    elif args.out.resolve() == COMMITTED:
-        parser.error(f"--out {args.out} is the committed record; pass --update-committed instead")
+    elif args.out.resolve().is_relative_to(HERE):
+        parser.error(f"--out {args.out} is inside examples/poincare_vae/, beside the committed record; pass "
+                     "--update-committed to rewrite it")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} exists and is not a folder")
     if args.threads < 1:

@@ -91,8 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         args.out = COMMITTED
     elif args.out is None:
         args.out = DEFAULT_OUT
-    elif args.out.resolve() == COMMITTED:
-        parser.error(f"--out {args.out} is the committed record; pass --update-committed instead")
+    elif args.out.resolve().is_relative_to(HERE):
+        parser.error(f"--out {args.out} is inside examples/tree_embedding/, beside the committed record; pass "
+                     "--update-committed to rewrite it")
     if args.out.is_dir():
         parser.error(f"--out {args.out} is a folder; give a markdown file")
     for name in ("steps", "jobs"):

@@ -154,14 +154,22 @@ def main(argv: list[str] | None = None) -> int:
                    help="folder for results.json and results.md (default runs/tree_transformer/ at the repository root, "
                         "git-ignored)")
     p.add_argument("--update-committed", action="store_true",
-                   help="write the committed record, examples/tree_transformer/results/ (not with --tiny or --out)")
+                   help="write the committed record: examples/tree_transformer/results/, or the --out folder under "
+                        "it (e.g. results/reconstruction-seed0); not with --tiny")
     args = p.parse_args(argv)
-    if args.update_committed and (args.tiny or args.out is not None):
-        p.error("--update-committed writes examples/tree_transformer/results/; it takes neither --tiny nor --out")
-    if args.out is None:
-        args.out = COMMITTED if args.update_committed else DEFAULT_OUT
-    elif args.out.resolve() == COMMITTED.resolve():
-        p.error(f"--out {args.out} is the committed record; pass --update-committed instead")
+    if args.update_committed:
+        if args.tiny:
+            p.error("--update-committed writes the committed record under examples/tree_transformer/results/; "
+                    "it does not take --tiny")
+        if args.out is not None and not args.out.resolve().is_relative_to(COMMITTED):
+            p.error(f"--update-committed writes under examples/tree_transformer/results/; --out {args.out} is not "
+                    "there")
+        args.out = args.out or COMMITTED
+    elif args.out is None:
+        args.out = DEFAULT_OUT
+    elif args.out.resolve().is_relative_to(EXAMPLE):
+        p.error(f"--out {args.out} is inside examples/tree_transformer/, beside the committed record; pass "
+                "--update-committed to write there")
     if args.out.exists() and not args.out.is_dir():
         p.error(f"--out {args.out} exists and is not a folder")
     if args.tiny:

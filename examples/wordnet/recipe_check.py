@@ -123,8 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for name in ("json", "table"):
             path = getattr(args, name) or DEFAULT_OUT / COMMITTED[name].name
-            if path.resolve() == COMMITTED[name]:
-                parser.error(f"{path} is a committed file; pass --update-committed to write it")
+            if path.resolve().is_relative_to(HERE):
+                parser.error(f"{path} is inside examples/wordnet/, beside the committed files; pass "
+                             "--update-committed to write them")
             setattr(args, name, path)
     if any(d < 1 for d in args.dims):
         parser.error(f"--dims must be >= 1, got {args.dims}")

@@ -249,13 +249,13 @@ def _resolve_outputs(parser, args) -> None:
     folder = HERE if args.update_committed else (args.out or DEFAULT_OUT)
     names = ({"tuning": "tuning.md"} if args.command == "tune-euclidean" else
              {"results": "results.json", "table": "results.md", "picture": "mammals_2d.png"})
-    committed = {p.resolve() for p in COMMITTED.values()}
     for attr, name in names.items():
         given = getattr(args, attr, None)
         path = given if given is not None else folder / name
         read_only = args.command == "report" and attr == "results"  # report only reads results.json
-        if not args.update_committed and not read_only and path.resolve() in committed:
-            parser.error(f"{path} is a committed file; pass --update-committed to write it")
+        if not args.update_committed and not read_only and path.resolve().is_relative_to(HERE):
+            parser.error(f"{path} is inside examples/wordnet/, beside the committed files; pass --update-committed "
+                         "to write them")
         setattr(args, attr, path)
 
 

@@ -31,9 +31,9 @@ def test_quick_run_into_a_temporary_folder_leaves_the_example_folder_alone(tmp_p
 
 @pytest.mark.parametrize("argv, message", [
     (["--quick"], "--out is required"),
-    (["--out", str(EXAMPLE / "results")], "is the committed record; pass --update-committed instead"),
+    (["--out", str(EXAMPLE / "results")], "beside the committed record; pass --update-committed"),
     (["--update-committed", "--quick"], "it takes neither --out nor --quick"),
-    (["--out", str(EXAMPLE / "run.py")], "exists and is not a folder"),
+    (["--out", str(EXAMPLE.parents[1] / "README.md")], "exists and is not a folder"),
     (["--out", "x", "--threads", "0"], "--threads must be >= 1, got 0"),
 ])
 def test_a_bad_value_is_one_error_line_before_any_work(argv, message, capsys, monkeypatch):

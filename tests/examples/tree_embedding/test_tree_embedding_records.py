@@ -64,10 +64,10 @@ def test_scrutiny_smoke_run_writes_the_default_under_runs_and_leaves_the_folder_
 
 @pytest.mark.parametrize("module, argv, message", [
     (bench, ["--preset", "tiny"], "--out is required"),
-    (bench, ["--out", str(EXAMPLE / "results.md")], "is the committed record; pass --update-committed instead"),
+    (bench, ["--out", str(EXAMPLE / "results.md")], "beside the committed record; pass --update-committed"),
     (bench, ["--update-committed", "--preset", "tiny"], "it takes no --out, --steps or --preset"),
-    (bench, ["--out", str(EXAMPLE)], "is a folder"),
-    (scrutiny, ["--out", str(EXAMPLE / "scrutiny.md")], "is the committed record; pass --update-committed instead"),
+    (bench, ["--out", str(EXAMPLE.parents[1] / "tests")], "is a folder"),
+    (scrutiny, ["--out", str(EXAMPLE / "scrutiny.md")], "beside the committed record; pass --update-committed"),
     (scrutiny, ["--update-committed", "--steps", "30"], "it takes no --out or --steps"),
     (scrutiny, ["--jobs", "0"], "--jobs must be >= 1, got 0"),
 ])
@@ -100,3 +100,9 @@ def test_pool_workers_leave_ctrl_c_to_the_parent():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+def test_an_out_anywhere_in_the_example_folder_needs_the_flag(capsys):
+    with pytest.raises(SystemExit) as e:
+        scrutiny.main(["--out", str(EXAMPLE / "README.md")])
+    assert e.value.code == 2 and "pass --update-committed" in capsys.readouterr().err

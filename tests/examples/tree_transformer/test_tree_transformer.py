@@ -123,9 +123,11 @@ def test_a_tiny_run_leaves_the_committed_results_alone(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--tiny", "--update-committed"], "it takes neither --tiny nor --out"),
-    (["--out", str(EXAMPLE / "results")], "is the committed record; pass --update-committed instead"),
-    (["--out", str(EXAMPLE / "run.py")], "exists and is not a folder"),
+    (["--tiny", "--update-committed"], "it does not take --tiny"),
+    (["--out", str(EXAMPLE / "results")], "beside the committed record; pass --update-committed to write there"),
+    (["--out", str(EXAMPLE / "results" / "reconstruction-seed0")], "pass --update-committed to write there"),
+    (["--update-committed", "--out", "/tmp/x"], "--out /tmp/x is not there"),
+    (["--update-committed", "--out", str(EXAMPLE / "results" / "results.md")], "exists and is not a folder"),
     (["--lr", "-1"], "error: --lr must be a positive number, got -1.0"),
     (["--depth-tree", "0"], "error: --depth-tree must be >= 3"),
     (["--tokens", "1"], "error: --tokens must be in [4, 2 * --depth-tree + 1 = 17]"),
@@ -142,6 +144,12 @@ def test_a_bad_value_is_one_error_line_before_any_work(capsys, monkeypatch, argv
 
 
 def test_ctrl_c_is_one_line_and_keeps_the_finished_runs(tmp_path, monkeypatch, capsys):
+    (tmp_path / "results.partial.json").write_text("[]\n")  # left by an earlier run: not this run's
+    monkeypatch.setattr(run, "train_one", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+    assert run.main(["--tiny", "--seeds", "0", "--out", str(tmp_path)]) == 130
+    assert capsys.readouterr().err.strip().endswith("nothing written (no resume: rerun the command to start over)")
+    assert not (tmp_path / "results.partial.json").exists()
+    monkeypatch.undo()
     real, calls = run.train_one, []
 
     def interrupted(*a):

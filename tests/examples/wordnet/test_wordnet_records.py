@@ -61,11 +61,11 @@ def test_report_with_no_records_says_so(tmp_path, capsys):
     (["nouns", "--dim", "0"], "--dim must be >= 1, got 0"),
     (["mammals", "--seeds", "1", "1"], "--seeds must be distinct non-negative integers"),
     (["mammals", "--epochs", "0"], "--epochs must be >= 1, got 0"),
-    (["mammals", "--results", str(EXAMPLE / "results.json")], "is a committed file; pass --update-committed"),
-    (["report", "--out", str(EXAMPLE)], "is a committed file; pass --update-committed"),
-    (["tune-euclidean", "--out", str(EXAMPLE)], "tuning.md is a committed file; pass --update-committed"),
+    (["mammals", "--results", str(EXAMPLE / "results.json")], "beside the committed files; pass --update-committed"),
+    (["report", "--out", str(EXAMPLE)], "beside the committed files; pass --update-committed"),
+    (["tune-euclidean", "--out", str(EXAMPLE)], "tuning.md is inside examples/wordnet/"),
     (["mammals", "--update-committed", "--out", "x"], "it takes no --out"),
-    (["mammals", "--out", str(EXAMPLE / "run.py")], "exists and is not a folder"),
+    (["mammals", "--out", str(EXAMPLE.parents[1] / "README.md")], "exists and is not a folder"),
 ])
 def test_a_bad_flag_or_value_is_one_error_line_before_loading(argv, message, capsys, monkeypatch):
     monkeypatch.setattr(run, "load_closure", lambda *a, **k: pytest.fail("loaded WordNet"))
@@ -102,8 +102,8 @@ def test_recipe_check_writes_the_default_folder_and_leaves_the_example_alone(tmp
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--json", str(EXAMPLE / "recipe_check.json")], "is a committed file; pass --update-committed"),
-    (["--table", str(EXAMPLE / "recipe_check.md")], "is a committed file; pass --update-committed"),
+    (["--json", str(EXAMPLE / "recipe_check.json")], "beside the committed files; pass --update-committed"),
+    (["--table", str(EXAMPLE / "recipe_check.md")], "beside the committed files; pass --update-committed"),
     (["--update-committed", "--epochs-scale", "0.1"], "it takes no --json, --table or --epochs-scale"),
 ])
 def test_recipe_check_refuses_the_committed_files_without_the_flag(argv, message, capsys, monkeypatch):
