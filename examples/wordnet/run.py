@@ -189,7 +189,8 @@ def cmd_report(args) -> None:
 def _add_common(p: argparse.ArgumentParser, *, outputs: bool = True, workdir: bool = True) -> None:
     p.add_argument("--wordnet-dir", type=Path, default=DEFAULT_DIR, help=f"WordNet 3.0 dict/ (default {DEFAULT_DIR})")
     if workdir:
-        p.add_argument("--workdir", type=Path, default=Path("runs/wordnet"), help="checkpoints (default runs/wordnet)")
+        p.add_argument("--workdir", type=Path, default=DEFAULT_OUT,
+                       help="checkpoints (default runs/wordnet/ at the repository root)")
     if outputs:
         p.add_argument("--out", type=Path, default=None,
                        help="folder of the outputs (default runs/wordnet/ at the repository root, git-ignored)")
