@@ -151,8 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--test-sets", type=int, default=2048)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=None,
-                   help="folder for results.json and results.md (default runs/tree_transformer/ at the repository root, "
-                        "git-ignored)")
+                   help="folder for results.json and results.md (default runs/tree_transformer/ at the "
+                        "repository root, git-ignored)")
     p.add_argument("--update-committed", action="store_true",
                    help="write the committed record: examples/tree_transformer/results/, or the --out folder under "
                         "it (e.g. results/reconstruction-seed0); not with --tiny")

@@ -230,10 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_training(nouns)
     nouns.add_argument("--dim", type=int, required=True, help="the dimension (5 or 10 in the table)")
     nouns.add_argument("--stop-after", type=int, default=None, help="train at most this many more epochs now")
-    tune = sub.add_parser("tune-euclidean", allow_abbrev=False, help="the learning-rate grid of the tuned Euclidean row (tuning.md)")
+    tune = sub.add_parser("tune-euclidean", allow_abbrev=False,
+                          help="the learning-rate grid of the tuned Euclidean row (tuning.md)")
     _add_common(tune, workdir=False)
     tune.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
-    report = sub.add_parser("report", allow_abbrev=False, help="rewrite results.md and mammals_2d.png from results.json")
+    report = sub.add_parser("report", allow_abbrev=False,
+                            help="rewrite results.md and mammals_2d.png from results.json")
     _add_common(report)
     _add_outputs(report)
     return parser
