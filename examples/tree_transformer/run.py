@@ -225,4 +225,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except KeyboardInterrupt:  # before the first run starts (building the task): nothing was written
+        print("interrupted; nothing written (no resume: rerun the command)", file=sys.stderr)
+        raise SystemExit(130)

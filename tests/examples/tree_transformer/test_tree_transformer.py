@@ -164,3 +164,26 @@ def test_ctrl_c_is_one_line_and_keeps_the_finished_runs(tmp_path, monkeypatch, c
     assert err[-1].startswith("interrupted after 1 of 4 runs") and "Traceback" not in "\n".join(err)
     assert len(json.loads((tmp_path / "results.partial.json").read_text())) == 1
     assert not (tmp_path / "results.json").exists()
+
+
+def test_a_real_ctrl_c_prints_one_line_and_no_traceback(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import time
+
+    def restore_sigint():  # a child of a background job may inherit SIGINT ignored
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    out_dir = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, str(EXAMPLE / "run.py"), "--out", str(out_dir), "--dims", "4"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
+    deadline = time.monotonic() + 60
+    while not out_dir.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # the folder appears once main() is past the imports and the checks
+    time.sleep(1)  # inside the first training
+    os.kill(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("interrupted") and "Traceback" not in err
