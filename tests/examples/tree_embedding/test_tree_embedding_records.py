@@ -106,3 +106,30 @@ def test_an_out_anywhere_in_the_example_folder_needs_the_flag(capsys):
     with pytest.raises(SystemExit) as e:
         scrutiny.main(["--out", str(EXAMPLE / "README.md")])
     assert e.value.code == 2 and "pass --update-committed" in capsys.readouterr().err
+
+
+def test_a_real_ctrl_c_stops_the_worker_processes_with_one_line(tmp_path):
+    import os
+    import signal
+    import time
+
+    def new_group_with_sigint():  # like a terminal's Ctrl-C, the signal goes to the parent and its workers
+        os.setsid()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    out = tmp_path / "results.md"
+    proc = subprocess.Popen([sys.executable, str(EXAMPLE / "bench.py"), "--dims", "2", "--jobs", "2",
+                             "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=new_group_with_sigint)
+    seen = []
+    start = time.monotonic()
+    for line in proc.stderr:  # wait until a worker reports its first 1000 steps: both are past their start-up
+        seen.append(line)
+        if "step 1000/" in line or time.monotonic() - start > 120:
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    rest = proc.stderr.read()
+    assert proc.wait(timeout=60) == 130
+    after = [ln for ln in rest.splitlines() if "step " not in ln]  # a worker's step line may still land
+    assert len(after) == 1 and after[0].startswith("interrupted; nothing written"), rest
+    assert "Traceback" not in rest and not out.exists()
