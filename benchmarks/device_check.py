@@ -68,6 +68,7 @@ TEST_TARGETS = (
     "tests/hypgeo/nn/test_devices.py",
     "tests/hypgeo/test_poincare_devices.py",
     "tests/hypliloc/test_cli_errors.py::test_train_errors",
+    "tests/hypliloc/test_devices_cli.py",  # on CUDA: an index the machine lacks, bench --device auto on the GPU
 )
 #: test modules that ask whether CUDA is present but run nothing on the GPU, and why they are left out
 TESTS_LEFT_OUT = {
