@@ -22,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 from hypliloc.config import TrainConfig
-from hypliloc.runlock import writing
+from hypliloc.runlock import replace_whole, writing
 
 __all__ = ["RESULT_FILES", "RUN_FILES", "claim_run_dir", "truncate_log", "keep_epoch_copies", "write_provenance",
            "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint", "write_text_atomic",
@@ -60,19 +60,7 @@ def claim_run_dir(out_dir: Path, overwrite: bool) -> None:
 def write_text_atomic(path: Path, text: str) -> Path:
     """``path`` holding ``text``, replaced whole: a temporary file in its directory, fsync'ed, renamed over it (a
     failed write leaves the old file and no temporary)."""
-    with writing(path):
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-    return path
+    return replace_whole(path, lambda f: f.write(text), binary=False)
 
 
 def append_line(path: Path, line: str) -> None:
@@ -136,15 +124,8 @@ def keep_epoch_copies(out_dir: Path, last_path: Path, epoch: int, keep_last: int
         try:
             os.link(last_path, target)
         except OSError:
-            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=out_dir)
-            os.close(fd)
-            try:
-                shutil.copyfile(last_path, tmp)
-                os.replace(tmp, target)
-            except BaseException:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
-                raise
+            with open(last_path, "rb") as source:
+                replace_whole(target, lambda f: shutil.copyfileobj(source, f), binary=True)
     for old in sorted(out_dir.glob("epoch-*.pt"))[:-keep_last]:
         old.unlink()
 

@@ -23,15 +23,17 @@ import json
 import os
 import socket
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import IO, Callable
 
 try:
     import fcntl
 except ImportError:  # not POSIX: the file alone decides
     fcntl = None
 
-__all__ = ["LOCK_NAME", "RunDirLocked", "WriteError", "hold", "holder", "writing"]
+__all__ = ["LOCK_NAME", "RunDirLocked", "WriteError", "hold", "holder", "replace_whole", "writing"]
 
 LOCK_NAME = ".lock"
 
@@ -79,6 +81,30 @@ def writing(path: str | os.PathLike, *others: str | os.PathLike):
         text = err.strerror or (os.strerror(code) if code is not None else (str(err) or type(err).__name__))
         named = next((str(o) for o in others if err.filename is not None and str(o) == str(err.filename)), str(path))
         raise WriteError(code, text, named) from err
+
+
+def replace_whole(path: Path, write: Callable[[IO], None], binary: bool) -> Path:
+    """``path`` replaced whole by what ``write(file)`` writes: a temporary file in its directory, flushed and
+    fsync'ed, renamed over ``path``, then the directory fsync'ed. A failure anywhere leaves the previous ``path``
+    as it was and no temporary file, and is a :class:`WriteError` naming ``path``."""
+    with writing(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb" if binary else "w") as f:
+                write(f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    return path
 
 
 def _alive(pid: int) -> bool:
