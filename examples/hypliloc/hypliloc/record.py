@@ -66,11 +66,12 @@ def _relative_text(text: str, root: Path) -> str:
     return text.replace(str(root) + "/", "").replace(str(root), ".")
 
 
-def _copy_record(files: dict, out: Path, dest: Path, root: Path) -> None:
-    """Copy ``files`` (record name -> path under ``out``) into ``dest``, paths made relative to ``root``."""
+def _copy_record(files: dict, out: Path, dest: Path, root: Path, what: str = "run") -> None:
+    """Copy ``files`` (record name -> path under ``out``) into ``dest``, paths made relative to ``root``; refused
+    (FileNotFoundError naming the missing files, ``dest`` not created) when ``out`` is not a finished ``what``."""
     missing = [str(out / src) for src in files.values() if not (out / src).is_file()]
     if missing:
-        raise FileNotFoundError(f"not a finished run: missing {', '.join(missing)}")
+        raise FileNotFoundError(f"not a finished {what}: missing {', '.join(missing)}")
     dest.mkdir(parents=True, exist_ok=True)
     for name, src in files.items():
         text = (out / src).read_text()
@@ -109,10 +110,7 @@ def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: 
         FileNotFoundError: a file of :data:`DEMO_FILES` is missing from ``demo_out`` (named): the demo did not finish.
     """
     demo_out, dest, root = Path(demo_out), Path(dest), Path(root).resolve()
-    missing = [str(demo_out / src) for src in DEMO_FILES.values() if not (demo_out / src).is_file()]
-    if missing:
-        raise FileNotFoundError(f"not a finished demo: missing {', '.join(missing)}")
-    _copy_record(DEMO_FILES, demo_out, dest, root)
+    _copy_record(DEMO_FILES, demo_out, dest, root, what="demo")
     timings = json.loads((dest / "timings.json").read_text())
     if wall_s:
         timings["wall_s"] = {**wall_s, "total": sum(wall_s.values())}
