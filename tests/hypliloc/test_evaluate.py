@@ -1,4 +1,6 @@
-"""hypliloc.evaluate on a fake model trained for one epoch: metrics.json layout, de-normalisation, baseline, plot."""
+"""hypliloc.evaluate on a fake model trained for one epoch: metrics.json layout, de-normalisation, baseline, plot;
+``hypliloc evaluate`` on the tiny model: every input checked before --out is touched, an earlier evaluation kept
+unless --overwrite, non-finite weights named."""
 
 from __future__ import annotations
 
@@ -11,12 +13,9 @@ import torch
 from hypliloc import evaluate as E
 from hypliloc import metrics as M
 from hypliloc.data import poses
+from hypliloc import checkpoint as C
+from hypliloc.cli import main
 from tests.hypliloc import fakes
-
-
-
-
-
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +112,114 @@ def test_ground_truth_comes_from_the_evaluated_cache(tmp_path):
     # the same cache evaluates without the flag
     same = {"train": _keyed(fakes.FakeScans(32, 0), "aaaa", 0.0), "test": _keyed(fakes.FakeScans(12, 7), "aaaa", 0.0)}
     E.evaluate(run / "last.pt", None, tmp_path / "s", model=fakes.FakeModel(), datasets=same, verbose=False)
+
+
+def test_non_finite_weights_are_named(trained, tmp_path):
+    state = C.load_checkpoint(trained / "last.pt")
+    state["model"]["t_head.bias"] = torch.tensor([0.0, float("nan"), float("inf")])
+    state["model"]["q_head.bias"][:] = float("nan")  # a later parameter: the first one is named
+    C.atomic_save(state, tmp_path / "nan.pt")
+    datasets = {"train": fakes.FakeScans(32, 0), "test": fakes.FakeScans(12, 7)}
+    with pytest.raises(ValueError, match=r"nan\.pt holds non-finite weights: t_head\.bias has 1 NaN and 1 infinite of "
+                                         r"its 3 values"):
+        E.evaluate(tmp_path / "nan.pt", None, tmp_path / "e", model=fakes.FakeModel(), datasets=datasets,
+                   verbose=False, amp="none")
+    assert not (tmp_path / "e").exists()
+
+
+# --- the command line, on the tiny model and tiny_cache ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tiny_cache, tmp_path_factory):
+    """A one-epoch training of the tiny preset on tiny_cache (its best.pt evaluates on it)."""
+    run = tmp_path_factory.mktemp("tiny") / "run"
+    assert main(["train", "--data", str(tiny_cache), "--out", str(run), "--epochs", "1", "--batch-size", "4",
+                 "--num-workers", "0", "--no-progress", "--amp", "none"]) == 0
+    return run
+
+
+def _evaluate(checkpoint, data, out, *extra) -> list[str]:
+    return ["evaluate", "--checkpoint", str(checkpoint), "--data", str(data), "--out", str(out), "--no-progress",
+            "--amp", "none", *extra]
+
+
+def _one_error(capsys, argv, after=()) -> str:
+    """Run the CLI: exit 2, on stderr the lines starting with ``after`` (e.g. the precision decided), then one
+    error line, returned."""
+    rc = main(argv)
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith(after or "\0")]
+    assert rc == 2 and len(err) == 1 and err[0].startswith("hypliloc evaluate: error: "), (rc, err)
+    return err[0]
+
+
+def test_inputs_are_checked_before_out_is_created_or_written(tiny_run, tiny_cache, tmp_path, capsys):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"PK\x03\x04 not a checkpoint")
+    state = C.load_checkpoint(tiny_run / "best.pt")
+    first = next(k for k, v in state["model"].items() if v.is_floating_point())
+    state["model"][first] = torch.full_like(state["model"][first], float("nan"))
+    C.atomic_save(state, tmp_path / "nan.pt")
+    best = tiny_run / "best.pt"
+    cases = [
+        (_evaluate(tmp_path / "none.pt", tiny_cache, "OUT"), "none.pt"),
+        (_evaluate(junk, tiny_cache, "OUT"), "junk.pt"),
+        (_evaluate(best, tmp_path / "no-cache", "OUT"), "no-cache"),
+        (_evaluate(best, tmp_path, "OUT"), str(tmp_path)),  # a folder that is no cache
+        (_evaluate(tmp_path / "nan.pt", tiny_cache, "OUT"), f"holds non-finite weights: {first} has "),
+    ]
+    if not torch.cuda.is_available():
+        cases.append((_evaluate(best, tiny_cache, "OUT", "--device", "cuda"), "'cuda'"))
+    for k, (argv, needle) in enumerate(cases):
+        for out in (tmp_path / f"new-{k}", tmp_path / f"empty-{k}"):  # one not there, one there and empty
+            if out.name.startswith("empty"):
+                out.mkdir()
+            line = _one_error(capsys, [str(out) if a == "OUT" else a for a in argv])
+            assert needle in line, (needle, line)
+            if out.name.startswith("new"):
+                assert not out.exists(), line
+            else:
+                assert list(out.iterdir()) == [], line
+
+
+def test_a_second_evaluation_is_refused_unless_overwrite(tiny_run, tiny_cache, tmp_path, capsys):
+    out = tmp_path / "e"
+    assert main(_evaluate(tiny_run / "best.pt", tiny_cache, out)) == 0
+    capsys.readouterr()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"metrics.json", "config.toml", "run.json", "predictions.npz", "trajectory.png"} <= set(before)
+    line = _one_error(capsys, _evaluate(tiny_run / "best.pt", tiny_cache, out, "--split", "val"))
+    assert f"{out} already holds an evaluation (metrics.json): pass --overwrite" in line
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing rewritten, no lock left
+    assert main(_evaluate(tiny_run / "best.pt", tiny_cache, out, "--split", "val", "--no-plot", "--overwrite")) == 0
+    assert json.loads((out / "metrics.json").read_text())["split"] == "val"
+    assert not (out / "trajectory.png").exists()  # the earlier evaluation's figure went with it
+    assert "overwrite" not in (out / "config.toml").read_text()  # what this run did, not a setting to repeat
+
+
+def test_an_evaluation_stopped_before_metrics_json_is_redone_without_overwrite(tiny_run, tiny_cache, tmp_path,
+                                                                              capsys, monkeypatch):
+    import errno
+
+    from hypliloc import plots
+
+    def full(*a, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    out = tmp_path / "e"
+    monkeypatch.setattr(plots, "trajectory_figure", full)
+    line = _one_error(capsys, _evaluate(tiny_run / "best.pt", tiny_cache, out), after=("precision:",))
+    assert f"cannot write {out / 'trajectory.png'}: No space left on device" in line
+    assert not (out / "metrics.json").exists()  # written last: the evaluation is not there
+    monkeypatch.undo()
+    assert main(_evaluate(tiny_run / "best.pt", tiny_cache, out)) == 0
+    assert (out / "metrics.json").is_file() and (out / "trajectory.png").is_file()
+
+
+def test_a_training_run_directory_is_refused(tiny_run, tiny_cache, capsys):
+    before = (tiny_run / "run.json").read_bytes(), (tiny_run / "config.toml").read_bytes()
+    for extra in ((), ("--overwrite",)):
+        line = _one_error(capsys, _evaluate(tiny_run / "best.pt", tiny_cache, tiny_run, *extra))
+        assert f"{tiny_run} holds a training run (last.pt, best.pt, log.jsonl)" in line
+        assert f"another --out (e.g. {tiny_run / 'eval'})" in line
+    assert ((tiny_run / "run.json").read_bytes(), (tiny_run / "config.toml").read_bytes()) == before

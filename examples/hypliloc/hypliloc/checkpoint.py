@@ -182,6 +182,20 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return ckpt
 
 
+def check_finite_weights(state: dict, path) -> None:
+    """Refuse a checkpoint whose weights hold a NaN or an infinity (a diverged run), naming the first such entry of
+    ``state["model"]`` (in the network's order) and how many of its values are NaN / infinite.
+
+    Raises:
+        ValueError: a non-finite weight, naming ``path`` and the parameter.
+    """
+    for name, value in state["model"].items():
+        if torch.is_tensor(value) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            nan, inf = int(torch.isnan(value).sum()), int(torch.isinf(value).sum())
+            raise ValueError(f"{path} holds non-finite weights: {name} has {nan} NaN and {inf} infinite of its "
+                             f"{value.numel()} values (the training diverged?); evaluate an earlier checkpoint")
+
+
 def data_identity(dataset) -> dict:
     """``{"cache": path or None, "cache_key": key or None}`` of a training split (a ``LidarPoseDataset`` has both)."""
     cache = getattr(dataset, "cache_dir", None)

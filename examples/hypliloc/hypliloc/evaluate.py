@@ -19,6 +19,11 @@ Outputs in ``--out``:
 * ``trajectory.png``: ground truth beside prediction per run (hypliloc.plots);
 * ``predictions.npz``: per-pose predicted / true positions and quaternions, errors and run names.
 
+Every input (the checkpoint, its weights finite, the cache fitting it and being the one trained on, the device) is
+checked before ``--out`` is created or written (:func:`load_inputs`). metrics.json is written last: an ``--out``
+holding one holds a complete evaluation, which ``hypliloc evaluate`` replaces only with ``--overwrite``
+(:func:`claim_out_dir`); a training run's directory is refused (its config.toml and run.json would be replaced).
+
 The outlier-filter tables (supplement, "Performance After Outlier Filtering") pool the poses of all evaluated runs.
 ``outlier_filter`` follows the supplement: a prediction farther than the threshold from every training pose is
 discarded. ``error_filter`` keeps the poses whose translation *error* is below the threshold (an oracle view that
@@ -31,6 +36,7 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -216,6 +222,94 @@ def model_from_checkpoint(state: dict, checkpoint="the checkpoint") -> nn.Module
     return model
 
 
+@dataclass(frozen=True)
+class Inputs:
+    """An evaluation's inputs, read and checked (:func:`load_inputs`): the checkpoint's ``state``, the network
+    with its weights on ``device``, the ``datasets`` ({"train", split}), the autocast ``precision`` decided and
+    ``mismatch``, the sentence naming the other cache when the data is not the one trained on (else None)."""
+
+    checkpoint: Path
+    split: str
+    state: dict
+    model: nn.Module
+    datasets: dict
+    device: torch.device
+    precision: dict
+    mismatch: str | None
+
+
+def load_inputs(
+    checkpoint: str | os.PathLike,
+    data: str | os.PathLike | None,
+    *,
+    split: str = "test",
+    device: str = "auto",
+    amp: str = "auto",
+    model: nn.Module | None = None,
+    datasets: dict | None = None,
+    other_data: bool = False,
+) -> Inputs:
+    """Read and check everything an evaluation needs, writing nothing: the split, the device, the checkpoint
+    (readable, weights that build its network and are finite: :func:`hypliloc.checkpoint.check_finite_weights`),
+    the cache (there, fits the network, the one trained on unless ``other_data``). Arguments as :func:`evaluate`'s.
+
+    Raises:
+        FileNotFoundError: no checkpoint or no cache at the path given.
+        ValueError: any other of the checks above (naming the value and the file).
+    """
+    if split not in ("test", "val"):
+        raise ValueError(f"split must be 'test' or 'val', got {split!r}")
+    device = resolve_device(device)
+    state = load_checkpoint(checkpoint)
+    if datasets is None:
+        if data is None or not Path(data).exists():
+            raise FileNotFoundError(f"preprocessed cache not found: {data}")
+        check_cache_fits(data, state["config"]["model"], state["config"]["model_overrides"], what=str(checkpoint))
+    if model is None:
+        model = model_from_checkpoint(state, checkpoint)
+    else:
+        model.load_state_dict(state["model"])
+    ckpt_io.check_finite_weights(state, checkpoint)
+    precision = precision_record(amp, device)
+    speedups.freeze(model.to(device))  # fixed weights: the trimmed kernels may be cached
+    if datasets is None:
+        from hypliloc.data.dataset import LidarPoseDataset
+
+        mods = model_modalities(model)
+        datasets = {"train": LidarPoseDataset(data, "train", modalities=mods),
+                    split: LidarPoseDataset(data, split, modalities=mods)}
+    mismatch = other_data_message(state, checkpoint, datasets[split])
+    if mismatch and not other_data:
+        raise ValueError(f"{mismatch}; pass --other-data to evaluate it on this data anyway (ground truth from its "
+                         f"poses)")
+    return Inputs(Path(checkpoint), split, state, model, datasets, device, precision, mismatch)
+
+
+#: the files an evaluation writes in its ``--out``; metrics.json is written last, so an ``--out`` holding it holds
+#: a complete evaluation
+EVALUATION_FILES = ("config.toml", "run.json", "predictions.npz", "trajectory.png", "metrics.json")
+
+
+def claim_out_dir(out_dir: Path, overwrite: bool) -> None:
+    """Refuse an ``out_dir`` that holds a training run (its config.toml and run.json would be replaced), or a
+    complete evaluation unless ``overwrite``; with ``overwrite`` the earlier evaluation's files are removed first
+    (so none of them outlives it, e.g. a trajectory.png under ``--no-plot``)."""
+    from hypliloc.rundir import RESULT_FILES
+
+    run = [name for name in RESULT_FILES if (out_dir / name).exists()]
+    if run:
+        raise FileExistsError(f"{out_dir} holds a training run ({', '.join(run)}): its config.toml and run.json "
+                              f"are not replaced; evaluate into another --out (e.g. {out_dir / 'eval'})")
+    if not (out_dir / "metrics.json").exists():
+        return
+    if not overwrite:
+        raise FileExistsError(f"{out_dir} already holds an evaluation (metrics.json): pass --overwrite to replace "
+                              f"it, or choose another --out")
+    for name in EVALUATION_FILES:
+        with runlock.writing(out_dir / name):
+            (out_dir / name).unlink(missing_ok=True)
+
+
 def evaluate(
     checkpoint: str | os.PathLike,
     data: str | os.PathLike | None,
@@ -243,58 +337,52 @@ def evaluate(
     :func:`hypliloc.data.preprocess.cache_key`) is refused naming both keys, unless ``other_data``. ``amp``:
     ``"auto"`` (bfloat16 autocast where ``device`` computes it natively, else float32), ``"bf16"`` or ``"none"``;
     the decision is recorded in run.json and, with ``announce_precision``, printed on stderr after the checks
-    (:func:`hypliloc.precision.announce`)."""
-    if split not in ("test", "val"):
-        raise ValueError(f"split must be 'test' or 'val', got {split!r}")
-    state = load_checkpoint(checkpoint)
-    if datasets is None:
-        if data is None or not Path(data).exists():
-            raise FileNotFoundError(f"preprocessed cache not found: {data}")
-        check_cache_fits(data, state["config"]["model"], state["config"]["model_overrides"], what=str(checkpoint))
-    if model is None:
-        model = model_from_checkpoint(state, checkpoint)
-    else:
-        model.load_state_dict(state["model"])
-    device = resolve_device(device)
-    precision = precision_record(amp, device)
-    speedups.freeze(model.to(device))  # fixed weights: the trimmed kernels may be cached
-    if datasets is None:
-        from hypliloc.data.dataset import LidarPoseDataset
+    (:func:`hypliloc.precision.announce`).
 
-        mods = model_modalities(model)
-        datasets = {"train": LidarPoseDataset(data, "train", modalities=mods),
-                    split: LidarPoseDataset(data, split, modalities=mods)}
-    mismatch = other_data_message(state, checkpoint, datasets[split])
-    if mismatch and not other_data:
-        raise ValueError(f"{mismatch}; pass --other-data to evaluate it on this data anyway (ground truth from its poses)")
-    if mismatch and verbose:
-        print(f"note: {mismatch}; evaluating anyway (--other-data): ground truth and baseline from this data")
+    Every input is checked (:func:`load_inputs`) before ``out_dir`` is created or written; the files are then
+    written as :func:`write_evaluation` does, replacing those of an earlier evaluation (``hypliloc evaluate``
+    refuses that without ``--overwrite``: :func:`claim_out_dir`)."""
+    inputs = load_inputs(checkpoint, data, split=split, device=device, amp=amp, model=model, datasets=datasets,
+                         other_data=other_data)
+    return write_evaluation(inputs, out_dir, batch_size=batch_size, amp=amp, plot=plot, verbose=verbose,
+                            other_data=other_data, command=command, progress=progress,
+                            announce_precision=announce_precision)
+
+
+def write_evaluation(inputs: Inputs, out_dir: str | os.PathLike, *, batch_size: int = 32, amp: str = "auto",
+                     plot: bool = True, verbose: bool = True, other_data: bool = False,
+                     command: list[str] | None = None, progress: bool = False,
+                     announce_precision: bool = True) -> dict:
+    """Evaluate checked ``inputs`` and write ``out_dir``'s files (arguments as :func:`evaluate`'s), metrics.json
+    last and replaced whole, so a failure (a full disk: :class:`hypliloc.runlock.WriteError` naming the file) or a
+    kill leaves no metrics.json of this evaluation."""
+    split, state, datasets, device = inputs.split, inputs.state, inputs.datasets, inputs.device
+    if inputs.mismatch and verbose:
+        print(f"note: {inputs.mismatch}; evaluating anyway (--other-data): ground truth and baseline from this data")
     stats = PoseStats.of(state["stats"])
     if announce_precision:
-        announce(precision)
-    raw = predict(model, datasets[split], batch_size=batch_size, device=device, amp=precision["resolved"],
-                  progress=progress)
+        announce(inputs.precision)
+    raw = predict(inputs.model, datasets[split], batch_size=batch_size, device=device,
+                  amp=inputs.precision["resolved"], progress=progress)
     truth = ground_truth(datasets[split])
     pred = pose_errors(raw, stats, truth)
     t_train, q_train = ground_truth(datasets["train"])
     result = compute_metrics(pred, t_train, q_train, retrieved=retrieve(datasets["train"], datasets[split]))
     result["heads"] = head_metrics(raw, stats, truth)
     data_id = ckpt_io.data_identity(datasets[split])
-    result.update({"split": split, "checkpoint": str(Path(checkpoint).resolve()), "epoch": int(state["epoch"]),
+    result.update({"split": split, "checkpoint": str(inputs.checkpoint.resolve()), "epoch": int(state["epoch"]),
                    "cache": data_id["cache"], "cache_key": data_id["cache_key"],
                    "trained_on": (state.get("data") or {}).get("cache_key")})
 
     out_dir = Path(out_dir)
     with runlock.writing(out_dir):
         out_dir.mkdir(parents=True, exist_ok=True)
-    with runlock.writing(out_dir / "metrics.json"):
-        (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
     with runlock.writing(out_dir / "run.json"):
         write_run_json(out_dir, run_record(command, device, data_id["cache"], {
             "evaluate": {"checkpoint": result["checkpoint"], "split": split, "batch_size": batch_size, "amp": amp,
                          "other_data": other_data},
             "train": state["config"]}))
-        record_precision(out_dir, precision)
+        record_precision(out_dir, inputs.precision)
     with runlock.writing(out_dir / "predictions.npz"):
         np.savez(
             out_dir / "predictions.npz",
@@ -306,6 +394,8 @@ def evaluate(
         with runlock.writing(out_dir / "trajectory.png"):
             trajectory_figure(pred["t_gt_m"], pred["t_pred_m"], pred["t_err"], pred["run"],
                               out_dir / "trajectory.png", z_up=bool(getattr(datasets[split], "z_up", False)))
+    text = json.dumps(result, indent=2) + "\n"
+    runlock.replace_whole(out_dir / "metrics.json", lambda f: f.write(text), binary=False)
     if verbose:
         print(M.metrics_markdown(result))
         print()
@@ -328,6 +418,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bfloat16 autocast in the forward pass: auto (where the device computes bfloat16 "
                              "natively, else float32), bf16 or none (float32) (default: auto)")
     parser.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
+    parser.add_argument("--overwrite", action="store_true", help="replace an evaluation already in OUT")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
         "--other-data",
@@ -337,23 +428,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """``hypliloc evaluate``: every input checked (:func:`load_inputs`) before ``--out`` is created; then, holding
+    its lock, an earlier evaluation there is refused without ``--overwrite`` (:func:`claim_out_dir`), the flags
+    are written to config.toml and the evaluation's files after it."""
     from hypliloc import configfile
 
+    inputs = load_inputs(args.checkpoint, args.data, split=args.split, device=args.device, amp=args.amp,
+                         other_data=args.other_data)
     with runlock.hold(args.out, "hypliloc evaluate"):  # one writer per --out (its .lock)
-        resolved = {k: v for k, v in vars(args).items() if k not in ("command", "argv", "config", "debug")}
+        claim_out_dir(Path(args.out), args.overwrite)
+        skip = ("command", "argv", "config", "debug", "overwrite")  # overwrite: what this run did, not a setting
+        resolved = {k: v for k, v in vars(args).items() if k not in skip}
         with runlock.writing(Path(args.out) / "config.toml"):
             configfile.write(Path(args.out) / "config.toml", {"evaluate": resolved})
-        evaluate(
-            args.checkpoint,
-            args.data,
-            args.out,
-            split=args.split,
-            batch_size=args.batch_size,
-            device=args.device,
-            amp=args.amp,
-            plot=not args.no_plot,
-            other_data=args.other_data,
-            command=getattr(args, "argv", None),
-            progress=not args.no_progress,
-        )
+        write_evaluation(inputs, args.out, batch_size=args.batch_size, amp=args.amp, plot=not args.no_plot,
+                         other_data=args.other_data, command=getattr(args, "argv", None),
+                         progress=not args.no_progress)
     return 0
