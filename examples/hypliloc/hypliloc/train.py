@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import random
@@ -65,7 +66,7 @@ from tqdm import tqdm
 
 from hypliloc import checkpoint as ckpt_io
 from hypliloc import rundir, runlock
-from hypliloc.config import TrainConfig, add_config_arguments, config_from_args
+from hypliloc.config import TrainConfig, add_config_arguments, config_from_args, parse_key_values
 from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import DistInfo, env_local_rank, env_world_size, resolve_device, setup_distributed
 from hypliloc.inputs import batch_to, check_cache_fits, model_inputs, model_modalities
@@ -278,7 +279,12 @@ def train(
     command line recorded in run.json and printed as the way to resume after Ctrl-C (default ``sys.argv``).
     Ctrl-C (SIGINT) finishes the step in progress, writes ``last.pt`` at that step and returns with
     ``"interrupted": True``; a second Ctrl-C stops at once. Returns ``{"epoch", "best", "out_dir", "last",
-    "best_path", "interrupted"}``.
+    "best_path", "interrupted"}``, ``last`` and ``best_path`` None when that file is not there (a run stopped before
+    its first validation has no best.pt).
+
+    On a cache ``data`` (no ``datasets``), the cache is checked to fit the model and ``config.preprocess`` becomes
+    the cache's settings (:func:`fit_to_cache`) before any process starts, so config.json and config.toml record
+    what the run trains on.
 
     ``lock``: hold ``out_dir``'s lock (:func:`hypliloc.runlock.hold`) while training, taken by rank 0 on behalf of
     every rank (False: the caller holds it, as the parent of :mod:`hypliloc.launch`'s processes does). A directory
@@ -287,6 +293,8 @@ def train(
     out_dir = Path(out_dir)
     if keep_last < 0:
         raise ValueError(f"keep_last must be >= 0, got {keep_last}")
+    if datasets is None:
+        config = fit_to_cache(config, data)
     if config.processes > 1 and env_world_size() <= 1:
         if any(x is not None for x in (model, loss_fn, datasets, validate)):
             raise ValueError("processes > 1 starts new processes, which build the model, loss and data from the "
@@ -317,7 +325,7 @@ def _train(config: TrainConfig, data, out_dir: Path, *, resume, model, loss_fn, 
     end_epoch = config.epochs if stop_after is None else min(config.epochs, stop_after)
     run_start = time.perf_counter()
     interrupted = False
-    stop = _StopFlag()
+    stop = _StopFlag(announce=info.is_main)
     try:
         for epoch in range(run.start_epoch, end_epoch):
             result = train_one_epoch(run, epoch, stop, progress)
@@ -348,8 +356,8 @@ def _train(config: TrainConfig, data, out_dir: Path, *, resume, model, loss_fn, 
         "epoch": epoch if interrupted else end_epoch,
         "best": run.best,
         "out_dir": str(out_dir),
-        "last": str(run.last_path),
-        "best_path": str(run.best_path),
+        "last": str(run.last_path) if run.last_path.is_file() else None,
+        "best_path": str(run.best_path) if run.best_path.is_file() else None,
         "interrupted": interrupted,
     }
 
@@ -373,12 +381,6 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
     np.random.seed(config.seed)
     random.seed(config.seed)
 
-    if datasets is None:
-        if data is None:
-            raise ValueError("train() needs a preprocessed cache directory or datasets")
-        if not Path(data).exists():
-            raise FileNotFoundError(f"preprocessed cache not found: {data}")
-        check_cache_fits(data, config.model, config.model_overrides)
     precision = precision_record(config.amp, device)
     if info.enabled:  # one precision for all: the one rank 0 prints and records
         box = [precision]
@@ -646,13 +648,16 @@ def effective_batch_size(n_train: int, batch_size: int, world_size: int) -> int:
 class _StopFlag:
     """SIGINT (Ctrl-C) sets ``.set`` instead of raising, so the loop stops between steps with consistent weights;
     a second SIGINT raises KeyboardInterrupt at once. Installed only in the main thread; forked loader workers
-    inherit it and ignore the signal (the main process ends them). ``restore()`` puts the previous handler back."""
+    inherit it and ignore the signal (the main process ends them). ``restore()`` puts the previous handler back.
+    ``announce``: print the notice of the first SIGINT (rank 0 alone, so a run of several processes, which all
+    receive a terminal's Ctrl-C, prints it once)."""
 
-    def __init__(self):
+    def __init__(self, announce: bool = True):
         import signal
         import threading
 
         self.set, self._signal, self._previous, self._pid = False, signal, None, os.getpid()
+        self._announce = announce
         if threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._handle)
 
@@ -662,7 +667,8 @@ class _StopFlag:
         if self.set:
             raise KeyboardInterrupt
         self.set = True
-        print("\nCtrl-C: stopping after this step (again to stop at once)", file=sys.stderr, flush=True)
+        if self._announce:
+            print("\nCtrl-C: stopping after this step (again to stop at once)", file=sys.stderr, flush=True)
 
     def restore(self) -> None:
         if self._previous is not None:
@@ -716,8 +722,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
 
 
+def model_preprocess(config: TrainConfig) -> dict:
+    """The PreprocessConfig fields the configured model fixes: its point count, range image size and projections."""
+    from hypliloc.model import get_config
+
+    mcfg = get_config(config.model, **config.model_overrides)
+    return dict(
+        num_points=mcfg.num_points,
+        height=mcfg.image_shape[1],
+        width=mcfg.image_shape[2],
+        projection="+".join(m for m in mcfg.modalities if m != "3d") or "sph",
+    )
+
+
 def prepare_data(dataset: str, root: str, config: TrainConfig, cache: str | None = None, progress: bool = True):
-    """Preprocess ``dataset`` at ``root`` to match the configured model (point count, image size).
+    """Preprocess ``dataset`` at ``root`` to match the configured model (:func:`model_preprocess`, then
+    ``config.preprocess``).
 
     The range image has the model's height with its rows spanning the sensor's whole vertical field of view. The
     published code instead feeds the bottom half of a 64-row image made by projection code it does not include; with
@@ -728,17 +748,82 @@ def prepare_data(dataset: str, root: str, config: TrainConfig, cache: str | None
     extended upwards, with its empty upper half cropped.
     """
     from hypliloc.data.preprocess import PreprocessConfig, preprocess
-    from hypliloc.model import get_config
 
-    mcfg = get_config(config.model, **config.model_overrides)
-    fields = dict(
-        num_points=mcfg.num_points,
-        height=mcfg.image_shape[1],
-        width=mcfg.image_shape[2],
-        projection="+".join(m for m in mcfg.modalities if m != "3d") or "sph",
-    )
-    fields.update(config.preprocess)
-    return preprocess(dataset, root, cache_dir=cache, config=PreprocessConfig(**fields), progress=progress)
+    settings = PreprocessConfig(**{**model_preprocess(config), **config.preprocess})
+    return preprocess(dataset, root, cache_dir=cache, config=settings, progress=progress)
+
+
+def _cache_settings(data) -> dict:
+    """The cache ``data``'s ``config.json`` (dataset, root, config), its ``config`` with every PreprocessConfig
+    field: one a cache made before ``rotation_frame`` existed lacks is ``"world"``, as :meth:`PreprocessConfig.key`
+    reads it."""
+    settings = json.loads((Path(data) / "config.json").read_text())
+    settings["config"] = {"rotation_frame": "world", **settings["config"]}
+    return settings
+
+
+def fit_to_cache(config: TrainConfig, data) -> TrainConfig:
+    """``config`` for a run on the preprocessed cache ``data``, with ``preprocess`` the cache's settings as
+    :func:`prepare_data` would need them to make it (the fields that differ from :func:`model_preprocess`), so the
+    run's config.json / config.toml say what it trains on.
+
+    Raises:
+        ValueError: no ``data``, or the cache does not fit the model (:func:`hypliloc.inputs.check_cache_fits`), the
+            message ending with the ``hypliloc preprocess`` command that makes a cache that fits.
+        FileNotFoundError: ``data`` does not exist or is no cache.
+    """
+    from hypliloc.data.preprocess import PreprocessConfig
+
+    if data is None:
+        raise ValueError("train() needs a preprocessed cache directory or datasets")
+    if not Path(data).exists():
+        raise FileNotFoundError(f"preprocessed cache not found: {data}")
+    base = model_preprocess(config)
+    try:
+        check_cache_fits(data, config.model, config.model_overrides)
+    except ValueError as err:
+        fix = _fitting_command(config, data)
+        raise ValueError(f"{err}; {fix}" if fix else str(err)) from None
+    made = dataclasses.asdict(PreprocessConfig(**_cache_settings(data)["config"]))  # checked by check_cache_fits
+    model_made = dataclasses.asdict(PreprocessConfig(**base))
+    return dataclasses.replace(config, preprocess={k: v for k, v in made.items() if v != model_made[k]})
+
+
+def _fitting_command(config: TrainConfig, data) -> str | None:
+    """What makes a cache that fits ``config``'s model from the raw data the cache ``data`` was made from: the
+    ``hypliloc preprocess`` command of :func:`prepare_data`'s settings (:func:`hypliloc.data.preprocess.command_for`,
+    into the same cache directory), else ``hypliloc train --dataset``; None when ``data``'s config.json does not say
+    its dataset and root."""
+    import shlex
+
+    from hypliloc.data.preprocess import PreprocessConfig, command_for
+
+    try:
+        settings = _cache_settings(data)
+        dataset, root = settings["dataset"], settings["root"]
+    except (KeyError, TypeError, ValueError):
+        return None
+    command = command_for(PreprocessConfig(**{**model_preprocess(config), **config.preprocess}), dataset, root,
+                          Path(data).resolve().parent)
+    if command is None:
+        return f"hypliloc train --dataset {dataset} --root {shlex.quote(root)} makes one that fits"
+    return f"this makes one that fits: {command}"
+
+
+def check_preprocess_given(given: dict, data) -> None:
+    """Refuse ``--preprocess`` settings (or a ``[train.preprocess]`` table's) ``given`` with the cache ``data``
+    when they differ from the cache's, which fixed them when it was made: one ValueError naming each such setting,
+    the value asked for and the cache's. A setting equal to the cache's passes."""
+    path = Path(data) / "config.json"
+    if not given or not path.is_file():  # no cache there: train() names the missing path
+        return
+    made = _cache_settings(data)["config"]
+    differ = [f"{k}={v!r} (the cache has {made.get(k)!r})" for k, v in given.items()
+              if json.loads(json.dumps(v)) != made.get(k)]
+    if differ:
+        raise ValueError(f"--preprocess (or [train.preprocess]) {', '.join(differ)}: a cache fixes its "
+                         f"preprocessing ({path}); drop the setting to train on it, or make a cache with it "
+                         "(hypliloc preprocess, or hypliloc train --dataset NAME --root DIR)")
 
 
 def prepare_data_once(dataset: str, root: str, config: TrainConfig, cache: str | None, progress: bool = True):
@@ -766,12 +851,22 @@ def prepare_data_once(dataset: str, root: str, config: TrainConfig, cache: str |
 
 
 def run(args: argparse.Namespace) -> int:
+    """``hypliloc train``: the cache is ``--data`` or made from ``--dataset`` / ``--root`` (``--cache``); the flags
+    that would not apply (``--root`` or ``--cache`` without ``--dataset``, ``--preprocess`` settings that differ
+    from those of the ``--data`` cache: :func:`check_preprocess_given`) are refused."""
     config = config_from_args(args)
     data = args.data
     if args.dataset:
         if not args.root:
             raise ValueError("--dataset needs --root")
         data = prepare_data_once(args.dataset, args.root, config, args.cache, progress=not args.no_progress)
+    else:
+        unused = [flag for flag, value in (("--root", args.root), ("--cache", args.cache)) if value]
+        if unused:
+            raise ValueError(f"{' and '.join(unused)}: used only with --dataset (to make a cache); with --data the "
+                             "cache is given")
+        if data is not None:
+            check_preprocess_given(parse_key_values(args.preprocess, "--preprocess"), data)
     if data is None:
         raise ValueError("give --data CACHE_DIR or --dataset NAME --root DIR")
     result = train(config, data, args.out, resume=args.resume, progress=not args.no_progress, overwrite=args.overwrite,

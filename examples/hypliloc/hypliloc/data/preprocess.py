@@ -1,9 +1,10 @@
 """Preprocessing cache: per scan a fixed-size point set and projection images; per split the poses; the stats.
 
-Cache layout (``preprocess`` returns ``<base>/<dataset>-<config key>``; ``<base>`` defaults to
-``<root>/hypliloc_cache``)::
+Cache layout (``preprocess`` returns ``<base>/<dataset>-<config key>-<source key>``; ``<base>`` defaults to
+``<root>/hypliloc_cache``; the config key is :meth:`PreprocessConfig.key`, the source key that of
+:func:`source_identity`, so another setting or another dataset never shares a directory)::
 
-    config.json          dataset, root and the PreprocessConfig (a second root or config never mixes in)
+    config.json          dataset, PreprocessConfig, source (:func:`source_identity`) and the root it was made from
     <run>/<ts>.npz       one scan: points (K, 3) float32 (sensor frame, metres);
                          sph (H, W) uint16 = round(65535 * min(r / max_range, 1)), 0 = empty (when projected);
                          bev (H', W') float32 heights in metres, 0 = empty (when projected)
@@ -25,6 +26,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shlex
 import sys
 import zlib
 from concurrent.futures import ProcessPoolExecutor
@@ -39,7 +41,8 @@ from .poses import heading_gap_reference, rotation_target
 from .projection import bev_projection, spherical_projection
 from .sampling import farthest_point_sampling, random_sampling
 
-__all__ = ["PreprocessConfig", "PRESETS", "cache_key", "preprocess", "preprocess_scan", "translation_stats", "add_arguments", "run"]
+__all__ = ["PreprocessConfig", "PRESETS", "cache_key", "source_identity", "preprocess", "command_for",
+           "preprocess_scan", "translation_stats", "add_arguments", "run"]
 
 #: Full scale of the uint16 range image stored in the cache.
 SPH_SCALE = 65535
@@ -262,18 +265,98 @@ def translation_stats(spec: DatasetSpec, train_translations: np.ndarray) -> dict
     return {"mean": mean.tolist(), "std": std.tolist(), "normalised": True}
 
 
+def source_identity(indexes: dict[str, ScanIndex], unreadable: dict[str, str]) -> dict:
+    """What identifies a dataset's raw data, whatever directory holds it: ``{"key", "runs"}``.
+
+    ``runs``: per run of the splits, its scan count and first and last timestamp (``{"scans", "first", "last"}``),
+    or ``{"unreadable": error type}`` for a run in ``unreadable`` (one that could not be indexed). ``key``: 8 hex
+    digits of a SHA-1 over every run's name, timestamps, poses (to 1e-6) and scan file sizes (and the unreadable
+    runs' names), the suffix of the cache directory. Moving or copying the raw data keeps it; another city (other routes, scans
+    or runs) changes it.
+    """
+    h = hashlib.sha1()
+    runs: dict[str, dict] = {}
+    for run in sorted(set(indexes) | set(unreadable)):
+        h.update(json.dumps(run).encode())
+        if run in unreadable:
+            runs[run] = {"unreadable": unreadable[run]}
+            h.update(b"unreadable")
+            continue
+        index = indexes[run]
+        stamps = np.ascontiguousarray(index.timestamps, dtype="<i8")
+        h.update(stamps.tobytes())
+        # rounded to 1e-6 (a micrometre): the readers' last bits may differ between CPUs' maths libraries
+        h.update(np.ascontiguousarray(np.round(index.poses, 6) + 0.0, dtype="<f8").tobytes())
+        h.update(np.asarray([os.stat(p).st_size for p in index.paths], dtype="<i8").tobytes())
+        runs[run] = {"scans": len(stamps), "first": int(stamps[0]) if len(stamps) else None,
+                     "last": int(stamps[-1]) if len(stamps) else None}
+    return {"key": h.hexdigest()[:8], "runs": runs}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def _check_cache_identity(cache: Path, identity: dict) -> None:
+    """Write ``cache/config.json`` (``identity``: dataset, root, config, source), or when it exists refuse one made
+    from other inputs, naming each field that differs (``config.num_points``, ``source.runs.<run>.scans``, ...)
+    with both values. The root is where the cache was first made from, not compared: the same data under another
+    root is the same source."""
     path = cache / "config.json"
     identity = json.loads(json.dumps(identity))  # tuples -> lists, as they read back
     if path.is_file():
         existing = json.loads(path.read_text())
-        if existing != identity:
-            raise ValueError(
-                f"{path}: this cache was made for {existing}, not {identity}; use another --cache directory"
-            )
+        have, want = (_flatten({k: v for k, v in d.items() if k != "root"}) for d in (existing, identity))
+        absent = object()
+        differ = [k for k in sorted(set(have) | set(want)) if have.get(k, absent) != want.get(k, absent)]
+        if differ:
+            def shown(d, k):
+                return repr(d[k]) if k in d else "absent"
+
+            fields = "; ".join(f"{k} {shown(have, k)} in the cache, {shown(want, k)} now" for k in differ)
+            raise ValueError(f"{path}: this cache was made from other inputs ({fields}); use another --cache "
+                             "directory")
     else:
         cache.mkdir(parents=True, exist_ok=True)
         _replace_text(path, json.dumps(identity, indent=2, sort_keys=True))
+
+
+def _index_runs(spec: DatasetSpec, root: Path, parts: dict, needed: list[str], skip_bad: bool):
+    """Index every run the splits name: ``(indexes, unreadable, skipped, notes)``.
+
+    A run of a ``needed`` split that cannot be indexed, or holds bad files, raises unless ``skip_bad`` (then it is
+    listed in ``skipped``, with each bad file); a run only the other splits name (left out by ``splits``) is indexed
+    for :func:`source_identity` alone: its errors only mark it unreadable there."""
+    wanted = set(p.run for s in needed for p in parts[s])
+    indexes: dict[str, ScanIndex] = {}
+    unreadable: dict[str, str] = {}
+    skipped: list[dict] = []
+    notes: list[str] = []
+    for run in dict.fromkeys(p.run for s in SPLITS for p in parts[s]):
+        try:
+            index = spec.index(root, run)
+        except (ValueError, FileNotFoundError) as err:
+            if run in wanted and not skip_bad:
+                raise
+            unreadable[run] = type(err).__name__
+            if run in wanted:
+                skipped.append({"file": run, "reason": f"whole run left out: {err}"})
+            continue
+        indexes[run] = index
+        if run not in wanted:
+            continue
+        for path, err in index.errors:
+            if not skip_bad:
+                raise err
+            skipped.append({"file": path, "reason": str(err)})
+        notes.extend(index.notes)
+    return indexes, unreadable, skipped, notes
 
 
 def preprocess(
@@ -286,7 +369,8 @@ def preprocess(
     skip_bad: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Cache ``dataset`` found under ``root`` and return the cache directory ``<cache_dir>/<dataset>-<config key>``.
+    """Cache ``dataset`` found under ``root`` and return the cache directory
+    ``<cache_dir>/<dataset>-<config key>-<source key>`` (:meth:`PreprocessConfig.key`, :func:`source_identity`).
 
     splits: which of train / val / test to cache (default all; the statistics always come from the training
     split's poses). workers: processes (default all cores; 1 runs in this process). skip_bad: a bad file (truncated
@@ -306,32 +390,16 @@ def preprocess(
         workers = os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"workers must be positive; got {workers}")
-    base = Path(cache_dir) if cache_dir is not None else root / "hypliloc_cache"
-    cache = base / f"{dataset}-{config.key()}"
-    _check_cache_identity(
-        cache, {"dataset": dataset, "root": str(root.resolve()), "config": dataclasses.asdict(config)}
-    )
-
     parts = spec.splits(root)
     needed = [s for s in SPLITS if s in splits or s == "train"]
     runs = list(dict.fromkeys(p.run for s in needed for p in parts[s]))
-    skipped: list[dict] = []
-    notes: list[str] = []
-    indexes: dict[str, ScanIndex] = {}
-    for run in runs:
-        try:
-            index = spec.index(root, run)
-        except (ValueError, FileNotFoundError) as err:
-            if not skip_bad:
-                raise
-            skipped.append({"file": run, "reason": f"whole run left out: {err}"})
-            continue
-        for path, err in index.errors:
-            if not skip_bad:
-                raise err
-            skipped.append({"file": path, "reason": str(err)})
-        notes.extend(index.notes)
-        indexes[run] = index
+    indexed, unreadable, skipped, notes = _index_runs(spec, root, parts, needed, skip_bad)
+    indexes = {run: indexed[run] for run in runs if run in indexed}
+    source = source_identity(indexed, unreadable)
+    base = Path(cache_dir) if cache_dir is not None else root / "hypliloc_cache"
+    cache = base / f"{dataset}-{config.key()}-{source['key']}"
+    identity = {"dataset": dataset, "root": str(root.resolve()), "config": dataclasses.asdict(config), "source": source}
+    _check_cache_identity(cache, identity)
 
     # Scans of the requested splits, each once.
     selected: dict[str, list[int]] = {}
@@ -496,6 +564,35 @@ def config_from_args(args: argparse.Namespace) -> PreprocessConfig:
     """The preset named by ``args.preset`` with every flag that was given replacing its field."""
     changes = {f: getattr(args, a) for a, f in _FLAG_FIELDS.items() if getattr(args, a, None) is not None}
     return dataclasses.replace(PRESETS[args.preset], **changes)
+
+
+def command_for(config: PreprocessConfig, dataset: str, root, cache_base=None) -> str | None:
+    """The ``hypliloc preprocess`` command line that makes a cache of ``config`` from ``root``: the preset that
+    needs the fewest flags, and one flag per field that differs from it; ``--cache cache_base`` when that is not the
+    default ``<root>/hypliloc_cache``. None when no preset's difference can be given as flags (``fps_start`` and
+    ``fps_pool`` have none, and none sets a field back to None or ``crop_bottom_half`` to false)."""
+    flag_of = {f: a for a, f in _FLAG_FIELDS.items()}
+    best = None
+    for name, preset in PRESETS.items():
+        flags: list[str] | None = []
+        for f in dataclasses.fields(PreprocessConfig):
+            value = getattr(config, f.name)
+            if value == getattr(preset, f.name):
+                continue
+            if f.name not in flag_of or value is None or value is False:
+                flags = None
+                break
+            flags.append("--" + flag_of[f.name].replace("_", "-"))
+            if value is not True:  # a switch takes no value
+                flags += map(str, value) if isinstance(value, tuple) else [str(value)]
+        if flags is not None and (best is None or len(flags) < len(best[1])):
+            best = (name, flags)
+    if best is None:
+        return None
+    words = ["hypliloc", "preprocess", "--dataset", dataset, "--root", str(root)]
+    if cache_base is not None and Path(cache_base).resolve() != (Path(root) / "hypliloc_cache").resolve():
+        words += ["--cache", str(cache_base)]
+    return shlex.join([*words, "--preset", best[0], *best[1]])
 
 
 def run(args: argparse.Namespace) -> int:
