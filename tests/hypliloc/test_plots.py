@@ -1,8 +1,11 @@
-"""Map views: easting across, northing up, metres from a stated round origin; ``hypliloc show`` on a cache."""
+"""Map views: easting across, northing up, metres from a stated round origin; ``hypliloc show`` on a cache; the
+learning curve readable for runs of 1 to 150 epochs."""
 
 from __future__ import annotations
 
 import json
+import math
+import re
 
 import numpy as np
 import pytest
@@ -66,9 +69,58 @@ def test_learning_curve_draws_the_validated_epochs(tmp_path, captured):
         r["val"] = {"t_mean": 50.0 / r["epoch"], "t_median": 40.0 / r["epoch"], "r_mean": 9.0, "r_median": 3.0}
     path = learning_curve_figure(records, tmp_path / "curve.png", title="run")
     assert path.stat().st_size > 10_000
-    left, right = captured[0].axes[:2]
+    left, right, loss = captured[0].axes[:3]
     t_mean = left.get_lines()[0]
     assert list(t_mean.get_xdata()) == [2, 4] and list(t_mean.get_ydata()) == [25.0, 12.5]
-    assert left.get_yscale() == "log" and "validation translation error" in left.get_ylabel()
+    assert "validation translation error" in left.get_ylabel() and "training loss" in loss.get_ylabel()
+    assert left.get_yscale() == "linear"  # within a factor of 10: linear; wider: log
+    assert list(loss.get_lines()[0].get_ydata()) == [2.0, 1.0, 2.0 / 3, 0.5]
     with pytest.raises(ValueError, match="at least one"):
         learning_curve_figure([], tmp_path / "none.png")
+
+
+def _log(n: int, every: int) -> list[dict]:
+    """``n`` epochs of a run validated every ``every`` epochs (and the last), errors falling from 140 m / 12 deg."""
+    records = []
+    for e in range(1, n + 1):
+        r = {"epoch": e, "train": {"loss": 3.0 * math.exp(-e / 20) - 0.5}}
+        if e % every == 0 or e == n:
+            r["val"] = {"t_mean": 140 * math.exp(-e / 15) + 0.8, "t_median": 40 * math.exp(-e / 15) + 0.5,
+                        "r_mean": 12 * math.exp(-e / 40) + 1, "r_median": 8 * math.exp(-e / 40) + 0.7}
+        records.append(r)
+    return records
+
+
+PLAIN = re.compile(r"^[-\u2212]?\d+(\.\d+)?$")  # 40, 0.5, -1.5 (matplotlib's minus sign too)
+
+
+@pytest.mark.parametrize("n, every", [(1, 1), (2, 1), (60, 5), (150, 5)])
+def test_learning_curve_is_readable_for_1_to_150_epochs(tmp_path, captured, n, every):
+    learning_curve_figure(_log(n, every), tmp_path / "curve.png", title="run")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = captured[0]
+    FigureCanvasAgg(fig).draw()  # closed after saving: drawn again (the same layout) to measure it
+    renderer = fig.canvas.get_renderer()
+    panels = fig.axes
+    figure_box = fig.bbox
+    for ax in panels:
+        lo, hi = ax.get_xlim()
+        ticks = [t for t in ax.get_xticks() if lo <= t <= hi]
+        assert 1 <= len(ticks) <= 10 and all(float(t).is_integer() for t in ticks), (n, ax.get_ylabel(), ticks)
+        assert lo < 1 and hi > n  # every epoch inside the axes
+        labels = [t.get_text() for t in [*ax.get_xticklabels(), *ax.get_yticklabels(),
+                                         *ax.get_yticklabels(minor=True)] if t.get_text()]
+        assert labels and all(PLAIN.match(t) for t in labels), (n, ax.get_ylabel(), labels)
+        assert ax.get_yaxis().get_offset_text().get_text() == ""
+        for line in ax.get_lines():  # a one-epoch series is a point: visible only with a marker
+            assert line.get_marker() not in (None, "", " ", "None"), (n, line.get_label())
+        legend = ax.get_legend()
+        if legend is not None:
+            box = legend.get_window_extent(renderer)
+            assert not any(box.overlaps(other.get_window_extent(renderer)) for other in panels), (n, ax.get_ylabel())
+            assert figure_box.contains(box.x0, box.y0) and figure_box.contains(box.x1, box.y1)
+    assert sum(ax.get_legend() is not None for ax in panels) == 2  # translation and rotation
+    if n >= 60:  # 140 m down to about 1 m: a log axis, ticked at 1-2-5 values
+        assert panels[0].get_yscale() == "log"
+        assert {"1", "10", "100"} <= {t.get_text() for t in panels[0].get_yticklabels()}

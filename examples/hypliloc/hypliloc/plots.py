@@ -8,7 +8,7 @@ vertical one; for a z-up frame (vReLoc) x and y. Equal aspect, metres from a rou
 named on the axes and in the title. Rendered with the Agg backend (no display).
 
 :func:`learning_curve_figure` draws a run's ``log.jsonl``: the validation mean and median translation error per
-validated epoch (log scale, metres) and the rotation errors (degrees) beside the mean training loss.
+validated epoch (metres), the rotation errors (degrees) and the mean training loss, each in its own panel.
 """
 
 from __future__ import annotations
@@ -83,40 +83,64 @@ def trajectory_figure(t_gt, t_pred, t_err, runs, path: str | os.PathLike, title:
 
 def learning_curve_figure(records: list[dict], path: str | os.PathLike, title: str | None = None) -> Path:
     """Write the learning curve of a run to ``path`` (PNG) from its ``log.jsonl`` records (one dict per epoch, with
-    ``epoch``, ``train: {"loss"}`` and, on validated epochs, ``val: {t_mean, t_median, r_mean, r_median}``)."""
+    ``epoch``, ``train: {"loss"}`` and, on validated epochs, ``val: {t_mean, t_median, r_mean, r_median}``).
+
+    Three panels: validation translation error (m), validation rotation error (deg), mean training loss, each over
+    the epochs with integer ticks; every series has markers (a one-epoch run is a point). Errors spanning a factor
+    of 10 or more are drawn on a log axis ticked at 1, 2 and 5 times powers of ten, other values on a linear one,
+    all labelled as plain numbers (:func:`_value_axis`); the legends sit below their panels, clear of the data,
+    for runs of one to a few hundred epochs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     if not records:
         raise ValueError("learning_curve_figure needs at least one epoch record")
     epochs = [r["epoch"] for r in records]
     val = [(r["epoch"], r["val"]) for r in records if r.get("val")]
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
-    if val:
-        e = [x for x, _ in val]
-        left.plot(e, [v["t_mean"] for _, v in val], "o-", label="val t mean")
-        left.plot(e, [v["t_median"] for _, v in val], "s--", label="val t median")
-        right.plot(e, [v["r_mean"] for _, v in val], "o-", label="val r mean")
-        right.plot(e, [v["r_median"] for _, v in val], "s--", label="val r median")
-        left.set_yscale("log")
-        right.set_yscale("log")
-    loss = right.twinx()
-    loss.plot(epochs, [r["train"]["loss"] for r in records], color="tab:gray", alpha=0.6, label="train loss")
-    loss.set_ylabel("mean training loss")
-    left.set_xlabel("epoch")
-    left.set_ylabel("validation translation error (m)")
-    right.set_xlabel("epoch")
-    right.set_ylabel("validation rotation error (deg)")
-    for ax in (left, right):
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-    loss.legend(loc="lower left", fontsize=8)
+    fig, (t_ax, r_ax, loss_ax) = plt.subplots(1, 3, figsize=(13, 4.2), layout="constrained")
+    e = [x for x, _ in val]
+    for ax, key, unit in ((t_ax, "t", "translation error (m)"), (r_ax, "r", "rotation error (deg)")):
+        mean, median = [v[f"{key}_mean"] for _, v in val], [v[f"{key}_median"] for _, v in val]
+        ax.plot(e, mean, "o-", markersize=4, label=f"val {key} mean")
+        ax.plot(e, median, "s--", markersize=4, label=f"val {key} median")
+        ax.set_ylabel(f"validation {unit}")
+        _value_axis(ax, mean + median, log_if_wide=True)
+        if val:
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=8, frameon=False)
+        else:
+            ax.text(0.5, 0.5, "no validated epoch yet", transform=ax.transAxes, ha="center", va="center")
+    loss = [r["train"]["loss"] for r in records]
+    loss_ax.plot(epochs, loss, "o-", color="tab:gray", markersize=3, linewidth=1.2)
+    loss_ax.set_ylabel("mean training loss")
+    _value_axis(loss_ax, loss, log_if_wide=False)
+    pad = max(0.5, 0.02 * (max(epochs) - min(epochs)))
+    for ax in (t_ax, r_ax, loss_ax):
+        ax.set_xlabel("epoch")
+        ax.set_xlim(min(epochs) - pad, max(epochs) + pad)
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=8, steps=[1, 2, 5, 10], integer=True, min_n_ticks=1))
+        ax.grid(True, which="major", alpha=0.3)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _value_axis(ax, values: list[float], log_if_wide: bool) -> None:
+    """The y axis of ``values``: with ``log_if_wide`` and positive values spanning a factor of 10 or more, a log
+    axis with ticks at 1, 2 and 5 times powers of ten, else a linear one; tick labels plain numbers either way
+    (no ``4.36x10^1``, no offset)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    finite = [v for v in values if v == v and abs(v) != float("inf")]
+    if log_if_wide and finite and min(finite) > 0 and max(finite) >= 10 * min(finite):
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+    else:
+        ax.ticklabel_format(axis="y", style="plain", useOffset=False)
