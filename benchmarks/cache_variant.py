@@ -11,7 +11,7 @@ appends to ``OUT/results.txt``) one line::
 
 ``--record DIR`` also writes the run's committed record to ``DIR/NAME`` and skips a run whose record is there.
 
-The 2-epoch probes of docs/hypliloc.md ("The demo", third table) ran on the 16-run default city's full-FPS caches
+The 2-epoch probes of docs/changelog.md (2026-12-15, "How the demo's recipe was found", third table) ran on the 16-run default city's full-FPS caches
 (``hypliloc preprocess --dataset sim --root data/sim --preset paper --num-points 1024 --height 32 --width 360``:
 FPS sampling, add ``--rotation-frame world`` for the world-frame one), with the preset of that time pinned by
 ``--override processes=1 batch_size=16 --model "sa_neighbours=(16,16)"``, e.g.::
