@@ -8,13 +8,22 @@ mpmath). With 3 seeds a row's spread is itself uncertain, so p-values near 0.05 
 
 ``python benchmarks/significance.py [--doc docs/results.md]`` prints one line per comparison (the pairs below,
 named by their variants) as a markdown table.
+
+``python benchmarks/significance.py --runs RESULTS_JSON --by KEY --metric NAME [NAME ...]`` tests per-seed values
+instead: ``RESULTS_JSON`` holds one record per run (a list, or an object whose ``"runs"`` is that list), the runs are
+grouped by their ``KEY`` (in order of first appearance), and each metric of the first group is tested against every
+other group's, each group summarised as ``mean ± std (ddof 1), n``. The Poincare VAE's comparison
+(examples/poincare_vae/README.md): ``--runs examples/poincare_vae/results/results.json --by latent --metric elbo
+log_likelihood``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
+import statistics
 from pathlib import Path
 
 import mpmath
@@ -58,10 +67,52 @@ def welch(a: tuple[float, float, int], b: tuple[float, float, int]) -> tuple[flo
     return t, nu, p
 
 
-def main() -> None:
+def summarise(values: list[float]) -> tuple[float, float, int]:
+    """``(mean, std, n)`` of per-seed values, the std with ddof 1 (what :func:`welch` takes)."""
+    if len(values) < 2:
+        raise ValueError(f"Welch's test needs at least 2 values per group, got {len(values)}")
+    return statistics.mean(values), statistics.stdev(values), len(values)
+
+
+def read_runs(path: Path, by: str, metric: str) -> dict[str, list[float]]:
+    """``{group: [metric of each run]}`` of a results.json of per-run records, grouped by ``by``, in file order."""
+    data = json.loads(Path(path).read_text())
+    runs = data["runs"] if isinstance(data, dict) else data
+    groups: dict[str, list[float]] = {}
+    for run in runs:
+        groups.setdefault(str(run[by]), []).append(float(run[metric]))
+    return groups
+
+
+def run_tests(path: Path, by: str, metrics: list[str]) -> list[tuple[str, str, str, tuple, tuple, float, float, float]]:
+    """``(metric, first group, other group, its summary, the other's, t, df, p)`` for each metric and each group
+    after the first of :func:`read_runs`, Welch's two-sided test of the first group against it."""
+    out = []
+    for metric in metrics:
+        groups = read_runs(path, by, metric)
+        (first, values), *others = groups.items()
+        for name, other in others:
+            a, b = summarise(values), summarise(other)
+            out.append((metric, first, name, a, b, *welch(a, b)))
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--doc", default="docs/results.md", help="the page whose tables are read")
-    args = parser.parse_args()
+    parser.add_argument("--runs", help="a results.json of per-run records: test per-seed values instead of --doc")
+    parser.add_argument("--by", help="with --runs: the record key that names a run's group")
+    parser.add_argument("--metric", nargs="+", help="with --runs: the record keys to test")
+    args = parser.parse_args(argv)
+    if args.runs:
+        if not args.by or not args.metric:
+            parser.error("--runs needs --by and --metric")
+        print("| metric | first group | other group | t | df | two-sided p |")
+        print("|---|---|---|---:|---:|---:|")
+        for metric, first, name, a, b, t, nu, p in run_tests(Path(args.runs), args.by, args.metric):
+            print(f"| {metric} | {first}: {a[0]:.2f} ± {a[1]:.2f} ({a[2]}) | {name}: {b[0]:.2f} ± {b[1]:.2f} ({b[2]}) "
+                  f"| {t:.2f} | {nu:.1f} | {p:.3f} |")
+        return
     rows = read_rows(Path(args.doc))
     print("| comparison | t mean (m) | t | df | two-sided p |")
     print("|---|---|---:|---:|---:|")
