@@ -1,0 +1,104 @@
+"""docs/results.md's tests of significance against what they are computed from: the "Significance" table is what
+benchmarks/significance.py prints from the page's own tables, its counts of p-values are that table's, and "The
+hyperbolic branch" quotes the committed study (docs/runs/hyperbolic-branch: results.md's rows and Welch tests,
+summary.json's per-seed values)."""
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+DOC = ROOT / "docs" / "results.md"
+STUDY = ROOT / "docs" / "runs" / "hyperbolic-branch"
+
+_spec = importlib.util.spec_from_file_location("significance_for_results", ROOT / "benchmarks" / "significance.py")
+significance = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(significance)
+
+
+def prose() -> str:
+    return " ".join(DOC.read_text().split())
+
+
+def section(title: str) -> str:
+    text = DOC.read_text()
+    start = text.index(f"\n## {title}")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end >= 0 else None]
+
+
+def test_the_significance_table_is_what_the_script_prints(capsys):
+    significance.main(["--doc", str(DOC)])
+    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    table = [ln for ln in section("Significance").splitlines() if ln.startswith("|")]
+    assert table == printed
+
+
+def test_the_counts_of_p_values_are_the_tables():
+    rows = significance.read_rows(DOC)
+    ps = {label: significance.welch(rows[a], rows[b])[2] for a, b, label in significance.PAIRS}
+    below = sorted(label for label, p in ps.items() if p < 0.05)
+    assert below == ["Sph. -> Sph. + BEV", "base -> + fusion block", "base -> + graph attention"]
+    assert [label for label, p in ps.items() if p < 0.05 / len(ps)] == ["Sph. -> Sph. + BEV"]
+    doc = prose()
+    assert "Three of the twelve p-values are below 0.05" in doc and len(ps) == 12
+    for label in below:
+        assert f"{label} ({ps[label]:.3f})" in doc, label
+    assert "only Sph. -> Sph. + BEV is below 0.05 / 12" in doc
+
+
+def study_rows() -> dict[str, dict[str, str]]:
+    """``{variant: {column: cell}}`` of the study report's first table."""
+    lines = [ln for ln in (STUDY / "results.md").read_text().splitlines() if ln.startswith("| `")]
+    head = "| variant | seeds | t mean (m) | t median (m) | r mean (deg) | r median (deg) | t mean per seed |"
+    cols = [c.strip() for c in head.strip("|").split("|")]
+    return {ln.split("`")[1]: dict(zip(cols, [c.strip() for c in ln.strip("|").split("|")])) for ln in lines}
+
+
+def study_tests() -> dict[tuple[str, str], tuple[str, str, str]]:
+    """``{(variant, statistic): (t, df, p)}`` of the study report's Welch table."""
+    out = {}
+    for m in re.finditer(r"^\| paper -> (\S+) \| (\w+) \| [^|]+\| [^|]+\| (\S+) \| (\S+) \| (\S+) \|$",
+                         (STUDY / "results.md").read_text(), re.M):
+        out[m[1], m[2]] = (m[3], m[4], m[5])
+    return out
+
+
+def test_the_hyperbolic_branch_tables_are_the_studys():
+    rows, tests = study_rows(), study_tests()
+    assert len(tests) == 6
+    text = section("The hyperbolic branch: what exp_0 does to the nodes it receives")
+    for variant, row in rows.items():
+        line = next(ln for ln in text.splitlines() if ln.startswith(f"| `{variant}` |"))
+        assert f"| {row['t mean (m)']} | {row['t median (m)']} | {row['r mean (deg)']} | {row['r median (deg)']} | " \
+               f"{row['t mean per seed']} |" in line, variant
+        if variant != "paper":
+            (t1, d1, p1), (t2, d2, p2) = tests[variant, "t_mean"], tests[variant, "r_mean"]
+            assert f"| paper -> {variant} | {t1}, {d1}, {p1} | {t2}, {d2}, {p2} |" in text, variant
+
+
+def test_the_geodesic_and_removal_claims_are_the_studys():
+    rows, tests, doc = study_rows(), study_tests(), prose()
+    summary = json.loads((STUDY / "summary.json").read_text())
+    # one test of six below 0.05: geodesic's rotation
+    below = [key for key, (_, _, p) in tests.items() if float(p) < 0.05]
+    assert below == [("geodesic", "r_mean")] and not float(tests["geodesic", "r_mean"][2]) < 0.05 / 6
+    assert f"p = {tests['geodesic', 'r_mean'][2]})" in doc and "one test of six" in doc
+    r_seeds = {v: [summary[v]["seeds"][s]["mean"]["r_mean"] for s in sorted(summary[v]["seeds"])]
+               for v in ("geodesic", "paper")}
+    assert min(r_seeds["geodesic"]) > max(r_seeds["paper"])  # worse in every seed
+    quoted = ", ".join(f"{x:.2f}" for x in r_seeds["geodesic"]) + " against " + \
+        ", ".join(f"{x:.2f}" for x in r_seeds["paper"]) + " deg"
+    assert quoted in doc
+    assert f"{rows['geodesic']['r mean (deg)']} against {rows['paper']['r mean (deg)']} deg, p = " \
+           f"{tests['geodesic', 'r_mean'][2]}" in doc
+    assert f"({rows['geodesic']['t mean (m)']} against {rows['paper']['t mean (m)']} m, p = " \
+           f"{tests['geodesic', 't_mean'][2]}:" in doc
+    # removal: not larger than the seed spread, measured in the published layout only
+    assert f"({rows['none']['t mean (m)']} against {rows['paper']['t mean (m)']} m, median " in doc
+    assert f"(p = {tests['none', 't_mean'][2]} on the t mean, {tests['none', 'r_mean'][2]} on the r mean)" in doc
+    assert f"(p = {tests['none', 't_mean'][2]} / {tests['none', 'r_mean'][2]})" in doc
+    assert "In the published layout no form of the hyperbolic branch helps" in doc
+    assert f"({rows['raw_learnable_c']['t mean (m)']} against {rows['paper']['t mean (m)']} m, p = " \
+           f"{tests['raw_learnable_c', 't_mean'][2]}; r mean p = {tests['raw_learnable_c', 'r_mean'][2]})" in doc
