@@ -110,8 +110,8 @@ def main(argv: list[str] | None = None) -> None:
         print("| metric | first group | other group | t | df | two-sided p |")
         print("|---|---|---|---:|---:|---:|")
         for metric, first, name, a, b, t, nu, p in run_tests(Path(args.runs), args.by, args.metric):
-            print(f"| {metric} | {first}: {a[0]:.2f} ± {a[1]:.2f} ({a[2]}) | {name}: {b[0]:.2f} ± {b[1]:.2f} ({b[2]}) "
-                  f"| {t:.2f} | {nu:.1f} | {p:.3f} |")
+            print(f"| {metric} | {first}: {a[0]:.2f} ± {a[1]:.2f} ({a[2]}) "
+                  f"| {name}: {b[0]:.2f} ± {b[1]:.2f} ({b[2]}) | {t:.2f} | {nu:.1f} | {p:.3f} |")
         return
     rows = read_rows(Path(args.doc))
     print("| comparison | t mean (m) | t | df | two-sided p |")
