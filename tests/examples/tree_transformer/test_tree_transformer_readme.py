@@ -1,0 +1,49 @@
+"""examples/tree_transformer/README.md against the committed record it quotes (results/results.md): its table, and
+every "(A against B, p = P)" of its bullets is a row's accuracy and the Poincare float32 row's of the same width
+(in either order) with that row's p."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+EXAMPLE = ROOT / "examples" / "tree_transformer"
+
+
+def table(text: str) -> list[list[str]]:
+    """The cells of each data row of the first table with a ``width`` column."""
+    lines = [ln for ln in text.splitlines() if re.match(r"^\| \d+ \| [a-z-]+ \| (float32|bf16-autocast) \|", ln)]
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+
+
+def results_section() -> str:
+    text = (EXAMPLE / "README.md").read_text()
+    return text[text.index("## Results"):text.index("To see whether a narrow embedding")]
+
+
+def test_the_readme_table_is_the_record():
+    record = table((EXAMPLE / "results" / "results.md").read_text())
+    assert len(record) == 12 and table(results_section()) == record
+
+
+def test_every_quoted_comparison_is_a_row_against_the_poincare_float32_row():
+    rows = table((EXAMPLE / "results" / "results.md").read_text())
+    acc = {(w, m, pr): a.split(" +- ")[0] for w, m, pr, _, a, _, _ in rows}
+    p = {(w, m, pr): pv for w, m, pr, _, _, pv, _ in rows}
+    quoted = re.findall(r"(0\.\d{4}) against (0\.\d{4}), p = (0\.\d{3})", " ".join(results_section().split()))
+    assert len(quoted) == 7
+    for a, b, pv in quoted:  # either order: the row against the reference, or the reference against the row
+        hits = [k for k in acc if p[k] == pv and {acc[k], acc[k[0], "poincare", "float32"]} == {a, b}]
+        assert len(hits) == 1, (a, b, pv)
+    doc = " ".join(results_section().split())
+    for width in ("4", "8"):  # the midpoint rows' p quoted beside the significant one
+        assert p[width, "poincare-midpoint", "float32"] in doc
+    stds = [float(a.split(" +- ")[1]) for w, m, pr, _, a, _, _ in rows if m == "poincare"]
+    assert f"(std {min(stds):.4f} to {max(stds):.4f} in these rows)" in doc
+
+
+def test_the_tree_embedding_figure_is_that_examples_record():
+    record = (ROOT / "examples" / "tree_embedding" / "results.md").read_text()
+    row = {g: ln.split("|")[4].strip() for ln in record.splitlines()
+           if ln.startswith("| balanced b=2 depth=10 | 2 |") for g in [ln.split("|")[3].strip()]}
+    doc = " ".join((EXAMPLE / "README.md").read_text().split())
+    assert f"MAP of the ancestors {row['hypgeo']} against {row['euclidean']})" in doc
