@@ -80,6 +80,30 @@ def test_debug_shows_the_exception(capsys, tmp_path):
         main(["train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "o"), "--debug"])
 
 
+def test_a_cache_of_another_preset_suggests_the_preprocess_command_that_fixes_it(capsys, tmp_path, tiny_cache):
+    """The default training on a cache preprocessed with other settings: one line, before the preset's two
+    training processes start, ending with the ``hypliloc preprocess`` command that makes the cache it needs; that
+    command, run as printed, makes it (issue 31, item 7)."""
+    import dataclasses
+    import shlex
+    from pathlib import Path
+
+    root = str(tiny_cache.parents[1])
+    assert main(["preprocess", "--dataset", "sim", "--root", root, "--cache", str(tmp_path / "c"), "--width", "720",
+                 "--workers", "1", "--no-progress"]) == 0
+    wide = next((tmp_path / "c").iterdir())
+    capsys.readouterr()
+    line = user_error(capsys, ["train", "--data", str(wide), "--out", str(tmp_path / "o")],
+                      "sph images of 32 x 720, the model takes 32 x 360")
+    command = f"hypliloc preprocess --dataset sim --root {root} --cache {tmp_path / 'c'} --preset tiny"
+    assert line.endswith(f"this makes one that fits: {command} (--debug for the traceback)"), line
+    assert not (tmp_path / "o").exists()
+    assert main([*shlex.split(command)[1:], "--workers", "1", "--no-progress"]) == 0
+    made = Path(capsys.readouterr().out.split("cached in ")[1].split(": ")[0])
+    settings = json.loads((made / "config.json").read_text())["config"]
+    assert settings == json.loads(json.dumps(dataclasses.asdict(pp.PRESETS["tiny"])))
+
+
 def test_evaluate_on_another_cache_is_refused_then_allowed(capsys, tmp_path, tiny_cache):
     """The real pipeline: a checkpoint of tiny_cache evaluated on a cache whose city lies 30 m further north."""
     import shutil

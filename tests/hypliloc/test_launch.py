@@ -49,3 +49,50 @@ def test_processes_refuses_what_new_processes_cannot_receive(tmp_path, tiny_cach
     with pytest.raises(ValueError, match="at least 2"):
         launch_local(1, train, {})
     assert 0 < free_port() < 65536
+
+
+def test_a_cache_of_another_preset_is_refused_before_any_process_starts(tmp_path, tiny_cache, monkeypatch):
+    # the paper model on the tiny cache: refused here, before the two processes are spawned, with the command that
+    # makes the cache it needs (issue 31, item 7)
+    import hypliloc.launch
+
+    def spawned(*a, **kw):
+        raise AssertionError("training processes started before the cache was checked")
+
+    monkeypatch.setattr(hypliloc.launch, "launch_local", spawned)
+    root = json.loads((tiny_cache / "config.json").read_text())["root"]
+    with pytest.raises(ValueError, match="the model takes 4096") as err:
+        train(get_preset("paper", processes=2), tiny_cache, tmp_path / "run", progress=False)
+    assert str(err.value).endswith(f"; this makes one that fits: hypliloc preprocess --dataset sim --root {root} "
+                                   "--preset paper")
+    assert not (tmp_path / "run").exists()
+
+
+def test_ctrl_c_of_two_processes_says_so_once_and_the_result_names_what_exists(tmp_path, tiny_cache):
+    # a terminal's Ctrl-C reaches the whole process group: the launcher and both training processes
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hypliloc", "train", "--data", str(tiny_cache), "--out", str(out), "--epochs", "200",
+         "--batch-size", "4", "--eval-batch-size", "4", "--eval-every", "1000", "--amp", "none", "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (out / "steps.csv").is_file() or len((out / "steps.csv").read_text().splitlines()) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, stderr
+    assert stderr.count("Ctrl-C: stopping after this step") == 1, stderr
+    result = json.loads(stdout.strip().splitlines()[-1])
+    assert result["interrupted"] and result["best_path"] is None and not (out / "best.pt").exists()
+    assert result["last"] == str(out / "last.pt") and (out / "last.pt").is_file()

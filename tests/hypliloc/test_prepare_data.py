@@ -98,3 +98,29 @@ def test_simulate_size_flags():
     assert set(S.PRESETS) == {"tiny", "small", "default"}
     with pytest.raises(ValueError, match="runs"):
         S.config_from_args(parser.parse_args(["--runs", "0", "1", "1"]))
+
+
+def test_the_preprocess_command_for_a_configuration():
+    # hypliloc.data.preprocess.command_for: the preset needing the fewest flags, then a flag per other field; it
+    # reads back (config_from_args) as the configuration it was made for
+    import dataclasses
+    import shlex
+
+    from hypliloc.data import preprocess as pp
+
+    def parsed(command):
+        parser = argparse.ArgumentParser()
+        pp.add_arguments(parser)
+        return pp.config_from_args(parser.parse_args(shlex.split(command)[2:]))
+
+    assert pp.command_for(pp.PRESETS["paper"], "sim", "data/sim") == \
+        "hypliloc preprocess --dataset sim --root data/sim --preset paper"
+    assert pp.command_for(pp.PRESETS["tiny"], "sim", "data/sim", "data/sim/hypliloc_cache").endswith("--preset tiny")
+    assert "--cache 'my caches'" in pp.command_for(pp.PRESETS["tiny"], "sim", "data/sim", "my caches")
+    for changes in ({"num_points": 512, "fov_deg": (10.0, -20.0)}, {"projection": "sph+bev", "bev_height": 64},
+                    {"crop_bottom_half": True, "height": 64}, {"rotation_frame": "world", "seed": 2}):
+        config = dataclasses.replace(pp.PRESETS["tiny"], **changes)
+        assert parsed(pp.command_for(config, "sim", "data/sim")) == config, changes
+    assert "--preset published" in pp.command_for(pp.PRESETS["published"], "sim", "r")
+    # settings no flag gives: no command
+    assert pp.command_for(dataclasses.replace(pp.PRESETS["paper"], fps_pool=8192), "sim", "r") is None

@@ -221,6 +221,19 @@ def test_ctrl_c_writes_a_resumable_checkpoint_and_resume_continues_exactly(tmp_p
     assert len(json.loads((tmp_path / "b" / "run.json").read_text())["resumes"]) == 1
 
 
+def test_an_interrupted_runs_result_names_only_the_files_it_wrote(tmp_path, capsys):
+    # Ctrl-C in the first epoch, before any validation: last.pt is written, best.pt never was (issue 31, item 7)
+    cfg = fake_config(epochs=2, num_workers=0)
+    order = DistributedSampler(range(32), num_replicas=1, rank=0, shuffle=True, seed=cfg.seed)
+    order.set_epoch(0)
+    interrupting = {"train": _InterruptingScans(32, 0, augment=True, at=list(order)[8], nth=1), "val": FakeScans(8, 1)}
+    result, _, _ = run_fake(cfg, tmp_path, datasets=interrupting)
+    assert result["interrupted"] and result["epoch"] == 0
+    assert result["last"] == str(tmp_path / "last.pt") and (tmp_path / "last.pt").is_file()
+    assert result["best_path"] is None and not (tmp_path / "best.pt").exists()
+    assert capsys.readouterr().err.count("Ctrl-C: stopping after this step") == 1
+
+
 def test_scalar_csv_logs_and_the_epoch_line_without_progress(tmp_path, capsys):
     import csv
 
