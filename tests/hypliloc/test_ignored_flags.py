@@ -19,7 +19,7 @@ import pytest
 from hypliloc.cli import main
 from hypliloc.config import get_preset
 from hypliloc.data import preprocess as pp
-from hypliloc.train import train
+from hypliloc.train import fit_to_cache, train
 
 #: a short run in this process
 FAST = ["--epochs", "1", "--processes", "1", "--amp", "none", "--batch-size", "4", "--eval-batch-size", "4",
@@ -64,17 +64,18 @@ def test_the_run_records_the_caches_preprocessing_and_resumes(tmp_path, tiny_cac
     # a setting equal to the cache's passes
     assert main(["train", "--data", str(fps), "--out", str(out), *FAST, "--epochs", "2", "--preprocess",
                  "num_points=1024"]) == 0
-    recorded = json.loads((out / "config.json").read_text())["preprocess"]
-    assert recorded == {}  # the cache is what prepare_data makes for the tiny model with no override: FPS
-    assert tomllib.loads((out / "config.toml").read_text())["train"].get("preprocess", {}) == {}
-    # the config as recorded gives the same run again, and a resume of it (the CLI's config) is the same run
+    # the preset's random sampling is recorded as the cache's, the setting given as it was
+    assert json.loads((out / "config.json").read_text())["preprocess"] == {"sampling": "fps", "num_points": 1024}
+    assert tomllib.loads((out / "config.toml").read_text())["train"]["preprocess"] == {"sampling": "fps",
+                                                                                       "num_points": 1024}
+    # train() records the same, and a resume of it from the command line (the preset's config again) continues it
     config = get_preset("tiny", processes=1, epochs=2, amp="none", batch_size=4, eval_batch_size=4)
     assert train(config, fps, tmp_path / "api", progress=False, stop_after=1)["epoch"] == 1
-    assert json.loads((tmp_path / "api" / "config.json").read_text())["preprocess"] == {}
+    assert json.loads((tmp_path / "api" / "config.json").read_text())["preprocess"] == {"sampling": "fps"}
     assert main(["train", "--data", str(fps), "--out", str(tmp_path / "api"), *FAST, "--epochs", "2",
                  "--resume"]) == 0
     capsys.readouterr()
-    # a cache with settings of its own: they are the run's preprocess
+    # a cache with settings of its own: they are the run's preprocess; a config that describes its cache is kept
     other = pp.preprocess("sim", tiny_cache.parents[1], cache_dir=tmp_path / "cache",
                           config=dataclasses.replace(pp.PRESETS["tiny"], seed=3), workers=1,
                           progress=False)
@@ -82,6 +83,8 @@ def test_the_run_records_the_caches_preprocessing_and_resumes(tmp_path, tiny_cac
     assert result["epoch"] == 1
     assert json.loads((tmp_path / "seed3" / "config.json").read_text())["preprocess"] == {"sampling": "random",
                                                                                           "seed": 3}
+    described = get_preset("tiny", processes=1, epochs=1, preprocess={"sampling": "random", "seed": 3, "height": 32})
+    assert fit_to_cache(described, other) == described
 
 
 @pytest.mark.parametrize("asked", ["num_points=1024", "fov_deg=None"])

@@ -6,7 +6,7 @@ one replica), so a resumed run sees exactly the batches an uninterrupted one wou
 epochs (and the last) rank 0 evaluates on the *validation* split (never the test runs) and keeps ``best.pt`` by the
 validation mean translation error. The output directory holds::
 
-    config.json   the TrainConfig of the run
+    config.json   the TrainConfig of the run (its preprocess as the cache was made: :func:`fit_to_cache`)
     config.toml   the same, with the cache, as a file for ``--config`` (hypliloc.configfile)
     run.json      provenance: command line, git commit, versions, device, data and cache key, resolved configs
                   (hypliloc.provenance), the autocast precision decided, plus one entry per resume
@@ -763,9 +763,11 @@ def _cache_settings(data) -> dict:
 
 
 def fit_to_cache(config: TrainConfig, data) -> TrainConfig:
-    """``config`` for a run on the preprocessed cache ``data``, with ``preprocess`` the cache's settings as
-    :func:`prepare_data` would need them to make it (the fields that differ from :func:`model_preprocess`), so the
-    run's config.json / config.toml say what it trains on.
+    """``config`` for a run on the preprocessed cache ``data``, with ``preprocess`` what the cache was made with:
+    each of its entries set to the cache's value, and every field in which the cache differs from what
+    :func:`prepare_data` would make for ``config`` added, so the run's config.json / config.toml say what it trains
+    on (and :func:`prepare_data` of the recorded config makes that cache). A config that describes its cache (one
+    made by :func:`prepare_data` of it) is returned as it is.
 
     Raises:
         ValueError: no ``data``, or the cache does not fit the model (:func:`hypliloc.inputs.check_cache_fits`), the
@@ -778,15 +780,15 @@ def fit_to_cache(config: TrainConfig, data) -> TrainConfig:
         raise ValueError("train() needs a preprocessed cache directory or datasets")
     if not Path(data).exists():
         raise FileNotFoundError(f"preprocessed cache not found: {data}")
-    base = model_preprocess(config)
     try:
         check_cache_fits(data, config.model, config.model_overrides)
     except ValueError as err:
         fix = _fitting_command(config, data)
         raise ValueError(f"{err}; {fix}" if fix else str(err)) from None
     made = dataclasses.asdict(PreprocessConfig(**_cache_settings(data)["config"]))  # checked by check_cache_fits
-    model_made = dataclasses.asdict(PreprocessConfig(**base))
-    return dataclasses.replace(config, preprocess={k: v for k, v in made.items() if v != model_made[k]})
+    asked = dataclasses.asdict(PreprocessConfig(**{**model_preprocess(config), **config.preprocess}))
+    recorded = {**{k: made[k] for k in config.preprocess}, **{k: v for k, v in made.items() if v != asked[k]}}
+    return dataclasses.replace(config, preprocess=recorded)
 
 
 def _fitting_command(config: TrainConfig, data) -> str | None:
