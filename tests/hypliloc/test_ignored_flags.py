@@ -49,11 +49,18 @@ def test_a_config_files_preprocess_table_is_checked_the_same(tmp_path, tiny_cach
     assert "height=64 (the cache has 32), crop_bottom_half=True (the cache has False)" in err
 
 
-def test_root_or_cache_without_dataset_is_refused(tmp_path, tiny_cache, capsys):
+def test_root_or_cache_without_dataset_and_data_with_it_are_refused(tmp_path, tiny_cache, capsys):
     err = one_error_line(capsys, ["train", "--data", str(tiny_cache), "--root", str(tmp_path), "--cache",
                                   str(tmp_path), "--out", str(tmp_path / "run"), *FAST])
     assert "--root and --cache: used only with --dataset" in err
+    err = one_error_line(capsys, ["train", "--data", str(tiny_cache), "--dataset", "sim", "--root", str(tmp_path),
+                                  "--out", str(tmp_path / "run"), *FAST])
+    assert f"--data {tiny_cache} and --dataset sim: give one" in err
     assert not (tmp_path / "run").exists()
+    # a --preprocess setting with a --data that is no cache: the missing cache is the error
+    err = one_error_line(capsys, ["train", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"),
+                                  "--preprocess", "num_points=512", *FAST])
+    assert f"preprocessed cache not found: {tmp_path / 'none'}" in err
 
 
 def test_the_run_records_the_caches_preprocessing_and_resumes(tmp_path, tiny_cache, capsys):

@@ -51,6 +51,7 @@ import dataclasses
 import json
 import os
 import random
+import shlex
 import sys
 import time
 from collections.abc import Callable
@@ -796,8 +797,6 @@ def _fitting_command(config: TrainConfig, data) -> str | None:
     ``hypliloc preprocess`` command of :func:`prepare_data`'s settings (:func:`hypliloc.data.preprocess.command_for`,
     into the same cache directory), else ``hypliloc train --dataset``; None when ``data``'s config.json does not say
     its dataset and root."""
-    import shlex
-
     from hypliloc.data.preprocess import PreprocessConfig, command_for
 
     try:
@@ -816,10 +815,13 @@ def check_preprocess_given(given: dict, data) -> None:
     """Refuse ``--preprocess`` settings (or a ``[train.preprocess]`` table's) ``given`` with the cache ``data``
     when they differ from the cache's, which fixed them when it was made: one ValueError naming each such setting,
     the value asked for and the cache's. A setting equal to the cache's passes."""
-    path = Path(data) / "config.json"
-    if not given or not path.is_file():  # no cache there: train() names the missing path
+    if not given:
         return
-    made = _cache_settings(data)["config"]
+    path = Path(data) / "config.json"
+    try:
+        made = _cache_settings(data)["config"]
+    except (OSError, KeyError, TypeError, ValueError):  # no cache there: train() names what is wrong
+        return
     differ = [f"{k}={v!r} (the cache has {made.get(k)!r})" for k, v in given.items()
               if json.loads(json.dumps(v)) != made.get(k)]
     if differ:
@@ -854,13 +856,16 @@ def prepare_data_once(dataset: str, root: str, config: TrainConfig, cache: str |
 
 def run(args: argparse.Namespace) -> int:
     """``hypliloc train``: the cache is ``--data`` or made from ``--dataset`` / ``--root`` (``--cache``); the flags
-    that would not apply (``--root`` or ``--cache`` without ``--dataset``, ``--preprocess`` settings that differ
-    from those of the ``--data`` cache: :func:`check_preprocess_given`) are refused."""
+    that would not apply (``--data`` with ``--dataset``, ``--root`` or ``--cache`` without it, ``--preprocess``
+    settings that differ from those of the ``--data`` cache: :func:`check_preprocess_given`) are refused."""
     config = config_from_args(args)
     data = args.data
     if args.dataset:
         if not args.root:
             raise ValueError("--dataset needs --root")
+        if data is not None:
+            raise ValueError(f"--data {data} and --dataset {args.dataset}: give one (--data trains on that cache, "
+                             "--dataset makes one)")
         data = prepare_data_once(args.dataset, args.root, config, args.cache, progress=not args.no_progress)
     else:
         unused = [flag for flag, value in (("--root", args.root), ("--cache", args.cache)) if value]
