@@ -6,7 +6,7 @@ is needed to read it, and unlike YAML it has one way to write each value (no imp
 
     [train]
     preset = "tiny"
-    data = "data/sim/hypliloc_cache/sim-52631161b7"
+    data = "data/sim/hypliloc_cache/sim-1febee86b0-1695dc65"
     epochs = 20
     lr = 0.001
 

@@ -153,7 +153,7 @@ def cache_key(cache_dir) -> str:
 
     SHA-1 of the dataset name, the PreprocessConfig (``config.json``), the translation statistics
     (``stats.json``) and the training split's ``(run, timestamp)`` list (``train.npz``). It names the data, not where
-    it lives: a copied or moved cache keeps its key; another root, setting or training set gets another.
+    it lives: a copied or moved cache keeps its key; another root's data, setting or training set gets another.
     """
     cache_dir = Path(cache_dir)
     h = hashlib.sha1()
@@ -271,8 +271,8 @@ def source_identity(indexes: dict[str, ScanIndex], unreadable: dict[str, str]) -
     ``runs``: per run of the splits, its scan count and first and last timestamp (``{"scans", "first", "last"}``),
     or ``{"unreadable": error type}`` for a run in ``unreadable`` (one that could not be indexed). ``key``: 8 hex
     digits of a SHA-1 over every run's name, timestamps, poses (to 1e-6) and scan file sizes (and the unreadable
-    runs' names), the suffix of the cache directory. Moving or copying the raw data keeps it; another city (other routes, scans
-    or runs) changes it.
+    runs' names), the suffix of the cache directory. Moving or copying the raw data keeps it; another city (other
+    routes, scans or runs) changes it.
     """
     h = hashlib.sha1()
     runs: dict[str, dict] = {}
