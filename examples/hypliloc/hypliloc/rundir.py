@@ -18,7 +18,6 @@ import os
 import shlex
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from hypliloc.config import TrainConfig
@@ -135,9 +134,10 @@ def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache,
     """run.json (see :mod:`hypliloc.provenance`) with the TrainConfig, the model's resolved ModelConfig (when the
     preset is a known one), how the batch was split and ``precision`` (:func:`hypliloc.provenance.record_precision`).
 
-    It is built in a temporary directory and renamed over run.json when complete. A resume appends its entry to the
-    existing run.json; one that cannot be read (torn by a failed write) is replaced by this run's record, with a
-    note on stderr."""
+    It is built in the directory ``.run.json.tmp`` and renamed over run.json when complete (a fixed name: one
+    writer per run directory, so one that a killed run left is the next run's to replace). A resume appends its
+    entry to the existing run.json; one that cannot be read (torn by a failed write) is replaced by this run's
+    record, with a note on stderr."""
     from hypliloc.provenance import record_precision, run_record, write_run_json
 
     configs = {"train": config.to_dict(), "batch": {"global": batch_size, "processes": world}}
@@ -150,7 +150,9 @@ def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache,
         configs["model"] = None
     target = out_dir / "run.json"
     with writing(target):
-        stage = Path(tempfile.mkdtemp(prefix=".run.json.", dir=out_dir))
+        stage = out_dir / ".run.json.tmp"
+        shutil.rmtree(stage, ignore_errors=True)
+        stage.mkdir()
         try:
             if resumed is not None and target.is_file():
                 try:
@@ -180,12 +182,13 @@ def write_resolved_config(out_dir: Path, config: TrainConfig, data) -> Path:
 
 
 def write_learning_curve(log_path: Path, png: Path) -> None:
-    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: a temporary file, then renamed; a
-    failed write leaves the previous figure and no temporary)."""
+    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: the temporary file
+    ``.learning_curve.tmp.png``, then renamed; a failed write leaves the previous figure and no temporary, and one
+    that a killed run left is replaced by the next figure: one writer per run directory)."""
     from hypliloc.plots import learning_curve_figure
 
     records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
-    tmp = png.with_name(f".{png.stem}.{os.getpid()}.tmp.png")
+    tmp = png.with_name(f".{png.stem}.tmp.png")
     with writing(png):
         try:
             learning_curve_figure(records, tmp, title=f"{png.parent.name}: validation error per epoch")
