@@ -220,6 +220,6 @@ def test_a_training_run_directory_is_refused(tiny_run, tiny_cache, capsys):
     before = (tiny_run / "run.json").read_bytes(), (tiny_run / "config.toml").read_bytes()
     for extra in ((), ("--overwrite",)):
         line = _one_error(capsys, _evaluate(tiny_run / "best.pt", tiny_cache, tiny_run, *extra))
-        assert f"{tiny_run} holds a training run (last.pt, best.pt, log.jsonl)" in line
+        assert f"{tiny_run} holds a training run (best.pt, last.pt)" in line
         assert f"another --out (e.g. {tiny_run / 'eval'})" in line
     assert ((tiny_run / "run.json").read_bytes(), (tiny_run / "config.toml").read_bytes()) == before

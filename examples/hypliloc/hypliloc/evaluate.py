@@ -291,15 +291,13 @@ EVALUATION_FILES = ("config.toml", "run.json", "predictions.npz", "trajectory.pn
 
 
 def claim_out_dir(out_dir: Path, overwrite: bool) -> None:
-    """Refuse an ``out_dir`` that holds a training run (its config.toml and run.json would be replaced), or a
-    complete evaluation unless ``overwrite``; with ``overwrite`` the earlier evaluation's files are removed first
-    (so none of them outlives it, e.g. a trajectory.png under ``--no-plot``)."""
-    from hypliloc.rundir import RESULT_FILES
-
-    run = [name for name in RESULT_FILES if (out_dir / name).exists()]
-    if run:
-        raise FileExistsError(f"{out_dir} holds a training run ({', '.join(run)}): its config.toml and run.json "
-                              f"are not replaced; evaluate into another --out (e.g. {out_dir / 'eval'})")
+    """Refuse an ``out_dir`` that holds checkpoints (a training run's directory: its config.toml and run.json would
+    be replaced), or a complete evaluation unless ``overwrite``; with ``overwrite`` the earlier evaluation's files
+    are removed first (so none of them outlives it, e.g. a trajectory.png under ``--no-plot``)."""
+    checkpoints = sorted(p.name for p in out_dir.glob("*.pt"))
+    if checkpoints:
+        raise FileExistsError(f"{out_dir} holds a training run ({', '.join(checkpoints)}): its config.toml and "
+                              f"run.json are not replaced; evaluate into another --out (e.g. {out_dir / 'eval'})")
     if not (out_dir / "metrics.json").exists():
         return
     if not overwrite:
