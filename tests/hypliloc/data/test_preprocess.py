@@ -82,7 +82,7 @@ def test_config_validation_and_key():
 
 def test_preprocess_sim_end_to_end_and_resume(sim_root, capsys):
     cache = pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
-    assert cache == sim_root / "hypliloc_cache" / f"sim-{SMALL.key()}"
+    assert cache.parent == sim_root / "hypliloc_cache" and cache.name.startswith(f"sim-{SMALL.key()}-")
     manifest = json.loads((cache / "manifest.json").read_text())
     assert manifest["splits"] == {"train": 12, "val": 6, "test": 6}
     assert manifest["skipped"] == []
@@ -111,10 +111,6 @@ def test_preprocess_sim_end_to_end_and_resume(sim_root, capsys):
     pp.preprocess("sim", sim_root, config=SMALL, workers=1, progress=False)
     assert "1 processed now, 17 already cached" in capsys.readouterr().out
     assert files[0].stat().st_mtime_ns == mtime and files[1].is_file()
-
-    # Another root into the same cache directory is refused.
-    with pytest.raises(ValueError, match="this cache was made for"):
-        pp.preprocess("sim", sim_root / "run-a", cache_dir=sim_root / "hypliloc_cache", config=SMALL, workers=1)
 
 
 def test_preprocess_bad_scans_raise_or_skip(sim_root, capsys):
@@ -245,7 +241,7 @@ def test_cli_arguments(sim_root, tmp_path):
     assert cfg.width == 32 and cfg.crop_bottom_half is False
     assert pp.run(args) == 0
     assert pp.run(args) == 0  # resumes: the same settings (with a tuple field) match the stored config.json
-    cache = tmp_path / "c" / f"sim-{cfg.key()}"
+    (cache,) = (tmp_path / "c").glob(f"sim-{cfg.key()}-*")
     (cache / "run-a" / ".123.9.tmp.npz").write_bytes(b"partial")
     assert pp.run(args) == 0 and not (cache / "run-a" / ".123.9.tmp.npz").exists()
     with np.load(next(cache.glob("run-a/*.npz"))) as data:
