@@ -75,10 +75,12 @@ def test_bench_and_evaluate_read_their_tables(tmp_path, capsys):
     assert "unknown model preset 'nope'" in capsys.readouterr().err
     assert main(["bench", "--config", str(f), "--preset", "tiny", "--runs", "0"]) == 2  # flags override the file
     assert "--runs must be >= 1" in capsys.readouterr().err
-    # evaluate's table: the resolved flags are written back next to metrics.json
-    assert main(["evaluate", "--config", str(f), "--checkpoint", str(tmp_path / "none.pt"), "--data", str(tmp_path),
-                 "--out", str(tmp_path / "e")]) == 2
-    assert configfile.load(tmp_path / "e" / "config.toml")["evaluate"]["split"] == "val"
+    # evaluate's table becomes its flags' defaults (a failed evaluate writes nothing, so the parse is checked)
+    from hypliloc.cli import apply_config_file, build_parser
+
+    parser = build_parser(only="evaluate")
+    apply_config_file(parser.subcommands["evaluate"], ["--config", str(f)], "evaluate")
+    assert parser.parse_args(["evaluate", "--checkpoint", "c.pt", "--data", "d", "--out", "o"]).split == "val"
 
 
 def _file_error(tmp_path, capsys, text, command="train", extra=()):
@@ -153,18 +155,27 @@ def test_typed_values_become_the_flags_values(tmp_path):
     assert (cfg.epochs, cfg.augment, args.no_progress) == (2, False, True)
 
 
-def test_the_written_evaluate_config_passes_the_checks(tmp_path, capsys):
-    """evaluate's OUT/config.toml (every flag as resolved) is read back under the strict checks: the run goes as far
-    as the missing checkpoint, not stopped by its own file."""
-    assert main(["evaluate", "--checkpoint", str(tmp_path / "none.pt"), "--data", str(tmp_path), "--out",
-                 str(tmp_path / "e"), "--split", "val", "--batch-size", "8", "--no-plot"]) == 2
+def test_the_written_evaluate_config_passes_the_checks(tmp_path, capsys, tiny_cache):
+    """evaluate's OUT/config.toml (every flag as resolved) is read back under the strict checks: an evaluation
+    from it goes as far as the missing checkpoint, not stopped by its own file."""
+    from hypliloc import checkpoint as C
+    from hypliloc.data.dataset import LidarPoseDataset
+    from hypliloc.model import build_model
+
+    checkpoint = tmp_path / "tiny.pt"  # untrained weights of the tiny model, which evaluate on tiny_cache
+    C.atomic_save({"format": C.FORMAT, "epoch": 1, "config": {"model": "tiny", "model_overrides": {}},
+                   "model": build_model("tiny").state_dict(),
+                   "stats": LidarPoseDataset(tiny_cache, "train").stats.to_state()}, checkpoint)
+    assert main(["evaluate", "--checkpoint", str(checkpoint), "--data", str(tiny_cache), "--out", str(tmp_path / "e"),
+                 "--split", "val", "--batch-size", "8", "--no-plot", "--no-progress"]) == 0
     capsys.readouterr()
     written = tmp_path / "e" / "config.toml"
+    checkpoint.rename(tmp_path / "moved.pt")
     assert main(["evaluate", "--config", str(written), "--out", str(tmp_path / "e2")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "checkpoint not found" in err[0] and "none.pt" in err[0], err
-    assert configfile.load(tmp_path / "e2" / "config.toml") == {
-        "evaluate": {**configfile.load(written)["evaluate"], "out": str(tmp_path / "e2")}}
+    assert len(err) == 1 and "checkpoint not found" in err[0] and "tiny.pt" in err[0], err
+    assert not (tmp_path / "e2").exists()  # nothing written before the checks
+    assert configfile.load(written)["evaluate"]["split"] == "val"
 
 
 def test_the_config_commands_are_the_cli_modules():

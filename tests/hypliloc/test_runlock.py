@@ -175,13 +175,19 @@ def test_hold_is_reentrant_within_a_process_and_released_on_error_and_ctrl_c(tmp
         assert not (out / ".lock").exists()
 
 
-def test_evaluate_takes_the_lock_of_its_out(tmp_path, capsys):
-    from hypliloc import evaluate
+def test_evaluate_takes_the_lock_of_its_out(tmp_path, capsys, tiny_cache):
+    from hypliloc import checkpoint as C
+    from hypliloc.cli import main
+    from hypliloc.model import build_model
 
+    checkpoint = tmp_path / "tiny.pt"  # inputs that pass evaluate's checks, which come before its lock
+    C.atomic_save({"format": C.FORMAT, "epoch": 1, "config": {"model": "tiny", "model_overrides": {}},
+                   "model": build_model("tiny").state_dict()}, checkpoint)
     out = tmp_path / "e"
     holder = _holding(out)
     try:
-        rc = guarded("hypliloc evaluate", evaluate.run, SimpleNamespace(out=str(out)))
+        rc = main(["evaluate", "--checkpoint", str(checkpoint), "--data", str(tiny_cache), "--out", str(out),
+                   "--no-progress"])
         lines = _error_lines(capsys.readouterr().err)
         assert rc == 2 and len(lines) == 1 and f"pid {holder.pid}" in lines[0]
         assert sorted(p.name for p in out.iterdir()) == [".lock"]  # no config.toml written
@@ -206,6 +212,7 @@ def test_a_lock_file_that_cannot_be_written_is_one_error_naming_it(tmp_path, mon
 
 def test_processes_n_the_spawning_process_holds_the_lock_for_its_ranks(tmp_path, monkeypatch):
     import hypliloc.launch
+    import hypliloc.train
     from hypliloc.train import train
 
     out, seen = tmp_path / "run", {}
@@ -215,6 +222,7 @@ def test_processes_n_the_spawning_process_holds_the_lock_for_its_ranks(tmp_path,
         return {"interrupted": False}
 
     monkeypatch.setattr(hypliloc.launch, "launch_local", launch_local)
+    monkeypatch.setattr(hypliloc.train, "fit_to_cache", lambda config, data: config)  # no cache to check here
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     train(fake_config(processes=2), None, out, progress=False)
     assert seen == {"processes": 2, "lock": False, "info": seen["info"]} and seen["info"]["pid"] == os.getpid()
