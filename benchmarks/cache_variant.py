@@ -3,8 +3,8 @@
 Where ``benchmarks/train_variant.py`` simulates and preprocesses a city first, this trains on a cache that is
 already there, so probes of the training recipe share one cache. The configuration is the ``tiny`` training preset
 with ``--epochs``, validation only after the last epoch, data loaded in the training process (``num_workers=0``),
-one intra-op thread, the ``--override KEY=VALUE`` TrainConfig fields and ``--model KEY=VALUE`` ModelConfig fields
-on top. Trains into ``OUT/NAME/train``, evaluates ``best.pt`` on the test split into ``OUT/NAME`` and prints (and
+one intra-op thread, and on top the ``--override KEY=VALUE`` TrainConfig fields (which may change any of those,
+e.g. ``eval_every=4``) and ``--model KEY=VALUE`` ModelConfig fields. Trains into ``OUT/NAME/train``, evaluates ``best.pt`` on the test split into ``OUT/NAME`` and prints (and
 appends to ``OUT/results.txt``) one line::
 
     RESULT NAME: t MEAN/MEDIAN m r MEAN/MEDIAN deg heads 3d: ..., sph: ..., fused: ... train SECONDS s
@@ -33,7 +33,7 @@ from hypliloc.record import write_run_record
 from hypliloc.train import train
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("name", help="run name: the output goes to OUT/NAME")
     parser.add_argument("--cache", required=True, help="a preprocessing cache for the tiny model")
@@ -44,17 +44,20 @@ def main() -> None:
     parser.add_argument("--record", type=Path, metavar="DIR",
                         help="also write the run's committed record to DIR/NAME (hypliloc.record.write_run_record: "
                              "metrics.json, run.json, epochs.csv, config.toml); a run whose record exists is skipped")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.record is not None and (args.record / args.name / "metrics.json").is_file():
         print(f"{args.record / args.name}: recorded already, skipped")
         return
 
     base = get_preset("tiny")
-    config = dataclasses.replace(
-        base, epochs=args.epochs, preprocess={}, threads=1, num_workers=0, eval_every=args.epochs,
-        model_overrides={**base.model_overrides, **parse_key_values(args.model, "--model")},
-        **parse_key_values(args.override, "--override"),
-    )
+    settings = {"epochs": args.epochs, "preprocess": {}, "threads": 1, "num_workers": 0, "eval_every": args.epochs}
+    try:
+        config = dataclasses.replace(base, **{
+            **settings, **parse_key_values(args.override, "--override"),  # an --override wins over the probe's
+            "model_overrides": {**base.model_overrides, **parse_key_values(args.model, "--model")},
+        })
+    except (TypeError, ValueError) as e:
+        parser.error(str(e))
     out = Path(args.out) / args.name
     t0 = time.perf_counter()
     train(config, args.cache, out / "train", progress=False)
