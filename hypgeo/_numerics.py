@@ -19,7 +19,8 @@ Strategy (see ``docs/numerics.md``):
 * Speed: in eager mode the hot ops run as the autograd Functions of :mod:`hypgeo._rowwise` (float64 norms in
   cache-sized chunks on CPU, results formed in one buffer, a backward that writes each input's gradient into one
   buffer). Wherever a program is traced or transformed (:func:`plain_autograd`: ``torch.compile``,
-  ``torch.export``, ``torch.jit.trace``, the ``torch.func`` transforms, forward-mode AD) the same per-row
+  ``torch.export``, ``torch.jit.trace``, the ``torch.func`` transforms, inputs with forward-mode tangents; decided
+  from the calling thread's own state) the same per-row
   formulas run as plain differentiable torch ops without reading tensor values on the host.
 """
 
@@ -136,21 +137,50 @@ class Float64Curvature:
         return Float64Curvature(c64, torch.sqrt(c64) if isinstance(c64, Tensor) else math.sqrt(c64))
 
 
-def plain_autograd() -> bool:
+def plain_autograd(*tensors) -> bool:
     """Whether the ops must run as plain differentiable torch ops, without hand-written autograd Functions and
     without reading tensor values on the host (no data-dependent branches).
 
     True under ``torch.compile`` and ``torch.export`` (Dynamo or non-strict tracing), ``torch.jit.trace``, any
     ``torch.func`` transform (``vmap``, ``grad``, ``jacrev``, ``jacfwd``, ``jvp``, ...; their custom-Function
-    rules are not needed then) and inside a forward-mode AD level (``torch.autograd.forward_ad.dual_level``).
-    Plain eager code gets False and the fast path.
+    rules are not needed then) and for ``tensors`` that carry a forward-mode tangent (made with
+    ``torch.autograd.forward_ad.make_dual`` inside a ``dual_level``). Plain eager code gets False and the fast path.
+
+    The answer depends only on the calling thread's own state and on ``tensors`` (the inputs of the call site):
+    another thread inside a ``dual_level`` or a ``torch.compile`` session does not move this thread's ops to the
+    reference form (torch keeps the forward-AD level and the compile flag process-wide; see
+    :func:`_traced_on_this_thread` and :func:`_any_dual`).
     """
     return (
-        torch.compiler.is_compiling()
+        torch.compiler.is_dynamo_compiling()  # Dynamo folds it to True in traced code; False in eager code
+        or (torch.compiler.is_compiling() and _traced_on_this_thread())
         or torch.jit.is_tracing()
-        or torch._C._functorch.peek_interpreter_stack() is not None
-        or _forward_ad._current_level >= 0
+        or torch._C._functorch.peek_interpreter_stack() is not None  # thread-local (functorch's TLS)
+        or (_forward_ad._current_level >= 0 and _any_dual(tensors))
     )
+
+
+def _traced_on_this_thread() -> bool:
+    """Whether this thread is tracing (a non-strict ``torch.export``, AOTAutograd under ``torch.compile``): torch's
+    ``is_compiling`` flag is one process-wide global, held True by whichever thread compiles, so it is confirmed by
+    state torch keeps per thread: a tracing context or a fake / proxy tensor mode."""
+    from torch._guards import TracingContext
+
+    return (
+        TracingContext.try_get() is not None
+        or torch._C._get_dispatch_mode(torch._C._TorchDispatchModeKey.FAKE) is not None
+        or torch._C._get_dispatch_mode(torch._C._TorchDispatchModeKey.PROXY) is not None
+    )
+
+
+def _any_dual(tensors) -> bool:
+    """Whether one of ``tensors`` (others ignored) carries a forward-mode tangent at the current level. The level
+    is process-wide in torch, the tangent belongs to the tensor: a thread whose tensors have none keeps the fast
+    form while another thread is inside ``dual_level()``."""
+    for t in tensors:
+        if isinstance(t, Tensor) and _forward_ad.unpack_dual(t).tangent is not None:
+            return True
+    return False
 
 
 def _is_number(c) -> bool:
@@ -178,7 +208,7 @@ def as_curvature(
             raise ValueError(f"curvature c must be a floating-point tensor, got dtype {c.dtype}")
         for p in points:
             _check_c_shape(c, p, (dim,) if unit_axes is None else unit_axes)
-        if not plain_autograd() and not c.is_meta:
+        if not plain_autograd(c) and not c.is_meta:
             cd = c.detach()
             ok = torch.isfinite(cd) & (cd > 0)
             if _host_reads_are_free(cd):
@@ -330,7 +360,7 @@ def plain_norm64(x: Tensor, dim: int) -> Tensor:
 def norm64(x: Tensor, dim: int) -> Tensor:
     """Euclidean norm over ``dim`` accumulated in float64: ``x: (..., D) -> (..., 1)`` float64.
     Its gradient at 0 is 0 (a subgradient), not NaN."""
-    if plain_autograd():
+    if plain_autograd(x):
         return plain_norm64(x, dim)
     return _Norm64.apply(x, dim)
 
@@ -357,7 +387,7 @@ class _SqNorm64(torch.autograd.Function):
 
 def sq_norm64(x: Tensor, dim: int) -> Tensor:
     """Squared Euclidean norm over ``dim`` in float64, ``(..., 1)``."""
-    if plain_autograd():
+    if plain_autograd(x):
         return torch.sum(x.to(torch.float64).square(), dim=dim, keepdim=True)
     return _SqNorm64.apply(x, dim)
 
@@ -435,7 +465,7 @@ def clamp_inside_(y: Tensor, sqrt_c: float | Tensor, m: float | Tensor, dim: int
     place, without the data-dependent test.
     """
     eps = boundary_margin(y.dtype)
-    if plain_autograd() or y.is_meta:  # one pass, no data-dependent test
+    if plain_autograd(y, sqrt_c, m) or y.is_meta:  # one pass, no data-dependent test
         with torch.no_grad():
             n = sqrt_c * torch.linalg.vector_norm(y.detach(), dim=dim, keepdim=True, dtype=torch.float64)
             f = torch.where(n > m, (m / torch.clamp_min(n, TINY)) * _ONE_PASS_SHRINK[y.dtype], 1.0).to(y.dtype)

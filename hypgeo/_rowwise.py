@@ -294,7 +294,7 @@ def rowwise(op: RowOp, bigs: tuple[Tensor, ...], params: tuple = (), dim: int = 
     """
     dtype = result_dtype(*bigs)
     bigs = tuple(b.to(dtype) for b in bigs)
-    if plain_autograd():
+    if plain_autograd(*bigs, *params):
         return rowwise_reference(op, bigs, params, dim, finish)
     return _RowWise.apply(op, dim, finish, len(bigs), *bigs, *params)
 
@@ -450,7 +450,7 @@ def shifted_rowwise(op: ShiftedRowOp, x: Tensor, v: Tensor, params: tuple = (), 
     """
     dtype = torch.promote_types(x.dtype, v.dtype)
     x, v = x.to(dtype), v.to(dtype)
-    if plain_autograd():
+    if plain_autograd(x, v, *params):
         return shifted_rowwise_reference(op, x, v, params, dim, finish)
     return _ShiftedRowWise.apply(op, dim, finish, x, v, *params)
 

@@ -113,7 +113,7 @@ def _bound(cv: Float64Curvature, dtype: torch.dtype) -> tuple:
 def _inside(y: Tensor, cv: Float64Curvature, dim: int) -> Tensor:
     """``y`` (a fresh tensor) with every row inside the default boundary of its dtype after rounding
     (:func:`hypgeo._numerics.clamp_inside_`); out of place when ``y`` takes part in autograd."""
-    if y.requires_grad and not plain_autograd() and not y.is_meta:
+    if y.requires_grad and not plain_autograd(y, cv.c) and not y.is_meta:
         return clamp_inside_(y.clone(), *_bound(cv, y.dtype), dim) if _any_outside(y, cv, dim) else y
     return clamp_inside_(y, *_bound(cv, y.dtype), dim)
 
@@ -467,7 +467,7 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     check_vectors(dim, x=x, v=v)
     cv = as_curvature(c, x, v, dim=dim)
     dtype = result_dtype(x, v)
-    if dtype != _F64 and plain_autograd():
+    if dtype != _F64 and plain_autograd(x, v, cv.c):
         # traced / transformed programs skip the eager recomputation of ill-conditioned rows (_expmap_fixup, which
         # reads values); evaluating the whole step in float64 and rounding once keeps the full travel instead
         out = shifted_rowwise(_EXPMAP, x.to(_F64), v.to(_F64), (cv.c, _F64), dim, _finish_expmap(cv, _F64))
@@ -729,7 +729,7 @@ def _pairwise_euclidean(x: Tensor, y: Tensor) -> Tensor:
     reference form :func:`_pairwise_euclidean_reference`."""
     acc = _sum_dtype(x.dtype)
     x, y = x.to(acc), y.to(acc)
-    if plain_autograd():
+    if plain_autograd(x, y):
         return _pairwise_euclidean_reference(x, y)
     batch = torch.broadcast_shapes(x.shape[:-2], y.shape[:-2])
     x = x.expand(*batch, *x.shape[-2:])

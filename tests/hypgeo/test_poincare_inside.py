@@ -159,7 +159,8 @@ def test_point_ops_stay_inside_in_traced_and_transformed_programs(dtype, c, seed
     x = near_boundary(64, 6, c, dtype, seed, diameter)
     y = near_boundary(64, 6, c, dtype, seed + 1, diameter)
     v = steps(x, c, seed, diameter)
-    with fwAD.dual_level():  # plain_autograd() holds: the ops take their reference form
+    with fwAD.dual_level():  # inputs with tangents: plain_autograd() holds, the ops take their reference form
+        x, y, v = (fwAD.make_dual(t, torch.ones_like(t)) for t in (x, y, v))
         results = {
             "expmap": P.expmap(x, v, c=c),
             "expmap0": P.expmap0(v, c=c),

@@ -218,9 +218,10 @@ def test_float32_expmap_and_geodesic_travel_in_full_in_transformed_programs(kind
         lam = float(P.conformal_factor(x.to(F64)))
         for length in LENGTHS[torch.float32]:
             v = (step * length / lam).to(torch.float32)
-            with fwAD.dual_level():
-                y = P.expmap(x[None], v[None])[0]
-                g = P.geodesic(0.5, x[None], y[None])[0]
+            with fwAD.dual_level():  # inputs with tangents: the reference form runs
+                xd, vd = fwAD.make_dual(x[None], torch.ones(1, 4)), fwAD.make_dual(v[None], torch.ones(1, 4))
+                y = fwAD.unpack_dual(P.expmap(xd, vd)).primal[0]
+                g = fwAD.unpack_dual(P.geodesic(0.5, xd, fwAD.make_dual(y[None], torch.ones(1, 4)))).primal[0]
             check_endpoint(y, vec(x), mexpmap(vec(x), vec(v), mp.mpf(1)), 1.0, torch.float32, f"r0={r0} L={length}")
             half = mexpmap(vec(x), [a / 2 for a in mlogmap(vec(x), vec(y), mp.mpf(1))], mp.mpf(1))
             check_endpoint(g, vec(x), half, 1.0, torch.float32, f"geodesic r0={r0} L={length}")
