@@ -22,23 +22,13 @@ Presets:
   :mod:`hypliloc.launch`; data loaded in the training processes), Adam lr 1e-3 without weight decay, cosine
   schedule, bfloat16 autocast where the machine computes it natively and float32 elsewhere (``amp="auto"``,
   :mod:`hypliloc.precision`), the loss's initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2
-  at the start); the cache's 1024 points sampled uniformly at random and the model's centroids the first K of them
-  (``sampling="prefix"``). Chosen from runs on the default city (16 training runs at 0.5 s, 7569 scans;
-  docs/hypliloc.md, "The demo"): one process of one thread at batch 16 trained 78 samples/s and reached a test error
-  of 21 % of the constant pose's in the 5 epochs the demo could afford; two processes at global batch 32 train 1.7x
-  as many samples per second (1.4x for one process with two threads), and with the 3D branch's neighbour counts 8 /
-  4 (the ``tiny`` model) 10 epochs fit the same time and reach 12 %. Random point sampling and prefix centroids cost
-  a fifth of FPS's preprocessing time and 6 % less per step, within seed noise of FPS at 13 epochs. 12 epochs took
-  the fresh-clone demo to 15 min 27 s; 8 fit its 15 minutes on a 2-core AVX2-only CPU in float32 (about 66 s an
-  epoch in two processes there). The learnable weights start where translation is not drowned: with ``sq_init = 0``
-  the rotation weight e^-gamma grows to about 3 while the translation weight stays near 1 (the 3D head's untrained
-  translation error dominates the summed error that lambda tracks): 13 epochs with ``sq_init = 0`` gave a test
-  median of 11.3 m, 12 epochs with ``sq_init = 2`` 8.0 m (9.7 m with 1; yaw jitter of 5 deg traded 2.5 m of
-  translation for a rotation mean within 3x its median). Per sample, batch 32 learns somewhat slower than 16 (2
-  epochs: 85 against 59-74 m); lr 2e-3 and batch 8 were worse in 2-epoch runs, weight decay 5e-4 in a 10-epoch one
-  (18.8 against 16.6 m, one seed each); so were ``yaw_jitter_deg`` 30 or 180, wider heads and ``antipodal_rotation``
-  in earlier short runs, and 32 runs at 1 s or 64 at 2 s instead of 16 at 0.5 s; ``view_shift_m`` 1.5 did not help
-  an under-fitted model and costs 6 ms a sample in the loader.
+  at the start); the cache's 1024 points sampled uniformly at random, the model's centroids chosen by farthest
+  point sampling (the ``tiny`` model). Eight epochs fit the demo's 15 minutes on a 2-core AVX2-only CPU in
+  float32: at the step measured there (docs/runs/train-speed/amd-epyc-avx2.md: 0.230 s for 16 samples in one
+  process) two processes take about 7 minutes for them, an estimate from that step time. How the recipe was chosen (runs on the default city, 16 training
+  runs at 0.5 s, 7569 scans: two processes against one, batch 32 against 16, ``sq_init`` 2 against 0 and 1, the
+  probes that did not help) is in docs/changelog.md (2026-12-15); the probes of the current recipe are in
+  docs/runs/demo-probes/ and docs/hypliloc.md ("The demo").
 """
 
 from __future__ import annotations

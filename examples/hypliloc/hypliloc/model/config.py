@@ -301,16 +301,15 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # vectors (about 1/sqrt(C) per channel, ~20x less spread over scans than a branch head's input) and on the
     # simulated city its rotation error stayed at the constant predictor's for 30 epochs; the published layout's
     # last stage ends in LayerNorm + ReLU and its fused head learns rotation faster than the branch heads.
-    # Known weak spot, kept so the committed ablation tables stay reproducible: the radii are the paper preset's
-    # although 1024 points are 4x sparser (the SA2 balls hold ~2 points), and the published GA (no residual) slows
-    # the 3D branch; radii 8 / 16 m and attention_style="transformer" train it much better (docs/results.md,
-    # "The 3D branch at this preset"). Neighbours 8 / 4: the 4 m balls hold 6.9 of the 1024 points on average and the
-    # 8 m balls 2.3 centroids, so most of 16 slots repeat a point already in the ball (a repeat changes no max-pool);
-    # 8 / 4 make a training step 1.31x faster (benchmarks/train_speed.py --variants bf16 bf16+n16: 119 against
-    # 91 samples/s at batch 16, one thread); the ablation study pins 16 / 16. Centroids: sampling="prefix" (the
-    # first K points) on the tiny preprocessing's uniformly sampled points is a uniform random choice of centroids,
-    # free, where FPS's 128 + 32 sequential steps took 6 % of a training step; trained that way the demo's errors
-    # stayed within seed noise (docs/hypliloc.md, "The demo"); the ablation study pins "fps".
+    # The radii are the paper preset's although 1024 points are 4x sparser (the SA2 balls hold ~2 points), and the
+    # published GA (no residual) slows the 3D branch; radii 8 / 16 m with attention_style="transformer" lower its
+    # head's error but not the fused head's (docs/results.md, "The 3D branch at this preset"). Neighbours 8 / 4: the
+    # 4 m balls hold 6.9 of the 1024 points on average and the 8 m balls 2.3 centroids, so most of 16 slots repeat a
+    # point already in the ball (a repeat changes no max-pool); 8 / 4 make a training step 1.31x faster
+    # (benchmarks/train_speed.py --variants bf16 bf16+n16: 119 against 91 samples/s at batch 16, one thread); the
+    # ablation study pins 16 / 16. Centroids by farthest point sampling (the default "fps"): training shuffles each
+    # scan's points, so "prefix" would take a new random set of centroids every step, and the 3D branch could not
+    # fit even 64 training scans that way (docs/runs/point-branch/fit-64.json).
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
@@ -326,7 +325,6 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         attention_style="published",
         fusion_layout="published",
         head_hidden=(64, 32),
-        sampling="prefix",
     ),
 }
 
