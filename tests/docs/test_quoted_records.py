@@ -67,3 +67,16 @@ def test_no_record_names_a_directory_of_the_machine_it_ran_on():
             text = path.read_text()
             offenders += [f"{path.relative_to(ROOT)}: {m}" for m in re.findall(r"(?<![\w.])/(?:work|tmp|root|home)/\S*", text)]
     assert offenders == []
+
+
+def test_hypliloc_md_quotes_the_point_branch_fit_record():
+    """docs/hypliloc.md's farthest-point-sampling note gives the 64-scan fit of each centroid choice and the
+    constant pose's error as docs/runs/point-branch/fit-64.json has them."""
+    import json
+
+    doc = " ".join((ROOT / "docs" / "hypliloc.md").read_text().split())
+    fit = json.loads((ROOT / "docs" / "runs" / "point-branch" / "fit-64.json").read_text())
+    runs = {name: f"{run['t_l1_train_mode']:.3f}" for name, run in fit["variants"].items()}
+    assert (f"could not fit {fit['scans']} training scans that way ({fit['steps']} steps: translation error "
+            f"{runs['prefix-shuffled']} against the constant pose's {fit['constant_t_l1']:.3f}; "
+            f"{runs['fps-shuffled']} with `\"fps\"`; {runs['prefix-fixed']} with the same first K points") in doc
