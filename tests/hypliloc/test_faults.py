@@ -11,9 +11,10 @@ faults then ends where an uninterrupted run ends, bit for bit. Each test prints 
 The trainings are the fakes of :mod:`tests.hypliloc.fakes` (3 epochs of 4 steps), each forked from one server
 process that imported torch and trained once, so that a fault costs a fork, not a Python start-up. A "write" is a
 file opened for writing under the run directory (``open``, ``io.open``: pathlib, ``os.fdopen``, csv, numpy,
-matplotlib), an ``os.replace`` or an ``os.link`` into it. A torn write (half the bytes, then the kill or ENOSPC)
-in a file rewritten in place is the subject of its own test (``test_a_torn_rewrite_of_steps_csv...``); the random
-faults move such a tear to the next write.
+matplotlib), an ``os.replace`` or an ``os.link`` into it. No file of a run directory is rewritten in place (a
+rewrite writes a temporary file renamed over it), so every write can be torn (half the bytes, then the kill or
+ENOSPC); the rewrite of steps.csv at a resume is also the subject of its own test
+(``test_a_torn_rewrite_of_steps_csv...``).
 """
 
 from __future__ import annotations
@@ -94,7 +95,6 @@ SERVER = textwrap.dedent("""
     def inject(job):
         root = job["out"]
         at, name, mode_of_fault = job.get("at", -1), job.get("on"), job.get("fault", "kill")
-        tear_in_place = job.get("tear_in_place", False)
         real_open, real_replace, real_link = builtins.open, os.replace, os.link
         state = {{"count": 0, "pending": False}}
 
@@ -116,10 +116,6 @@ SERVER = textwrap.dedent("""
                 return real_open(file, mode, *a, **kw)
             path = os.readlink(f"/proc/self/fd/{{file}}") if isinstance(file, int) else os.fsdecode(file)
             if not due("open", path):
-                return real_open(file, mode, *a, **kw)
-            in_place = "w" in mode and os.path.exists(path) and not os.path.basename(path).startswith(".")
-            if in_place and not tear_in_place and mode_of_fault != "between":
-                state["pending"] = True  # a tear here is its own test: the next write takes it
                 return real_open(file, mode, *a, **kw)
             state["pending"] = False
             if mode_of_fault == "between":
@@ -292,7 +288,7 @@ def check_complete(out: Path, reference: Path, keep_last: int = 0) -> None:
     assert copies == [f"epoch-{e:04d}.pt" for e in range(EPOCHS - keep_last + 1, EPOCHS + 1)], copies
     json.loads((out / "run.json").read_text())
     assert (out / "learning_curve.png").stat().st_size > 0
-    assert not (out / ".lock").exists()
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no lock, no temporary
 
 
 def _error_lines(err: str) -> list[str]:
@@ -404,19 +400,15 @@ def test_concurrent_writers_are_refused_then_a_killed_run_resumes(server, refere
     print(f"\nconcurrent writers: {refused} refused, 1 SIGKILL from outside; the run resumed complete")
 
 
-# --- faults that break a run today (strict xfails: each names what broke) ---------------------------------------
+# --- a killed run's temporaries, its epoch copy, a rewrite of steps.csv at a resume ------------------------------
 
 
-@pytest.mark.parametrize("on", [
-    "replace:run.json", "replace:learning_curve.png",
-    pytest.param("replace:last.pt", marks=pytest.mark.xfail(strict=True, reason=(
-        "a kill inside runlock.replace_whole (the temporary written, os.replace not yet done) leaves its "
-        "temporary (.last.pt.XXXXXXXX.tmp: a random name, from tempfile.mkstemp) in the run directory for good: no "
-        "later run removes it (the same for best.pt, config.json, config.toml and log.jsonl)"))),
-])
+@pytest.mark.parametrize("on", ["replace:run.json", "replace:learning_curve.png", "replace:last.pt",
+                                "replace:best.pt", "replace:config.json", "replace:config.toml"])
 def test_a_killed_runs_temporaries_are_gone_when_the_run_completes(server, reference, tmp_path, on):
     """A kill after a temporary is written, before its rename: the run that completes the directory leaves no
-    temporary behind."""
+    temporary behind (the run.json staging directory and the curve's are replaced by the next run's, those of
+    runlock.replace_whole are removed when the next run takes over the killed run's lock)."""
     out = tmp_path / "run"
     rc, err = server.run(out, on=on)
     assert rc == -signal.SIGKILL, err
@@ -424,33 +416,40 @@ def test_a_killed_runs_temporaries_are_gone_when_the_run_completes(server, refer
     assert [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".lock"]  # the temporary
     rc, err = server.run(out, resume=(out / "last.pt").exists())
     assert rc == 0, err
-    check_complete(out, reference[0])
-    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+    check_complete(out, reference[0])  # no temporary left
 
 
-@pytest.mark.xfail(strict=True, reason="with keep_last, an epoch copy (epoch-NNNN.pt) that a kill or a full disk "
-                   "kept from being written after its last.pt is never written: the resume "
-                   "(train.complete_resumed_epoch) redoes best.pt, the log line, epochs.csv and the curve, not "
-                   "rundir.keep_epoch_copies")
 def test_a_resume_writes_the_epoch_copy_a_kill_kept_from_being_written(server, reference, tmp_path):
     out = tmp_path / "run"
     rc, err = server.run(out, on="link:epoch-0002.pt", keep_last=2)
     assert rc == -signal.SIGKILL, err
     assert check_after_fault(out, torn_ok=False, epochs_seen=0) == 2
+    assert sorted(p.name for p in out.glob("epoch-*.pt")) == ["epoch-0001.pt"]
     rc, err = server.run(out, resume=True, keep_last=2)
     assert rc == 0, err
+    assert f"note: {out / 'epoch-0002.pt'} written from {out / 'last.pt'}" in err, err
     check_complete(out, reference[0], keep_last=2)  # epoch-0002.pt and epoch-0003.pt
 
 
-@pytest.mark.xfail(strict=True, reason="a resume rewrites steps.csv in place (scalars._Csv.truncate: open('w'), "
-                   "not a temporary renamed): a kill or a full disk in that rewrite loses the rows of the steps "
-                   "already trained, which no later resume writes again")
-@pytest.mark.parametrize("fault", ["kill", "enospc"])
-def test_a_torn_rewrite_of_steps_csv_at_a_resume_loses_no_step(server, reference, tmp_path, fault):
+@pytest.mark.parametrize("on, fault", [("open:steps.csv", "kill"), ("open:steps.csv", "enospc"),
+                                       ("open:.steps.csv.tmp", "kill"), ("open:.steps.csv.tmp", "enospc"),
+                                       ("replace:steps.csv", "kill")])
+def test_a_torn_rewrite_of_steps_csv_at_a_resume_loses_no_step(server, reference, tmp_path, on, fault):
+    """A resume rewrites steps.csv (the rows of the steps last.pt covers): a kill or a full disk at the resume's
+    first write of steps.csv (the old in-place rewrite; now the next step's row), in the temporary of the rewrite,
+    or a kill before its rename loses none of those rows, and the next resume completes the run."""
     out = tmp_path / "run"
     rc, err = server.run(out, on="open:steps.csv#6", fault="between")  # killed before step 6's row: in epoch 2
     assert rc == -signal.SIGKILL, err
     assert check_after_fault(out, torn_ok=False, epochs_seen=0) == 1
-    rc, err = server.run(out, resume=True, on="open:steps.csv", fault=fault, tear_in_place=True)
-    assert rc == (-signal.SIGKILL if fault == "kill" else 2), err
+    rc, err = server.run(out, resume=True, on=on, fault=fault)
+    if fault == "kill":
+        assert rc == -signal.SIGKILL, err
+    else:
+        lines = _error_lines(err)
+        assert rc == 2 and len(lines) == 1 and "No space left on device (errno 28, ENOSPC)" in lines[0], err
+        assert str(out) in lines[0], lines
     check_after_fault(out, torn_ok=True, epochs_seen=1)  # steps 1-4 of epoch 1 must still be there
+    rc, err = server.run(out, resume=True)
+    assert rc == 0, err
+    check_complete(out, reference[0])

@@ -143,6 +143,23 @@ def test_a_stale_lock_is_named_and_taken_over(tmp_path, capsys):
     assert (out / "last.pt").is_file() and not (out / ".lock").exists()
 
 
+def test_taking_over_a_lock_removes_the_temporaries_its_holder_left(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    left = [out / ".last.pt.k3j_x9ab.tmp", out / ".steps.csv.tmp"]  # runlock.replace_whole's, scalars'
+    for path in left:
+        path.write_bytes(b"half a file")
+    (out / "last.pt").write_bytes(b"whole")
+    with runlock.hold(out, "hypliloc train"):  # no lock was left there: nothing in the directory is touched
+        pass
+    assert all(path.exists() for path in left)
+    _stale_lock(out, _dead_pid())
+    with runlock.hold(out, "hypliloc train"):
+        assert sorted(p.name for p in out.iterdir()) == [".lock", "last.pt"]
+    assert "taking it over" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["last.pt"]
+
+
 def test_without_flock_the_pid_decides(tmp_path, monkeypatch, capsys):
     def no_flock(fd, op):
         raise OSError(errno.ENOLCK, "No locks available")

@@ -273,3 +273,29 @@ def test_tensorboard_events_when_the_package_is_there(tmp_path, monkeypatch):
     tags = {c[0] for c in calls[1:-1]}
     assert {"step/loss", "step/samples_per_s", "epoch/train/loss", "epoch/val/t_mean"} <= tags
     assert [c[2] for c in calls if c[0] == "step/loss"] == [1, 2, 3, 4]
+
+
+def test_a_scalar_csv_rewrite_that_fails_leaves_the_file_as_it_was(tmp_path, monkeypatch):
+    import csv
+    import errno
+
+    from hypliloc import scalars
+
+    log = scalars.ScalarLog(tmp_path, tensorboard=False)
+    log.epoch({"epoch": 1, "step": 4, "train": {"loss": 0.5}})
+    before = (tmp_path / "epochs.csv").read_text()
+    wider = {"epoch": 2, "step": 8, "train": {"loss": 0.4}, "val": {"t_mean": 1.5}}  # a new column: a rewrite
+
+    def full(src, dst):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), src)
+
+    monkeypatch.setattr(scalars.os, "replace", full)
+    with pytest.raises(OSError, match="No space left on device") as got:
+        log.epoch(wider)
+    assert got.value.filename == str(tmp_path / "epochs.csv")  # the file, not its temporary
+    assert (tmp_path / "epochs.csv").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["epochs.csv"]  # no temporary left
+    monkeypatch.undo()
+    log.epoch(wider)  # room again: the same row widens the file
+    rows = list(csv.DictReader(open(tmp_path / "epochs.csv")))
+    assert [(r["epoch"], r["val/t_mean"]) for r in rows] == [("1.0", ""), ("2.0", "1.5")]

@@ -23,9 +23,9 @@ from pathlib import Path
 from hypliloc.config import TrainConfig
 from hypliloc.runlock import replace_whole, writing
 
-__all__ = ["RESULT_FILES", "RUN_FILES", "claim_run_dir", "truncate_log", "keep_epoch_copies", "write_provenance",
-           "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint", "write_text_atomic",
-           "drop_torn_tail", "append_line", "last_value"]
+__all__ = ["RESULT_FILES", "RUN_FILES", "claim_run_dir", "truncate_log", "epoch_copy", "keep_epoch_copies",
+           "write_provenance", "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint",
+           "write_text_atomic", "drop_torn_tail", "append_line", "last_value"]
 
 
 #: what a run has produced once it trained an epoch (a directory holding any of them, or an epoch-NNNN.pt, holds
@@ -110,13 +110,18 @@ def truncate_log(log_path: Path, epochs_done: int) -> list[dict]:
     return records
 
 
+def epoch_copy(out_dir: Path, epoch: int) -> Path:
+    """The kept copy of the checkpoint of epoch ``epoch``: ``out_dir/epoch-NNNN.pt``."""
+    return out_dir / f"epoch-{epoch:04d}.pt"
+
+
 def keep_epoch_copies(out_dir: Path, last_path: Path, epoch: int, keep_last: int) -> None:
     """With ``keep_last > 0``: ``epoch-NNNN.pt`` for this epoch (a hard link to ``last.pt`` where the file system
     allows, else a copy to a temporary file renamed when complete), and only the ``keep_last`` latest such files
     kept (older ones are removed only after the new one is there)."""
     if keep_last <= 0:
         return
-    target = out_dir / f"epoch-{epoch:04d}.pt"
+    target = epoch_copy(out_dir, epoch)
     with writing(target):
         if target.exists():
             target.unlink()

@@ -4,9 +4,10 @@
 and gives it back when the block ends, normally, on an error or on Ctrl-C. The lock is an ``fcntl.flock`` on that
 file, which also holds the holder's pid, host, start time and command (one JSON line): the kernel drops the flock
 when its process ends, however it ends, so a file whose flock nobody holds was left by a holder that was killed
-or crashed; it is taken over with a note naming that holder. Where the file system has no ``flock`` (it answers
-ENOLCK / EOPNOTSUPP), the file alone decides: it is taken over when its pid is not alive on this host, and
-refused otherwise. A second writer is refused with :class:`RunDirLocked`, naming the holder. Several processes of
+or crashed; it is taken over with a note naming that holder, and the temporary files of the writes that holder
+had not finished (``.*.tmp``, see :func:`replace_whole`) are removed. Where the file system has no ``flock`` (it
+answers ENOLCK / EOPNOTSUPP), the file alone decides: it is taken over when its pid is not alive on this host,
+and refused otherwise. A second writer is refused with :class:`RunDirLocked`, naming the holder. Several processes of
 one DDP run share one lock: rank 0 holds it on behalf of the others (``torchrun``), or the parent that
 :mod:`hypliloc.launch` spawns them from does. Within one process :func:`hold` is re-entrant.
 
@@ -84,9 +85,11 @@ def writing(path: str | os.PathLike, *others: str | os.PathLike):
 
 
 def replace_whole(path: Path, write: Callable[[IO], None], binary: bool) -> Path:
-    """``path`` replaced whole by what ``write(file)`` writes: a temporary file in its directory, flushed and
-    fsync'ed, renamed over ``path``, then the directory fsync'ed. A failure anywhere leaves the previous ``path``
-    as it was and no temporary file, and is a :class:`WriteError` naming ``path``."""
+    """``path`` replaced whole by what ``write(file)`` writes: a temporary file in its directory
+    (``.NAME.XXXXXXXX.tmp``), flushed and fsync'ed, renamed over ``path``, then the directory fsync'ed. A failure
+    anywhere leaves the previous ``path`` as it was and no temporary file, and is a :class:`WriteError` naming
+    ``path``; the temporary of a process killed before its rename is removed by the next :func:`hold` of the
+    directory (it takes over the lock that process left)."""
     with writing(path):
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
@@ -215,6 +218,16 @@ def _acquire_file(out_dir: Path, path: Path, command: str) -> int:
     raise _busy(out_dir, path, _read(path))
 
 
+def _remove_temporaries(out_dir: Path) -> None:
+    """Remove the temporary files (``.*.tmp``: :func:`replace_whole`'s, :mod:`hypliloc.scalars`') in ``out_dir``
+    that a holder which ended without releasing the lock left; called with the lock held, so none is being
+    written."""
+    for tmp in out_dir.glob(".*.tmp"):
+        if tmp.is_file() and not tmp.is_symlink():
+            with writing(tmp), contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+
 def _release(path: Path, fd: int) -> None:
     try:  # remove the file only while it is still ours (never a successor's)
         if os.stat(path).st_ino == os.fstat(fd).st_ino:
@@ -228,7 +241,9 @@ def _release(path: Path, fd: int) -> None:
 @contextlib.contextmanager
 def hold(out_dir: str | os.PathLike, command: str):
     """Hold ``out_dir``'s lock for the block (the directory is created, and removed again when it is still empty
-    at the end); ``command`` names the writer in the lock file.
+    at the end); ``command`` names the writer in the lock file. When the lock file was there (left by a holder
+    that ended without releasing it, and taken over), the temporary files that holder left are removed before the
+    block runs.
 
     Raises:
         RunDirLocked: another live process holds it (the message names it).
@@ -247,12 +262,15 @@ def hold(out_dir: str | os.PathLike, command: str):
             _HELD[key][1] -= 1
         return
     path = out_dir / LOCK_NAME
+    left = path.exists()
     try:
         fd = _acquire_flock(out_dir, path, command) if fcntl is not None else None
         if fd is None:
             fd = _acquire_file(out_dir, path, command)
         _HELD[key] = [fd, 1]
         try:
+            if left:
+                _remove_temporaries(out_dir)
             yield path
         finally:
             del _HELD[key]

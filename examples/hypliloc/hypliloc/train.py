@@ -321,7 +321,7 @@ def _train(config: TrainConfig, data, out_dir: Path, *, resume, model, loss_fn, 
            stop_after, overwrite, keep_last, command) -> dict:
     """:func:`train` in this process, its lock held."""
     run = setup(config, data, out_dir, resume=resume, model=model, loss_fn=loss_fn, datasets=datasets,
-                validate=validate, overwrite=overwrite, command=command)
+                validate=validate, overwrite=overwrite, keep_last=keep_last, command=command)
     info = run.info
     end_epoch = config.epochs if stop_after is None else min(config.epochs, stop_after)
     run_start = time.perf_counter()
@@ -364,7 +364,7 @@ def _train(config: TrainConfig, data, out_dir: Path, *, resume, model, loss_fn, 
 
 
 def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss_fn, datasets, validate,
-          overwrite: bool, command) -> Run:
+          overwrite: bool, keep_last: int, command) -> Run:
     """Device and process group, the seeds, the precision (``config.amp`` decided for this device before the model
     is built; rank 0's is used by every process), the data, model, loss, optimiser and scheduler (restored from
     ``last.pt`` on ``resume``), the start-up files of the run directory and the precision line (rank 0) and the
@@ -437,7 +437,7 @@ def setup(config: TrainConfig, data, out_dir: Path, *, resume: bool, model, loss
         with runlock.writing(out_dir / "steps.csv", out_dir / "epochs.csv"):
             run.scalars = ScalarLog(out_dir, resume_step=run.global_step, resume_epoch=run.start_epoch)
         if resume:
-            complete_resumed_epoch(run, state, logged)
+            complete_resumed_epoch(run, state, logged, keep_last)
 
     if info.enabled:
         run.net = nn.parallel.DistributedDataParallel(
@@ -600,11 +600,13 @@ def save_epoch(run: Run, epoch: int, record: dict, improved: bool, keep_last: in
         rundir.write_learning_curve(run.log_path, run.out_dir / "learning_curve.png")
 
 
-def complete_resumed_epoch(run: Run, state: dict, logged: list[dict]) -> None:
+def complete_resumed_epoch(run: Run, state: dict, logged: list[dict], keep_last: int) -> None:
     """On resume (rank 0): write what :func:`save_epoch` had not written after ``state`` (last.pt) when a write
     failed or the process ended there: best.pt when last.pt's epoch is the best one and best.pt is not of that
     epoch; that epoch's log line when the log (``logged``, as kept) stops before it; the epochs.csv rows of logged
-    epochs after its last row; and the learning curve (redrawn). Each of the first three done is said on stderr."""
+    epochs after its last row; with ``keep_last``, the epoch copy of last.pt's epoch when it is missing
+    (:func:`hypliloc.rundir.keep_epoch_copies`); and the learning curve (redrawn). Each of the first four done is
+    said on stderr."""
     epoch, best = int(state["epoch"]), state.get("best") or {}
     if state.get("batch", 0) == 0 and best.get("epoch") == epoch and epoch > 0:
         try:
@@ -630,6 +632,11 @@ def complete_resumed_epoch(run: Run, state: dict, logged: list[dict]) -> None:
     if missing:
         print(f"note: epochs.csv completed from log.jsonl (epochs {', '.join(str(r['epoch']) for r in missing)})",
               file=sys.stderr, flush=True)
+    copy = rundir.epoch_copy(run.out_dir, epoch)
+    if keep_last > 0 and state.get("batch", 0) == 0 and epoch > 0 and not copy.exists():
+        rundir.keep_epoch_copies(run.out_dir, run.last_path, epoch, keep_last)
+        print(f"note: {copy} written from {run.last_path} (the run had stopped before writing it)", file=sys.stderr,
+              flush=True)
     if any("val" in r for r in logged):
         rundir.write_learning_curve(run.log_path, run.out_dir / "learning_curve.png")
 
