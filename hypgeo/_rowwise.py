@@ -120,11 +120,34 @@ def _combine(bigs: tuple[Tensor, ...], coefs: tuple[int, ...]) -> Tensor:
 
 
 def _rowdot(g: Tensor, v: Tensor, dim: int) -> Tensor:
-    """Per-row inner product ``<g, v>`` over ``dim`` as float64 ``(..., 1)``, accumulated in the input dtype
-    (it only feeds gradients). A batched matmul reads both tensors once and allocates no ``(..., D)`` temporary."""
+    """Per-row inner product ``<g, v>`` over ``dim`` as float64 ``(..., 1)`` (it only feeds gradients).
+
+    Accumulated in the input dtype, or in float32 for 16-bit inputs (:func:`_rowdot_dtype`: a float16 sum overflows
+    65504 at once, e.g. 4096 terms of 3 x 7.8); rows whose products or sum leave that dtype's range (a float32
+    ``4e6 x 1e32``) are summed again from float64 products (:func:`_rowdot64`), so a finite inner product is never
+    Inf. A batched matmul reads both tensors once and allocates no ``(..., D)`` temporary."""
+    acc = _rowdot_dtype(torch.promote_types(g.dtype, v.dtype))
     if g.shape == v.shape and g.dim() >= 1 and dim % g.dim() == g.dim() - 1:
-        return torch.matmul(g.unsqueeze(-2), v.unsqueeze(-1)).squeeze(-1).to(torch.float64)
-    return torch.sum(g * v, dim=dim, keepdim=True, dtype=torch.float64)
+        out = torch.matmul(g.to(acc).unsqueeze(-2), v.to(acc).unsqueeze(-1)).squeeze(-1)
+    else:
+        out = torch.sum(g.to(acc) * v.to(acc), dim=dim, keepdim=True)
+    if acc == torch.float64:
+        return out
+    if out.device.type != "cpu":  # no host read off CPU: merge with the float64 sum
+        return torch.where(torch.isfinite(out), out.to(torch.float64), _rowdot64(g, v, dim))
+    if bool(torch.isfinite(out).all()):
+        return out.to(torch.float64)
+    return _rowdot64(g, v, dim)
+
+
+def _rowdot64(g: Tensor, v: Tensor, dim: int) -> Tensor:
+    """``<g, v>`` per row from float64 products (exact for float32 and 16-bit inputs), float64 ``(..., 1)``."""
+    return torch.sum(g.to(torch.float64) * v.to(torch.float64), dim=dim, keepdim=True)
+
+
+def _rowdot_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Accumulation dtype of the backward's per-row reductions: at least float32."""
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
 def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:

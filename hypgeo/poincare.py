@@ -421,7 +421,7 @@ def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     lands on it). ``v: (..., D)`` -> ``(..., D)``."""
     check_vectors(dim, v=v)
     cv = as_curvature(c, v, dim=dim)
-    return rowwise(_EXPMAP0, (v,), (cv.c, v.dtype), dim, _finish_inside(cv, v.dtype))
+    return rowwise(_EXPMAP0, (v,), (cv.c, v.dtype), dim, _finish_radial(cv, 1.0 - boundary_margin(v.dtype)))
 
 
 def _rf_expmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
@@ -847,18 +847,57 @@ def project(
             m = torch.clamp_max(torch.tanh(torch.ones((), dtype=_F64, device=x.device) * t), m)
         else:
             m = min(m, math.tanh(t))
-    return rowwise(_PROJECT, (x,), (cv.c, m), dim, _finish_project(cv, m))
+    return rowwise(_PROJECT, (x,), (cv.c, m), dim, _finish_radial(cv, m))
 
 
-def _finish_project(cv: Float64Curvature, m: float | Tensor):
-    """Last step of :func:`project`: rows whose rounded result is still beyond ``m`` are moved inside
-    (:func:`hypgeo._numerics.clamp_inside_`), which makes ``project`` idempotent bit for bit."""
+def _finish_radial(cv: Float64Curvature, m: float | Tensor):
+    """Last step of :func:`project` and :func:`expmap0` (``out = f(|x|) x``, capped at ``sqrt(c)|out| <= m``): rows
+    so far out that their factor would be subnormal in the dtype, or whose float64 norm overflows, are put on the
+    boundary from a power-of-two rescaled copy (:func:`_far_rows_onto_boundary`); then rows whose rounded result is
+    still beyond ``m`` are moved inside (:func:`hypgeo._numerics.clamp_inside_`), which makes ``project``
+    idempotent bit for bit."""
     sc = _bound(cv, torch.float64)[0]
 
     def finish(out: Tensor, bigs: tuple, norms: list | None, params: tuple, dim: int) -> Tensor:
+        out = _far_rows_onto_boundary(out, bigs[0], None if norms is None else norms[0], sc, m, dim)
         return clamp_inside_(out, sc, m, dim)
 
     return finish
+
+
+def _far_rows_onto_boundary(
+    out: Tensor, x: Tensor, n: Tensor | None, sc: float | Tensor, m: float | Tensor, dim: int
+) -> Tensor:
+    """Rows of ``out = f x`` (a radial op saturated at ``sqrt(c)|out| = m``) whose factor ``f = m / (sqrt(c)|x|)``
+    is below the smallest normal number of the dtype (or whose float64 norm ``n`` overflows), recomputed as
+    ``(m / sqrt(c)) x / |x|`` from a copy of ``x`` scaled by an exact power of two (:func:`_onto_boundary64`).
+
+    A subnormal factor keeps only a few bits: float16 ``project([[60000.]])`` stopped at 0.99756 (radius 6.7,
+    not 7.6), 4096 such coordinates at 0.9155, bfloat16 4096 x ``finfo.max`` at 0, float64 4096 x ``finfo.max``
+    (norm inf) at 0. Eager (``n`` given): only when such rows exist, in place (``out`` is the op's fresh buffer).
+    Reference form (``n`` None): out of place for every row, without a data-dependent test; the values of the
+    recomputed rows with the formula's gradient."""
+    with torch.no_grad():
+        rn = sc * (plain_norm64(x.detach(), dim) if n is None else n)
+        far = (rn * torch.finfo(out.dtype).tiny > m) | torch.isinf(rn)
+        if n is not None and (out.is_meta or not bool(far.any())):
+            return out
+        fixed = _onto_boundary64(x.detach().to(_F64), sc, m, dim).to(out.dtype)
+    if n is not None:
+        _copy_rows_(out, fixed, far, dim)
+        return out
+    return torch.where(far, fixed + (out - out.detach()), out)
+
+
+def _onto_boundary64(x64: Tensor, sc: float | Tensor, m: float | Tensor, dim: int) -> Tensor:
+    """``(m / sqrt(c)) x / |x|`` for float64 rows ``x`` of any finite size: each row is first scaled by the exact
+    power of two ``2^-e`` that brings its largest coordinate below 1 (``e >= 0``), so its norm never overflows and
+    the factor stays normal; a zero row stays 0."""
+    amax = torch.amax(x64.abs(), dim=dim, keepdim=True)
+    e = torch.frexp(amax).exponent.clamp_min(0).to(_F64)
+    xs = x64 * torch.exp2(-e)
+    ns = torch.linalg.vector_norm(xs, dim=dim, keepdim=True)
+    return xs * torch.where(ns > 0, m / (sc * torch.where(ns > 0, ns, 1.0)), 0.0)
 
 
 def _rf_project(ns: list[Tensor], c: float | Tensor, m: float | Tensor) -> list[Tensor]:
@@ -878,16 +917,29 @@ def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0
 
     Inputs below float64 are evaluated in float64 and rounded once at the end: the tangent vector ``log_x y``
     rounded to float32 would tilt the geodesic by 1e-7 rad, which moves a point reached from radius 16 through
-    the origin by up to a unit. The result is inside the default boundary of the promoted dtype.
+    the origin by up to a unit. Inputs on or outside the sphere are first moved to the gap floor of the
+    promoted dtype (:func:`_onto_gap_floor`), and the result is inside its default boundary.
     """
     check_vectors(dim, x=x, y=y)
     cv = as_curvature(c, x, y, dim=dim)
     dtype = _with_scalar(result_dtype(x, y), t)
     x64, y64 = x.to(_F64), y.to(_F64)
+    if dtype != _F64:
+        x64, y64 = _onto_gap_floor(x64, cv, dtype, dim), _onto_gap_floor(y64, cv, dtype, dim)
     u = logmap(x64, y64, c=c, dim=dim)
     tt = t.to(_F64) if isinstance(t, Tensor) else float(t)
     out = expmap(x64, tt * u, c=c, dim=dim)
     return out if dtype == _F64 else _inside(out.to(dtype), cv, dim)
+
+
+def _onto_gap_floor(x64: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
+    """Float64 copies of ``dtype`` points whose gap ``1 - c|x|^2`` is below ``dtype``'s floor (on or outside the
+    sphere) moved radially to the gap :func:`hypgeo._numerics.gap_floor` of ``dtype``: where every op of that dtype
+    puts them (the policy for points outside), now with coordinates that agree with the gap. Rows inside are left
+    bit for bit. Without it :func:`geodesic` floored such a point's float64 gap at float64's 1e-16, and a float16
+    point on the sphere got the gradient 1e16 (inf in float16)."""
+    m = math.sqrt(1.0 - gap_floor(dtype))
+    return rowwise(_PROJECT, (x64,), (cv.c, m), dim)
 
 
 def weighted_midpoint(
