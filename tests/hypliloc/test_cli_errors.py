@@ -160,3 +160,18 @@ def test_key_value_mistakes_are_one_line(capsys, tmp_path):
     f.write_text(f'[train]\ndata = "{tmp_path / "nope"}"\n[train.preprocess]\nheight = 1.5\n')
     user_error(capsys, ["train", "--config", str(f), "--out", str(tmp_path / "o")], "[train.preprocess]",
                "height = 1.5: expected an int")
+
+
+def test_train_refuses_prefix_centroids_on_shuffled_points(capsys, tmp_path, tiny_cache):
+    """Training permutes each scan's points, so prefix centroids would be a new random set every step: refused
+    before anything is written; without the augmentation (the points keep their cached order) it is allowed."""
+    from hypliloc.config import get_preset
+    from hypliloc.train import check_centroids
+
+    out = tmp_path / "o"
+    user_error(capsys, ["train", "--data", str(tiny_cache), "--out", str(out), "--model-overrides", "sampling='prefix'"],
+               "sampling='prefix'", "augment=True", "sampling='fps'")
+    assert not out.exists()
+    check_centroids(get_preset("tiny", model_overrides={"sampling": "prefix"}, augment=False))
+    check_centroids(get_preset("tiny", model_overrides={"sampling": "prefix", "modalities": ("sph",)}))  # no 3D
+    check_centroids(get_preset("tiny"))

@@ -124,6 +124,29 @@ def build_model_from_config(config: TrainConfig) -> nn.Module:
     return build_model(config.model, **config.model_overrides)
 
 
+def check_centroids(config: TrainConfig) -> None:
+    """Refuse a model whose SA layers take the first K points as centroids while training shuffles the points.
+
+    ``sampling="prefix"`` equals farthest point sampling only on points stored in farthest-point order and left in
+    that order; the training augmentation (``augment``) permutes each scan's points, so prefix centroids would be a
+    new random set at every step, with which the 3D branch cannot fit even 64 training scans
+    (docs/runs/point-branch/fit-64.json).
+
+    Raises:
+        ValueError: the model (``config.model`` with ``config.model_overrides``) has a 3D branch with
+            ``sampling="prefix"`` and ``config.augment`` is on; or the model configuration is invalid.
+    """
+    from hypliloc.model import get_config
+
+    model = get_config(config.model, **config.model_overrides)
+    if config.augment and model.use_3d and model.sampling == "prefix":
+        raise ValueError(
+            "model sampling='prefix' takes the first K points as centroids, but training shuffles each scan's points "
+            "(augment=True), so they would be a new random set every step and the 3D branch cannot fit its scans "
+            "(docs/runs/point-branch/fit-64.json): train with sampling='fps' (prefix gives the same centroids at "
+            "inference on an FPS-ordered cache)")
+
+
 def build_loss_from_config(config: TrainConfig) -> nn.Module:
     from hypliloc.loss import PoseLoss
 
@@ -294,6 +317,8 @@ def train(
     out_dir = Path(out_dir)
     if keep_last < 0:
         raise ValueError(f"keep_last must be >= 0, got {keep_last}")
+    if model is None:
+        check_centroids(config)
     if datasets is None:
         config = fit_to_cache(config, data)
     if config.processes > 1 and env_world_size() <= 1:
