@@ -150,6 +150,20 @@ def _rowdot_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
+def _widened(dtype: torch.dtype) -> torch.dtype | None:
+    """The dtype in which the first-order backward of 16-bit inputs forms its big tensors (float32), None for the
+    others. An input's gradient ``g a + sum_j w_j L_j`` sums terms that cancel to a small result (mobius_add of
+    float16 points at radius 1-8 lost every digit, gradients 0.0006 for 0.9996) or overflow 65504 on the way
+    (NaN); in float32 both are gone, and the result is rounded to 16 bits once."""
+    wide = _rowdot_dtype(dtype)
+    return None if wide == dtype else wide
+
+
+def _cast_grads(grads, inputs) -> list:
+    """The big-tensor gradients of :func:`_widened` backward passes, cast to the dtypes of their inputs."""
+    return [None if q is None else q.to(t.dtype) for q, t in zip(grads, inputs)]
+
+
 def _accumulate(out: Tensor | None, v: Tensor, f: Tensor) -> Tensor:
     """``out + v * f`` in place when shapes allow (``out`` is a fresh buffer owned by the caller)."""
     if out is None:
@@ -235,6 +249,8 @@ def _row_blocks(bigs: tuple[Tensor, ...], params: tuple, dim: int) -> list[slice
     """
     x = bigs[0]
     if _intra_op_threads() < 2 or x.device.type != "cpu" or x.dim() < 2 or dim % x.dim() != x.dim() - 1:
+        return None
+    if _rowdot_dtype(x.dtype) != x.dtype:  # 16-bit: the backward widens its big sums (:func:`_widened`), one piece
         return None
     if any(b.shape != x.shape or not b.is_contiguous() for b in bigs):
         return None
@@ -376,6 +392,10 @@ class _RowWise(torch.autograd.Function):
             )
             return (None, None, None, None, *grads)
         if ctx.blocks is None:
+            wide = _widened(ls[0].dtype)
+            if wide is not None:  # 16-bit inputs: the big sums of the backward in float32, cast back once
+                grads = _rowwise_backward(ctx, ctx.graph, g.to(wide), [v.to(wide) for v in ls], ctx.shapes, dim)
+                return (None, None, None, None, *_cast_grads(grads[:k], bigs), *grads[k:])
             return (None, None, None, None, *_rowwise_backward(ctx, ctx.graph, g, ls, ctx.shapes, dim))
         d = bigs[0].shape[-1]
         g2, ls2 = g.reshape(-1, g.shape[-1]), [v.view(-1, d) for v in ls]
@@ -515,6 +535,11 @@ class _ShiftedRowWise(torch.autograd.Function):
             )
             return (None, None, None, *grads)
         if ctx.blocks is None:
+            wide = _widened(x.dtype)
+            if wide is not None:  # 16-bit inputs: the big sums of the backward in float32, cast back once
+                xw, vw, sw = x.to(wide), v.to(wide), s.to(wide)
+                grads = _shifted_backward(ctx, ctx.graph, g.to(wide), xw, vw, sw, ctx.dim, ctx.shapes)
+                return (None, None, None, *_cast_grads(grads[:2], (x, v)), *grads[2:])
             return (None, None, None, *_shifted_backward(ctx, ctx.graph, g, x, v, s, ctx.dim, ctx.shapes))
         d = x.shape[-1]
         need_x, need_v = ctx.needs_input_grad[3], ctx.needs_input_grad[4]
