@@ -1,5 +1,7 @@
 """benchmarks/ablation.py: the table formatting on known numbers, the variant bookkeeping, and a smoke run of the
-study on the simulator's tiny city (one epoch, two rows, one seed) with its resume and refusal paths."""
+study on the simulator's tiny city (one epoch, two rows, one seed) with its resume and refusal paths; its records
+(``--record``: written per run, a recorded run skipped on an empty ``--out``, a record of another configuration
+refused), the docs tables from the records (``--docs``) and the check that ties such tables to the records."""
 
 from __future__ import annotations
 
@@ -194,3 +196,222 @@ def test_the_study_pins_what_its_committed_tables_were_trained_with(ablation):
     assert config.preprocess == {"projection": "sph", "rotation_frame": "world"}  # full FPS, no pool
     assert config.model_overrides["sa_neighbours"] == (16, 16)
     assert config.model_overrides["sampling"] == "fps"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# records (--record), the docs tables (--docs) and the check that ties the docs to the records
+
+import re  # noqa: E402
+import shutil  # noqa: E402
+
+RECORD_FILES = {"metrics.json", "run.json", "epochs.csv", "config.toml", "timing.json"}
+BLOCKS = ("table3", "table4", "table5", "outlier")
+
+
+@pytest.fixture(scope="module")
+def recorded(ablation, tmp_path_factory):
+    """A 1-epoch study of two Table 3 rows, one seed, with its records, laid out as in a clone: ``runs/abl``,
+    ``data/sim``, ``docs/runs/ablation`` under ``root`` (the records' paths are relative to it). Read only."""
+    root = tmp_path_factory.mktemp("clone")
+    out, data, record = root / "runs" / "abl", root / "data" / "sim", root / "docs" / "runs" / "ablation"
+    kw = dict(tables=["table3"], variants=["base", "+ga"], seeds=1, epochs=1, sim_config=SimConfig.tiny(),
+              overrides=FAST, workers=1, root=root)
+    summary = ablation.run_study(out, data, record=record, **kw)
+    return {"root": root, "out": out, "data": data, "record": record, "kw": kw, "summary": summary}
+
+
+def _no_training(ablation, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("a run was trained")
+
+    monkeypatch.setattr(ablation, "train_and_evaluate", refuse)
+
+
+def _rows(text: str) -> dict[str, list[str]]:
+    """The body rows of the markdown tables in ``text`` by their first cell."""
+    rows = {}
+    for line in text.splitlines():
+        if line.startswith("| ") and not set(line) <= set("|-: "):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            rows.setdefault(cells[0], cells)
+    return rows
+
+
+def _cells_of(metrics: dict) -> list[str]:
+    return [f"{metrics['mean'][s]:.2f}" for s in ("t_mean", "t_median", "r_mean", "r_median")]
+
+
+def test_records_are_written_and_a_rerun_on_an_empty_out_trains_nothing(ablation, recorded, tmp_path, monkeypatch,
+                                                                        capsys):
+    record, root = recorded["record"], recorded["root"]
+    assert sorted(p.relative_to(record).as_posix() for p in record.glob("*/*")) == ["+ga/seed0", "base/seed0"]
+    for run in ("base", "+ga"):
+        directory = record / run / "seed0"
+        assert {p.name for p in directory.iterdir()} == RECORD_FILES  # never a checkpoint
+        for path in directory.iterdir():  # relative paths only
+            text = path.read_text()
+            assert str(root) not in text and not re.findall(r"(?<![\w.])/(?:work|tmp|root|home)/\S*", text), path
+        metrics = json.loads((directory / "metrics.json").read_text())
+        assert metrics["checkpoint"] == f"runs/abl/{run}/seed0/train/best.pt"
+        assert metrics["mean"] == json.loads((recorded["out"] / run / "seed0/eval/metrics.json").read_text())["mean"]
+        assert json.loads((directory / "timing.json").read_text())["epochs_trained"] == 1
+    assert not list(record.rglob(".*"))  # no staging directory left
+    table = (recorded["out"] / "table3.md").read_text()  # from the records
+    rows = _rows(table)
+    assert rows["base model"][3:7] == _cells_of(json.loads((record / "base/seed0/metrics.json").read_text()))
+    assert rows["+ spherical-projection backbone"][3:] == ["not recorded"] * 4 + ["0/1", "not recorded"]
+    assert ("`python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --record docs/runs/ablation "
+            "--data data/sim`") in table
+    assert recorded["summary"]["source"] == {"records": "docs/runs/ablation"}
+
+    # another machine: the same records, an empty --out and no city; nothing is trained, nothing simulated
+    _no_training(ablation, monkeypatch)
+    fresh = tmp_path / "runs" / "abl"
+    capsys.readouterr()
+    summary = ablation.run_study(fresh, tmp_path / "no-city", record=record, **recorded["kw"])
+    assert "(2 done, 0 to do; 2 recorded, 0 to record" in capsys.readouterr().err
+    assert not (tmp_path / "no-city").exists() and not list(fresh.glob("*/seed0"))
+    assert _rows((fresh / "table3.md").read_text()) == rows
+    assert summary["runs"] == recorded["summary"]["runs"]
+    assert set(summary["timings"]) == {"base/seed0", "+ga/seed0"}
+    # Table 5's 3D row is the +ga run's record
+    ablation.run_study(fresh, tmp_path / "no-city", record=record, **{**recorded["kw"], "tables": ["table5"],
+                                                                       "variants": ["3d"]})
+    assert _rows((fresh / "table5.md").read_text())["3D"][3:7] == rows["+ global graph attention"][3:7]
+
+
+def test_finished_runs_of_out_are_recorded_without_training(ablation, recorded, tmp_path, monkeypatch):
+    out = tmp_path / "abl"
+    shutil.copytree(recorded["out"], out)
+    _no_training(ablation, monkeypatch)
+    record = tmp_path / "records"
+    ablation.run_study(out, recorded["data"], record=record, **recorded["kw"])
+    for run in ("base", "+ga"):
+        assert {p.name for p in (record / run / "seed0").iterdir()} == RECORD_FILES
+        assert (json.loads((record / run / "seed0/metrics.json").read_text())["mean"]
+                == json.loads((recorded["record"] / run / "seed0/metrics.json").read_text())["mean"])
+
+
+def test_a_record_of_another_configuration_is_refused_naming_the_field(ablation, recorded, tmp_path, monkeypatch):
+    _no_training(ablation, monkeypatch)
+    record = tmp_path / "records"
+    shutil.copytree(recorded["record"], record)
+    kw = {**recorded["kw"], "record": record}
+    empty = tmp_path / "empty-out"
+    with pytest.raises(ValueError,
+                       match=r"record of another configuration \(run.json configs.train fields \['epochs'\]"):
+        ablation.run_study(empty, recorded["data"], **{**kw, "epochs": 2})
+
+    run_json = record / "base" / "seed0" / "run.json"
+    saved = run_json.read_text()
+    run = json.loads(saved)
+    run["configs"]["model"]["fusion_layout"] = "other"
+    run_json.write_text(json.dumps(run))
+    with pytest.raises(ValueError, match="configs.model fields \\['fusion_layout'\\]"):
+        ablation.run_study(empty, recorded["data"], **kw)
+    run_json.write_text(saved)
+
+    toml = record / "+ga" / "seed0" / "config.toml"
+    toml.write_text(toml.read_text().replace("lr = 0.001\n", "lr = 0.002\n"))
+    with pytest.raises(ValueError, match=r"config.toml \[train\] fields \['lr'\]"):
+        ablation.run_study(empty, recorded["data"], **kw)
+    # also when only the tables read it (a run not selected this time)
+    with pytest.raises(ValueError, match="lr"):
+        ablation.run_study(empty, recorded["data"], **{**kw, "variants": ["base"]})
+    shutil.rmtree(record / "+ga")
+
+    (record / "base" / "seed0" / "epochs.csv").unlink()
+    with pytest.raises(ValueError, match="incomplete record.*epochs.csv"):
+        ablation.run_study(empty, recorded["data"], **kw)
+
+
+def _doc(tmp_path: Path, blocks=BLOCKS) -> Path:
+    doc = tmp_path / "results.md"
+    doc.write_text("# Results\n\nintro\n\n" + "".join(
+        f"## {b}\n\n<!-- ablation-{b}:begin -->\nold {b}\n<!-- ablation-{b}:end -->\n\nprose after {b}\n\n"
+        for b in blocks))
+    return doc
+
+
+def _block(text: str, name: str) -> str:
+    return text.split(f"<!-- ablation-{name}:begin -->\n", 1)[1].split(f"<!-- ablation-{name}:end -->", 1)[0]
+
+
+def test_docs_tables_are_the_records_numbers_and_not_recorded_for_the_rest(ablation, recorded, tmp_path,
+                                                                           monkeypatch):
+    _no_training(ablation, monkeypatch)
+    doc = _doc(tmp_path)
+    ablation.run_study(tmp_path / "out", recorded["data"], record=recorded["record"], docs=doc, report_only=True,
+                       **{**recorded["kw"], "tables": ["table3", "table4", "table5"]})
+    text = doc.read_text()
+    assert not any(f"old {b}" in text for b in BLOCKS)
+    assert text.startswith("# Results\n\nintro\n\n## table3\n\n<!-- ablation-table3:begin")
+    assert all(f"prose after {b}" in text for b in BLOCKS)
+    base = json.loads((recorded["record"] / "base/seed0/metrics.json").read_text())
+    ga = json.loads((recorded["record"] / "+ga/seed0/metrics.json").read_text())
+    baseline = f"{base['baseline']['t_mean']:.2f} / {base['baseline']['r_mean']:.2f}"
+
+    t3 = _block(text, "table3")
+    assert t3.startswith("Command: `python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --record "
+                         "docs/runs/ablation --data data/sim` (every number below from the records under "
+                         "`docs/runs/ablation/`).\n\n| row | variant | paper Full-8 (m / deg) |")
+    rows = _rows(t3)
+    assert rows["base model"] == ["base model", "`base`", "9.78 / 1.99", *_cells_of(base), "1/1", baseline]
+    assert rows["+ global graph attention"][3:7] == _cells_of(ga)
+    for label in ("+ spherical-projection backbone", "+ learnable metric (full model)",
+                  "full model w/o Euclidean branch"):
+        assert rows[label][2:] == [rows[label][2]] + ["not recorded"] * 4 + ["0/1", "not recorded"]
+    assert rows["+ learnable metric (full model)"][2] == "5.82 / 0.97"  # the paper's Full-8 column stays
+    assert all(cells[3:7] == ["not recorded"] * 4 for cells in _rows(_block(text, "table4")).values()
+               if cells[0] != "row")
+    t5 = _rows(_block(text, "table5"))
+    assert t5["3D"][1:] == ["`3d` (run of `+ga`)", "8.91 / 1.74", *_cells_of(ga), "1/1", baseline]
+    assert t5["Sph."][3:] == ["not recorded"] * 4 + ["0/1", "not recorded"]
+    outlier = _rows(_block(text, "outlier"))
+    assert outlier["none"] == ["none", "5.82 / 0.97", "100.0"] + ["not recorded"] * 3
+    assert len(outlier) == 1 + 7 and not re.search(r"\d+\.\d+ ±", _block(text, "outlier"))
+
+
+def test_docs_need_records_and_their_markers_before_anything_trains(ablation, recorded, tmp_path, monkeypatch):
+    _no_training(ablation, monkeypatch)
+    with pytest.raises(ValueError, match="--record"):
+        ablation.run_study(tmp_path / "out", recorded["data"], docs=_doc(tmp_path), **recorded["kw"])
+    with pytest.raises(SystemExit):
+        ablation.main(["--docs", str(_doc(tmp_path)), "--dry-run"])
+    doc = _doc(tmp_path, blocks=("table3", "table4", "table5"))  # no outlier markers
+    with pytest.raises(ValueError, match="ablation-outlier"):  # before +sph would train
+        ablation.run_study(tmp_path / "out", recorded["data"], record=recorded["record"], docs=doc,
+                           **{**recorded["kw"], "variants": ["+sph"]})
+
+
+def test_the_docs_tie_check_fails_on_a_number_the_records_do_not_give(ablation, recorded, tmp_path, monkeypatch):
+    _no_training(ablation, monkeypatch)
+    doc = _doc(tmp_path)
+    study = dict(seeds=1, epochs=1, data=recorded["data"], overrides=FAST, root=recorded["root"])
+    ablation.run_study(tmp_path / "out", recorded["data"], record=recorded["record"], docs=doc, report_only=True,
+                       **{**recorded["kw"], "tables": None, "variants": None})  # every table, nothing trained
+    assert ablation.docs_mismatches(doc, recorded["record"], **study) == []
+    good = doc.read_text()
+    base = json.loads((recorded["record"] / "base/seed0/metrics.json").read_text())
+    t_mean = f"{base['mean']['t_mean']:.2f}"
+
+    def changed(old: str, new: str, block: str = "table3") -> list[str]:
+        inner = _block(good, block)
+        assert old in inner
+        doc.write_text(good.replace(inner, inner.replace(old, new, 1)))
+        return ablation.docs_mismatches(doc, recorded["record"], **study)
+
+    wrong = f"{float(t_mean) + 0.01:.2f}"
+    problems = changed(f"| {t_mean} |", f"| {wrong} |")
+    assert len(problems) == 1 and "row 'base model', column 't mean (m)'" in problems[0]
+    assert f"the doc has '{wrong}', the records give '{t_mean}'" in problems[0]
+    assert changed("| 9.78 / 1.99 |", "| 9.70 / 1.99 |")  # the paper's column is checked too
+    problems = changed("not recorded", "12.34", "table4")  # a number where no record is
+    assert len(problems) == 1 and "'12.34'" in problems[0] and "'not recorded'" in problems[0]
+    assert changed("--epochs 1", "--epochs 8")  # the command line too
+    doc.write_text(good.replace("<!-- ablation-outlier:end -->", ""))
+    assert any("ablation-outlier" in p for p in ablation.docs_mismatches(doc, recorded["record"], **study))
+    doc.write_text(good)
+    assert ablation.docs_mismatches(doc, recorded["record"], **{**study, "seeds": 2})  # 1/1 against 1/2
+    with pytest.raises(ValueError, match="epochs"):  # records of another study are refused, not compared
+        ablation.docs_mismatches(doc, recorded["record"], **{**study, "epochs": 2})
