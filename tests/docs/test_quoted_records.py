@@ -80,3 +80,46 @@ def test_hypliloc_md_quotes_the_point_branch_fit_record():
     assert (f"could not fit {fit['scans']} training scans that way ({fit['steps']} steps: translation error "
             f"{runs['prefix-shuffled']} against the constant pose's {fit['constant_t_l1']:.3f}; "
             f"{runs['fps-shuffled']} with `\"fps\"`; {runs['prefix-fixed']} with the same first K points") in doc
+
+
+def test_results_md_3d_branch_section_is_its_records():
+    """docs/results.md ("The 3D branch at this preset") quotes the point-branch and demo-probe records."""
+    import csv
+    import json
+
+    doc = " ".join((ROOT / "docs" / "results.md").read_text().split("## The 3D branch at this preset")[1]
+                   .split("\n## ")[0].split())
+    runs = ROOT / "docs" / "runs"
+
+    def metrics(path):
+        return json.loads((runs / path / "metrics.json").read_text())
+
+    def train_l1(path, head):
+        rows = list(csv.DictReader((runs / path / "epochs.csv").open()))
+        return [f"{float(r[f'train/t_l1/{head}']):.3f}" for r in rows]
+
+    fit = json.loads((runs / "point-branch" / "fit-64.json").read_text())
+    v = fit["variants"]
+    assert (f"error of {v['prefix-shuffled']['t_l1_train_mode']:.3f} against the constant pose's "
+            f"{fit['constant_t_l1']:.3f}") in doc
+    assert f"fit them ({v['prefix-fixed']['t_l1_train_mode']:.3f})" in doc
+    assert f"nearly does ({v['fps-shuffled']['t_l1_train_mode']:.3f})" in doc
+    prefix = ["lr2e3", "lr3e3", "b16", "r816", "r816tr"]
+    heads = sorted(metrics(f"demo-probes/{p}")["heads"]["3d"]["t_mean"] for p in prefix)
+    assert f"test {heads[0]:.1f}-{heads[-1]:.1f} m" in doc
+    firsts = sorted(train_l1(f"demo-probes/{p}", "3d")[0] for p in prefix)
+    lasts = sorted(train_l1(f"demo-probes/{p}", "3d")[-1] for p in prefix)
+    assert f"in training {firsts[0]}-{firsts[-1]} -> {lasts[0]}-{lasts[-1]} over 8 epochs" in doc
+    fps, e24, tr = "demo-probes/fps", "point-branch/3d-fps-e24", "demo-probes/fps-r816tr"
+    l3, ls = train_l1(fps, "3d"), train_l1(fps, "sph")
+    assert f"in training {l3[0]} -> {l3[-1]} while the projection branch goes {ls[0]} -> {ls[-1]}" in doc
+    assert f"test 3D head {metrics(fps)['heads']['3d']['t_mean']:.1f} m" in doc
+    l24, m24 = train_l1(e24, "3d"), metrics(e24)["mean"]
+    assert f"{l24[0]} -> {l24[-1]} in training" in doc
+    assert f"test {m24['t_mean']:.2f} / {m24['t_median']:.2f} m" in doc
+    mt, mf = metrics(tr), metrics(fps)
+    assert f"3D head {mt['heads']['3d']['t_mean']:.1f} m against {mf['heads']['3d']['t_mean']:.1f} m" in doc
+    assert (f"fused head {mt['mean']['t_mean']:.2f} / {mt['mean']['t_median']:.2f} m against "
+            f"{mf['mean']['t_mean']:.2f} / {mf['mean']['t_median']:.2f} m") in doc
+    base = mf["baseline"]
+    assert f"{base['t_mean']:.2f} m / {base['r_mean']:.2f} deg" in doc
