@@ -82,22 +82,15 @@ import dataclasses
 import json
 import math
 import shlex
-import shutil
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 from hypliloc.config import TrainConfig, get_preset, parse_key_values
 from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, bev_shape_for
 # the study machinery (run state, train + evaluate, mean / std); benchmarks/hyperbolic_branch.py reaches it here too
-from hypliloc.study import (estimate_remaining, format_mean_std, mean_std, run_state, shared_name,
-                            train_and_evaluate)
+from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, mean_std, record_state, run_state,
+                            shared_name, train_and_evaluate, write_record)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module doc_markers
 from doc_markers import write_between_markers  # noqa: E402  (the tables written into a docs file)
@@ -301,104 +294,11 @@ def study_config(variant: str, seed: int, epochs: int, device: str = "auto", mod
 # records (``--record DIR``)
 
 #: the study's own file in a record beside hypliloc.record.RUN_FILES: the run's seconds (as in ``timings.json``)
-TIMING_FILE = "timing.json"
 
 
 def record_dir(record: Path, variant: str, seed: int, model: dict | None = None) -> Path:
     """``DIR/<run>/seed<k>``: the record of ``variant``'s run (the shared run's name, as :func:`run_dir`)."""
     return Path(record) / canonical_variant(variant, model) / f"seed{seed}"
-
-
-def _jsonable(value):
-    return json.loads(json.dumps(value))
-
-
-def _differences(saved: dict, wanted: dict, ignore: tuple[str, ...] = ("device",)) -> list[str]:
-    """The keys whose values differ (a key missing on one side differs), ``ignore`` aside."""
-    return sorted(k for k in set(saved) | set(wanted) if k not in ignore and saved.get(k) != wanted.get(k))
-
-
-def record_state(directory: Path, config: TrainConfig) -> str:
-    """``"done"`` (a whole record of ``config``'s run) or ``"fresh"`` (no record: the directory is absent or empty).
-
-    The record's ``run.json`` ``configs["train"]`` and ``configs["model"]`` and its ``config.toml`` ``[train]``
-    table are compared with ``config`` (and its resolved ``ModelConfig``) as ``hypliloc.study.run_state`` compares
-    a run directory: every field but the device.
-
-    Raises:
-        ValueError: the record was made with another configuration (the file and the fields named, with the
-            recorded and the wanted values), or it is incomplete (the missing files named).
-    """
-    from hypliloc.record import RUN_FILES
-    from hypliloc.study import resolved_model
-
-    directory = Path(directory)
-    if not directory.is_dir() or not any(directory.iterdir()):
-        return "fresh"
-    missing = [name for name in RUN_FILES if not (directory / name).is_file()]
-    if missing:
-        raise ValueError(f"{directory} is an incomplete record (missing {', '.join(missing)}); remove it and run "
-                         "again")
-    train = _jsonable(config.to_dict())
-    configs = json.loads((directory / "run.json").read_text()).get("configs") or {}
-    toml = tomllib.loads((directory / "config.toml").read_text()).get("train", {})
-    toml.pop("data", None)  # the cache it trained on: where, not what (the settings are the config's preprocess)
-    checks = (
-        ("run.json configs.train", configs.get("train"), train),
-        ("run.json configs.model", configs.get("model"), resolved_model(config)),
-        # TOML has no None: a field that is None is absent from config.toml
-        ("config.toml [train]", toml, {k: v for k, v in train.items() if v is not None}),
-    )
-    for name, saved, wanted in checks:
-        if not isinstance(saved, dict):
-            raise ValueError(f"{directory}: the record has no {name}; remove it and run again")
-        saved = _jsonable(saved)
-        differ = _differences(saved, wanted)
-        if differ:
-            raise ValueError(
-                f"{directory} is a record of another configuration ({name} fields {differ}: recorded "
-                f"{ {k: saved.get(k) for k in differ} }, wanted { {k: wanted.get(k) for k in differ} }); remove it "
-                "or choose another --record"
-            )
-    return "done"
-
-
-def write_record(directory: Path, dest: Path, root: Path, timing: dict | None = None) -> None:
-    """Write the record of the finished run in ``directory`` (``train/`` and ``eval/metrics.json``) to ``dest``
-    with ``hypliloc.record.write_run_record`` (paths relative to ``root``), plus ``timing.json`` when ``timing``
-    is known; staged in a hidden directory beside ``dest`` and renamed into place, so ``dest`` is whole or absent.
-
-    Raises:
-        FileNotFoundError: the run is not finished (the missing files named).
-        FileExistsError: ``dest`` holds files already.
-    """
-    from hypliloc.record import RUN_FILES, write_run_record
-
-    directory, dest = Path(directory), Path(dest)
-    if dest.is_dir() and any(dest.iterdir()):
-        raise FileExistsError(f"{dest} holds files already; not overwritten")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    # the run directory keeps its metrics in eval/: a view of it in the layout write_run_record reads
-    sources = {name: directory / ("eval/metrics.json" if name == "metrics.json" else src)
-               for name, src in RUN_FILES.items()}
-    missing = [str(p) for p in sources.values() if not p.is_file()]
-    if missing:
-        raise FileNotFoundError(f"not a finished run: missing {', '.join(missing)}")
-    staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent))
-    try:
-        view = staging / "run"
-        for name, src in RUN_FILES.items():
-            (view / src).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(sources[name], view / src)
-        staged = staging / "record"
-        write_run_record(view, staged, root=root)
-        if timing is not None:
-            (staged / TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n")
-        if dest.is_dir():
-            dest.rmdir()  # empty (checked above): rename needs the place free
-        staged.rename(dest)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
 
 
 def collect_records(record: Path, seeds: list[int], config_of, model: dict | None = None) -> dict[str, dict[int, dict]]:

@@ -14,6 +14,10 @@ not yet evaluated: training resumes exactly, :func:`hypliloc.train.train` with `
 never mixed in. The demo keeps its training in ``OUT/train`` and evaluates into ``OUT`` itself, so it asks only
 how far its training got (:func:`training_progress`).
 
+A study that keeps its results in the repository writes each finished run's record (:func:`write_record`:
+``hypliloc.record``'s files plus ``timing.json``) under ``docs/runs/<study>/`` and asks :func:`record_state`
+whether a run is recorded already, so it continues on a machine whose ``runs/`` is empty.
+
 Runs whose networks are equal share one directory, named after the first of them in the study's order
 (:func:`shared_name`). :func:`estimate_remaining` predicts the time left from the finished runs' seconds per epoch
 in the same cost class.
@@ -23,12 +27,20 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import statistics
+import sys
+import tempfile
 import time
 from collections.abc import Callable, Hashable, Iterable
 from pathlib import Path
 
 from hypliloc.config import TrainConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 __all__ = [
     "training_progress",
@@ -41,7 +53,13 @@ __all__ = [
     "estimate_remaining",
     "mean_std",
     "format_mean_std",
+    "record_state",
+    "write_record",
+    "TIMING_FILE",
 ]
+
+#: a record's study timing (wall, training and evaluation seconds of the run), beside hypliloc.record's files
+TIMING_FILE = "timing.json"
 
 
 def _jsonable(d: dict) -> dict:
@@ -235,3 +253,85 @@ def format_mean_std(values: list[float], digits: int = 2) -> str:
         return "not yet run"
     m, s = mean_std(values)
     return f"{m:.{digits}f}" if s is None else f"{m:.{digits}f} ± {s:.{digits}f}"
+
+
+def record_state(directory: Path, config: TrainConfig) -> str:
+    """``"done"`` (a whole record of ``config``'s run) or ``"fresh"`` (no record: the directory is absent or empty).
+
+    The record's ``run.json`` ``configs["train"]`` and ``configs["model"]`` and its ``config.toml`` ``[train]``
+    table are compared with ``config`` (and its resolved ``ModelConfig``) as ``hypliloc.study.run_state`` compares
+    a run directory: every field but the device.
+
+    Raises:
+        ValueError: the record was made with another configuration (the file and the fields named, with the
+            recorded and the wanted values), or it is incomplete (the missing files named).
+    """
+    from hypliloc.record import RUN_FILES
+    
+    directory = Path(directory)
+    if not directory.is_dir() or not any(directory.iterdir()):
+        return "fresh"
+    missing = [name for name in RUN_FILES if not (directory / name).is_file()]
+    if missing:
+        raise ValueError(f"{directory} is an incomplete record (missing {', '.join(missing)}); remove it and run "
+                         "again")
+    train = _jsonable(config.to_dict())
+    configs = json.loads((directory / "run.json").read_text()).get("configs") or {}
+    toml = tomllib.loads((directory / "config.toml").read_text()).get("train", {})
+    toml.pop("data", None)  # the cache it trained on: where, not what (the settings are the config's preprocess)
+    checks = (
+        ("run.json configs.train", configs.get("train"), train),
+        ("run.json configs.model", configs.get("model"), resolved_model(config)),
+        # TOML has no None: a field that is None is absent from config.toml
+        ("config.toml [train]", toml, {k: v for k, v in train.items() if v is not None}),
+    )
+    for name, saved, wanted in checks:
+        if not isinstance(saved, dict):
+            raise ValueError(f"{directory}: the record has no {name}; remove it and run again")
+        saved = _jsonable(saved)
+        differ = _differences(saved, wanted, ignore=("device",))
+        if differ:
+            raise ValueError(
+                f"{directory} is a record of another configuration ({name} fields {differ}: recorded "
+                f"{ {k: saved.get(k) for k in differ} }, wanted { {k: wanted.get(k) for k in differ} }); remove it "
+                "or choose another --record"
+            )
+    return "done"
+
+
+def write_record(directory: Path, dest: Path, root: Path, timing: dict | None = None) -> None:
+    """Write the record of the finished run in ``directory`` (``train/`` and ``eval/metrics.json``) to ``dest``
+    with ``hypliloc.record.write_run_record`` (paths relative to ``root``), plus ``timing.json`` when ``timing``
+    is known; staged in a hidden directory beside ``dest`` and renamed into place, so ``dest`` is whole or absent.
+
+    Raises:
+        FileNotFoundError: the run is not finished (the missing files named).
+        FileExistsError: ``dest`` holds files already.
+    """
+    from hypliloc.record import RUN_FILES, write_run_record
+
+    directory, dest = Path(directory), Path(dest)
+    if dest.is_dir() and any(dest.iterdir()):
+        raise FileExistsError(f"{dest} holds files already; not overwritten")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    # the run directory keeps its metrics in eval/: a view of it in the layout write_run_record reads
+    sources = {name: directory / ("eval/metrics.json" if name == "metrics.json" else src)
+               for name, src in RUN_FILES.items()}
+    missing = [str(p) for p in sources.values() if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"not a finished run: missing {', '.join(missing)}")
+    staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent))
+    try:
+        view = staging / "run"
+        for name, src in RUN_FILES.items():
+            (view / src).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(sources[name], view / src)
+        staged = staging / "record"
+        write_run_record(view, staged, root=root)
+        if timing is not None:
+            (staged / TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n")
+        if dest.is_dir():
+            dest.rmdir()  # empty (checked above): rename needs the place free
+        staged.rename(dest)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
