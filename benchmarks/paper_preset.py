@@ -1,8 +1,10 @@
 """The ``paper`` model preset trained with the demo's recipe, beside ``tiny`` at equal epochs and equal wall time.
 
-Every run uses the ``tiny`` training preset (the demo's recipe: batch 32, Adam 1e-3, cosine schedule, bfloat16
-autocast, two local processes, ``sq_init = 2``) with the epochs of its spec and validation after every epoch, so
-each run's ``log.jsonl`` holds the per-head validation errors of every epoch (the learning curve). A run is named
+Every run uses one training preset, ``--recipe``: ``tiny`` (the default: the demo's recipe, batch 32, Adam 1e-3,
+cosine schedule, ``amp = "auto"``, two local processes, ``sq_init = 2``) or ``paper`` (``TrainConfig``'s ``paper``
+preset as ``hypliloc train --preset paper`` runs it: Adam 1e-3, weight decay 5e-4, StepLR 20 / 0.5, ``sq_init =
+-3``, one process, two loader workers), with the epochs of its spec and validation after every epoch, so each
+run's ``log.jsonl`` holds the per-head validation errors of every epoch (the learning curve). A run is named
 by a spec ``MODEL:EPOCHS`` with ``MODEL`` one of
 
 - ``paper``: the paper's architecture as the ``paper`` model preset has it (4096 points, 32 x 720 range image,
@@ -16,9 +18,13 @@ The default specs ``paper:4 tiny:4 paper:1 tiny:11`` give the two comparisons: `
 demo's eleven: the table shows each run's training seconds, so the match is visible). Each model size reads its
 own cache of the same simulated city (the point count and image size follow the model).
 
-Each run is ``OUT/<model>-e<epochs>/train`` (``hypliloc train``) and ``.../eval/metrics.json`` (``best.pt`` on the
-test runs). Resumable as ``benchmarks/ablation.py``'s studies: a run with ``metrics.json`` is never retrained, one
-with a ``last.pt`` short of its epochs resumes exactly, and a run directory of another configuration is refused.
+Each run is ``OUT/<name>/train`` (``hypliloc train``) and ``.../eval/metrics.json`` (``best.pt`` on the test runs),
+``<name>`` ``<model>-e<epochs>`` with the ``tiny`` recipe and ``<model>-<recipe>-recipe-e<epochs>`` with another.
+Resumable as ``benchmarks/ablation.py``'s studies: a run with ``metrics.json`` is never retrained, one with a
+``last.pt`` short of its epochs resumes exactly, and a run directory of another configuration is refused.
+``--record DIR`` also writes each finished run's committed record to ``DIR/<name>`` (``hypliloc.study.write_record``:
+metrics.json, run.json, epochs.csv, config.toml, timing.json) and skips a run whose record is there, so a study
+continues on a machine whose ``OUT`` is empty; the report then reads every run from its record.
 
 Writes ``OUT/results.md`` (test errors per run, training seconds and samples per second, and per head the
 validation rotation error of every epoch beside the constant pose's), ``OUT/summary.json`` and
@@ -27,7 +33,8 @@ validation rotation error of every epoch beside the constant pose's), ``OUT/summ
 Usage::
 
     python benchmarks/paper_preset.py [--data data/sim] [--out runs/paper-preset] [--runs paper:4 tiny:4 ...]
-                                      [--sim-preset default] [--override KEY=VALUE ...] [--dry-run]
+                                      [--recipe tiny|paper] [--record DIR] [--sim-preset default]
+                                      [--override KEY=VALUE ...] [--dry-run]
 """
 
 from __future__ import annotations
@@ -38,7 +45,7 @@ import sys
 from pathlib import Path
 
 from hypliloc.config import TrainConfig, get_preset, parse_key_values
-from hypliloc.study import run_state, stamped, timed_run
+from hypliloc.study import TIMING_FILE, record_state, run_state, stamped, timed_run, write_record
 
 #: ``MODEL`` of a spec -> (model preset, ModelConfig overrides)
 MODELS = {
@@ -48,6 +55,8 @@ MODELS = {
 }
 DEFAULT_RUNS = ("paper:4", "tiny:4", "paper:1", "tiny:11")
 HEADS = ("3d", "sph", "fused")
+#: the training presets a study may start from (``--recipe``)
+RECIPES = ("tiny", "paper")
 
 
 def parse_spec(spec: str) -> tuple[str, int]:
@@ -63,18 +72,17 @@ def parse_spec(spec: str) -> tuple[str, int]:
     return model, int(epochs)
 
 
-def run_config(model: str, epochs: int, overrides: dict | None = None) -> TrainConfig:
-    """The tiny training preset with ``overrides`` (TrainConfig fields), ``model``'s network, ``epochs`` and
+def run_config(model: str, epochs: int, overrides: dict | None = None, recipe: str = "tiny") -> TrainConfig:
+    """The training preset ``recipe`` with ``overrides`` (TrainConfig fields), ``model``'s network, ``epochs`` and
     validation after every epoch."""
-    preset = get_preset("tiny")
     name, model_overrides = MODELS[model]
-    model_overrides = preset.model_overrides if model_overrides is None else model_overrides
-    return get_preset("tiny", **{**(overrides or {}), "model": name, "model_overrides": dict(model_overrides),
+    model_overrides = get_preset("tiny").model_overrides if model_overrides is None else model_overrides
+    return get_preset(recipe, **{**(overrides or {}), "model": name, "model_overrides": dict(model_overrides),
                                  "epochs": epochs, "eval_every": 1})
 
 
-def run_name(model: str, epochs: int) -> str:
-    return f"{model}-e{epochs}"
+def run_name(model: str, epochs: int, recipe: str = "tiny") -> str:
+    return f"{model}-e{epochs}" if recipe == "tiny" else f"{model}-{recipe}-recipe-e{epochs}"
 
 
 def epoch_records(directory: Path) -> list[dict]:
@@ -92,19 +100,46 @@ def epoch_records(directory: Path) -> list[dict]:
     return [by_epoch[e] for e in sorted(by_epoch)]
 
 
-def collect(out: Path, specs: list[tuple[str, int]]) -> dict:
-    """``{run name: {"model", "epochs", "metrics", "timing", "epochs_log"}}`` of the finished runs."""
+def csv_epoch_records(path: Path) -> list[dict]:
+    """A record's ``epochs.csv`` as :func:`epoch_records` gives ``log.jsonl``: per epoch ``{"epoch",
+    "epoch_time_s", "samples_per_s", "val": {"heads": {head: {"r_mean", ...}}}}`` (the validation columns present)."""
+    import csv
+
+    records = []
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            record: dict = {"epoch": int(float(row["epoch"])), "val": {"heads": {}}}
+            for key in ("epoch_time_s", "samples_per_s"):
+                if row.get(key):
+                    record[key] = float(row[key])
+            for column, value in row.items():
+                parts = column.split("/")
+                if value and len(parts) == 4 and parts[:2] == ["val", "heads"]:
+                    record["val"]["heads"].setdefault(parts[2], {})[parts[3]] = float(value)
+            records.append(record)
+    return records
+
+
+def collect(out: Path, specs: list[tuple[str, int]], recipe: str = "tiny", record: Path | None = None) -> dict:
+    """``{run name: {"model", "epochs", "metrics", "timing", "epochs_log"}}`` of the finished runs: from their
+    records under ``record`` when given, else from their run directories under ``out``."""
     runs = {}
     for model, epochs in specs:
-        directory = out / run_name(model, epochs)
-        metrics = directory / "eval" / "metrics.json"
+        name = run_name(model, epochs, recipe)
+        if record is not None:
+            directory = record / name
+            metrics, timing = directory / "metrics.json", directory / TIMING_FILE
+            log = csv_epoch_records(directory / "epochs.csv") if metrics.is_file() else []
+        else:
+            directory = out / name
+            metrics, timing = directory / "eval" / "metrics.json", directory / "timing.json"
+            log = epoch_records(directory)
         if not metrics.is_file():
             continue
-        timing = directory / "timing.json"
-        runs[run_name(model, epochs)] = {
+        runs[name] = {
             "model": model, "epochs": epochs, "metrics": json.loads(metrics.read_text()),
             "timing": json.loads(timing.read_text()) if timing.is_file() else {},
-            "epochs_log": epoch_records(directory), "parameters": parameter_count(model),
+            "epochs_log": log, "parameters": parameter_count(model),
         }
     return runs
 
@@ -126,10 +161,14 @@ def _samples_per_s(run: dict) -> str:
     return f"{min(rates):.0f}-{max(rates):.0f}" if rates else ""
 
 
-def report(runs: dict, command: str) -> str:
+def _recipe_words(recipe: str) -> str:
+    return "the demo's training recipe" if recipe == "tiny" else f"the {recipe} preset's training recipe"
+
+
+def report(runs: dict, command: str, recipe: str = "tiny") -> str:
     """The markdown of ``OUT/results.md``."""
     lines = [
-        "# The paper preset beside tiny, with the demo's training recipe",
+        f"# The paper preset beside tiny, with {_recipe_words(recipe)}",
         "",
         f"Command: `{command}`. One seed (0) per run. Test errors of `best.pt` (the best validation epoch), mean "
         "over the two test runs; training seconds are the sum of the epochs' times (validation excluded).",
@@ -162,7 +201,7 @@ def report(runs: dict, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def rotation_figure(runs: dict, path: Path) -> Path:
+def rotation_figure(runs: dict, path: Path, recipe: str = "tiny") -> Path:
     """Validation r mean per epoch, one panel per head, one line per run."""
     import matplotlib
 
@@ -181,7 +220,7 @@ def rotation_figure(runs: dict, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("validation r mean (deg)")
     axes[-1].legend(fontsize=8)
-    fig.suptitle("paper vs tiny model, the demo's recipe: validation rotation error per head")
+    fig.suptitle(f"paper vs tiny model, {_recipe_words(recipe)}: validation rotation error per head")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -195,9 +234,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="runs/paper-preset", help="output directory")
     parser.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), metavar="MODEL:EPOCHS",
                         help=f"runs, in order (default {' '.join(DEFAULT_RUNS)}); MODEL in {sorted(MODELS)}")
+    parser.add_argument("--recipe", default="tiny", choices=RECIPES,
+                        help="the training preset every run starts from (default tiny, the demo's)")
+    parser.add_argument("--record", type=Path, metavar="DIR",
+                        help="write each finished run's record to DIR/<name> and skip runs recorded there")
     parser.add_argument("--sim-preset", default="default", help="city preset when --data must be simulated")
     parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="TrainConfig fields on top of the tiny preset (not model, model_overrides, epochs, "
+                        help="TrainConfig fields on top of the recipe (not model, model_overrides, epochs, "
                              "eval_every)")
     parser.add_argument("--dry-run", action="store_true", help="list the runs left and stop")
     args = parser.parse_args(argv)
@@ -205,19 +248,31 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.sim_preset not in PRESETS:
         parser.error(f"--sim-preset {args.sim_preset!r}: expected one of {sorted(PRESETS)}")
-    out = Path(args.out)
+    out, recipe = Path(args.out), args.recipe
     try:
         specs = [parse_spec(s) for s in args.runs]
         overrides = parse_key_values(args.override, "--override")
         bad = sorted({"model", "model_overrides", "epochs", "eval_every"} & set(overrides))
         if bad:
             raise ValueError(f"--override may not set {bad}: the run specs set them")
-        states = {spec: run_state(out / run_name(*spec), run_config(*spec, overrides)) for spec in specs}
+        configs = {spec: run_config(*spec, overrides, recipe) for spec in specs}
+        states = {}
+        for spec, config in configs.items():
+            name = run_name(*spec, recipe)
+            recorded = args.record is not None and record_state(args.record / name, config) == "done"
+            states[spec] = "recorded" if recorded else run_state(out / name, config)
     except ValueError as e:
         parser.error(str(e))
-    todo = [spec for spec in specs if states[spec] != "done"]
-    stamped(f"{len(todo)} runs to do: " + ", ".join(f"{run_name(*s)} ({states[s]})" for s in todo))
-    if todo and not args.dry_run:
+    todo = [spec for spec in specs if states[spec] not in ("done", "recorded")]
+    unrecorded = [spec for spec in specs if args.record is not None and states[spec] == "done"]
+    stamped(f"{len(todo)} runs to do: " + ", ".join(f"{run_name(*s, recipe)} ({states[s]})" for s in todo))
+    if args.dry_run:
+        return 0
+    root = Path.cwd()
+    for spec in unrecorded:  # finished in OUT, not yet recorded
+        write_record(out / run_name(*spec, recipe), args.record / run_name(*spec, recipe), root,
+                     _timing(out / run_name(*spec, recipe)))
+    if todo:
         from hypliloc.sim.simulator import simulate
         from hypliloc.train import prepare_data
 
@@ -225,22 +280,24 @@ def main(argv: list[str] | None = None) -> int:
         simulate(data, config=PRESETS[args.sim_preset], progress=False)
         caches: dict[str, Path] = {}
         for spec in todo:
-            config = run_config(*spec, overrides)
+            config = configs[spec]
             if config.model not in caches:
                 stamped(f"preprocessing for the {config.model} model (reused when cached)")
                 caches[config.model] = Path(prepare_data("sim", str(data), config,
                                                          cache=str(data / "hypliloc_cache"), progress=False))
-            directory = out / run_name(*spec)
-            stamped(f"training {run_name(*spec)} into {directory}")
-            timed_run(config, caches[config.model], directory, run_name(*spec))
-    if args.dry_run:
-        return 0
-    runs = collect(out, specs)
+            name = run_name(*spec, recipe)
+            stamped(f"training {name} into {out / name}")
+            timed_run(config, caches[config.model], out / name, name)
+            if args.record is not None:
+                write_record(out / name, args.record / name, root, _timing(out / name))
+    runs = collect(out, specs, recipe, args.record)
     command = " ".join(["python benchmarks/paper_preset.py", f"--data {args.data}", f"--out {args.out}",
                         f"--runs {' '.join(args.runs)}"]
+                       + ([f"--recipe {recipe}"] if recipe != "tiny" else [])
+                       + ([f"--record {args.record}"] if args.record is not None else [])
                        + ([f"--sim-preset {args.sim_preset}"] if args.sim_preset != "default" else [])
                        + (["--override " + " ".join(args.override)] if args.override else []))
-    text = report(runs, command)
+    text = report(runs, command, recipe)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.md").write_text(text)
     (out / "summary.json").write_text(json.dumps(
@@ -248,9 +305,14 @@ def main(argv: list[str] | None = None) -> int:
                                                                       "heads": run["metrics"]["heads"]}
          for name, run in runs.items()}, indent=2) + "\n")
     if runs:
-        rotation_figure(runs, out / "rotation-curves.png")
+        rotation_figure(runs, out / "rotation-curves.png", recipe)
     print(text)
     return 0
+
+
+def _timing(directory: Path) -> dict | None:
+    path = directory / "timing.json"
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 if __name__ == "__main__":

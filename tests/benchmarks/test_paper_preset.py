@@ -85,3 +85,49 @@ def test_a_run_directory_of_another_configuration_is_refused(module, study, caps
     with pytest.raises(SystemExit) as e:
         module.main(changed + ["--dry-run"])
     assert e.value.code == 2 and "another configuration" in capsys.readouterr().err
+
+
+def test_the_paper_recipe_is_the_paper_training_preset(module):
+    from hypliloc.config import get_preset
+
+    paper = get_preset("paper")
+    config = module.run_config("paper-published", 3, recipe="paper")
+    assert (config.model, config.model_overrides, config.epochs, config.eval_every) == (
+        "paper", {"fusion_layout": "published"}, 3, 1)
+    for field in ("batch_size", "lr", "weight_decay", "schedule", "step_size", "gamma", "sx_init", "sq_init",
+                  "processes", "num_workers", "threads", "amp", "preprocess"):
+        assert getattr(config, field) == getattr(paper, field), field
+    assert module.run_name("paper", 3, "paper") == "paper-paper-recipe-e3" and module.run_name("tiny", 2) == "tiny-e2"
+
+
+def test_records_let_a_study_continue_where_its_runs_are_gone(module, study, tmp_path, monkeypatch, capsys):
+    root, argv = study
+    record = tmp_path / "records"
+    assert module.main([*argv, "--record", str(record)]) == 0  # finished runs are recorded without training
+    assert sorted(p.name for p in record.iterdir()) == ["tiny-e1", "tiny-e2"]
+    assert {p.name for p in (record / "tiny-e2").iterdir()} == {
+        "metrics.json", "run.json", "epochs.csv", "config.toml", "timing.json"}
+    before = (root / "runs" / "results.md").read_text()
+
+    def no_training(*a, **k):
+        raise AssertionError("a recorded run was trained again")
+
+    monkeypatch.setattr(module, "timed_run", no_training)
+    empty = [*argv[: argv.index("--out") + 1], str(tmp_path / "empty"), *argv[argv.index("--out") + 2:]]
+    capsys.readouterr()
+    assert module.main([*empty, "--record", str(record)]) == 0
+    assert "0 runs to do" in capsys.readouterr().out
+    again = (tmp_path / "empty" / "results.md").read_text()
+    rows = lambda text: [line for line in text.splitlines() if line.startswith("| `tiny-e")]  # noqa: E731
+    assert rows(again) == rows(before)  # the report read from the records is the runs' own
+
+
+def test_a_record_of_another_configuration_is_refused_naming_the_field(module, study, tmp_path, capsys):
+    root, argv = study
+    record = tmp_path / "records"
+    assert module.main([*argv, "--record", str(record)]) == 0
+    with pytest.raises(SystemExit) as e:
+        module.main([*argv, "--record", str(record), "--override", "lr=0.5", "--dry-run"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "record of another configuration" in err and "lr" in err and str(record / "tiny-e1") in err
