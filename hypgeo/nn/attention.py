@@ -105,8 +105,12 @@ def masked_softmax(scores: Tensor, mask: Tensor | None) -> Tensor:
     ``mask: (B, N)`` is True for real nodes. Padded keys are filled with the dtype's most negative finite value
     rather than -inf, so a row with no real key gives a uniform softmax that the final multiplication by the
     key mask turns into zeros (no NaN in the forward or the backward pass). Where a row has a real key, the
-    filled entries underflow to exactly 0, as -inf would.
+    filled entries underflow to exactly 0, as -inf would. 16-bit scores are taken in float32 and the weights
+    returned in float32: the gradient of a midpoint with respect to a tiny weight exceeds float16's 65504 at once
+    (weights scaled by 30, c = 1e-3), and cast back to float16 it made the softmax's backward NaN.
     """
+    if scores.dtype in (torch.float16, torch.bfloat16):
+        scores = scores.float()
     if mask is None:
         return torch.softmax(scores, dim=-1)
     keep = mask[:, None, None, :]
@@ -143,7 +147,7 @@ class _MultiHeadNodeAttention(nn.Module):
         scores = self._scores(h)
         if self.style.scaled:
             scores = scores / math.sqrt(self.head_dim)
-        weights = masked_softmax(scores, mask)
+        weights = masked_softmax(scores, mask).to(h.dtype)
         y = (weights @ h).transpose(1, 2).reshape(b, n, self.dim)
         if self.style.residual:
             y = y + x
@@ -351,7 +355,7 @@ class HyperbolicAttention(nn.Module):
             # A row with no real key has all-zero weights, where the midpoint's gradient with respect to the weights
             # is unbounded; give it ones (its output is zeroed below, being a padded-only batch element).
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
-        mid = poincare.attention_midpoint(v, weights, c=c)  # (B, H, N, d)
+        mid = poincare.attention_midpoint(v, weights, c=c).to(v.dtype)  # (B, H, N, d); float32 weights for 16 bits
         joined = poincare.logmap0(mid, c=c).transpose(1, 2).reshape(b, n, self.dim)
         y = poincare.project(poincare.expmap0(self.out(joined).to(x.dtype), c=c), c=c)
         return _zero_padded(y, mask)

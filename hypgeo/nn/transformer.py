@@ -92,7 +92,7 @@ class PoincareMultiheadAttention(nn.Module):
             # a batch element with no real token has all-zero weights (an unbounded midpoint gradient): give it
             # ones; its outputs are zeroed below
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
-        heads = poincare.attention_midpoint(v, weights, c=c).unbind(dim=1)  # H x (B, N, d)
+        heads = poincare.attention_midpoint(v, weights, c=c).to(v.dtype).unbind(dim=1)  # H x (B, N, d)
         return _zero_padded(self.out(F.beta_concat(heads, c=c)), mask)
 
     def extra_repr(self) -> str:

@@ -210,3 +210,44 @@ def test_project_and_expmap0_of_huge_rows_in_the_reference_form(dtype):
                     y = fwAD.unpack_dual(fn(fwAD.make_dual(x, torch.ones_like(x)))).primal
                 short = _short_of_boundary(y, 1.0, dtype)[0]
                 assert -1.0 <= short <= tol, (fn.__name__, d, val, short)
+
+
+# ------------------------------------------------------------------------------- item 1: the layers in 16 bits
+def _layer(name, c):
+    import hypgeo.nn as hnn
+
+    return {
+        "PoincareTransformer": lambda: hnn.PoincareTransformer(16, 2, 4, c=c),
+        "HyperbolicAttention": lambda: hnn.HyperbolicAttention(16, 4, c),
+        "PoincareMultiheadAttention": lambda: hnn.PoincareMultiheadAttention(16, 4, c=c),
+        "PoincareTransformer-batch-midpoint": lambda: hnn.PoincareTransformer(
+            16, 2, 4, c=c, norm="batch", residual="midpoint"
+        ),
+    }[name]()
+
+
+@pytest.mark.parametrize("dtype", [F16, BF16])
+@pytest.mark.parametrize(
+    "name, c, scale",
+    [
+        ("PoincareTransformer", 1e-3, 30.0),
+        ("HyperbolicAttention", 1e-3, 30.0),
+        ("PoincareMultiheadAttention", 1e-3, 30.0),
+        ("PoincareTransformer-batch-midpoint", 1.0, 1.0),
+    ],
+)
+def test_layers_forward_and_backward_are_finite_in_16_bits(name, c, scale, dtype):
+    """The issue's layer cases (weights x30 at c = 1e-3; batch norm with midpoint residuals at c = 1), three
+    seeds: output, input and weight gradients finite, as in float32. Old code: NaN gradients in float16
+    (SoftmaxBackward0 first: the float32 gradient of a tiny attention weight, cast to float16, overflowed)."""
+    for seed in range(3):
+        torch.manual_seed(seed)
+        layer = _layer(name, c).to(dtype)
+        with torch.no_grad():
+            for p in layer.parameters():
+                p.mul_(scale)
+        x = P.project(torch.randn(2, 9, 16, dtype=F64) * 0.3 / math.sqrt(c), c=c).to(dtype).requires_grad_(True)
+        out = layer(x)
+        out.sum().backward()
+        grads = [x.grad] + [p.grad for p in layer.parameters() if p.grad is not None]
+        assert finite(out, *grads), (name, seed)
