@@ -107,7 +107,8 @@ def _f16_ops(x, y, v, t, c):
 OP_NAMES = list(_f16_ops(None, None, None, None, None))
 
 
-@settings(max_examples=25, deadline=None)
+@pytest.mark.parametrize("half", [F16, BF16])
+@settings(max_examples=20, deadline=None)
 @given(
     r=st.floats(min_value=0.0, max_value=7.6),
     r2=st.floats(min_value=0.0, max_value=7.6),
@@ -119,30 +120,33 @@ OP_NAMES = list(_f16_ops(None, None, None, None, None))
     aligned=st.booleans(),
 )
 @example(r=1.1, r2=7.6, log_c=-6.0, d=4096, length=20.0, t=0.5, seed=0, aligned=True)
-def test_float16_ops_forward_and_backward_are_finite(r, r2, log_c, d, length, t, seed, aligned):
+def test_16_bit_ops_forward_and_backward_are_finite(half, r, r2, log_c, d, length, t, seed, aligned):
     """float16 points at rescaled radii 0-7.6 (the float16 boundary radius is 7.62), curvatures 1e-6 to 1e3, D up
     to 4096, tangent steps of rescaled length up to 20, upstream gradients of order 3 (with ``aligned``: points
     in the positive orthant and gradients of one sign, so the row dots add up): every op's value and input
-    gradients are finite wherever the float32 evaluation of the same float16 inputs is."""
+    gradients are finite wherever the float32 evaluation of the same float16 inputs is. bfloat16 the same, radii
+    capped at its boundary radius 5.54."""
     c = 10.0**log_c
-    x, g = _ball(2, d, [r, r2], c, seed, F16, aligned)
-    y, _ = _ball(2, d, [r2, r], c, seed + 1, F16, aligned)
+    top = max_radius(1.0, half)
+    r, r2 = min(r, top), min(r2, top)
+    x, g = _ball(2, d, [r, r2], c, seed, half, aligned)
+    y, _ = _ball(2, d, [r2, r], c, seed + 1, half, aligned)
     lam = P.conformal_factor(x.to(F64), c=c, keepdim=True)
     u = torch.randn(2, d, generator=g, dtype=F64)
-    v = (u / u.norm(dim=-1, keepdim=True) * length / (math.sqrt(c) * lam)).to(F16)
+    v = (u / u.norm(dim=-1, keepdim=True) * length / (math.sqrt(c) * lam)).to(half)
     grad_out = None
     for name in OP_NAMES:
         results = {}
-        for dtype in (F32, F16):
+        for dtype in (F32, half):
             xs, ys, vs = (a.to(dtype).requires_grad_(True) for a in (x, y, v))
             out = _f16_ops(xs, ys, vs, t, c)[name]()
             if grad_out is None or grad_out.shape != out.shape:
                 z = torch.randn(out.shape, generator=torch.Generator().manual_seed(seed))
-                grad_out = (3 * (1 + 0.1 * z if aligned else z)).to(F16)
+                grad_out = (3 * (1 + 0.1 * z if aligned else z)).to(half)
             grads = torch.autograd.grad(out, (xs, ys, vs), grad_out.to(dtype), allow_unused=True)
             results[dtype] = [out] + [q for q in grads if q is not None]
         if finite(*results[F32]):
-            assert finite(*results[F16]), (name, [bool(torch.isfinite(q).all()) for q in results[F16]])
+            assert finite(*results[half]), (name, [bool(torch.isfinite(q).all()) for q in results[half]])
 
 
 # --------------------------------------------------------------------------------- item 2: the boundary
