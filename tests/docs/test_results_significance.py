@@ -1,5 +1,7 @@
 """docs/results.md's tests of significance against what they are computed from: the "Significance" table is what
-benchmarks/significance.py prints from the page's own tables, its counts of p-values are that table's, and "The
+benchmarks/significance.py prints from the page's own ablation tables (while those tables hold no recorded number
+there is no such table); the 2026-12-12 tests, which went to docs/changelog.md with the unrecorded tables they
+were computed from, are still what the script prints from those tables, with their counts of p-values; and "The
 hyperbolic branch" quotes the committed study (docs/runs/hyperbolic-branch: results.md's rows and Welch tests,
 summary.json's per-seed values)."""
 
@@ -11,6 +13,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "results.md"
 STUDY = ROOT / "docs" / "runs" / "hyperbolic-branch"
+CHANGELOG = ROOT / "docs" / "changelog.md"
+HISTORY = "### The ablation study of 2026-12-12 (runs not recorded)"
 
 _spec = importlib.util.spec_from_file_location("significance_for_results", ROOT / "benchmarks" / "significance.py")
 significance = importlib.util.module_from_spec(_spec)
@@ -29,19 +33,50 @@ def section(title: str) -> str:
 
 
 def test_the_significance_table_is_what_the_script_prints(capsys):
+    """With recorded rows the page's table is the script's output; without any (docs/runs/ablation holds no
+    record yet, so every cell of the ablation tables reads "not recorded") the page has no table and says why."""
+    rows = significance.read_rows(DOC)
     significance.main(["--doc", str(DOC)])
     printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
-    table = [ln for ln in section("Significance").splitlines() if ln.startswith("|")]
-    assert table == printed
+    text = section("Significance")
+    table = [ln for ln in text.splitlines() if ln.startswith("|")]
+    if rows:
+        assert table == printed
+    else:
+        assert table == [], "a Significance table with no recorded row of the ablation tables to compute it from"
+        assert len(printed) == 2 + len(significance.PAIRS)
+        assert all(" | not in " in ln for ln in printed[2:])  # the script finds nothing to test either
+        assert "The tables hold no recorded number yet, so there is nothing to test here" in " ".join(text.split())
+        assert not re.search(r"\bp [=<] \d", text)
 
 
-def test_the_counts_of_p_values_are_the_tables():
-    rows = significance.read_rows(DOC)
+def history(tmp_path) -> Path:
+    """The changelog's subsection of the 2026-12-12 study, alone in a file (the script reads a whole page)."""
+    text = CHANGELOG.read_text()
+    start = text.index(f"\n{HISTORY}\n")
+    end = text.find("\n### ", start + 1)
+    path = tmp_path / "ablation-2026-12-12.md"
+    path.write_text(text[start:end if end >= 0 else None])
+    return path
+
+
+def test_the_2026_12_12_significance_table_is_what_the_script_prints_from_its_tables(tmp_path, capsys):
+    page = history(tmp_path)
+    significance.main(["--doc", str(page)])
+    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    text = page.read_text().split("\n#### Significance\n", 1)[1].split("\n#### ", 1)[0]
+    assert [ln for ln in text.splitlines() if ln.startswith("|")] == printed
+    assert not any(" | not in " in ln for ln in printed)
+
+
+def test_the_2026_12_12_counts_of_p_values_are_its_tables(tmp_path):
+    page = history(tmp_path)
+    rows = significance.read_rows(page)
     ps = {label: significance.welch(rows[a], rows[b])[2] for a, b, label in significance.PAIRS}
     below = sorted(label for label, p in ps.items() if p < 0.05)
     assert below == ["Sph. -> Sph. + BEV", "base -> + fusion block", "base -> + graph attention"]
     assert [label for label, p in ps.items() if p < 0.05 / len(ps)] == ["Sph. -> Sph. + BEV"]
-    doc = prose()
+    doc = " ".join(page.read_text().split())
     assert "Three of the twelve p-values are below 0.05" in doc and len(ps) == 12
     for label in below:
         assert f"{label} ({ps[label]:.3f})" in doc, label
