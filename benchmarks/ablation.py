@@ -69,8 +69,8 @@ Usage::
                                   [--record docs/runs/ablation] [--docs docs/results.md] [--report-only]
                                   [--dry-run]
 
-The committed study (all three tables, 3 seeds, 8 epochs, about 3.3 hours on 2 CPU cores; the same command
-continues it)::
+The committed study (all three tables, 3 seeds, 8 epochs, 45 trainings; the same command continues it, on any
+machine, from the records committed so far)::
 
     python benchmarks/ablation.py --record docs/runs/ablation --docs docs/results.md
 """
@@ -97,9 +97,9 @@ from doc_markers import write_between_markers  # noqa: E402  (the tables written
 
 #: the training preset every run starts from (its model preset is ``tiny``)
 TRAIN_PRESET = "tiny"
-#: epochs per run unless ``--epochs`` is given: on the 8-training-run default city the whole study (15 distinct
-#: networks x 3 seeds, 45 runs) took 11,835 s of run time on the 2-core machine, about 3.3 hours, two runs at a time
-#: (docs/results.md, "Cost"; table5's BEV networks are the dearest); the models are still improving at epoch 8
+#: epochs per run unless ``--epochs`` is given: the whole study is 15 distinct networks x 3 seeds, 45 runs (its
+#: unrecorded run of 2026-12-12 took 11,835 s on a 2-core machine, two runs at a time: docs/changelog.md,
+#: 2026-12-12; table5's BEV networks are the dearest); the models were still improving at epoch 8
 DEFAULT_EPOCHS = 8
 DEFAULT_SEEDS = 3
 #: what the committed tables were trained with and the tiny presets have since changed: float32 (the preset now
