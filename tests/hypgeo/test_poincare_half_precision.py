@@ -101,6 +101,17 @@ def _f16_ops(x, y, v, t, c):
         "dist0": lambda: P.dist0(x, c=c),
         "project": lambda: P.project(v, c=c),
         "geodesic": lambda: P.geodesic(t, x, y, c=c),
+        "gyration": lambda: P.gyration(x, y, v, c=c),
+        "parallel_transport": lambda: P.parallel_transport(x, y, v, c=c),
+        "transp0": lambda: P.transp0(x, v, c=c),
+        "weighted_midpoint": lambda: P.weighted_midpoint(torch.stack([x, y], -2), c=c),
+        "attention_midpoint": lambda: P.attention_midpoint(torch.stack([x, y], -2), torch.full((2, 3, 2), 0.5, dtype=x.dtype), c=c),
+        "dist2plane": lambda: P.dist2plane(x, y, v, c=c),
+        "mobius_pointwise_mul": lambda: P.mobius_pointwise_mul(v, x, c=c),
+        "cdist": lambda: P.cdist(x, y, c=c),
+        "inner": lambda: P.inner(x, v, c=c),
+        "norm": lambda: P.norm(x, v, c=c),
+        "conformal_factor": lambda: P.conformal_factor(x, c=c),
     }
 
 
@@ -124,8 +135,9 @@ def test_16_bit_ops_forward_and_backward_are_finite(half, r, r2, log_c, d, lengt
     """float16 points at rescaled radii 0-7.6 (the float16 boundary radius is 7.62), curvatures 1e-6 to 1e3, D up
     to 4096, tangent steps of rescaled length up to 20, upstream gradients of order 3 (with ``aligned``: points
     in the positive orthant and gradients of one sign, so the row dots add up): every op's value and input
-    gradients are finite wherever the float32 evaluation of the same float16 inputs is. bfloat16 the same, radii
-    capped at its boundary radius 5.54."""
+    gradients are finite wherever the float32 evaluation of the same rounded inputs is and the exact (float64)
+    values fit the 16-bit range (``dist2plane``'s gradient for a tiny normal is 1e5, ``inner`` reaches
+    ``lambda^2 = 1.7e7``: honestly Inf in float16). bfloat16 the same, radii capped at its boundary radius 5.54."""
     c = 10.0**log_c
     top = max_radius(1.0, half)
     r, r2 = min(r, top), min(r2, top)
@@ -137,7 +149,7 @@ def test_16_bit_ops_forward_and_backward_are_finite(half, r, r2, log_c, d, lengt
     grad_out = None
     for name in OP_NAMES:
         results = {}
-        for dtype in (F32, half):
+        for dtype in (F64, F32, half):
             xs, ys, vs = (a.to(dtype).requires_grad_(True) for a in (x, y, v))
             out = _f16_ops(xs, ys, vs, t, c)[name]()
             if grad_out is None or grad_out.shape != out.shape:
@@ -145,7 +157,8 @@ def test_16_bit_ops_forward_and_backward_are_finite(half, r, r2, log_c, d, lengt
                 grad_out = (3 * (1 + 0.1 * z if aligned else z)).to(half)
             grads = torch.autograd.grad(out, (xs, ys, vs), grad_out.to(dtype), allow_unused=True)
             results[dtype] = [out] + [q for q in grads if q is not None]
-        if finite(*results[F32]):
+        fits = all(float(q.abs().max()) <= torch.finfo(half).max / 2 for q in results[F64] if q.numel())
+        if finite(*results[F32]) and fits:
             assert finite(*results[half]), (name, [bool(torch.isfinite(q).all()) for q in results[half]])
 
 
