@@ -108,6 +108,7 @@ def _f16_ops(x, y, v, t, c):
         "attention_midpoint": lambda: P.attention_midpoint(torch.stack([x, y], -2), torch.full((2, 3, 2), 0.5, dtype=x.dtype), c=c),
         "dist2plane": lambda: P.dist2plane(x, y, v, c=c),
         "mobius_pointwise_mul": lambda: P.mobius_pointwise_mul(v, x, c=c),
+        "mobius_matvec": lambda: P.mobius_matvec(torch.stack([y[0], -y[0], v[1]]) * 30, x, c=c),
         "cdist": lambda: P.cdist(x, y, c=c),
         "inner": lambda: P.inner(x, v, c=c),
         "norm": lambda: P.norm(x, v, c=c),
