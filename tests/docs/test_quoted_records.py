@@ -123,3 +123,10 @@ def test_results_md_3d_branch_section_is_its_records():
             f"{mf['mean']['t_mean']:.2f} / {mf['mean']['t_median']:.2f} m") in doc
     base = mf["baseline"]
     assert f"{base['t_mean']:.2f} m / {base['r_mean']:.2f} deg" in doc
+    long = "point-branch/3d-fps-r816tr-e24"
+    ll, ml = train_l1(long, "3d"), metrics(long)["mean"]
+    rows = [r for r in csv.DictReader((runs / long / "epochs.csv").open()) if r["val/t_mean"]]
+    assert f"{ll[0]} -> {ll[-1]} in training" in doc
+    assert (f"validation {float(rows[0]['val/t_mean']):.1f} m at epoch {int(float(rows[0]['epoch']))} and "
+            f"{float(rows[-1]['val/t_mean']):.1f} m at epoch {int(float(rows[-1]['epoch']))}") in doc
+    assert f"test {ml['t_mean']:.2f} / {ml['t_median']:.2f} m, {100 * ml['t_mean'] / base['t_mean']:.0f} %" in doc
