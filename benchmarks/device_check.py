@@ -73,6 +73,7 @@ TEST_TARGETS = (
 #: test modules that ask whether CUDA is present but run nothing on the GPU, and why they are left out
 TESTS_LEFT_OUT = {
     "tests/hypliloc/test_bench.py": "drops its CPU-only '--device cuda is an error' case on CUDA; no GPU work",
+    "tests/hypliloc/test_evaluate.py": "drops its CPU-only '--device cuda is an error' case on CUDA; no GPU work",
 }
 #: the CPU run (--allow-cpu) takes only the CUDA tests of one module: collected, then skipped
 CPU_TESTS = ("tests/hypgeo/nn/test_devices.py", "-k", "cuda or mixing")

@@ -134,10 +134,13 @@ def check_centroids(config: TrainConfig) -> None:
 
     Raises:
         ValueError: the model (``config.model`` with ``config.model_overrides``) has a 3D branch with
-            ``sampling="prefix"`` and ``config.augment`` is on; or the model configuration is invalid.
+            ``sampling="prefix"`` and ``config.augment`` is on; or its overrides are invalid. A preset that is not
+            in ``MODEL_PRESETS`` is left to the code that builds the model.
     """
-    from hypliloc.model import get_config
+    from hypliloc.model import MODEL_PRESETS, get_config
 
+    if config.model not in MODEL_PRESETS:
+        return  # not a network this function knows how to read (building it names the preset)
     model = get_config(config.model, **config.model_overrides)
     if config.augment and model.use_3d and model.sampling == "prefix":
         raise ValueError(
