@@ -31,6 +31,7 @@ def _fake_demo(root: Path) -> Path:
     (out / "train" / "run.json").write_text(json.dumps(run))
     (out / "train" / "epochs.csv").write_text("epoch,train/loss\n1,0.5\n")
     (out / "train" / "config.toml").write_text(f'data = "{root}/data/sim/hypliloc_cache/sim-x"\n')
+    (out / "trajectory.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
     return out
 
 
@@ -47,7 +48,8 @@ def test_demo_record_has_no_absolute_path_and_sums_the_seconds(tmp_path):
                                 env={"ATEN_CPU_CAPABILITY": "avx2"})
     assert sorted(p.name for p in dest.iterdir()) == sorted([*DEMO_FILES, "record.json"])
     for path in dest.iterdir():
-        assert str(tmp_path) not in path.read_text(), path.name
+        assert str(tmp_path).encode() not in path.read_bytes(), path.name
+    assert (dest / "trajectory.png").read_bytes() == (out / "trajectory.png").read_bytes()
     assert json.loads((dest / "metrics.json").read_text())["checkpoint"] == "runs/demo/train/best.pt"
     assert json.loads((dest / "metrics.json").read_text())["cache"] == ".../hypliloc_cache/sim-x"
     assert (dest / "config.toml").read_text() == 'data = "data/sim/hypliloc_cache/sim-x"\n'
@@ -101,8 +103,9 @@ def test_committed_demo_records_are_complete(record):
     assert {"3d", "sph", "fused"} <= summary["heads"].keys()
     assert summary["seconds"]["wall"]["total"] > 0
     for path in record.iterdir():
-        text = path.read_text()
-        assert "/tmp/" not in text and "/root/" not in text and "/home/" not in text and "/work/" not in text
+        data = path.read_bytes()
+        assert not any(p in data for p in (b"/tmp/", b"/root/", b"/home/", b"/work/")), path.name
+    assert (record / "trajectory.png").read_bytes().startswith(b"\x89PNG")
 
 
 @pytest.mark.parametrize("record", RECORDS, ids=[p.name for p in RECORDS])

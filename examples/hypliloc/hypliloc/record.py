@@ -9,10 +9,11 @@ A record is a directory (under ``docs/runs/<study>/<run>/`` of the repository) h
     config.toml    the training configuration as resolved, a file for ``hypliloc train --config``
     timings.json   the demo's seconds per step, and the wall seconds of the install and of ``make demo``
                    when a fresh-clone script measured them (benchmarks/fresh_demo.sh)
+    trajectory.png the test runs' map view (hypliloc.plots): ground truth and predictions
     record.json    the summary the docs quote: the machine, the seconds, the test errors of every head and
                    of the baselines
 
-Never a checkpoint. Paths inside the copied files are made relative to the run's root (the clone the run was made
+Never a checkpoint. Paths inside the copied text files are made relative to the run's root (the clone the run was made
 in), so no record names a directory of the machine it ran on: an absolute path outside that root keeps only its
 last two parts, behind ``.../``.
 """
@@ -33,6 +34,7 @@ DEMO_FILES = {
     "epochs.csv": "train/epochs.csv",
     "config.toml": "train/config.toml",
     "timings.json": "timings.json",
+    "trajectory.png": "trajectory.png",
 }
 
 
@@ -74,6 +76,9 @@ def _copy_record(files: dict, out: Path, dest: Path, root: Path, what: str = "ru
         raise FileNotFoundError(f"not a finished {what}: missing {', '.join(missing)}")
     dest.mkdir(parents=True, exist_ok=True)
     for name, src in files.items():
+        if name.endswith(".png"):  # a figure: copied as it is
+            (dest / name).write_bytes((out / src).read_bytes())
+            continue
         text = (out / src).read_text()
         if name.endswith(".json"):
             text = json.dumps(relative_paths(json.loads(text), root), indent=2) + "\n"
