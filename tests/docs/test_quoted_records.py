@@ -130,3 +130,14 @@ def test_results_md_3d_branch_section_is_its_records():
     assert (f"validation {float(rows[0]['val/t_mean']):.1f} m at epoch {int(float(rows[0]['epoch']))} and "
             f"{float(rows[-1]['val/t_mean']):.1f} m at epoch {int(float(rows[-1]['epoch']))}") in doc
     assert f"test {ml['t_mean']:.2f} / {ml['t_median']:.2f} m, {100 * ml['t_mean'] / base['t_mean']:.0f} %" in doc
+
+
+def test_hypliloc_md_gives_the_demo_records_heads():
+    """docs/hypliloc.md ("The demo") gives both demo records' 3D and projection heads, in the records' order."""
+    import json
+
+    doc = " ".join((ROOT / "docs" / "hypliloc.md").read_text().split())
+    heads = [json.loads((ROOT / "docs" / "runs" / "demo" / label / "record.json").read_text())["heads"]
+             for label in ("amd-epyc-avx512bf16", "amd-epyc-avx2-forced")]
+    assert (f"their 3D heads are at {heads[0]['3d']['t_mean']:.1f} and {heads[1]['3d']['t_mean']:.1f} m, the "
+            f"projection heads at {heads[0]['sph']['t_mean']:.1f} and {heads[1]['sph']['t_mean']:.1f} m") in doc
