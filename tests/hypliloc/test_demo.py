@@ -34,3 +34,29 @@ def test_demo_pipeline_and_rerun(tmp_path, capsys):
     with pytest.raises(ValueError, match="another configuration"):
         run_demo(str(out), str(data), workers=1, progress=False, sim_config=SimConfig.tiny(),
                  overrides={**FAST, "lr": 0.5})
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--epochs", "0"], "--epochs must be a positive integer, got 0"),
+    (["--workers", "-1"], "--workers must be a positive integer, got -1"),
+])
+def test_a_bad_demo_flag_is_one_error_line(argv, needle, capsys):
+    from hypliloc.demo import main
+
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_a_demo_data_path_that_is_a_file_is_one_error_line(tmp_path, capsys):
+    from hypliloc.demo import main
+
+    data = tmp_path / "a-file"
+    data.write_text("")
+    assert main(["--data", str(data), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()  # the step it was at, then the one error line
+    errors = [line for line in err if "error:" in line]
+    assert errors == [err[-1]] and err[-1].startswith("python -m hypliloc.demo: error: ") and str(data) in err[-1], err
+    assert "Traceback" not in "\n".join(err)

@@ -14,7 +14,8 @@ Steps, each reused when already done (so a second run only re-evaluates):
 
 then prints the model's mean errors beside the constant-mean-pose baseline's.
 
-``python -m hypliloc.demo [--out runs/demo] [--data data/sim] [--epochs N]``
+``python -m hypliloc.demo [--out runs/demo] [--data data/sim] [--epochs N] [--workers N] [--debug]``: a
+mistake (a bad value, a --data that is a file) is one ``error:`` line and exit status 2, Ctrl-C exit status 130.
 """
 
 from __future__ import annotations
@@ -109,9 +110,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", type=int, help="training epochs (default: the tiny preset's)")
     parser.add_argument("--workers", type=int, help="simulator processes (default: all cores)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--debug", action="store_true", help="let an error's traceback through")
     args = parser.parse_args(argv)
-    run_demo(args.out, args.data, epochs=args.epochs, workers=args.workers, progress=not args.no_progress)
-    return 0
+    for name in ("epochs", "workers"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            parser.error(f"--{name} must be a positive integer, got {getattr(args, name)}")
+    from hypliloc.cli import guarded
+
+    def run(a: argparse.Namespace) -> int:
+        run_demo(a.out, a.data, epochs=a.epochs, workers=a.workers, progress=not a.no_progress)
+        return 0
+
+    return guarded(parser.prog, run, args)
 
 
 if __name__ == "__main__":
