@@ -84,6 +84,5 @@ def check_cache_fits(cache_dir, model: str, overrides: dict, what: str = "the mo
             + (f" with {overrides}" if overrides else "")
             + "): the cache has "
             + "; ".join(problems)
-            + ". Preprocess for this model (hypliloc train --dataset makes a matching cache) or pick the model "
-            "preset the cache was made for"
+            + ". Preprocess for this model or pick the model preset the cache was made for"
         )
