@@ -6,8 +6,10 @@ Welch-Satterthwaite degrees of freedom ``nu = (s1^2/n1 + s2^2/n2)^2 / ((s1^2/n1)
 and the two-sided p-value ``P(|T_nu| >= |t|) = I_{nu/(nu+t^2)}(nu/2, 1/2)`` (regularised incomplete beta, from
 mpmath). With 3 seeds a row's spread is itself uncertain, so p-values near 0.05 are weak evidence either way.
 
-``python benchmarks/significance.py [--doc docs/results.md]`` prints one line per comparison (the pairs below,
-named by their variants) as a markdown table.
+``python benchmarks/significance.py [--doc docs/results.md] [--write]`` prints one line per comparison (the pairs
+below, named by their variants) as a markdown table; ``--write`` also puts it into the page between its
+``significance`` markers (``benchmarks/doc_markers.py``), so the table follows the ablation tables that
+``benchmarks/ablation.py --docs`` writes from their records.
 
 ``python benchmarks/significance.py --runs RESULTS_JSON --by KEY --metric NAME [NAME ...]`` tests per-seed values
 instead: ``RESULTS_JSON`` holds one record per run (a list, or an object whose ``"runs"`` is that list), the runs are
@@ -24,9 +26,18 @@ import json
 import math
 import re
 import statistics
+import sys
 from pathlib import Path
 
 import mpmath
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module doc_markers
+from doc_markers import write_between_markers  # noqa: E402  (the table written into the page)
+
+#: the marker pair of the page's table (``<!-- significance:begin -->`` ... ``<!-- significance:end -->``)
+MARKER = "significance"
+#: what stands between the markers while the page's tables hold no number
+NO_ROWS = "The tables hold no recorded number yet, so there is nothing to test here."
 
 #: (first variant, second variant, what the comparison is in the docs)
 PAIRS = [
@@ -103,7 +114,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--runs", help="a results.json of per-run records: test per-seed values instead of --doc")
     parser.add_argument("--by", help="with --runs: the record key that names a run's group")
     parser.add_argument("--metric", nargs="+", help="with --runs: the record keys to test")
+    parser.add_argument("--write", action="store_true",
+                        help=f"also write the table into --doc between its <!-- {MARKER}:begin/end --> markers "
+                             "(a sentence saying there is nothing to test while its tables hold no number)")
     args = parser.parse_args(argv)
+    if args.write and args.runs:
+        parser.error("--write writes the --doc comparisons; it does not go with --runs")
     if args.runs:
         if not args.by or not args.metric:
             parser.error("--runs needs --by and --metric")
@@ -114,15 +130,27 @@ def main(argv: list[str] | None = None) -> None:
                   f"| {name}: {b[0]:.2f} ± {b[1]:.2f} ({b[2]}) | {t:.2f} | {nu:.1f} | {p:.3f} |")
         return
     rows = read_rows(Path(args.doc))
-    print("| comparison | t mean (m) | t | df | two-sided p |")
-    print("|---|---|---:|---:|---:|")
+    table = doc_table(rows, args.doc)
+    print("\n".join(table))
+    if args.write:
+        try:
+            write_between_markers(Path(args.doc), MARKER, ("\n".join(table) if rows else NO_ROWS) + "\n")
+        except ValueError as e:  # the page lacks the marker pair
+            parser.error(str(e))
+
+
+def doc_table(rows: dict, doc: str) -> list[str]:
+    """The markdown lines of the comparisons of :data:`PAIRS` between ``rows`` (:func:`read_rows`); a pair with a
+    row missing reads ``not in DOC``."""
+    lines = ["| comparison | t mean (m) | t | df | two-sided p |", "|---|---|---:|---:|---:|"]
     for first, second, label in PAIRS:
         if first not in rows or second not in rows:
-            print(f"| {label} | not in {args.doc} | | | |")
+            lines.append(f"| {label} | not in {doc} | | | |")
             continue
         a, b = rows[first], rows[second]
         t, nu, p = welch(a, b)
-        print(f"| {label} | {a[0]:.1f} ± {a[1]:.1f} -> {b[0]:.1f} ± {b[1]:.1f} | {t:.2f} | {nu:.1f} | {p:.3f} |")
+        lines.append(f"| {label} | {a[0]:.1f} ± {a[1]:.1f} -> {b[0]:.1f} ± {b[1]:.1f} | {t:.2f} | {nu:.1f} | {p:.3f} |")
+    return lines
 
 
 if __name__ == "__main__":

@@ -137,3 +137,27 @@ def test_the_geodesic_and_removal_claims_are_the_studys():
     assert "In the published layout no form of the hyperbolic branch helps" in doc
     assert f"({rows['raw_learnable_c']['t mean (m)']} against {rows['paper']['t mean (m)']} m, p = " \
            f"{tests['raw_learnable_c', 't_mean'][2]}; r mean p = {tests['raw_learnable_c', 'r_mean'][2]})" in doc
+
+
+def test_write_puts_the_table_between_the_markers_or_the_sentence_when_no_row_has_a_number(tmp_path, capsys):
+    """``--write`` on the 2026-12-12 tables (rows with numbers) fills the marker block with the printed table; on a
+    page whose tables hold no number it writes the sentence instead; a page without the markers is refused."""
+    page = history(tmp_path)
+    page.write_text(page.read_text() + "\n<!-- significance:begin -->\nold\n<!-- significance:end -->\n")
+    significance.main(["--doc", str(page), "--write"])
+    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    block = page.read_text().split("<!-- significance:begin -->\n")[1].split("<!-- significance:end -->")[0]
+    assert block.splitlines() == printed and "old" not in block
+    empty = tmp_path / "empty.md"
+    empty.write_text("# nothing\n<!-- significance:begin -->\nold\n<!-- significance:end -->\n")
+    significance.main(["--doc", str(empty), "--write"])
+    assert significance.NO_ROWS + "\n<!-- significance:end -->" in empty.read_text()
+    bare = tmp_path / "bare.md"
+    bare.write_text("# no markers\n")
+    try:
+        significance.main(["--doc", str(bare), "--write"])
+    except SystemExit as e:
+        assert e.code == 2 and "significance:begin" in capsys.readouterr().err
+    else:
+        raise AssertionError("a page without the markers was written")
+    assert bare.read_text() == "# no markers\n"
