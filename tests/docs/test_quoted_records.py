@@ -141,3 +141,17 @@ def test_hypliloc_md_gives_the_demo_records_heads():
              for label in ("amd-epyc-avx512bf16", "amd-epyc-avx2-forced")]
     assert (f"their 3D heads are at {heads[0]['3d']['t_mean']:.1f} and {heads[1]['3d']['t_mean']:.1f} m, the "
             f"projection heads at {heads[0]['sph']['t_mean']:.1f} and {heads[1]['sph']['t_mean']:.1f} m") in doc
+
+
+def test_results_md_gives_the_hyperbolic_branch_wall_times_of_its_study():
+    import json
+
+    doc = " ".join((ROOT / "docs" / "results.md").read_text().split())
+    study = json.loads((ROOT / "docs" / "runs" / "hyperbolic-branch" / "summary.json").read_text())
+
+    def span(form):
+        walls = sorted(seed["wall_s"] for seed in study[form]["seeds"].values())
+        return f"{walls[0]:.0f}-{walls[-1]:.0f} s"
+
+    assert (f"took longest, {span('geodesic')} each against {span('none')} for `none`" in doc
+            and f"`paper`'s {span('paper')} shows" in doc)
