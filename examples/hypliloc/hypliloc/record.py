@@ -87,15 +87,16 @@ def _copy_record(files: dict, out: Path, dest: Path, root: Path, what: str = "ru
         (dest / name).write_text(text)
 
 
-def write_run_record(run_out, dest, *, root) -> None:
+def write_run_record(run_out, dest, *, root, metrics: str = "metrics.json") -> None:
     """Copy the record of a trained and evaluated run into ``dest``: :data:`RUN_FILES` from ``run_out`` (which
-    holds metrics.json and train/), paths made relative to ``root``; for a study's probes
-    (``benchmarks/cache_variant.py --record``).
+    holds train/ and the evaluation at ``metrics``: ``metrics.json`` for ``benchmarks/cache_variant.py --record``,
+    ``eval/metrics.json`` in a study's run directory), paths made relative to ``root``.
 
     Raises:
         FileNotFoundError: a file of :data:`RUN_FILES` is missing from ``run_out`` (named).
     """
-    _copy_record(RUN_FILES, Path(run_out), Path(dest), Path(root).resolve())
+    files = {**RUN_FILES, "metrics.json": metrics}
+    _copy_record(files, Path(run_out), Path(dest), Path(root).resolve())
 
 
 def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: dict | None = None) -> dict:

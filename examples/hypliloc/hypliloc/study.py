@@ -72,6 +72,15 @@ def _differences(saved: dict, wanted: dict, ignore: Iterable[str] = ()) -> list[
     return sorted(k for k in set(saved) | set(wanted) if k not in skip and saved.get(k) != wanted.get(k))
 
 
+def _refuse_other_config(saved: dict, wanted: dict, what: str, kept: str, fix: str) -> None:
+    """Raise ``ValueError("WHAT fields [...]: KEPT {...}, wanted {...}); FIX")`` when ``saved`` and ``wanted`` differ
+    in any field but the device; ``what`` opens the message and its parenthesis."""
+    differ = _differences(saved, wanted, ignore=("device",))
+    if differ:
+        raise ValueError(f"{what} fields {differ}: {kept} { {k: saved.get(k) for k in differ} }, wanted "
+                         f"{ {k: wanted.get(k) for k in differ} }); {fix}")
+
+
 def training_progress(train_dir: Path, config: TrainConfig) -> str:
     """``"done"`` (``train_dir/last.pt`` has ``config.epochs`` epochs), ``"partial"`` (fewer: resume it) or
     ``"fresh"`` (no ``last.pt``).
@@ -112,14 +121,8 @@ def run_state(directory: Path, config: TrainConfig) -> str:
         saved_path = directory / name
         if not saved_path.is_file():
             continue
-        saved = json.loads(saved_path.read_text())
-        differ = _differences(saved, wanted, ignore=("device",))
-        if differ:
-            raise ValueError(
-                f"{directory} holds a run with another configuration ({name} fields {differ}: saved "
-                f"{ {k: saved.get(k) for k in differ} }, wanted { {k: wanted.get(k) for k in differ} }); "
-                "remove it or choose another --out"
-            )
+        _refuse_other_config(json.loads(saved_path.read_text()), wanted, f"{directory} holds a run with another "
+                             f"configuration ({name}", "saved", "remove it or choose another --out")
     if (directory / "eval" / "metrics.json").is_file():
         return "done"
     return "partial" if (directory / "train" / "last.pt").is_file() else "fresh"
@@ -267,7 +270,7 @@ def record_state(directory: Path, config: TrainConfig) -> str:
             recorded and the wanted values), or it is incomplete (the missing files named).
     """
     from hypliloc.record import RUN_FILES
-    
+
     directory = Path(directory)
     if not directory.is_dir() or not any(directory.iterdir()):
         return "fresh"
@@ -288,14 +291,8 @@ def record_state(directory: Path, config: TrainConfig) -> str:
     for name, saved, wanted in checks:
         if not isinstance(saved, dict):
             raise ValueError(f"{directory}: the record has no {name}; remove it and run again")
-        saved = _jsonable(saved)
-        differ = _differences(saved, wanted, ignore=("device",))
-        if differ:
-            raise ValueError(
-                f"{directory} is a record of another configuration ({name} fields {differ}: recorded "
-                f"{ {k: saved.get(k) for k in differ} }, wanted { {k: wanted.get(k) for k in differ} }); remove it "
-                "or choose another --record"
-            )
+        _refuse_other_config(_jsonable(saved), wanted, f"{directory} is a record of another configuration ({name}",
+                             "recorded", "remove it or choose another --record")
     return "done"
 
 
@@ -308,26 +305,16 @@ def write_record(directory: Path, dest: Path, root: Path, timing: dict | None = 
         FileNotFoundError: the run is not finished (the missing files named).
         FileExistsError: ``dest`` holds files already.
     """
-    from hypliloc.record import RUN_FILES, write_run_record
+    from hypliloc.record import write_run_record
 
     directory, dest = Path(directory), Path(dest)
     if dest.is_dir() and any(dest.iterdir()):
         raise FileExistsError(f"{dest} holds files already; not overwritten")
     dest.parent.mkdir(parents=True, exist_ok=True)
-    # the run directory keeps its metrics in eval/: a view of it in the layout write_run_record reads
-    sources = {name: directory / ("eval/metrics.json" if name == "metrics.json" else src)
-               for name, src in RUN_FILES.items()}
-    missing = [str(p) for p in sources.values() if not p.is_file()]
-    if missing:
-        raise FileNotFoundError(f"not a finished run: missing {', '.join(missing)}")
     staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent))
     try:
-        view = staging / "run"
-        for name, src in RUN_FILES.items():
-            (view / src).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(sources[name], view / src)
         staged = staging / "record"
-        write_run_record(view, staged, root=root)
+        write_run_record(directory, staged, root=root, metrics="eval/metrics.json")
         if timing is not None:
             (staged / TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n")
         if dest.is_dir():
