@@ -8,9 +8,9 @@ run's ``log.jsonl`` holds the per-head validation errors of every epoch (the lea
 by a spec ``MODEL:EPOCHS`` with ``MODEL`` one of
 
 - ``paper``: the paper's architecture as the ``paper`` model preset has it (4096 points, 32 x 720 range image,
-  ResNet34, width 512, ``fusion_layout="paper"``, 35.5 M parameters);
-- ``paper-published``: the same with ``fusion_layout="published"`` (the published code's layout, 30.0 M), the
-  flag docs/hypliloc.md names against the fused head's rotation stall of the paper layout;
+  ResNet34, width 512, with the printed ``fusion_layout="paper"``, 35.5 M parameters);
+- ``paper-published``: the same with ``fusion_layout="published"`` (the published code's layout, 30.0 M: the
+  preset's own, chosen against the fused head's rotation stall of the paper layout, docs/hypliloc.md);
 - ``tiny``: the demo's model.
 
 The default specs ``paper:4 tiny:4 paper:1 tiny:11`` give the two comparisons: ``paper:4`` against ``tiny:4``
@@ -49,7 +49,7 @@ from hypliloc.study import TIMING_FILE, record_state, run_state, stamped, timed_
 
 #: ``MODEL`` of a spec -> (model preset, ModelConfig overrides)
 MODELS = {
-    "paper": ("paper", {}),
+    "paper": ("paper", {"fusion_layout": "paper"}),
     "paper-published": ("paper", {"fusion_layout": "published"}),
     "tiny": ("tiny", None),  # None: the tiny training preset's own model overrides
 }

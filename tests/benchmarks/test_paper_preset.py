@@ -37,7 +37,7 @@ def test_the_paper_runs_use_the_paper_network_with_the_demos_recipe(module):
 
     tiny = get_preset("tiny")
     paper = module.run_config("paper", 4)
-    assert (paper.model, paper.model_overrides, paper.epochs, paper.eval_every) == ("paper", {}, 4, 1)
+    assert (paper.model, paper.model_overrides, paper.epochs, paper.eval_every) == ("paper", {"fusion_layout": "paper"}, 4, 1)
     # everything else is the demo's recipe
     for field in ("batch_size", "lr", "schedule", "amp", "processes", "sq_init", "weight_decay", "preprocess"):
         assert getattr(paper, field) == getattr(tiny, field), field

@@ -48,12 +48,14 @@ def test_paper_preset_shapes():
 
 
 def test_paper_preset_parameter_count():
-    """The published code's layout has about 30 M parameters used in forward; the paper's adds one modal stage."""
-    published = build_model("paper", fusion_layout="published")
+    """The preset takes the published code's layout, about 30 M parameters used in forward; the paper's printed
+    layout adds one modal stage."""
+    published = build_model("paper")
+    assert published.config.fusion_layout == "published"
     assert abs(count(published) - 30.0e6) < 0.02 * 30.0e6
     cfg = published.config
     extra_stage = count(PointInteraction(cfg)) + count(GridInteraction(cfg.feature_dim))
-    assert count(build_model("paper")) == count(published) + extra_stage
+    assert count(build_model("paper", fusion_layout="paper")) == count(published) + extra_stage
     assert abs(count(published.backbones["sph"]) - 21.28e6) < 0.01e6  # ResNet34 trunk, 1-channel conv1
     assert abs(count(published.backbones["3d"]) - 1.7e6) < 0.1e6
 

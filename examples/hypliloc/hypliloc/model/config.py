@@ -295,7 +295,12 @@ class ModelConfig:
 
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
-    "paper": ModelConfig(),
+    # The published fusion layout (the printed one is fusion_layout="paper"): with the paper layout the fused head
+    # pools l2-normalised nodes, and on the simulated city its rotation error stayed at the constant pose's in every
+    # run (1 and 4 epochs at lr 1e-3, 1 epoch at 3e-4 and at 1e-4: docs/runs/paper-preset, docs/runs/paper-lr),
+    # while the published layout's fused head learned (75.1 m after 4 epochs at 1e-3, 27.5 m after 5 at 1e-4:
+    # docs/runs/paper-preset, docs/runs/paper-long). Everything else is ModelConfig's defaults (the paper's).
+    "paper": ModelConfig(fusion_layout="published"),
     # CPU-sized: about 0.93 M parameters; 1024 points, a 32 x 360 image (12 nodes), a ResNet18 of width 16.
     # The published fusion layout: with the paper layout the last merge l2-normalises, so the fused head pools unit
     # vectors (about 1/sqrt(C) per channel, ~20x less spread over scans than a branch head's input) and on the
