@@ -9,8 +9,9 @@ One default everywhere: ``DEFAULT_PRESET`` (``tiny``, the recipe that trains on 
 ``tiny`` model's input, so the two commands without a preset fit together), ``hypliloc bench`` (the ``tiny`` model)
 and the demo. ``TrainConfig()`` is that preset: its field defaults are the ``tiny`` recipe, and ``PRESETS["paper"]``
 writes the paper's out field by field. The model is another matter: ``hypliloc.model.ModelConfig()`` is the paper's
-network (``MODEL_PRESETS["paper"]``), the reference its field comments and the ablation rows are stated against;
-``TrainConfig().model`` names the ``tiny`` one.
+network as printed, the reference its field comments and the ablation rows are stated against;
+``MODEL_PRESETS["paper"]`` is that network in the published code's fusion layout (the printed layout's fused head
+did not learn, docs/hypliloc.md), and ``TrainConfig().model`` names the ``tiny`` one.
 
 Presets:
 
@@ -156,7 +157,7 @@ DEFAULT_PRESET = "tiny"
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(
-        model="paper",  # the paper's network (hypliloc.model.MODEL_PRESETS["paper"])
+        model="paper",  # the paper's network, published fusion layout (hypliloc.model.MODEL_PRESETS["paper"])
         preprocess={},  # the model's point count and image size, FPS as the published code (prepare_data)
         epochs=150,  # Sec. 4.1: 150 epochs
         batch_size=32,  # Sec. 4.1: batch 32
