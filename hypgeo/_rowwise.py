@@ -7,8 +7,11 @@ Most ops of the ball have the shape
 
 where the ``X_k: (..., D)`` are the inputs, the ``L_j`` fixed signed sums of them (``x``, ``y``, ``x + y``, ...),
 ``f`` float64 arithmetic on ``(..., 1)`` per-row scalars (the op's formula) and ``r_t`` the vectors the factors
-multiply; or a per-row result ``f(...)`` itself (distances). A :class:`RowOp` names these coefficients per op.
-The exponential map has one extra step, ``s = x + phi v`` with a per-row ``phi`` (:class:`ShiftedRowOp`).
+multiply; or a per-row result ``f(...)`` itself (distances). An op is declared once, as a :class:`RowOp`: its
+formula, inputs, named params, vectors, result and finishing rule, all by name; the engine reads the declaration
+(the formula gets its norms as a dict by vector name and its params as keywords, a call passes inputs and params
+by name) and derives the coefficient tables from it. The exponential map has one extra step, ``s = x + phi v``
+with a per-row ``phi`` (:class:`ShiftedRowOp`).
 
 Each op is available in two forms with the same maths:
 
@@ -28,14 +31,15 @@ With more than one intra-op thread, the fast form of an op on many rows runs blo
 (:func:`_row_blocks`), so that its per-row float64 ops are not ATen parallel regions; the results are those of the
 one-piece evaluation bit for bit.
 
-An op's ``finish(out, bigs, norms, params, dim)`` hook (identities set exactly, the result clamped inside the
-ball) runs on the fresh result in both forms (with ``norms=None`` in the reference form, where it must work out of
-place and without reading values); autograd differentiates the formula, not the hook.
+An op's finishing rule ``finish(out, xs, n, dim, *, <params>)`` (identities set exactly, the result clamped
+inside the ball) runs on the fresh result in both forms (with ``n=None`` in the reference form, where it must work
+out of place and without reading values); autograd differentiates the formula, not the rule.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from typing import Callable
 
 import torch
@@ -54,51 +58,146 @@ __all__ = [
 ]
 
 
+def _keywords(fn: Callable) -> tuple[str, ...]:
+    """The keyword-only parameters of ``fn``: the op parameters it reads (by name)."""
+    return tuple(
+        n for n, p in inspect.signature(fn).parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY
+    )
+
+
+def _check_params(name: str, what: str, fn: Callable | None, params: tuple[str, ...], exact: bool) -> tuple[str, ...]:
+    """The keyword-only parameters of ``fn`` (a formula or a finishing rule of the op ``name``), checked against
+    the op's declared ``params``: equal for a formula, a subset for a finishing rule."""
+    if fn is None:
+        return ()
+    kw = _keywords(fn)
+    if (set(kw) != set(params)) if exact else not set(kw) <= set(params):
+        raise ValueError(f"{name}: {what} {fn.__name__} takes the keywords {kw}, the op declares params {params}")
+    return kw
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class RowOp:
-    """The coefficient table of a row-wise op ``out = sum_t a_t L[result[t]]``, ``a = rowfn([|L_j|], *params)``.
+    """The declaration of a row-wise op ``out = sum_t a_t L[result[t]]``, ``a = formula(|L|, params)``: what the
+    engine reads, by name.
 
     Attributes:
-        rowfn: ``rowfn(norms, *params) -> list of float64 (..., 1) tensors``; ``norms`` in the order of
-            ``vectors``.
-        inputs: names of the ``(..., D)`` inputs, in call order.
+        name: the op's name (in error messages).
+        formula: ``formula(n, *, <params>)``: ``n`` maps each name of ``vectors`` to its float64 norm
+            ``(..., 1)``; the params come as keywords. Returns ``{vector name: factor}`` for the names of
+            ``result`` (float64 ``(..., 1)``), or, when ``result`` is None, the per-row result itself.
+        inputs: names of the ``(..., D)`` inputs, the keywords :func:`rowwise` takes them by.
+        params: names of the op's parameters (floats, dtypes, tensors; a tensor is differentiable), the
+            keywords :func:`rowwise` takes them by and ``formula`` receives.
         vectors: ``name -> {input name: coefficient in {-1, 1}}``: the vectors ``L_j`` whose float64 norms feed
-            ``rowfn``, in that order (e.g. ``{"x": {"x": 1}, "s": {"x": 1, "y": 1}}`` for ``s = x + y``).
-        result: names of the vectors the factors multiply, one per factor; ``None``: ``rowfn`` returns the per-row
-            result itself (one ``(..., 1)`` tensor).
+            ``formula`` (e.g. ``{"x": {"x": 1}, "s": {"x": 1, "y": 1}}`` for ``s = x + y``).
+        result: names of the vectors the factors multiply; ``None``: ``formula`` returns the per-row result.
+        finish: the finishing rule ``finish(out, xs, n, dim, *, <some params>) -> out``, or None: the op's last
+            step on the fresh result (identities set exactly, the result clamped inside the ball); ``xs`` maps
+            the input names to the inputs, ``n`` the vector names to their norms (None in the reference form,
+            where it must work out of place and without reading values). It runs outside autograd: the
+            backward is that of the formula.
     """
 
-    rowfn: Callable
+    name: str
+    formula: Callable
     inputs: tuple[str, ...]
+    params: tuple[str, ...]
     vectors: dict[str, dict[str, int]]
     result: tuple[str, ...] | None
+    finish: Callable | None = None
     #: ``combos[j][k]``: coefficient of input ``k`` in vector ``j`` (derived from ``vectors``).
     combos: tuple[tuple[int, ...], ...] = dataclasses.field(init=False)
     #: ``terms[t]``: index of the vector factor ``t`` multiplies (derived from ``result``).
     terms: tuple[int, ...] | None = dataclasses.field(init=False)
+    #: the params ``finish`` reads (its keyword-only parameters).
+    finish_params: tuple[str, ...] = dataclasses.field(init=False)
 
     def __post_init__(self) -> None:
         names = list(self.vectors)
-        for name, coefs in self.vectors.items():
+        for vname, coefs in self.vectors.items():
             if not coefs or set(coefs) - set(self.inputs) or set(coefs.values()) - {-1, 1}:
-                raise ValueError(f"RowOp: vector {name!r} = {coefs} must combine inputs {self.inputs} with +-1")
+                raise ValueError(f"{self.name}: vector {vname!r} = {coefs} must combine inputs {self.inputs} with +-1")
+        if self.result is not None and (set(self.result) - set(names) or len(set(self.result)) != len(self.result)):
+            raise ValueError(f"{self.name}: result {self.result} must name distinct vectors of {tuple(names)}")
+        _check_params(self.name, "formula", self.formula, self.params, exact=True)
         combos = tuple(tuple(self.vectors[n].get(i, 0) for i in self.inputs) for n in names)
         terms = None if self.result is None else tuple(names.index(r) for r in self.result)
         object.__setattr__(self, "combos", combos)
         object.__setattr__(self, "terms", terms)
+        object.__setattr__(self, "finish_params", _check_params(self.name, "finish", self.finish, self.params, False))
+
+    def factors(self, norms: list[Tensor], values: tuple) -> list[Tensor]:
+        """``formula`` on the norms (in the order of ``vectors``) and param values (in the order of ``params``):
+        the factors in the order of ``result`` (the per-row result alone when ``result`` is None)."""
+        out = self.formula(dict(zip(self.vectors, norms)), **dict(zip(self.params, values)))
+        return [out] if self.result is None else [out[r] for r in self.result]
+
+    def finished(self, out: Tensor, bigs: tuple, norms: list | None, values: tuple, dim: int) -> Tensor:
+        """``finish`` on the fresh result (``out`` unchanged without one), inputs and norms by name."""
+        if self.finish is None:
+            return out
+        p = dict(zip(self.params, values))
+        n = None if norms is None else dict(zip(self.vectors, norms))
+        return self.finish(out, dict(zip(self.inputs, bigs)), n, dim, **{k: p[k] for k in self.finish_params})
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ShiftedRowOp:
-    """``out = a_0 s + a_1 x`` with ``s = x + phi v``: the shape of the exponential map ``x (+) (phi v)``.
+    """The declaration of an op ``out = a_0 s + a_1 x`` with ``s = x + phi v``, the shape of the exponential map
+    ``x (+) (phi v)``; its inputs are ``x`` and ``v``, its vectors ``x``, ``v`` and ``s``.
 
     Attributes:
-        shift: ``shift([|x|, |v|], *params) -> phi`` (float64 ``(..., 1)``).
-        factors: ``factors([|x|, |v|, |s|], *params) -> [a_0, a_1]`` (float64 ``(..., 1)``).
+        name: the op's name (in error messages).
+        shift: ``shift(n, *, <params>) -> phi`` (float64 ``(..., 1)``), ``n`` holding the norms of ``x`` and ``v``.
+        factors: ``factors(n, *, <params>) -> {"s": a_0, "x": a_1}`` (float64 ``(..., 1)``), ``n`` holding the
+            norms of ``x``, ``v`` and ``s``.
+        params: names of the op's parameters, the keywords :func:`shifted_rowwise` takes and ``shift``,
+            ``factors`` receive.
+        finish: the finishing rule, as in :class:`RowOp` (``n`` holding the norms of ``x``, ``v``, ``s``).
     """
 
+    name: str
     shift: Callable
     factors: Callable
+    params: tuple[str, ...]
+    finish: Callable | None = None
+    inputs: tuple[str, ...] = dataclasses.field(init=False, default=("x", "v"))
+    finish_params: tuple[str, ...] = dataclasses.field(init=False)
+
+    def __post_init__(self) -> None:
+        _check_params(self.name, "shift", self.shift, self.params, exact=True)
+        _check_params(self.name, "factors", self.factors, self.params, exact=True)
+        object.__setattr__(self, "finish_params", _check_params(self.name, "finish", self.finish, self.params, False))
+
+    def phi(self, nx: Tensor, nv: Tensor, values: tuple) -> Tensor:
+        """``shift`` on the norms of ``x`` and ``v`` and the param values (in the order of ``params``)."""
+        return self.shift({"x": nx, "v": nv}, **dict(zip(self.params, values)))
+
+    def coefs(self, nx: Tensor, nv: Tensor, ns: Tensor, values: tuple) -> list[Tensor]:
+        """``[a_0, a_1]``: ``factors`` on the norms of ``x``, ``v``, ``s`` and the param values."""
+        out = self.factors({"x": nx, "v": nv, "s": ns}, **dict(zip(self.params, values)))
+        return [out["s"], out["x"]]
+
+    def finished(self, out: Tensor, bigs: tuple, norms: list | None, values: tuple, dim: int) -> Tensor:
+        """``finish`` on the fresh result (``out`` unchanged without one); ``norms``: ``[|x|, |v|, |s|]``."""
+        if self.finish is None:
+            return out
+        p = dict(zip(self.params, values))
+        n = None if norms is None else dict(zip(("x", "v", "s"), norms))
+        return self.finish(out, dict(zip(self.inputs, bigs)), n, dim, **{k: p[k] for k in self.finish_params})
+
+
+def _split(op: RowOp | ShiftedRowOp, named: dict) -> tuple[tuple, tuple]:
+    """The inputs (in the order of ``op.inputs``) and param values (in the order of ``op.params``) of a call that
+    names them; ValueError naming what is missing or unknown."""
+    if len(named) != len(op.inputs) + len(op.params) or not all(k in named for k in op.inputs + op.params):
+        want, got = set(op.inputs + op.params), set(named)
+        raise ValueError(
+            f"{op.name} takes inputs {op.inputs} and params {op.params} by name; "
+            f"missing {sorted(want - got)}, unknown {sorted(got - want)}"
+        )
+    return tuple(named[k] for k in op.inputs), tuple(named[k] for k in op.params)
 
 
 # ------------------------------------------------------------------------------------------- shared helpers
@@ -267,25 +366,25 @@ def _intra_op_threads() -> int:
     return torch.get_num_threads()
 
 
-def _finish_block(finish, out: Tensor, bigs: tuple, norms: list, params: tuple, dim: int) -> None:
-    """Run an op's ``finish`` hook on a row block ``out`` of the result, keeping its values in ``out``."""
-    res = finish(out, bigs, norms, params, dim)
+def _finish_block(op, out: Tensor, bigs: tuple, norms: list, values: tuple, dim: int) -> None:
+    """Run the finishing rule of ``op`` on a row block ``out`` of the result, keeping its values in ``out``."""
+    res = op.finished(out, bigs, norms, values, dim)
     if res is not out:
         out.copy_(res)
 
 
-def _record(fn, ns: list[Tensor], params: tuple) -> tuple[list[Tensor], list, object]:
-    """Evaluate the per-row ``fn(ns, *params)`` recording its graph: returns the leaves (``ns`` and tensor
-    params, now requiring grad), the params as passed to ``fn``, and ``fn``'s result."""
+def _record(fn: Callable, ns: list[Tensor], values: tuple) -> tuple[list[Tensor], tuple, object]:
+    """Evaluate the per-row ``fn(ns, values)`` recording its graph: returns the leaves (``ns`` and tensor params,
+    now requiring grad), the param values as passed to ``fn``, and ``fn``'s result."""
     with torch.enable_grad():
         for n in ns:
             n.requires_grad_(True)
-        params_ = tuple(p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in params)
-        return [p for p in params_ if isinstance(p, Tensor)], params_, fn(ns, *params_)
+        values_ = tuple(p.detach().requires_grad_(True) if isinstance(p, Tensor) else p for p in values)
+        return [p for p in values_ if isinstance(p, Tensor)], values_, fn(ns, values_)
 
 
 def _param_grads(is_tensor: list[bool], grads: list) -> list:
-    """Gradients for ``params`` in order: the next of ``grads`` for a tensor param, None for a float."""
+    """Gradients for the params in order: the next of ``grads`` for a tensor param, None for another value."""
     it = iter(grads)
     return [next(it) if t else None for t in is_tensor]
 
@@ -302,63 +401,85 @@ def reference_vjp(fn: Callable, args: tuple, needs: tuple[bool, ...], g: Tensor)
     return [next(grads) if need else None for need in needs]
 
 
+#: Both engine Functions are applied as ``apply(op, dim, *inputs, *params)``: their tensors start here.
+_STATIC = 2
+
+
+def _save_params(ctx, values: tuple) -> None:
+    """Keep which params are tensors and the values of the others on ``ctx`` (tensors go to the saved tensors)."""
+    ctx.param_is_tensor = [isinstance(p, Tensor) for p in values]
+    ctx.floats = [None if isinstance(p, Tensor) else p for p in values]
+
+
+def _saved_params(ctx, tparams) -> tuple:
+    """The param values of :func:`_save_params`, the saved tensor params ``tparams`` in their places."""
+    it = iter(tparams)
+    return tuple(next(it) if t else f for t, f in zip(ctx.param_is_tensor, ctx.floats))
+
+
 # ----------------------------------------------------------------------------------------- RowOp: two forms
-def rowwise_reference(op: RowOp, bigs: tuple[Tensor, ...], params: tuple = (), dim: int = -1, finish=None) -> Tensor:
-    """The reference form of a row-wise op: ``op``'s formula in plain differentiable torch ops (float64 norms
-    and factors, ``(..., D)`` tensors in the promoted dtype of ``bigs``), then ``finish`` with ``norms=None``."""
+def _reference(op: RowOp, bigs: tuple[Tensor, ...], values: tuple, dim: int, finish: bool) -> Tensor:
+    """The reference form on inputs and param values in the orders of ``op`` (``finish``: run the finishing rule;
+    the backward under ``create_graph=True`` differentiates the formula alone)."""
     dtype = result_dtype(*bigs)
     bigs = tuple(b.to(dtype) for b in bigs)
     ls = [_combine(bigs, co) for co in op.combos]
-    vals = op.rowfn([plain_norm64(v, dim) for v in ls], *params)
+    vals = op.factors([plain_norm64(v, dim) for v in ls], values)
     if op.terms is None:
         return vals[0]
     out = sum(ls[t] * v.to(dtype) for t, v in zip(op.terms, vals))
-    return out if finish is None else finish(out, bigs, None, params, dim)
+    return op.finished(out, bigs, None, values, dim) if finish else out
 
 
-def rowwise(op: RowOp, bigs: tuple[Tensor, ...], params: tuple = (), dim: int = -1, finish=None) -> Tensor:
-    """Evaluate the row-wise op ``op`` on the ``(..., D)`` inputs ``bigs`` (promoted to a common dtype).
+def rowwise_reference(op: RowOp, dim: int = -1, **named) -> Tensor:
+    """The reference form of a row-wise op: ``op``'s formula in plain differentiable torch ops (float64 norms
+    and factors, ``(..., D)`` tensors in the promoted dtype of the inputs), then its finishing rule with
+    ``n=None``. Inputs and params by name, as in :func:`rowwise`."""
+    bigs, values = _split(op, named)
+    return _reference(op, bigs, values, dim, finish=True)
 
-    ``params``: floats or tensors (differentiable) passed to ``op.rowfn`` after the norms, e.g. the float64
-    curvature. Returns ``(..., D)`` in the promoted dtype, or the float64 per-row result ``(..., 1)`` when
-    ``op.result`` is None.
 
-    ``finish(out, bigs, norms, params, dim) -> out``, if given, is the op's last step on the fresh result (e.g.
-    :func:`hypgeo._numerics.clamp_inside_` for an op returning points, or rows set exactly where the formula
-    rounds an identity). It runs outside autograd: the backward is that of the formula. In the reference form it
-    is called with ``norms=None`` and must then work out of place, without reading values.
+def rowwise(op: RowOp, dim: int = -1, **named) -> Tensor:
+    """Evaluate the row-wise op ``op`` on its ``(..., D)`` inputs (promoted to a common dtype), passed by name with
+    its params: ``rowwise(op, dim, x=x, y=y, c=c, dtype=dtype)`` for ``op.inputs == ("x", "y")`` and
+    ``op.params == ("c", "dtype")``.
+
+    Params: floats, dtypes or tensors (a tensor is differentiable), e.g. the float64 curvature. Returns
+    ``(..., D)`` in the promoted dtype, or the float64 per-row result ``(..., 1)`` when ``op.result`` is None,
+    after the op's finishing rule (:class:`RowOp`).
 
     Plain eager calls take the fast Function (:class:`_RowWise`); traced and transformed programs
     (:func:`hypgeo._numerics.plain_autograd`) take :func:`rowwise_reference`.
     """
+    bigs, values = _split(op, named)
     dtype = result_dtype(*bigs)
     bigs = tuple(b.to(dtype) for b in bigs)
-    if plain_autograd(*bigs, *params):
-        return rowwise_reference(op, bigs, params, dim, finish)
-    return _RowWise.apply(op, dim, finish, len(bigs), *bigs, *params)
+    if plain_autograd(*bigs, *values):
+        return _reference(op, bigs, values, dim, finish=True)
+    return _RowWise.apply(op, dim, *bigs, *values)
 
 
 class _RowWise(torch.autograd.Function):
-    """The fast eager form of :func:`rowwise`. The forward records the small per-row graph of ``op.rowfn`` (shape
-    ``(..., 1)``); the first-order backward differentiates it with autograd, then forms each input's gradient as
-    ``g * (...) + sum_j w_j L_j`` in one buffer, so each big tensor is read a minimal number of times and few big
-    buffers are allocated. Under ``create_graph=True`` the backward is the reference form's vector-Jacobian
-    product instead (:func:`reference_vjp`), which autograd can differentiate again.
+    """The fast eager form of :func:`rowwise`. The forward records the small per-row graph of ``op.formula``
+    (shape ``(..., 1)``); the first-order backward differentiates it with autograd, then forms each input's
+    gradient as ``g * (...) + sum_j w_j L_j`` in one buffer, so each big tensor is read a minimal number of times
+    and few big buffers are allocated. Under ``create_graph=True`` the backward is the reference form's
+    vector-Jacobian product instead (:func:`reference_vjp`), which autograd can differentiate again.
     """
 
     @staticmethod
-    def forward(ctx, op, dim, finish, k, *args):
-        bigs, params = args[:k], args[k:]
+    def forward(ctx, op, dim, *args):
+        k = len(op.inputs)
+        bigs, values = args[:k], args[k:]
         ls = [_combine(bigs, co) for co in op.combos]
-        ctx.op, ctx.dim, ctx.k = op, dim, k
+        ctx.op, ctx.dim = op, dim
         ctx.shapes = [b.shape for b in bigs]
-        ctx.param_is_tensor = [isinstance(p, Tensor) for p in params]
-        ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
-        ctx.save_for_backward(*bigs, *(p for p in params if isinstance(p, Tensor)), *ls)
+        _save_params(ctx, values)
+        ctx.save_for_backward(*bigs, *(p for p in values if isinstance(p, Tensor)), *ls)
         record = any(ctx.needs_input_grad)
-        ctx.blocks = _row_blocks(bigs, params, dim)
+        ctx.blocks = _row_blocks(bigs, values, dim)
         if ctx.blocks is None:
-            out, ctx.graph = _rowwise_forward(op, bigs, ls, params, dim, finish, record)
+            out, ctx.graph = _rowwise_forward(op, bigs, ls, values, dim, record)
             return out
         d = bigs[0].shape[-1]
         bigs2, ls2 = [b.view(-1, d) for b in bigs], [v.view(-1, d) for v in ls]
@@ -372,7 +493,7 @@ class _RowWise(torch.autograd.Function):
         graphs = []
         for sl in ctx.blocks:
             _, graph = _rowwise_forward(
-                op, tuple(b[sl] for b in bigs2), [v[sl] for v in ls2], params, -1, finish, record, out2[sl]
+                op, tuple(b[sl] for b in bigs2), [v[sl] for v in ls2], values, -1, record, out2[sl]
             )
             graphs.append(graph)
         ctx.graph = graphs
@@ -380,26 +501,26 @@ class _RowWise(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g):
-        k, op, dim = ctx.k, ctx.op, ctx.dim
+        op, dim = ctx.op, ctx.dim
+        k = len(op.inputs)
         saved = ctx.saved_tensors
         n_tensor_params = sum(ctx.param_is_tensor)
         bigs, tparams, ls = saved[:k], saved[k : k + n_tensor_params], saved[k + n_tensor_params :]
+        needs = ctx.needs_input_grad[_STATIC:]
+        static = (None,) * _STATIC
         if torch.is_grad_enabled():  # create_graph=True: a backward autograd can differentiate again
-            it = iter(tparams)
-            params = tuple(next(it) if t else f for t, f in zip(ctx.param_is_tensor, ctx.floats))
-            grads = reference_vjp(
-                lambda *a: rowwise_reference(op, a[:k], a[k:], dim), (*bigs, *params), ctx.needs_input_grad[4:], g
-            )
-            return (None, None, None, None, *grads)
+            values = _saved_params(ctx, tparams)
+            grads = reference_vjp(lambda *a: _reference(op, a[:k], a[k:], dim, finish=False), (*bigs, *values), needs, g)
+            return (*static, *grads)
         if ctx.blocks is None:
             wide = _widened(ls[0].dtype)
             if wide is not None:  # 16-bit inputs: the big sums of the backward in float32, cast back once
                 grads = _rowwise_backward(ctx, ctx.graph, g.to(wide), [v.to(wide) for v in ls], ctx.shapes, dim)
-                return (None, None, None, None, *_cast_grads(grads[:k], bigs), *grads[k:])
-            return (None, None, None, None, *_rowwise_backward(ctx, ctx.graph, g, ls, ctx.shapes, dim))
+                return (*static, *_cast_grads(grads[:k], bigs), *grads[k:])
+            return (*static, *_rowwise_backward(ctx, ctx.graph, g, ls, ctx.shapes, dim))
         d = bigs[0].shape[-1]
         g2, ls2 = g.reshape(-1, g.shape[-1]), [v.view(-1, d) for v in ls]
-        outs = [torch.empty_like(b) if need else None for b, need in zip(bigs, ctx.needs_input_grad[4:])]
+        outs = [torch.empty_like(b) if need else None for b, need in zip(bigs, needs)]
         outs2 = [None if o is None else o.view(-1, d) for o in outs]
         total = None
         for sl, graph in zip(ctx.blocks, ctx.graph):
@@ -409,10 +530,10 @@ class _RowWise(torch.autograd.Function):
             )
             pgrads = grads[k:]
             total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
-        return (None, None, None, None, *outs, *total)
+        return (*static, *outs, *total)
 
 
-def _rowwise_forward(op, bigs, ls, params, dim, finish, record: bool, out: Tensor | None = None):
+def _rowwise_forward(op, bigs, ls, values, dim, record: bool, out: Tensor | None = None):
     """The forward of :class:`_RowWise` on whole tensors, or on one row block with the result written into
     ``out`` (:func:`_row_blocks`). Returns the result (``out`` when given) and the per-row graph for the backward
     (None unless ``record``)."""
@@ -420,22 +541,22 @@ def _rowwise_forward(op, bigs, ls, params, dim, finish, record: bool, out: Tenso
     ns = [eager_norm64(v, dim) for v in ls]
     graph = None
     if record:
-        leaves, _, vals = _record(op.rowfn, ns, params)
+        leaves, _, vals = _record(op.factors, ns, values)
         graph = (ns, leaves, vals)
         vals = [v.detach() for v in vals]
     else:  # no backward will come: skip recording the per-row graph
-        vals = op.rowfn(ns, *params)
+        vals = op.factors(ns, values)
     if op.terms is None:
         if out is None:
             return vals[0], graph
         out.copy_(vals[0])
         return out, graph
     res = _lincomb([ls[t] for t in op.terms], [v.to(dtype) for v in vals], out)
-    if finish is None:
+    if op.finish is None:
         return res, graph
     if out is None:
-        return finish(res, bigs, ns, params, dim), graph
-    _finish_block(finish, out, bigs, ns, params, dim)
+        return op.finished(res, bigs, ns, values, dim), graph
+    _finish_block(op, out, bigs, ns, values, dim)
     return out, graph
 
 
@@ -444,7 +565,9 @@ def _rowwise_backward(ctx, graph, g: Tensor, ls, shapes, dim: int, into: list | 
     per-row ``graph`` of the whole op or of one row block (then written into the blocks ``into`` of the input
     gradients; ``shapes``: the inputs' shapes as seen by ``graph``)."""
     ns, leaves, vals_g = graph
-    op, k = ctx.op, ctx.k
+    op = ctx.op
+    k = len(op.inputs)
+    needs = ctx.needs_input_grad[_STATIC:]
     dtype, nl, combos, terms = ls[0].dtype, len(op.combos), op.combos, op.terms
     if terms is None:
         outs, gouts = [vals_g[0]], [g]
@@ -456,7 +579,7 @@ def _rowwise_backward(ctx, graph, g: Tensor, ls, shapes, dim: int, into: list | 
     gns = grads[:nl]
     big_grads = []
     for kk in range(k):
-        if not ctx.needs_input_grad[4 + kk]:
+        if not needs[kk]:
             big_grads.append(None)
             continue
         parts = []
@@ -472,30 +595,37 @@ def _rowwise_backward(ctx, graph, g: Tensor, ls, shapes, dim: int, into: list | 
 
 
 # -------------------------------------------------------------------------------- ShiftedRowOp: two forms
-def shifted_rowwise_reference(
-    op: ShiftedRowOp, x: Tensor, v: Tensor, params: tuple = (), dim: int = -1, finish=None
-) -> Tensor:
-    """The reference form of :func:`shifted_rowwise` in plain differentiable torch ops."""
+def _shifted_reference(op: ShiftedRowOp, x: Tensor, v: Tensor, values: tuple, dim: int, finish: bool) -> Tensor:
+    """The reference form on ``x``, ``v`` and param values in the order of ``op.params`` (``finish``: as in
+    :func:`_reference`)."""
     dtype = torch.promote_types(x.dtype, v.dtype)
     x, v = x.to(dtype), v.to(dtype)
     nx, nv = plain_norm64(x, dim), plain_norm64(v, dim)
-    s = x + v * op.shift([nx, nv], *params).to(dtype)
-    a0, a1 = op.factors([nx, nv, plain_norm64(s, dim)], *params)
+    s = x + v * op.phi(nx, nv, values).to(dtype)
+    a0, a1 = op.coefs(nx, nv, plain_norm64(s, dim), values)
     out = s * a0.to(dtype) + x * a1.to(dtype)
-    return out if finish is None else finish(out, (x, v), None, params, dim)
+    return op.finished(out, (x, v), None, values, dim) if finish else out
 
 
-def shifted_rowwise(op: ShiftedRowOp, x: Tensor, v: Tensor, params: tuple = (), dim: int = -1, finish=None) -> Tensor:
-    """Evaluate ``a_0 (x + phi v) + a_1 x`` (see :class:`ShiftedRowOp`): the fast Function in plain eager code,
-    :func:`shifted_rowwise_reference` where :func:`hypgeo._numerics.plain_autograd` holds.
+def shifted_rowwise_reference(op: ShiftedRowOp, dim: int = -1, **named) -> Tensor:
+    """The reference form of :func:`shifted_rowwise` in plain differentiable torch ops, then the finishing rule
+    with ``n=None``."""
+    (x, v), values = _split(op, named)
+    return _shifted_reference(op, x, v, values, dim, finish=True)
 
-    ``finish(out, (x, v), [|x|, |v|, |s|], params, dim) -> out``: as in :func:`rowwise`.
+
+def shifted_rowwise(op: ShiftedRowOp, dim: int = -1, **named) -> Tensor:
+    """Evaluate ``a_0 (x + phi v) + a_1 x`` (see :class:`ShiftedRowOp`) on ``x``, ``v`` and the params, by name:
+    ``shifted_rowwise(op, dim, x=x, v=v, c=c, dtype=dtype)``. The fast Function in plain eager code,
+    :func:`shifted_rowwise_reference` where :func:`hypgeo._numerics.plain_autograd` holds; then the op's
+    finishing rule (``n`` holding ``|x|, |v|, |s|``), as in :func:`rowwise`.
     """
+    (x, v), values = _split(op, named)
     dtype = torch.promote_types(x.dtype, v.dtype)
     x, v = x.to(dtype), v.to(dtype)
-    if plain_autograd(x, v, *params):
-        return shifted_rowwise_reference(op, x, v, params, dim, finish)
-    return _ShiftedRowWise.apply(op, dim, finish, x, v, *params)
+    if plain_autograd(x, v, *values):
+        return _shifted_reference(op, x, v, values, dim, finish=True)
+    return _ShiftedRowWise.apply(op, dim, x, v, *values)
 
 
 class _ShiftedRowWise(torch.autograd.Function):
@@ -504,45 +634,46 @@ class _ShiftedRowWise(torch.autograd.Function):
     vector-Jacobian product."""
 
     @staticmethod
-    def forward(ctx, op, dim, finish, x, v, *params):
+    def forward(ctx, op, dim, x, v, *values):
         record = any(ctx.needs_input_grad)
-        ctx.op, ctx.param_is_tensor = op, [isinstance(p, Tensor) for p in params]
-        ctx.floats = [None if isinstance(p, Tensor) else p for p in params]
+        ctx.op = op
+        _save_params(ctx, values)
         ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
-        ctx.blocks = _row_blocks((x, v), params, dim)
+        ctx.blocks = _row_blocks((x, v), values, dim)
         if ctx.blocks is None:
-            out, s, ctx.graph = _shifted_forward(op, x, v, params, dim, finish, record)
+            out, s, ctx.graph = _shifted_forward(op, x, v, values, dim, record)
         else:
             d = x.shape[-1]
             out, s = torch.empty_like(x), torch.empty_like(x)
             x2, v2, out2, s2 = (t.view(-1, d) for t in (x, v, out, s))
             ctx.graph = [
-                _shifted_forward(op, x2[sl], v2[sl], params, -1, finish, record, out2[sl], s2[sl])[2] for sl in ctx.blocks
+                _shifted_forward(op, x2[sl], v2[sl], values, -1, record, out2[sl], s2[sl])[2] for sl in ctx.blocks
             ]
         if record:
-            ctx.save_for_backward(x, v, s, *(p for p in params if isinstance(p, Tensor)))
+            ctx.save_for_backward(x, v, s, *(p for p in values if isinstance(p, Tensor)))
         return out
 
     @staticmethod
     def backward(ctx, g):
         x, v, s, *tparams = ctx.saved_tensors
+        needs = ctx.needs_input_grad[_STATIC:]
+        static = (None,) * _STATIC
         if torch.is_grad_enabled():  # create_graph=True: a backward autograd can differentiate again
-            it = iter(tparams)
-            params = tuple(next(it) if t else f for t, f in zip(ctx.param_is_tensor, ctx.floats))
+            values = _saved_params(ctx, tparams)
             op, dim = ctx.op, ctx.dim
             grads = reference_vjp(
-                lambda x_, v_, *p: shifted_rowwise_reference(op, x_, v_, p, dim), (x, v, *params), ctx.needs_input_grad[3:], g
+                lambda x_, v_, *p: _shifted_reference(op, x_, v_, p, dim, finish=False), (x, v, *values), needs, g
             )
-            return (None, None, None, *grads)
+            return (*static, *grads)
         if ctx.blocks is None:
             wide = _widened(x.dtype)
             if wide is not None:  # 16-bit inputs: the big sums of the backward in float32, cast back once
                 xw, vw, sw = x.to(wide), v.to(wide), s.to(wide)
                 grads = _shifted_backward(ctx, ctx.graph, g.to(wide), xw, vw, sw, ctx.dim, ctx.shapes)
-                return (None, None, None, *_cast_grads(grads[:2], (x, v)), *grads[2:])
-            return (None, None, None, *_shifted_backward(ctx, ctx.graph, g, x, v, s, ctx.dim, ctx.shapes))
+                return (*static, *_cast_grads(grads[:2], (x, v)), *grads[2:])
+            return (*static, *_shifted_backward(ctx, ctx.graph, g, x, v, s, ctx.dim, ctx.shapes))
         d = x.shape[-1]
-        need_x, need_v = ctx.needs_input_grad[3], ctx.needs_input_grad[4]
+        need_x, need_v = needs[0], needs[1]
         gx, gv = (torch.empty_like(x) if need_x else None), (torch.empty_like(v) if need_v else None)
         g2, x2, v2, s2 = g.reshape(-1, d), x.view(-1, d), v.view(-1, d), s.view(-1, d)
         gx2, gv2 = (None if t is None else t.view(-1, d) for t in (gx, gv))
@@ -552,35 +683,35 @@ class _ShiftedRowWise(torch.autograd.Function):
             shape = (sl.stop - sl.start, d)
             pgrads = _shifted_backward(ctx, graph, g2[sl], x2[sl], v2[sl], s2[sl], -1, (shape, shape), into)[2:]
             total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
-        return (None, None, None, gx, gv, *total)
+        return (*static, gx, gv, *total)
 
 
-def _shifted_forward(op, x, v, params, dim, finish, record: bool, out: Tensor | None = None, s: Tensor | None = None):
+def _shifted_forward(op, x, v, values, dim, record: bool, out: Tensor | None = None, s: Tensor | None = None):
     """The forward of :class:`_ShiftedRowWise` on whole tensors, or on one row block with the result and ``s``
     written into ``out`` and ``s`` (:func:`_row_blocks`). Returns the result, ``s`` and the per-row graph for the
     backward (None unless ``record``)."""
     dtype = x.dtype
     nx, nv = eager_norm64(x, dim), eager_norm64(v, dim)
     if record:
-        leaves, params_, phi = _record(op.shift, [nx, nv], params)
+        leaves, values_, phi = _record(lambda ns, p: op.phi(*ns, p), [nx, nv], values)
     else:  # no backward will come: skip recording the per-row graph
-        params_, phi = params, op.shift([nx, nv], *params)
+        values_, phi = values, op.phi(nx, nv, values)
     s = torch.addcmul(x, v, phi.detach().to(dtype), out=s)
     ns = eager_norm64(s, dim)
     graph = None
     if record:
         with torch.enable_grad():
             ns.requires_grad_(True)
-            vals = op.factors([nx, nv, ns], *params_)
+            vals = op.coefs(nx, nv, ns, values_)
         graph = (nx, nv, ns, phi, leaves, vals)
     else:
-        vals = op.factors([nx, nv, ns], *params_)
+        vals = op.coefs(nx, nv, ns, values_)
     res = _lincomb([s, x], [t.detach().to(dtype) for t in vals], out)
-    if finish is not None:
+    if op.finish is not None:
         if out is None:
-            res = finish(res, (x, v), [nx, nv, ns], params, dim)
+            res = op.finished(res, (x, v), [nx, nv, ns], values, dim)
         else:
-            _finish_block(finish, out, (x, v), [nx, nv, ns], params, dim)
+            _finish_block(op, out, (x, v), [nx, nv, ns], values, dim)
     return res, s, graph
 
 
@@ -608,11 +739,12 @@ def _shifted_backward(ctx, graph, g: Tensor, x: Tensor, v: Tensor, s: Tensor, di
     wv = None if gnv is None else norm_grad_coef(gnv, nv.detach(), dtype)
     wx = None if gnx is None else norm_grad_coef(gnx, nx.detach(), dtype)
     gleaves = [add(p, q) for p, q in zip(g1[3:], g2[2:])]
+    needs = ctx.needs_input_grad[_STATIC:]
     gv = None
-    if ctx.needs_input_grad[4]:
+    if needs[1]:
         gv = _sum_terms([(gs, phi.detach().to(dtype))] + ([] if wv is None else [(v, wv)]), shapes[1], dtype, g.device, into[1])
     gx = None
-    if ctx.needs_input_grad[3]:
+    if needs[0]:
         # gs is not needed any more: it becomes the buffer of the big terms
         terms = [(gs, None), (g, a1)] + ([] if wx is None else [(x, wx)])
         gx = _sum_terms(terms, shapes[0], dtype, g.device, into[0])

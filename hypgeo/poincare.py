@@ -125,14 +125,14 @@ def _any_outside(y: Tensor, cv: Float64Curvature, dim: int) -> bool:
         return bool((sc * norm64(y.detach(), dim) > m).any())
 
 
-def _finish_inside(cv: Float64Curvature, dtype: torch.dtype):
-    """The engine's last step for an op returning points: :func:`hypgeo._numerics.clamp_inside_`."""
-    sc, m = _bound(cv, dtype)
+def _bound_of(c: float | Tensor, dtype: torch.dtype) -> tuple:
+    """:func:`_bound` from an op's float64 curvature param ``c`` (a float or a float64 tensor)."""
+    return _bound(Float64Curvature.of(c.detach() if isinstance(c, Tensor) else c), dtype)
 
-    def finish(out: Tensor, bigs: tuple, norms: list | None, params: tuple, dim: int) -> Tensor:
-        return clamp_inside_(out, sc, m, dim)
 
-    return finish
+def _finish_inside(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
+    """Finishing rule of an op returning points: :func:`hypgeo._numerics.clamp_inside_`."""
+    return clamp_inside_(out, *_bound_of(c, dtype), dim)
 
 
 def _copy_rows_(out: Tensor, src: Tensor, rows: Tensor, dim: int, negate: bool = False) -> None:
@@ -146,20 +146,24 @@ def _copy_rows_(out: Tensor, src: Tensor, rows: Tensor, dim: int, negate: bool =
     out.movedim(dim, -1)[r] = -picked if negate else picked
 
 
-def _finish_mobius_add(cv: Float64Curvature, dtype: torch.dtype, negate_y: bool):
-    r"""Last step of :func:`mobius_add` / :func:`mobius_sub`: the identities :math:`x \oplus 0 = x` and
-    :math:`0 \oplus y = y` hold bit for bit (the general factors round them by an ulp), then
-    :func:`hypgeo._numerics.clamp_inside_`."""
-    sc, m = _bound(cv, dtype)
+def _gyro_identities(out: Tensor, xs: dict, n: dict | None, dim: int, c, dtype, negate_y: bool) -> Tensor:
+    r"""Finishing rule of :func:`mobius_add` (:func:`mobius_sub` with ``negate_y``): the identities
+    :math:`x \oplus 0 = x` and :math:`0 \oplus y = y` hold bit for bit (the general factors round them by an
+    ulp), then :func:`hypgeo._numerics.clamp_inside_`."""
+    if n is not None and not out.is_meta:
+        _copy_rows_(out, xs["x"], n["y"] == 0, dim)
+        _copy_rows_(out, xs["y"], (n["x"] == 0) & (n["y"] != 0), dim, negate=negate_y)
+    return clamp_inside_(out, *_bound_of(c, dtype), dim)
 
-    def finish(out: Tensor, bigs: tuple, norms: list | None, params: tuple, dim: int) -> Tensor:
-        if norms is not None and not out.is_meta:
-            nx, ny, _ = norms
-            _copy_rows_(out, bigs[0], ny == 0, dim)
-            _copy_rows_(out, bigs[1], (nx == 0) & (ny != 0), dim, negate=negate_y)
-        return clamp_inside_(out, sc, m, dim)
 
-    return finish
+def _finish_mobius_add(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
+    """Finishing rule of :func:`mobius_add`: :func:`_gyro_identities`."""
+    return _gyro_identities(out, xs, n, dim, c, dtype, negate_y=False)
+
+
+def _finish_mobius_sub(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
+    """Finishing rule of :func:`mobius_sub`: :func:`_gyro_identities` with ``0 (-) y = -y``."""
+    return _gyro_identities(out, xs, n, dim, c, dtype, negate_y=True)
 
 
 def _saturation_clip(th: Tensor, dtype: torch.dtype) -> Tensor:
@@ -192,26 +196,22 @@ def _gyro_factors(gx: Tensor, gy: Tensor, cs2: Tensor, dtype: torch.dtype) -> li
     return [gx * scale, cs2 * scale]
 
 
-def _rf_mobius_add(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+def _rf_mobius_add(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
     """Per-row factors of Mobius addition from ``|x|, |y|, |s|`` (``s = x + y``; ``x - y`` for subtraction)."""
-    nx, ny, n_s = ns
     cv = Float64Curvature.of(c)
-    return _gyro_factors(gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype), c * n_s.square(), dtype)
+    fs, fx = _gyro_factors(gap(n["x"].square(), cv, dtype), gap(n["y"].square(), cv, dtype), c * n["s"].square(), dtype)
+    return {"s": fs, "x": fx}
 
 
 #: ``x (+) y = f_s s + f_x x`` with ``s = x + y`` (:func:`_gyro_factors`), from ``|x|, |y|, |s|``.
 _MOBIUS_ADD = RowOp(
-    _rf_mobius_add,
+    name="mobius_add",
+    formula=_rf_mobius_add,
     inputs=("x", "y"),
+    params=("c", "dtype"),
     vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": 1, "y": 1}},
     result=("s", "x"),
-)
-#: ``x (-) y = x (+) (-y)``: the same factors with ``s = x - y``.
-_MOBIUS_SUB = RowOp(
-    _rf_mobius_add,
-    inputs=("x", "y"),
-    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": 1, "y": -1}},
-    result=("s", "x"),
+    finish=_finish_mobius_add,
 )
 
 
@@ -226,29 +226,46 @@ def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) 
     """
     check_vectors(dim, x=x, y=y)
     cv = as_curvature(c, x, y, dim=dim)
-    dtype = result_dtype(x, y)
-    return rowwise(_MOBIUS_ADD, (x, y), (cv.c, dtype), dim, _finish_mobius_add(cv, dtype, negate_y=False))
+    return rowwise(_MOBIUS_ADD, dim, x=x, y=y, c=cv.c, dtype=result_dtype(x, y))
+
+
+#: ``x (-) y = x (+) (-y)``: the factors of :data:`_MOBIUS_ADD` with ``s = x - y``.
+_MOBIUS_SUB = RowOp(
+    name="mobius_sub",
+    formula=_rf_mobius_add,
+    inputs=("x", "y"),
+    params=("c", "dtype"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": 1, "y": -1}},
+    result=("s", "x"),
+    finish=_finish_mobius_sub,
+)
 
 
 def mobius_sub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Mobius subtraction :math:`x \ominus_c y = x \oplus_c (-y)`. ``x, y: (..., D)`` -> ``(..., D)``."""
     check_vectors(dim, x=x, y=y)
     cv = as_curvature(c, x, y, dim=dim)
-    dtype = result_dtype(x, y)
-    return rowwise(_MOBIUS_SUB, (x, y), (cv.c, dtype), dim, _finish_mobius_add(cv, dtype, negate_y=True))
+    return rowwise(_MOBIUS_SUB, dim, x=x, y=y, c=cv.c, dtype=result_dtype(x, y))
 
 
-def _rf_mobius_coadd(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
+def _rf_mobius_coadd(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
     """Per-row factors ``(g_y / D, g_x / D)`` of the coaddition, ``D = g_x + g_y - g_x g_y``."""
-    nx, ny = ns
     cv = Float64Curvature.of(c)
-    gx, gy = gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype)
+    gx, gy = gap(n["x"].square(), cv, dtype), gap(n["y"].square(), cv, dtype)
     den = gx + gy - gx * gy
-    return [gy / den, gx / den]
+    return {"x": gy / den, "y": gx / den}
 
 
 #: ``x [+] y = (g_y / D) x + (g_x / D) y``, from ``|x|, |y|``.
-_MOBIUS_COADD = RowOp(_rf_mobius_coadd, inputs=("x", "y"), vectors={"x": {"x": 1}, "y": {"y": 1}}, result=("x", "y"))
+_MOBIUS_COADD = RowOp(
+    name="mobius_coadd",
+    formula=_rf_mobius_coadd,
+    inputs=("x", "y"),
+    params=("c", "dtype"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}},
+    result=("x", "y"),
+    finish=_finish_inside,
+)
 
 
 def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -263,8 +280,7 @@ def mobius_coadd(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1
     """
     check_vectors(dim, x=x, y=y)
     cv = as_curvature(c, x, y, dim=dim)
-    dtype = result_dtype(x, y)
-    return rowwise(_MOBIUS_COADD, (x, y), (cv.c, dtype), dim, _finish_inside(cv, dtype))
+    return rowwise(_MOBIUS_COADD, dim, x=x, y=y, c=cv.c, dtype=result_dtype(x, y))
 
 
 def mobius_cosub(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -282,17 +298,24 @@ def _artanh_ratio(n: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor
     return asinh_ratio(cv.sqrt_c * n * rg) * rg
 
 
-def _rf_scalar_mul(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype, r: float | Tensor) -> list[Tensor]:
+def _rf_scalar_mul(n: dict, *, c: float | Tensor, dtype: torch.dtype, r: float | Tensor) -> dict:
     """Per-row factor of ``r (x) x`` from ``|x|``."""
-    (n,) = ns
     cv = Float64Curvature.of(c)
-    q = _artanh_ratio(n, cv, dtype)
-    t = r * q * (cv.sqrt_c * n)  # r artanh(sqrt(c)|x|)
-    return [r * tanh_ratio(t) * q * _saturation_clip(torch.tanh(t), dtype)]
+    q = _artanh_ratio(n["x"], cv, dtype)
+    t = r * q * (cv.sqrt_c * n["x"])  # r artanh(sqrt(c)|x|)
+    return {"x": r * tanh_ratio(t) * q * _saturation_clip(torch.tanh(t), dtype)}
 
 
 #: ``r (x) x = f x``, from ``|x|``.
-_SCALAR_MUL = RowOp(_rf_scalar_mul, inputs=("x",), vectors={"x": {"x": 1}}, result=("x",))
+_SCALAR_MUL = RowOp(
+    name="mobius_scalar_mul",
+    formula=_rf_scalar_mul,
+    inputs=("x",),
+    params=("c", "dtype", "r"),
+    vectors={"x": {"x": 1}},
+    result=("x",),
+    finish=_finish_inside,
+)
 
 
 def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -306,7 +329,7 @@ def mobius_scalar_mul(r: float | Tensor, x: Tensor, *, c: float | Tensor = 1.0, 
     check_vectors(dim, x=x)
     cv = as_curvature(c, x, dim=dim)
     x = x.to(_with_scalar(x.dtype, r))
-    return rowwise(_SCALAR_MUL, (x,), (cv.c, x.dtype, _scalar64(r)), dim, _finish_inside(cv, x.dtype))
+    return rowwise(_SCALAR_MUL, dim, x=x, c=cv.c, dtype=x.dtype, r=_scalar64(r))
 
 
 def mobius_matvec(m: Tensor, x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -415,22 +438,52 @@ def _finish(v: Tensor, dtype: torch.dtype, dim: int, keepdim: bool) -> Tensor:
     return v if keepdim else v.squeeze(dim)
 
 
+def _rf_expmap0(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
+    """Per-row factor ``tanh(t)/t``, ``t = sqrt(c)|v|``, of :func:`expmap0`, capped at the default boundary."""
+    t = Float64Curvature.of(c).sqrt_c * n["v"]
+    return {"v": tanh_ratio(t) * _saturation_clip(torch.tanh(t), dtype)}
+
+
+def _finish_expmap0(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
+    """Finishing rule of :func:`expmap0`: :func:`_radial_finish` at the default boundary."""
+    return _radial_finish(out, xs["v"], None if n is None else n["v"], c, 1.0 - boundary_margin(dtype), dim)
+
+
+#: ``exp_0(v) = f v``, from ``|v|``.
+_EXPMAP0 = RowOp(
+    name="expmap0",
+    formula=_rf_expmap0,
+    inputs=("v",),
+    params=("c", "dtype"),
+    vectors={"v": {"v": 1}},
+    result=("v",),
+    finish=_finish_expmap0,
+)
+
+
 def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Exponential map at the origin [HNN eq. 13 at x = 0]:
     :math:`\exp^c_0(v) = \tanh(\sqrt c\|v\|)\,v/(\sqrt c\|v\|)`, capped at the default boundary (a huge ``v``
     lands on it). ``v: (..., D)`` -> ``(..., D)``."""
     check_vectors(dim, v=v)
     cv = as_curvature(c, v, dim=dim)
-    return rowwise(_EXPMAP0, (v,), (cv.c, v.dtype), dim, _finish_radial(cv, 1.0 - boundary_margin(v.dtype)))
+    return rowwise(_EXPMAP0, dim, v=v, c=cv.c, dtype=v.dtype)
 
 
-def _rf_expmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    t = Float64Curvature.of(c).sqrt_c * ns[0]
-    return [tanh_ratio(t) * _saturation_clip(torch.tanh(t), dtype)]
+def _rf_logmap0(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
+    """Per-row factor ``artanh(sqrt(c)|y|)/(sqrt(c)|y|)`` of :func:`logmap0` (:func:`_artanh_ratio`)."""
+    return {"y": _artanh_ratio(n["y"], Float64Curvature.of(c), dtype)}
 
 
-#: ``exp_0(v) = f v``, from ``|v|``.
-_EXPMAP0 = RowOp(_rf_expmap0, inputs=("v",), vectors={"v": {"v": 1}}, result=("v",))
+#: ``log_0(y) = f y``, from ``|y|``.
+_LOGMAP0 = RowOp(
+    name="logmap0",
+    formula=_rf_logmap0,
+    inputs=("y",),
+    params=("c", "dtype"),
+    vectors={"y": {"y": 1}},
+    result=("y",),
+)
 
 
 def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -440,15 +493,39 @@ def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     ``y: (..., D)`` -> ``(..., D)``."""
     check_vectors(dim, y=y)
     cv = as_curvature(c, y, dim=dim)
-    return rowwise(_LOGMAP0, (y,), (cv.c, y.dtype), dim)
+    return rowwise(_LOGMAP0, dim, y=y, c=cv.c, dtype=y.dtype)
 
 
-def _rf_logmap0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    return [_artanh_ratio(ns[0], Float64Curvature.of(c), dtype)]
+def _rf_expmap_shift(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> Tensor:
+    """``phi`` with ``w = phi v`` the second summand of :func:`expmap`: ``tanh(t)/(sqrt(c)|v|)``,
+    ``t = sqrt(c)|v| / g_x`` (``lambda_x / 2 = 1 / g_x``)."""
+    cv = Float64Curvature.of(c)
+    gx = gap(n["x"].square(), cv, dtype)
+    return tanh_ratio(cv.sqrt_c * n["v"] / gx) / gx
 
 
-#: ``log_0(y) = f y``, from ``|y|``.
-_LOGMAP0 = RowOp(_rf_logmap0, inputs=("y",), vectors={"y": {"y": 1}}, result=("y",))
+def _rf_expmap(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
+    """Factors of ``x (+) w`` from ``|x|, |v|, |x + w|``, with the exact gap ``sech^2(t)`` of ``w``."""
+    cv = Float64Curvature.of(c)
+    gx = gap(n["x"].square(), cv, dtype)
+    gw = torch.clamp_min(_sech2(cv.sqrt_c * n["v"] / gx), gap_floor(dtype))
+    fs, fx = _gyro_factors(gx, gw, c * n["s"].square(), dtype)
+    return {"s": fs, "x": fx}
+
+
+def _finish_expmap(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
+    r"""Finishing rule of :func:`expmap`: ill-conditioned rows recomputed (:func:`_expmap_fixup`),
+    :math:`\exp_x(0) = x` bit for bit, then :func:`hypgeo._numerics.clamp_inside_`."""
+    if n is not None and not out.is_meta:
+        _expmap_fixup(out, xs["x"], xs["v"], n["x"], n["v"], n["s"], c, dtype, dim)
+        _copy_rows_(out, xs["x"], n["v"] == 0, dim)
+    return clamp_inside_(out, *_bound_of(c, dtype), dim)
+
+
+#: ``exp_x(v) = a_0 s + a_1 x`` with ``s = x + phi v``: the Mobius sum ``x (+) w`` with ``w = phi v``.
+_EXPMAP = ShiftedRowOp(
+    name="expmap", shift=_rf_expmap_shift, factors=_rf_expmap, params=("c", "dtype"), finish=_finish_expmap
+)
 
 
 def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
@@ -470,31 +547,9 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     if dtype != _F64 and plain_autograd(x, v, cv.c):
         # traced / transformed programs skip the eager recomputation of ill-conditioned rows (_expmap_fixup, which
         # reads values); evaluating the whole step in float64 and rounding once keeps the full travel instead
-        out = shifted_rowwise(_EXPMAP, x.to(_F64), v.to(_F64), (cv.c, _F64), dim, _finish_expmap(cv, _F64))
+        out = shifted_rowwise(_EXPMAP, dim, x=x.to(_F64), v=v.to(_F64), c=cv.c, dtype=_F64)
         return _inside(out.to(dtype), cv, dim)
-    return shifted_rowwise(_EXPMAP, x, v, (cv.c, dtype), dim, _finish_expmap(cv, dtype))
-
-
-def _rf_expmap_shift(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> Tensor:
-    """``phi`` with ``w = phi v`` the second summand of :func:`expmap`: ``tanh(t)/(sqrt(c)|v|)``,
-    ``t = sqrt(c)|v| / g_x`` (``lambda_x / 2 = 1 / g_x``)."""
-    nx, nv = ns
-    cv = Float64Curvature.of(c)
-    gx = gap(nx.square(), cv, dtype)
-    return tanh_ratio(cv.sqrt_c * nv / gx) / gx
-
-
-def _rf_expmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    """Factors of ``x (+) w`` from ``|x|, |v|, |x + w|``, with the exact gap ``sech^2(t)`` of ``w``."""
-    nx, nv, n_s = ns
-    cv = Float64Curvature.of(c)
-    gx = gap(nx.square(), cv, dtype)
-    gw = torch.clamp_min(_sech2(cv.sqrt_c * nv / gx), gap_floor(dtype))
-    return _gyro_factors(gx, gw, c * n_s.square(), dtype)
-
-
-#: ``exp_x(v) = a_0 s + a_1 x`` with ``s = x + phi v``: the Mobius sum ``x (+) w`` with ``w = phi v``.
-_EXPMAP = ShiftedRowOp(shift=_rf_expmap_shift, factors=_rf_expmap)
+    return shifted_rowwise(_EXPMAP, dim, x=x, v=v, c=cv.c, dtype=dtype)
 
 
 #: :func:`_expmap_fixup` recomputes a row in float64 when rounding its ``s = x + w`` in the input dtype would be
@@ -502,22 +557,8 @@ _EXPMAP = ShiftedRowOp(shift=_rf_expmap_shift, factors=_rf_expmap)
 _EXPMAP_AMPLIFICATION = 2.0
 
 
-def _finish_expmap(cv: Float64Curvature, dtype: torch.dtype):
-    r"""Last step of :func:`expmap`: ill-conditioned rows recomputed (:func:`_expmap_fixup`),
-    :math:`\exp_x(0) = x` bit for bit, then :func:`hypgeo._numerics.clamp_inside_`."""
-    sc, m = _bound(cv, dtype)
-
-    def finish(out: Tensor, bigs: tuple, norms: list | None, params: tuple, dim: int) -> Tensor:
-        if norms is not None and not out.is_meta:
-            _expmap_fixup(out, *bigs, *norms, params, dim)
-            _copy_rows_(out, bigs[0], norms[1] == 0, dim)
-        return clamp_inside_(out, sc, m, dim)
-
-    return finish
-
-
 def _expmap_fixup(
-    out: Tensor, x: Tensor, v: Tensor, nx: Tensor, nv: Tensor, ns: Tensor, params: tuple, dim: int
+    out: Tensor, x: Tensor, v: Tensor, nx: Tensor, nv: Tensor, ns: Tensor, c: float | Tensor, dtype, dim: int
 ) -> None:
     r"""Recompute in place, in float64 and by halving the step where needed (:func:`_expmap_split`), the rows of
     ``out = exp_x(v)`` that the one-shot formula in the input dtype cannot resolve.
@@ -531,7 +572,6 @@ def _expmap_fixup(
     2^29 times finer than float32's; for float64 inputs the splitting does the work). The backward stays that of
     the fast formula for these rows (their gradients are as ill-conditioned as the fast path's values were).
     """
-    c, dtype = params
     cv = Float64Curvature.of(c.detach() if isinstance(c, Tensor) else c)
     gx = gap(nx.square(), cv, dtype)
     t = cv.sqrt_c * nv / gx
@@ -613,6 +653,27 @@ def _expmap_split(x: Tensor, v: Tensor, cv: Float64Curvature, dtype: torch.dtype
     return out
 
 
+def _rf_logmap(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
+    """Per-row factors ``(f g_x, -f c|s|^2)`` of :func:`logmap` from ``|x|, |y|, |s|``, ``s = y - x``."""
+    cv = Float64Curvature.of(c)
+    gx, gy = gap(n["x"].square(), cv, dtype), gap(n["y"].square(), cv, dtype)
+    cs2 = c * n["s"].square()
+    rg = torch.rsqrt(gx * gy)
+    f = gx * asinh_ratio(cv.sqrt_c * n["s"] * rg) * rg * torch.rsqrt(gx * gy + cs2)
+    return {"s": f * gx, "x": -f * cs2}
+
+
+#: ``log_x(y) = f_s s + f_x x`` with ``s = y - x``, from ``|x|, |y|, |s|``.
+_LOGMAP = RowOp(
+    name="logmap",
+    formula=_rf_logmap,
+    inputs=("x", "y"),
+    params=("c", "dtype"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": -1, "y": 1}},
+    result=("s", "x"),
+)
+
+
 def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Logarithmic map at ``x`` [HNN eq. 14]:
 
@@ -626,32 +687,29 @@ def logmap(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     """
     check_vectors(dim, x=x, y=y)
     cv = as_curvature(c, x, y, dim=dim)
-    return rowwise(_LOGMAP, (x, y), (cv.c, result_dtype(x, y)), dim)
-
-
-def _rf_logmap(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    """Per-row factors ``(f g_x, -f c|s|^2)`` of :func:`logmap` from ``|x|, |y|, |s|``, ``s = y - x``."""
-    nx, ny, n_s = ns
-    cv = Float64Curvature.of(c)
-    gx, gy = gap(nx.square(), cv, dtype), gap(ny.square(), cv, dtype)
-    cs2 = c * n_s.square()
-    rg = torch.rsqrt(gx * gy)
-    f = gx * asinh_ratio(cv.sqrt_c * n_s * rg) * rg * torch.rsqrt(gx * gy + cs2)
-    return [f * gx, -f * cs2]
-
-
-#: ``log_x(y) = f_s s + f_x x`` with ``s = y - x``, from ``|x|, |y|, |s|``.
-_LOGMAP = RowOp(
-    _rf_logmap,
-    inputs=("x", "y"),
-    vectors={"x": {"x": 1}, "y": {"y": 1}, "s": {"x": -1, "y": 1}},
-    result=("s", "x"),
-)
+    return rowwise(_LOGMAP, dim, x=x, y=y, c=cv.c, dtype=result_dtype(x, y))
 
 
 def _dist_from_parts(sqrt_c: float | Tensor, n_diff: Tensor, g_prod: Tensor) -> Tensor:
     r""":math:`\frac{2}{\sqrt c}\operatorname{asinh}\big(\sqrt c\,\|x - y\| / \sqrt{g_x g_y}\big)` in float64."""
     return 2.0 * torch.asinh(sqrt_c * n_diff * torch.rsqrt(g_prod)) / sqrt_c
+
+
+def _rf_dist(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> Tensor:
+    """The per-row distance :func:`_dist_from_parts` from ``|x|, |y|, |x - y|``."""
+    cv = Float64Curvature.of(c)
+    return _dist_from_parts(cv.sqrt_c, n["d"], gap(n["x"].square(), cv, dtype) * gap(n["y"].square(), cv, dtype))
+
+
+#: ``d(x, y)`` per row, from ``|x|, |y|, |x - y|``.
+_DIST = RowOp(
+    name="dist",
+    formula=_rf_dist,
+    inputs=("x", "y"),
+    params=("c", "dtype"),
+    vectors={"x": {"x": 1}, "y": {"y": 1}, "d": {"x": 1, "y": -1}},
+    result=None,
+)
 
 
 def dist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
@@ -667,18 +725,18 @@ def dist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdi
     check_vectors(dim, x=x, y=y)
     cv = as_curvature(c, x, y, dim=dim)
     dtype = result_dtype(x, y)
-    d = rowwise(_DIST, (x, y), (cv.c, dtype), dim)
+    d = rowwise(_DIST, dim, x=x, y=y, c=cv.c, dtype=dtype)
     return _finish(d, dtype, dim, keepdim)
 
 
-def _rf_dist(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    nx, ny, nd = ns
+def _rf_dist0(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> Tensor:
+    """The per-row distance from the origin, :func:`_dist_from_parts` with ``y = 0``."""
     cv = Float64Curvature.of(c)
-    return [_dist_from_parts(cv.sqrt_c, nd, gap(nx.square(), cv, dtype) * gap(ny.square(), cv, dtype))]
+    return _dist_from_parts(cv.sqrt_c, n["x"], gap(n["x"].square(), cv, dtype))
 
 
-#: ``d(x, y)`` per row, from ``|x|, |y|, |x - y|``.
-_DIST = RowOp(_rf_dist, inputs=("x", "y"), vectors={"x": {"x": 1}, "y": {"y": 1}, "d": {"x": 1, "y": -1}}, result=None)
+#: ``d(0, x)`` per row, from ``|x|``.
+_DIST0 = RowOp(name="dist0", formula=_rf_dist0, inputs=("x",), params=("c", "dtype"), vectors={"x": {"x": 1}}, result=None)
 
 
 def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> Tensor:
@@ -687,17 +745,8 @@ def dist0(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdim: bool = 
     ``x: (..., D)`` -> ``(...)`` (``(..., 1)`` with ``keepdim``)."""
     check_vectors(dim, x=x)
     cv = as_curvature(c, x, dim=dim)
-    d = rowwise(_DIST0, (x,), (cv.c, x.dtype), dim)
+    d = rowwise(_DIST0, dim, x=x, c=cv.c, dtype=x.dtype)
     return _finish(d, x.dtype, dim, keepdim)
-
-
-def _rf_dist0(ns: list[Tensor], c: float | Tensor, dtype: torch.dtype) -> list[Tensor]:
-    cv = Float64Curvature.of(c)
-    return [_dist_from_parts(cv.sqrt_c, ns[0], gap(ns[0].square(), cv, dtype))]
-
-
-#: ``d(0, x)`` per row, from ``|x|``.
-_DIST0 = RowOp(_rf_dist0, inputs=("x",), vectors={"x": {"x": 1}}, result=None)
 
 
 def cdist(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0) -> Tensor:
@@ -823,6 +872,39 @@ def norm(x: Tensor, u: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdi
     return _finish(lam * norm64(u, dim), dtype, dim, keepdim)
 
 
+def _rf_project(n: dict, *, c: float | Tensor, m: float | Tensor) -> dict:
+    """Factor ``min(1, m / (sqrt(c)|x|))`` of :func:`project`."""
+    return {"x": capped_ratio(m, Float64Curvature.of(c).sqrt_c * n["x"], power=1.0)}
+
+
+def _radial_finish(out: Tensor, x: Tensor, n: Tensor | None, c: float | Tensor, m: float | Tensor, dim: int) -> Tensor:
+    """Last step of :func:`project` and :func:`expmap0` (``out = f(|x|) x``, capped at ``sqrt(c)|out| <= m``; ``n``:
+    the float64 norm of ``x``, None in the reference form): rows so far out that their factor would be subnormal in
+    the dtype, or whose float64 norm overflows, are put on the boundary from a power-of-two rescaled copy
+    (:func:`_far_rows_onto_boundary`); then rows whose rounded result is still beyond ``m`` are moved inside
+    (:func:`hypgeo._numerics.clamp_inside_`), which makes ``project`` idempotent bit for bit."""
+    sc = _bound_of(c, torch.float64)[0]
+    out = _far_rows_onto_boundary(out, x, n, sc, m, dim)
+    return clamp_inside_(out, sc, m, dim)
+
+
+def _finish_project(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, m) -> Tensor:
+    """Finishing rule of :func:`project`: :func:`_radial_finish` at the cap ``m``."""
+    return _radial_finish(out, xs["x"], None if n is None else n["x"], c, m, dim)
+
+
+#: ``project(x) = f x``, from ``|x|``; ``m``: the cap on ``sqrt(c)|x|``.
+_PROJECT = RowOp(
+    name="project",
+    formula=_rf_project,
+    inputs=("x",),
+    params=("c", "m"),
+    vectors={"x": {"x": 1}},
+    result=("x",),
+    finish=_finish_project,
+)
+
+
 def project(
     x: Tensor, *, c: float | Tensor = 1.0, max_radius: float | None = None, dim: int = -1
 ) -> Tensor:
@@ -847,22 +929,7 @@ def project(
             m = torch.clamp_max(torch.tanh(torch.ones((), dtype=_F64, device=x.device) * t), m)
         else:
             m = min(m, math.tanh(t))
-    return rowwise(_PROJECT, (x,), (cv.c, m), dim, _finish_radial(cv, m))
-
-
-def _finish_radial(cv: Float64Curvature, m: float | Tensor):
-    """Last step of :func:`project` and :func:`expmap0` (``out = f(|x|) x``, capped at ``sqrt(c)|out| <= m``): rows
-    so far out that their factor would be subnormal in the dtype, or whose float64 norm overflows, are put on the
-    boundary from a power-of-two rescaled copy (:func:`_far_rows_onto_boundary`); then rows whose rounded result is
-    still beyond ``m`` are moved inside (:func:`hypgeo._numerics.clamp_inside_`), which makes ``project``
-    idempotent bit for bit."""
-    sc = _bound(cv, torch.float64)[0]
-
-    def finish(out: Tensor, bigs: tuple, norms: list | None, params: tuple, dim: int) -> Tensor:
-        out = _far_rows_onto_boundary(out, bigs[0], None if norms is None else norms[0], sc, m, dim)
-        return clamp_inside_(out, sc, m, dim)
-
-    return finish
+    return rowwise(_PROJECT, dim, x=x, c=cv.c, m=m)
 
 
 def _far_rows_onto_boundary(
@@ -900,15 +967,6 @@ def _onto_boundary64(x64: Tensor, sc: float | Tensor, m: float | Tensor, dim: in
     return xs * torch.where(ns > 0, m / (sc * torch.where(ns > 0, ns, 1.0)), 0.0)
 
 
-def _rf_project(ns: list[Tensor], c: float | Tensor, m: float | Tensor) -> list[Tensor]:
-    """Factor ``min(1, m / (sqrt(c)|x|))`` of :func:`project`."""
-    return [capped_ratio(m, Float64Curvature.of(c).sqrt_c * ns[0], power=1.0)]
-
-
-#: ``project(x) = f x``, from ``|x|``.
-_PROJECT = RowOp(_rf_project, inputs=("x",), vectors={"x": {"x": 1}}, result=("x",))
-
-
 def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Point at parameter ``t`` on the geodesic from ``x`` (t = 0) to ``y`` (t = 1):
     :math:`\gamma_{x\to y}(t) = x \oplus_c (t \otimes_c ((-x) \oplus_c y)) = \exp^c_x(t\log^c_x y)`
@@ -939,7 +997,19 @@ def _onto_gap_floor(x64: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: 
     bit for bit. Without it :func:`geodesic` floored such a point's float64 gap at float64's 1e-16, and a float16
     point on the sphere got the gradient 1e16 (inf in float16)."""
     m = math.sqrt(1.0 - gap_floor(dtype))
-    return rowwise(_PROJECT, (x64,), (cv.c, m), dim)
+    return rowwise(_ONTO_GAP_FLOOR, dim, x=x64, c=cv.c, m=m)
+
+
+#: The formula of :data:`_PROJECT` without its finishing rule, for :func:`_onto_gap_floor` (float64 copies
+#: whose cap is a gap, not a boundary of their dtype).
+_ONTO_GAP_FLOOR = RowOp(
+    name="onto_gap_floor",
+    formula=_rf_project,
+    inputs=("x",),
+    params=("c", "m"),
+    vectors={"x": {"x": 1}},
+    result=("x",),
+)
 
 
 def weighted_midpoint(

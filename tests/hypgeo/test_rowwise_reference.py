@@ -22,25 +22,42 @@ def _r(rows):
     return torch.linspace(-1.5, 2.0, math.prod(rows), dtype=F64).reshape(rows).requires_grad_(True)
 
 
-# table -> kinds of its inputs (p: points, v: tangent vectors) and its params from (c, per-row shape)
+def _cap(c):
+    """project's cap m on sqrt(c)|x|: a tensor derived from c (as when max_radius is given)."""
+    return torch.clamp_max(0.4 * torch.sqrt(c), 0.9)
+
+
+# declaration -> kinds of its inputs (p: points, v: tangent vectors) and its params by name from (c, per-row shape)
 ROW_OPS = {
-    "mobius_add": (P._MOBIUS_ADD, "pp", lambda c, rows: (c, F64)),
-    "mobius_sub": (P._MOBIUS_SUB, "pp", lambda c, rows: (c, F64)),
-    "mobius_coadd": (P._MOBIUS_COADD, "pp", lambda c, rows: (c, F64)),
-    "mobius_scalar_mul": (P._SCALAR_MUL, "p", lambda c, rows: (c, F64, _r(rows))),
-    "expmap0": (P._EXPMAP0, "v", lambda c, rows: (c, F64)),
-    "logmap0": (P._LOGMAP0, "p", lambda c, rows: (c, F64)),
-    "logmap": (P._LOGMAP, "pp", lambda c, rows: (c, F64)),
-    "dist": (P._DIST, "pp", lambda c, rows: (c, F64)),
-    "dist0": (P._DIST0, "p", lambda c, rows: (c, F64)),
-    # project's params: c and the cap m on sqrt(c)|x| (a tensor derived from c when max_radius is given)
-    "project": (P._PROJECT, "p", lambda c, rows: (c, torch.clamp_max(0.4 * torch.sqrt(c), 0.9))),
+    "mobius_add": (P._MOBIUS_ADD, "pp", lambda c, rows: {"c": c, "dtype": F64}),
+    "mobius_sub": (P._MOBIUS_SUB, "pp", lambda c, rows: {"c": c, "dtype": F64}),
+    "mobius_coadd": (P._MOBIUS_COADD, "pp", lambda c, rows: {"c": c, "dtype": F64}),
+    "mobius_scalar_mul": (P._SCALAR_MUL, "p", lambda c, rows: {"c": c, "dtype": F64, "r": _r(rows)}),
+    "expmap0": (P._EXPMAP0, "v", lambda c, rows: {"c": c, "dtype": F64}),
+    "logmap0": (P._LOGMAP0, "p", lambda c, rows: {"c": c, "dtype": F64}),
+    "logmap": (P._LOGMAP, "pp", lambda c, rows: {"c": c, "dtype": F64}),
+    "dist": (P._DIST, "pp", lambda c, rows: {"c": c, "dtype": F64}),
+    "dist0": (P._DIST0, "p", lambda c, rows: {"c": c, "dtype": F64}),
+    "project": (P._PROJECT, "p", lambda c, rows: {"c": c, "m": _cap(c)}),
+    "onto_gap_floor": (P._ONTO_GAP_FLOOR, "p", lambda c, rows: {"c": c, "m": _cap(c)}),
 }
 
 
 def test_every_row_op_of_poincare_is_covered():
     tables = {v for k, v in vars(P).items() if isinstance(v, RowOp)}
     assert tables == {t for t, _, _ in ROW_OPS.values()}
+
+
+def test_a_declaration_is_read_by_name():
+    """A call names every input and param of the op (ValueError naming what is missing or unknown), and a
+    declaration whose formula or finishing rule reads other params than it declares is refused at once."""
+    x = torch.zeros(2, 3, dtype=F64)
+    with pytest.raises(ValueError, match=r"mobius_add takes inputs \('x', 'y'\).*missing \['dtype'\], unknown \['z'\]"):
+        rowwise(P._MOBIUS_ADD, -1, x=x, y=x, c=1.0, z=F64)
+    with pytest.raises(ValueError, match=r"formula _rf_project takes the keywords \('c', 'm'\)"):
+        RowOp(name="bad", formula=P._rf_project, inputs=("x",), params=("c",), vectors={"x": {"x": 1}}, result=("x",))
+    with pytest.raises(ValueError, match=r"result \('y',\) must name distinct vectors"):
+        RowOp(name="bad", formula=P._rf_project, inputs=("x",), params=("c", "m"), vectors={"x": {"x": 1}}, result=("y",))
 
 
 def _compare(fast_fn, ref_fn, leaves, w_seed=0):
@@ -64,16 +81,16 @@ def _compare(fast_fn, ref_fn, leaves, w_seed=0):
 @given(data=st.data(), shape=shapes(max_dim=16), c=CURVATURES, broadcast=st.booleans())
 def test_fast_form_matches_reference(name, data, shape, c, broadcast):
     op, kinds, make_params = ROW_OPS[name]
-    bigs = []
-    for i, kind in enumerate(kinds):
+    bigs = {}
+    for i, (name_, kind) in enumerate(zip(op.inputs, kinds)):
         s = shape if not (broadcast and i == 1) else (2,) + shape
         t = data.draw(points(s, c, max_r=5.0 / math.sqrt(c))) if kind == "p" else data.draw(tangents(s))
-        bigs.append(t.requires_grad_(True))
+        bigs[name_] = t.requires_grad_(True)
     ct = torch.tensor(c, dtype=F64, requires_grad=True)
-    rows = torch.broadcast_shapes(*(b.shape for b in bigs))[:-1] + (1,)
+    rows = torch.broadcast_shapes(*(b.shape for b in bigs.values()))[:-1] + (1,)
     params = make_params(ct, rows)
-    leaves = bigs + [p for p in params if isinstance(p, torch.Tensor) and p.requires_grad]
-    _compare(lambda: rowwise(op, tuple(bigs), params), lambda: rowwise_reference(op, tuple(bigs), params), leaves)
+    leaves = list(bigs.values()) + [p for p in params.values() if isinstance(p, torch.Tensor) and p.requires_grad]
+    _compare(lambda: rowwise(op, -1, **bigs, **params), lambda: rowwise_reference(op, -1, **bigs, **params), leaves)
 
 
 @settings(max_examples=25, deadline=None)
@@ -82,10 +99,9 @@ def test_fast_expmap_matches_reference(data, shape, c, broadcast):
     x = data.draw(points(shape, c, max_r=5.0 / math.sqrt(c))).requires_grad_(True)
     v = data.draw(tangents((2,) + shape if broadcast else shape, hi=0.5)).requires_grad_(True)
     ct = torch.tensor(c, dtype=F64, requires_grad=True)
-    params = (ct, F64)
     _compare(
-        lambda: shifted_rowwise(P._EXPMAP, x, v, params),
-        lambda: shifted_rowwise_reference(P._EXPMAP, x, v, params),
+        lambda: shifted_rowwise(P._EXPMAP, -1, x=x, v=v, c=ct, dtype=F64),
+        lambda: shifted_rowwise_reference(P._EXPMAP, -1, x=x, v=v, c=ct, dtype=F64),
         [x, v, ct],
     )
 
@@ -96,13 +112,13 @@ def test_fast_form_matches_reference_on_chunked_inputs(name):
     g = torch.Generator().manual_seed(3)
     x = (torch.randn(70_000, 8, generator=g, dtype=F64) * 0.1).requires_grad_(True)
     y = (torch.randn(70_000, 8, generator=g, dtype=F64) * 0.1).requires_grad_(True)
-    params = (0.8, F64)
+    params = {"c": 0.8, "dtype": F64}
     if name == "expmap":
-        fast = lambda: shifted_rowwise(P._EXPMAP, x, y, params)  # noqa: E731
-        ref = lambda: shifted_rowwise_reference(P._EXPMAP, x, y, params)  # noqa: E731
+        fast = lambda: shifted_rowwise(P._EXPMAP, -1, x=x, v=y, **params)  # noqa: E731
+        ref = lambda: shifted_rowwise_reference(P._EXPMAP, -1, x=x, v=y, **params)  # noqa: E731
     else:
-        op, kinds, _ = ROW_OPS[name]
-        bigs = (x, y)[: len(kinds)]
-        fast = lambda: rowwise(op, bigs, params)  # noqa: E731
-        ref = lambda: rowwise_reference(op, bigs, params)  # noqa: E731
+        op = ROW_OPS[name][0]
+        bigs = dict(zip(op.inputs, (x, y)))
+        fast = lambda: rowwise(op, -1, **bigs, **params)  # noqa: E731
+        ref = lambda: rowwise_reference(op, -1, **bigs, **params)  # noqa: E731
     _compare(fast, ref, [x, y] if name in ("mobius_add", "logmap", "dist", "expmap") else [x])
