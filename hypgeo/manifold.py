@@ -331,8 +331,27 @@ class PoincareBall(geoopt.PoincareBall):
     def mobius_matvec(
         self, m: torch.Tensor, x: torch.Tensor, *, dim: int = -1, project: bool = True
     ) -> torch.Tensor:
-        """Mobius matrix-vector product ``M (x) x`` for ``m: (O, D)``."""
-        return poincare.mobius_matvec(m, x, c=self.c, dim=dim)
+        """Mobius matrix-vector product ``M (x) x``, geoopt's shapes: ``m: (E, D)`` applies to every vector of
+        ``x: (..., D)`` (vectors along ``dim``); a batched ``m: (..., E, D)`` holds one matrix per vector, its batch
+        axes broadcasting against those of ``x`` (vectors last, ``dim=-1``), ``-> (..., E)``: what
+        ``geoopt.StereographicProductManifold`` passes each factor (the diagonal blocks of its ``m``).
+
+        ``poincare.mobius_matvec`` multiplies a batch of row matrices ``(..., N, D)`` by ``m: (..., E, D)``; a
+        vector per matrix is a row matrix of one row, ``x`` with a unit axis before its last (and a ``(B, 1)``
+        curvature with one too).
+
+        Raises:
+            ValueError: a batched ``m`` with the vectors on another axis than the last (geoopt refuses it too).
+        """
+        if not (isinstance(m, torch.Tensor) and m.dim() > 2):
+            return poincare.mobius_matvec(m, x, c=self.c, dim=dim)
+        if dim % max(x.dim(), 1) != x.dim() - 1:
+            raise ValueError(
+                f"mobius_matvec: a batched m of shape {tuple(m.shape)} needs the vectors of x on the last axis, "
+                f"got dim={dim} for x of shape {tuple(x.shape)}"
+            )
+        c = self.c.unsqueeze(-2) if self.c.dim() == 2 else self.c
+        return poincare.mobius_matvec(m, x.unsqueeze(-2), c=c).squeeze(-2)
 
     def gyration(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
         """Gyration ``gyr[x, y] z``."""
