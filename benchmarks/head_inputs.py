@@ -17,13 +17,20 @@ In the paper's fusion layout (``fusion_layout="paper"``) the last merge l2-norma
 head's ``p`` is a mean of unit vectors: ``|p|_2 <= 1`` and each channel of the order of ``1 / sqrt(C)``.
 
 ``python benchmarks/head_inputs.py --cache CACHE [--checkpoint best.pt | --preset paper --model KEY=VALUE ...]
-[--split train] [--scans 64] [--batch-size 16]`` (scans drawn with seed 0): a fresh network runs in training mode (the batch-norm
-statistics of its batches, as its first steps see them), a trained one in evaluation mode.
+[--split train] [--scans 64] [--batch-size 16] [--out FILE]`` (scans drawn with seed 0): a fresh network runs in
+training mode (the batch-norm statistics of its batches, as its first steps see them), a trained one in evaluation
+mode. ``--out FILE`` also writes the statistics as a committed record (:func:`write_record`: the command, the
+network's resolved ModelConfig, the cache's name and key, the code commit, machine and versions), so the docs can
+quote it; the paths it is given must then be relative (a record holds no directory of the machine it ran on).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
 
 import torch
 
@@ -94,8 +101,8 @@ def table(stats: dict[str, dict[str, float]]) -> str:
 
 def network_arguments(description: str, *, preset: str, split: str) -> argparse.ArgumentParser:
     """A parser of which network runs on which scans: ``--cache``, ``--split``, ``--checkpoint`` (a trained
-    network) or ``--preset`` / ``--model`` (a fresh one, :func:`load_model`), ``--scans``; defaults ``preset``
-    and ``split``."""
+    network) or ``--preset`` / ``--model`` (a fresh one, :func:`load_model`), ``--scans``, and ``--out`` (a
+    record, :func:`write_record`); defaults ``preset`` and ``split``."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--cache", required=True, help="a preprocessing cache matching the network's inputs")
     parser.add_argument("--split", default=split, choices=("train", "val", "test"))
@@ -103,7 +110,41 @@ def network_arguments(description: str, *, preset: str, split: str) -> argparse.
     parser.add_argument("--preset", default=preset, help=f"model preset of a fresh network (default {preset})")
     parser.add_argument("--model", nargs="*", default=[], metavar="KEY=VALUE", help="ModelConfig overrides")
     parser.add_argument("--scans", type=int, default=64, help="scans to run (default 64)")
+    parser.add_argument("--out", type=Path, metavar="FILE",
+                        help="also write the result as a committed JSON record to FILE (relative paths only)")
     return parser
+
+
+def check_record_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """With ``--out``, refuse (``parser.error``) an absolute ``--cache`` or ``--checkpoint``: the record quotes
+    its command, and a committed record holds relative paths only."""
+    if args.out is None:
+        return
+    for flag, value in (("--cache", args.cache), ("--checkpoint", args.checkpoint)):
+        if value is not None and Path(value).is_absolute():
+            parser.error(f"--out writes a committed record, which holds relative paths only: give {flag} relative "
+                         f"to the working directory, got {value}")
+
+
+def write_record(path: Path, script: str, argv: list[str], args: argparse.Namespace, model: torch.nn.Module,
+                 settings: dict, results: dict) -> None:
+    """Write ``path``: ``{"command": [script, *argv], "cache": name, "cache_key", "split", **settings,
+    "network": {"checkpoint", "preset", "model_overrides", "config"}, "git", "machine", "versions", **results}``,
+    where ``config`` is the network's resolved ModelConfig, ``settings`` the scans run and the script's own options,
+    ``results`` what it measured."""
+    from hypliloc.data.preprocess import cache_key
+    from hypliloc.provenance import git_state, machine, versions
+
+    record = {
+        "command": [script, *argv], "cache": Path(args.cache).name, "cache_key": cache_key(args.cache),
+        "split": args.split, **settings,
+        "network": {"checkpoint": args.checkpoint, "preset": None if args.checkpoint else args.preset,
+                    "model_overrides": {} if args.checkpoint else parse_key_values(args.model, "--model"),
+                    "config": json.loads(json.dumps(dataclasses.asdict(model.config)))},
+        "git": git_state(), "machine": machine(), "versions": versions(), **results,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.scans < 2 or args.batch_size < 1:
         parser.error(f"--scans must be >= 2 and --batch-size >= 1; got {args.scans} and {args.batch_size}")
+    check_record_paths(parser, args)
 
     try:
         # a fresh network in training mode (batch-norm statistics of its batches, as its first steps see them); a
@@ -125,7 +167,12 @@ def main(argv: list[str] | None = None) -> int:
     loader = torch.utils.data.DataLoader(subset, batch_size=args.batch_size)
     what = args.checkpoint or f"fresh {args.preset} {' '.join(args.model)}".strip()
     print(f"{what}: {len(order)} {args.split} scans of {args.cache}")
-    print(table(head_statistics(model, loader)))
+    stats = head_statistics(model, loader)
+    print(table(stats))
+    if args.out is not None:
+        settings = {"scans": len(order), "scan_order": "randperm, seed 0", "batch_size": args.batch_size}
+        write_record(args.out, "benchmarks/head_inputs.py", list(sys.argv[1:] if argv is None else argv), args,
+                     model, settings, {"heads": stats})
     return 0
 
 

@@ -1,5 +1,7 @@
 """benchmarks/head_inputs.py: the pose heads' input statistics on a small cache."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -36,3 +38,27 @@ def test_bad_arguments_exit_with_one_error_line(tiny_cache, capsys):
     with pytest.raises(SystemExit) as e:
         module.main(["--cache", str(tiny_cache / "missing"), "--preset", "tiny"])
     assert e.value.code == 2 and "missing" in capsys.readouterr().err
+
+
+def test_out_writes_a_record_of_what_the_table_prints_with_relative_paths(tiny_cache, tmp_path, monkeypatch, capsys):
+    module = load_benchmark("head_inputs")
+    monkeypatch.chdir(tiny_cache.parent)
+    out = tmp_path / "record.json"
+    argv = ["--cache", tiny_cache.name, "--preset", "tiny", "--scans", "4", "--batch-size", "2", "--out", str(out)]
+    assert module.main(argv) == 0
+    printed = capsys.readouterr().out
+    record = json.loads(out.read_text())
+    assert record["command"] == ["benchmarks/head_inputs.py", *argv]
+    assert (record["cache"], record["split"], record["scans"], record["batch_size"]) == (tiny_cache.name, "train", 4, 2)
+    assert record["network"]["preset"] == "tiny" and record["network"]["checkpoint"] is None
+    assert record["network"]["config"]["fusion_layout"] == "published"
+    assert set(record["git"]) == {"commit", "dirty"} and record["machine"]["cores"] >= 1
+    assert module.table(record["heads"]) in printed
+
+
+def test_out_refuses_an_absolute_cache(tiny_cache, tmp_path, capsys):
+    module = load_benchmark("head_inputs")
+    with pytest.raises(SystemExit) as e:
+        module.main(["--cache", str(tiny_cache), "--preset", "tiny", "--out", str(tmp_path / "r.json")])
+    assert e.value.code == 2 and "relative paths only: give --cache relative" in capsys.readouterr().err
+    assert not (tmp_path / "r.json").exists()
