@@ -32,8 +32,8 @@ $(DOCS_STAMP): $(STAMP) pyproject.toml
 	$(BIN)/pip install -q -e '.[docs]'
 	touch $(DOCS_STAMP)
 
-# --strict: a docstring griffe cannot parse (a malformed section, an argument the signature lacks) fails; the
-# site goes to build/site (mkdocs.yml)
+# --strict: a docstring griffe cannot parse (a malformed section, an argument the signature lacks) fails, and so
+# does a formula latex2mathml cannot convert (docs/extensions/rst_docstrings.py); the site goes to build/site
 docs: $(DOCS_STAMP)
 	$(BIN)/mkdocs build --strict
 
