@@ -3,6 +3,8 @@
 The paper reports 48 FPS and 6 GB of runtime memory on an RTX 3090 (Table "Runtime and memory"). Here each model
 is measured in a fresh subprocess (so one measurement's allocations and threads do not leak into the other):
 
+* the network: the preset's, set up by ``HypLiLoc.fuse_for_inference()`` (its fast kernels, the point branch's
+  batch norms folded, the trimmed kernels cached: :mod:`hypliloc.model.speedups`), as ``hypliloc evaluate`` runs it;
 * inputs: one scan of the preset's shape, points drawn around the sensor in metres, a random range image;
 * ``warmup`` forward passes, then ``runs`` timed ones under ``torch.inference_mode()`` (optionally bfloat16
   autocast and channels-last images); latency = the median, FPS = 1000 / median latency. With bfloat16 all the
@@ -146,13 +148,12 @@ def measure(
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
-    from hypliloc.model import speedups
-
     dev = torch.device(device)
     torch.manual_seed(0)
-    model = speedups.freeze(build_bench_model(preset, variant, overrides).eval().to(dev))
+    model = build_bench_model(preset, variant, overrides).to(dev)
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
+    model.fuse_for_inference()
     points, image, bev = make_inputs(model.config, dev, channels_last)
     params = sum(p.numel() for p in model.parameters())
     cuda = dev.type == "cuda"
@@ -334,14 +335,13 @@ def profile_report(preset: str, *, runs: int = 10, bf16: bool = False, channels_
     """Markdown: time per top-level module, then torch.profiler's top operators by self CPU time."""
     from torch.profiler import ProfilerActivity, profile
 
-    from hypliloc.model import speedups
-
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
-    model = speedups.freeze(build_bench_model(preset, overrides=overrides).eval())
+    model = build_bench_model(preset, overrides=overrides)
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
+    model.fuse_for_inference()
     inputs = make_inputs(model.config, torch.device("cpu"), channels_last)
     rows = module_times(model, inputs, runs=runs, bf16=bf16)
     whole_cpu = rows[0][2]

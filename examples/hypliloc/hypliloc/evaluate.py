@@ -71,7 +71,9 @@ def predict(
     num_workers: int = 0,
     progress: bool = False,
 ) -> dict:
-    """Run the model over ``dataset`` in order.
+    """Run the model over ``dataset`` in order, in eval mode with its batch norms folded
+    (:func:`hypliloc.model.speedups.fold_batch_norms`); a model that was training is put back into training mode,
+    which unfolds them.
 
     Returns numpy arrays ``t_pred, t_gt: (N, 3)`` (normalised; the prediction is the model's answer, the fused
     head), ``u_pred, u_gt: (N, 3)`` (log-quaternions), ``run: (N,)`` run names, and ``heads``: ``{name: {"t_pred",
@@ -83,7 +85,7 @@ def predict(
         raise ValueError(f"predict needs amp 'none' or 'bf16', got {amp!r} (resolve 'auto' first)")
     device = torch.device(device)
     was_training = model.training
-    model.eval()
+    speedups.fold_batch_norms(model.eval())  # once for the pass; model.train() unfolds them
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     out: dict[str, list] = {"t_pred": [], "u_pred": [], "t_gt": [], "u_gt": [], "run": []}
     heads: dict[str, dict[str, list]] = {}
@@ -210,12 +212,13 @@ def compute_metrics(
 
 
 def model_from_checkpoint(state: dict, checkpoint="the checkpoint") -> nn.Module:
-    """The network of a checkpoint: built from its TrainConfig's model preset and overrides, weights loaded."""
+    """The network of a checkpoint: built from its TrainConfig's model preset and overrides with the fast kernels
+    it was trained with (:meth:`hypliloc.model.HypLiLoc.use_fast_kernels`), weights loaded."""
     from hypliloc.model import build_model
 
     try:
         cfg = state["config"]
-        model = build_model(cfg["model"], **cfg["model_overrides"])
+        model = build_model(cfg["model"], **cfg["model_overrides"]).use_fast_kernels()
         model.load_state_dict(state["model"])
     except (KeyError, TypeError, RuntimeError) as err:  # missing entries, weights of another network
         raise ValueError(f"{checkpoint}: its weights do not build the network it names ({err})") from err
@@ -271,7 +274,7 @@ def load_inputs(
         model.load_state_dict(state["model"])
     ckpt_io.check_finite_weights(state, checkpoint)
     precision = precision_record(amp, device)
-    speedups.freeze(model.to(device))  # fixed weights: the trimmed kernels may be cached
+    speedups.fuse_for_inference(model.to(device))  # fixed weights: batch norms folded, trimmed kernels cached
     if datasets is None:
         from hypliloc.data.dataset import LidarPoseDataset
 

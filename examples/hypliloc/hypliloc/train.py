@@ -119,9 +119,11 @@ def _to_float(x):
 
 
 def build_model_from_config(config: TrainConfig) -> nn.Module:
+    """The network ``config`` trains: ``build_model(config.model, **config.model_overrides)`` with its fast kernels
+    (:meth:`hypliloc.model.HypLiLoc.use_fast_kernels`: the same function, faster on the CPU)."""
     from hypliloc.model import build_model
 
-    return build_model(config.model, **config.model_overrides)
+    return build_model(config.model, **config.model_overrides).use_fast_kernels()
 
 
 def check_centroids(config: TrainConfig) -> None:

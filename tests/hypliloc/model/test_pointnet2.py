@@ -156,7 +156,7 @@ def test_group_all_shape():
 
 
 @pytest.mark.parametrize("lead", [(2, 7), (1, 6), (1, 3)])  # 14 rows: both layers folded; 6: the first; 3: none
-def test_shared_mlp_eval_folds_batch_norm_exactly(lead):
+def test_shared_mlp_folded_batch_norm_computes_the_eval_mlp(lead):
     torch.manual_seed(0)
     mlp = SharedMLP(5, (8, 6))
     for _ in range(3):
@@ -166,4 +166,8 @@ def test_shared_mlp_eval_folds_batch_norm_exactly(lead):
     want = x.reshape(-1, 5)
     for linear, norm in zip(mlp.linears, mlp.norms):
         want = torch.relu(norm(linear(want)))
-    assert torch.allclose(mlp(x), want.view(*lead, 6), atol=1e-5)
+    assert torch.equal(mlp(x), want.view(*lead, 6))  # unfolded: the batch norms themselves
+    with torch.no_grad():
+        assert torch.allclose(mlp.fold_batch_norm()(x), want.view(*lead, 6), atol=1e-5)
+    with pytest.raises(RuntimeError, match="needs eval mode"):
+        mlp.train().fold_batch_norm()

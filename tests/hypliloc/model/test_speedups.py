@@ -1,5 +1,6 @@
-"""hypliloc.model.speedups: trimmed convolutions and the channels-last max-pool compute the plain ResNet's function;
-the HypLiLoc network carries them."""
+"""hypliloc.model.speedups: trimmed convolutions and the channels-last trunk compute the plain ResNet's function;
+they, the batch-norm folding and the kernel caching are applied when asked (use_fast_kernels, fold_batch_norms,
+fuse_for_inference), never by building the network; folding happens once and training unfolds."""
 
 import copy
 import itertools
@@ -10,7 +11,8 @@ import torch.nn.functional as F
 
 from hypliloc.model import build_model, speedups
 from hypliloc.model.resnet import BasicBlock, ResNet, resnet18
-from hypliloc.model.speedups import ChannelsLastResNet, TrimmedConv2d, live_taps
+from hypliloc.model.pointnet2 import SharedMLP
+from hypliloc.model.speedups import ChannelsLastConv2d, TrimmedConv2d, live_taps
 
 
 # -- TrimmedConv2d: the kernel taps that only meet the zero padding are left out --------------------------------
@@ -142,7 +144,7 @@ def test_validation_between_fused_optimiser_steps_sees_every_step():
     from hypliloc.train import make_optimizer
 
     torch.manual_seed(0)
-    net = speedups.apply(ResNet((1, 1, 1, 1), in_channels=1, width=8))
+    net = speedups.use_fast_kernels(ResNet((1, 1, 1, 1), in_channels=1, width=8))
     opt = make_optimizer(net.parameters(), get_preset("tiny"))
     x = torch.randn(2, 1, 17, 45)
     for _ in range(3):
@@ -151,7 +153,7 @@ def test_validation_between_fused_optimiser_steps_sees_every_step():
         net(x).square().mean().backward()
         opt.step()
         net.eval()
-        fresh = speedups.apply(ResNet((1, 1, 1, 1), in_channels=1, width=8))
+        fresh = speedups.use_fast_kernels(ResNet((1, 1, 1, 1), in_channels=1, width=8))
         fresh.load_state_dict(net.state_dict())
         fresh.eval()
         with torch.no_grad():
@@ -165,7 +167,7 @@ def test_validation_between_fused_optimiser_steps_sees_every_step():
 
 
 def test_resnet_state_dict_keys_are_those_of_plain_convolutions():
-    net = speedups.apply(resnet18(in_channels=1, width=4))
+    net = speedups.use_fast_kernels(resnet18(in_channels=1, width=4))
     assert isinstance(net.layer4[1].conv2, TrimmedConv2d)
     keys = set(net.state_dict())
     assert {"layer4.1.conv2.weight", "layer1.0.conv1.weight", "conv1.weight"} <= keys
@@ -179,7 +181,7 @@ def test_resnet_state_dict_keys_are_those_of_plain_convolutions():
 def test_resnet_inference_path_equals_the_autograd_path():
     # inference: trimmed kernels cached; with autograd: sliced kernels (both in channels-last layout)
     torch.manual_seed(0)
-    net = speedups.freeze(speedups.apply(resnet18(in_channels=1, width=8)).eval())
+    net = speedups.freeze(speedups.use_fast_kernels(resnet18(in_channels=1, width=8)).eval())
     x = torch.randn(2, 1, 32, 720)
     with torch.inference_mode():
         fast = net(x)
@@ -190,7 +192,7 @@ def test_resnet_inference_path_equals_the_autograd_path():
 
 def test_trimmed_block_compiles_fullgraph():
     torch.manual_seed(0)
-    block = speedups.apply(BasicBlock(8, 8)).eval()
+    block = speedups.use_fast_kernels(BasicBlock(8, 8)).eval()
     x = torch.randn(1, 8, 1, 23)
     compiled = torch.compile(block, fullgraph=True, backend="aot_eager")
     with torch.no_grad():
@@ -214,10 +216,11 @@ def test_applied_speedups_compute_the_plain_resnet(shape, dtype):
     sum of their errors.)"""
     torch.manual_seed(0)
     plain = ResNet((1, 1, 1, 1), in_channels=1, width=8).to(dtype)
-    fast = speedups.apply(copy.deepcopy(plain))
+    fast = speedups.use_fast_kernels(copy.deepcopy(plain))
     exact = copy.deepcopy(plain).double()
     assert set(fast.state_dict()) == set(plain.state_dict())
-    assert type(fast) is ChannelsLastResNet and isinstance(fast.layer4[0].conv1, TrimmedConv2d)
+    assert type(fast) is ResNet and type(fast.conv1) is ChannelsLastConv2d
+    assert type(fast.layer4[0].conv1) is TrimmedConv2d and type(fast.layer4[0].downsample[0]) is torch.nn.Conv2d
     assert fast.conv1.weight.is_contiguous(memory_format=torch.channels_last)
     assert type(plain) is ResNet and type(plain.layer4[0].conv1) is torch.nn.Conv2d
     assert plain.conv1.weight.is_contiguous()
@@ -252,9 +255,134 @@ def test_applied_speedups_compute_the_plain_resnet(shape, dtype):
         fast(torch.randn(1, *shape, dtype=dtype))
 
 
-def test_the_network_carries_the_speedups_and_plain_weights_load():
+def test_building_the_network_changes_no_module_type_and_the_call_shares_the_parameters():
     model = build_model("tiny")
-    convs = [m for m in model.modules() if isinstance(m, BasicBlock)]
-    assert convs and all(isinstance(b.conv1, TrimmedConv2d) and isinstance(b.conv2, TrimmedConv2d) for b in convs)
+    types = {name: type(m) for name, m in model.named_modules()}
+    assert types["backbones.sph.resnet"] is ResNet and types["backbones.sph.resnet.conv1"] is torch.nn.Conv2d
+    blocks = [name for name, t in types.items() if t is BasicBlock]
+    assert blocks and all(types[f"{b}.conv1"] is types[f"{b}.conv2"] is torch.nn.Conv2d for b in blocks)
+    assert not any(t in (TrimmedConv2d, ChannelsLastConv2d) for t in types.values())
+    assert model.backbones["sph"].resnet.conv1.weight.is_contiguous()
+
+    params = dict(model.named_parameters())
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    rng = torch.get_rng_state()
+    assert model.use_fast_kernels() is model
+    assert torch.equal(torch.get_rng_state(), rng)  # no draw: seeded runs go on as before
+    assert all(isinstance(model.get_submodule(f"{b}.conv1"), TrimmedConv2d) for b in blocks)
+    assert type(model.backbones["sph"].resnet) is ResNet  # the trunk keeps its class, its stem converts the layout
+    assert type(model.backbones["sph"].resnet.conv1) is ChannelsLastConv2d
+    assert model.backbones["sph"].resnet.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    after = dict(model.named_parameters())
+    assert after.keys() == params.keys() and all(after[k] is params[k] for k in params)  # an optimiser keeps them
+    assert model.state_dict().keys() == state.keys()
+    assert all(torch.equal(model.state_dict()[k], v) for k, v in state.items())
+    again = {name: type(m) for name, m in model.use_fast_kernels().named_modules()}
+    assert again == {name: type(m) for name, m in model.named_modules()}  # a second call changes nothing
     plain = ResNet((1, 1, 1, 1), in_channels=1, width=16)
     model.backbones["sph"].resnet.load_state_dict(plain.state_dict())  # a plain trunk's weights fit
+
+
+def _tiny_inputs(model, batch=2):
+    g = torch.Generator().manual_seed(1)
+    return (torch.randn(batch, model.config.num_points, 3, generator=g) * 10,
+            torch.rand(batch, *model.config.image_shape, generator=g))
+
+
+def _mlps(model):
+    return [m for m in model.modules() if isinstance(m, SharedMLP)]
+
+
+def test_batch_norms_are_folded_once_when_asked(monkeypatch):
+    torch.manual_seed(0)
+    model = build_model("tiny").use_fast_kernels()
+    points, image = _tiny_inputs(model)
+    model(points, image)  # training mode: the running statistics move
+    model.eval()
+    assert not any(m.folded for m in _mlps(model))  # eval mode alone folds nothing
+    calls = []
+    real = torch.rsqrt
+    monkeypatch.setattr(torch, "rsqrt", lambda *a, **k: calls.append(1) or real(*a, **k))
+    with torch.no_grad():
+        model(points, image)
+    assert not calls  # an unfused network in eval mode runs its batch norms: nothing is derived per call
+    assert model.fuse_for_inference() is model and not model.training
+    layers = sum(len(m.linears) for m in _mlps(model))
+    assert len(calls) == layers  # one fold per layer
+    layer_names = [(m, f"folded_weight{i}") for m in _mlps(model) for i in range(len(m.linears))]
+    folded = [getattr(m, name) for m, name in layer_names]
+    with torch.inference_mode():
+        first = model(points, image)["t"]
+        second = model(points, image)["t"]
+    model.fuse_for_inference()  # fused already: nothing is folded again
+    with torch.no_grad():
+        third = model(points, image)["t"]
+    assert len(calls) == layers
+    assert all(getattr(m, name) is w for (m, name), w in zip(layer_names, folded))  # the same tensors
+    assert torch.equal(first, second) and torch.equal(first, third)
+    assert not any("folded" in k for k in model.state_dict())
+
+
+def test_folded_layers_compute_bitwise_what_folding_at_the_call_computes():
+    """A folded layer's map is the affine batch norm folded into the linear one, computed as
+    ``F.linear(x, W * s[:, None], beta - mu s)`` with ``s = gamma rsqrt(var + eps)``: bit for bit the same as that
+    formula evaluated at the call, on the rows the folded path takes; the others run the batch norm."""
+    torch.manual_seed(0)
+    mlp = SharedMLP(5, (8, 6))
+    for _ in range(3):
+        mlp(torch.randn(4, 7, 5) * 3 + 1)
+    mlp.eval().fold_batch_norm()
+    for rows in (14, 6, 3):  # both layers folded; the first; none
+        x = torch.randn(rows, 5)
+        want = x
+        for linear, norm in zip(mlp.linears, mlp.norms):
+            if want.shape[0] > linear.in_features:
+                scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+                want = torch.relu(F.linear(want, linear.weight * scale[:, None], norm.bias - norm.running_mean * scale))
+            else:
+                want = torch.relu(norm(linear(want)))
+        with torch.no_grad():
+            assert torch.equal(mlp(x), want)
+
+
+def test_training_unfuses_cleanly_and_a_fused_forward_with_autograd_is_refused():
+    torch.manual_seed(0)
+    fused = build_model("tiny").use_fast_kernels()
+    never = copy.deepcopy(fused)
+    points, image = _tiny_inputs(fused)
+    fused.fuse_for_inference()
+    with torch.inference_mode():
+        fused(points, image)
+    assert any(m._trimmed is not None for m in fused.modules() if isinstance(m, TrimmedConv2d))
+    with pytest.raises(RuntimeError, match=r"folded for inference.*torch.no_grad\(\)"):
+        fused(points, image)  # eval mode, autograd on: the folded maps would carry no gradient
+    fused.train()
+    assert not any(m.folded for m in _mlps(fused))
+    assert not any(m._frozen or m._trimmed is not None for m in fused.modules() if isinstance(m, TrimmedConv2d))
+    assert type(fused.backbones["sph"].resnet.conv1) is ChannelsLastConv2d  # the fast kernels stay
+    outs = []
+    for net in (fused, never):
+        net.train()
+        out = net(points, image)
+        sum(v[k].square().sum() for v in out["heads"].values() for k in ("t", "q")).backward()
+        outs.append((out["t"].detach(), {n: p.grad for n, p in net.named_parameters()}))
+    assert torch.equal(outs[0][0], outs[1][0])
+    assert all(torch.equal(outs[0][1][n], g) for n, g in outs[1][1].items())
+    with pytest.raises(RuntimeError, match=r"needs eval mode"):
+        speedups.fold_batch_norms(fused)
+
+
+def test_loading_weights_into_a_fused_network_unfolds_it():
+    torch.manual_seed(0)
+    model = build_model("tiny").fuse_for_inference()
+    assert all(m.folded for m in _mlps(model))
+    other = build_model("tiny")
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(0.5)
+    model.load_state_dict(other.state_dict())
+    assert not any(m.folded for m in _mlps(model))  # the folds of the old weights are gone
+    points, image = _tiny_inputs(model)
+    with torch.no_grad():
+        want = other.eval()(points, image)["t"]
+        torch.testing.assert_close(model(points, image)["t"], want, rtol=1e-5, atol=1e-5)

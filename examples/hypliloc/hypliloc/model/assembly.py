@@ -7,6 +7,9 @@
 Every head pools its nodes and regresses ``t`` and ``log q`` (eq. regression); training supervises all of them
 (``hypliloc.loss.PoseLoss``), inference uses the fused head. A single-modality variant has no fusion and
 answers with its own head.
+
+The network is built of plain modules; the speed-ups that compute the same function are explicit calls:
+:meth:`HypLiLoc.use_fast_kernels` (training and inference) and :meth:`HypLiLoc.fuse_for_inference`.
 """
 
 from __future__ import annotations
@@ -60,7 +63,21 @@ class HypLiLoc(nn.Module):
                 )
         names = [*c.modalities, "fused"] if c.fused else list(c.modalities)
         self.heads = nn.ModuleDict({n: PoseHead(c.feature_dim, c.head_hidden, c.head_slope) for n in names})
-        speedups.apply(self)  # trimmed kernels, channels-last max-pool: the same function, faster on the CPU
+
+    def use_fast_kernels(self) -> "HypLiLoc":
+        """Replace, in place, the ResNet trunks' and basic blocks' convolutions by forms that compute the same
+        function faster on the CPU, for training and inference: 3x3 kernels trimmed to the taps that meet data, the
+        trunks in channels-last layout (:func:`hypliloc.model.speedups.use_fast_kernels`: the same parameters and
+        state dict). ``hypliloc train``, ``evaluate`` and ``bench`` build their networks with them. Returns
+        ``self``."""
+        return speedups.use_fast_kernels(self)
+
+    def fuse_for_inference(self) -> "HypLiLoc":
+        """Set the network up for inference with fixed weights, in place: eval mode, :meth:`use_fast_kernels`, the
+        point branch's batch norms folded into their linear maps once, the trimmed kernels cached
+        (:func:`hypliloc.model.speedups.fuse_for_inference`); run it under ``torch.no_grad()`` or
+        ``torch.inference_mode()``. ``train()`` undoes the folding and the caching. Returns ``self``."""
+        return speedups.fuse_for_inference(self)
 
     def _check(self, name: str, x: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dtype) -> None:
         if x is None:

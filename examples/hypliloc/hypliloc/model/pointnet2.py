@@ -148,9 +148,16 @@ class SharedMLP(nn.Module):
     """Point-wise MLP: ``x -> ReLU(BN(x W_1)) -> ... -> ReLU(BN(x W_L))`` on the last axis.
 
     The 1x1 convolutions of PointNet++ written as linear layers on channels-last tensors (one matmul each);
-    the batch norm statistics run over every leading position. In eval mode the batch norm is folded into the
-    linear map where there are more positions than input channels (folding costs a pass over the weight, the
-    batch norm one over the output: the group-all and node MLPs of 64 nodes keep the batch norm).
+    the batch norm statistics run over every leading position.
+
+    For inference, :meth:`fold_batch_norm` folds each batch norm, with its running statistics an affine map
+    ``gamma (y - mu) / sqrt(var + eps) + beta``, into its linear map once: ``W' = diag(s) W``, ``b' = beta - mu s``
+    with ``s = gamma / sqrt(var + eps)``, one matmul pass instead of two (the same result up to rounding). A folded
+    layer uses its folded map where there are more positions than input channels and keeps the batch norm where
+    there are fewer (the group-all and node MLPs of 64 nodes): the rule the recorded evaluations were computed
+    with, which switching those layers to their folded maps would change in the last bits. ``train()`` and loading
+    a state dict drop the folded copies; an unfolded MLP in eval mode runs its batch norms. The folded copies are
+    non-persistent buffers: ``.to()`` moves them, the state dict leaves them out.
 
     Args:
         in_dim: input channels C_in.
@@ -167,19 +174,63 @@ class SharedMLP(nn.Module):
         self.linears = nn.ModuleList(nn.Linear(a, b, bias=False) for a, b in zip(dims[:-1], dims[1:]))
         self.norms = nn.ModuleList(nn.BatchNorm1d(b) for b in widths)
         self.out_dim = widths[-1]
+        for i in range(len(widths)):  # set by fold_batch_norm: W' (C_out, C_in) and b' (C_out,) of layer i
+            self.register_buffer(f"folded_weight{i}", None, persistent=False)
+            self.register_buffer(f"folded_bias{i}", None, persistent=False)
+
+    @property
+    def folded(self) -> bool:
+        """Whether :meth:`fold_batch_norm` has folded the batch norms (and nothing has dropped them since)."""
+        return self.folded_weight0 is not None
+
+    @torch.no_grad()
+    def fold_batch_norm(self) -> "SharedMLP":
+        """Fold every layer's batch norm (its running statistics, its affine weights) into the layer's linear map,
+        once (see the class docstring); an MLP already folded is left as it is. Returns ``self``.
+
+        Raises:
+            RuntimeError: the MLP is in training mode (its batch norms use the batch's statistics, not the
+                running ones).
+        """
+        if self.training:
+            raise RuntimeError("SharedMLP.fold_batch_norm needs eval mode (call .eval() first): in training mode "
+                               "the batch norms use each batch's statistics")
+        if self.folded:
+            return self
+        for i, (linear, norm) in enumerate(zip(self.linears, self.norms)):
+            scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+            setattr(self, f"folded_weight{i}", linear.weight * scale[:, None])
+            setattr(self, f"folded_bias{i}", norm.bias - norm.running_mean * scale)
+        return self
+
+    def _unfold(self) -> None:
+        for i in range(len(self.linears)):
+            setattr(self, f"folded_weight{i}", None)
+            setattr(self, f"folded_bias{i}", None)
+
+    def train(self, mode: bool = True) -> "SharedMLP":
+        if mode:  # the weights are about to change: the folded copies would go stale
+            self._unfold()
+        return super().train(mode)
+
+    def _load_from_state_dict(self, *args, **kwargs) -> None:
+        self._unfold()  # new weights: fold them again when asked
+        super()._load_from_state_dict(*args, **kwargs)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])
-        for linear, norm in zip(self.linears, self.norms):
-            if self.training or x.shape[0] <= linear.in_features:
-                x = torch.relu_(norm(linear(x)))
+        folded = self.folded and not self.training
+        if folded and torch.is_grad_enabled() and self.linears[0].weight.requires_grad:
+            raise RuntimeError("this SharedMLP's batch norms are folded for inference (fold_batch_norm) and carry "
+                               "no gradient: run it under torch.no_grad() / torch.inference_mode(), or call "
+                               ".train() to unfold it")
+        for i, (linear, norm) in enumerate(zip(self.linears, self.norms)):
+            if folded and x.shape[0] > linear.in_features:
+                weight, bias = getattr(self, f"folded_weight{i}"), getattr(self, f"folded_bias{i}")
+                x = torch.relu_(nn.functional.linear(x, weight, bias))
             else:
-                # BN with running statistics is affine, gamma (y - mu) / sqrt(var + eps) + beta: fold it into
-                # the linear map, one matmul pass instead of two (same result up to rounding)
-                scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
-                shift = norm.bias - norm.running_mean * scale
-                x = torch.relu_(nn.functional.linear(x, linear.weight * scale[:, None], shift))
+                x = torch.relu_(norm(linear(x)))
         return x.view(*lead, self.out_dim)
 
 

@@ -1,12 +1,26 @@
-"""CPU speed-ups of the ResNet trunks that compute the same function: kernels trimmed to the taps that meet data,
-and the trunks run in channels-last layout.
+"""Speed-ups of the HypLiLoc network that compute the same function, each applied when asked, in place.
 
-:func:`apply` turns every 3x3 convolution of a :class:`hypliloc.model.resnet.BasicBlock` into a
-:class:`TrimmedConv2d` and every :class:`hypliloc.model.resnet.ResNet` into a :class:`ChannelsLastResNet`, in
-place: the same parameters, state dict keys and initialisation, so a checkpoint loads either way and the outputs
-agree up to float rounding (the trimmed sums lose only zero terms; the channels-last kernels sum in another
-order). :class:`hypliloc.model.HypLiLoc` applies it to itself, so training and evaluation run the fast forms; a
-bare ``ResNet`` is the plain network.
+* :func:`use_fast_kernels` (``HypLiLoc.use_fast_kernels()``), for training and inference: every 3x3 convolution
+  of a :class:`hypliloc.model.resnet.BasicBlock` is replaced by a :class:`TrimmedConv2d` (kernel taps that only
+  meet the zero padding left out), and every :class:`hypliloc.model.resnet.ResNet` computes in channels-last
+  layout (its stem becomes a :class:`ChannelsLastConv2d`, its weights are made channels-last). The new modules
+  hold the old ones' parameters: the parameters, state dict keys and values stay, so a checkpoint loads either
+  way and the outputs agree up to float rounding (the trimmed sums lose only zero terms; the channels-last kernels
+  sum in another order). ``hypliloc train`` builds its network with them
+  (:func:`hypliloc.train.build_model_from_config`), and so do ``hypliloc evaluate``
+  (:func:`hypliloc.evaluate.model_from_checkpoint`) and ``hypliloc bench``.
+* :func:`fold_batch_norms`, for inference in eval mode: the batch norms of every
+  :class:`hypliloc.model.pointnet2.SharedMLP` folded into their linear maps, once
+  (:meth:`~hypliloc.model.pointnet2.SharedMLP.fold_batch_norm`); :func:`hypliloc.evaluate.predict` folds the
+  model it runs (the training loop's validation too).
+* :func:`freeze`, for inference with weights that no optimiser changes: every :class:`TrimmedConv2d` caches its
+  trimmed kernel.
+* :func:`fuse_for_inference` (``HypLiLoc.fuse_for_inference()``): all of them, in eval mode (``hypliloc
+  evaluate``, ``hypliloc bench``).
+
+``model.train()`` undoes the folding and the caching (the fast kernels stay: they are the training's too). A
+network built by :class:`hypliloc.model.HypLiLoc` or :func:`hypliloc.model.build_model` is the plain one, of
+plain ``nn.Conv2d`` and ``ResNet`` modules, until one of these is called.
 """
 
 from __future__ import annotations
@@ -16,9 +30,13 @@ import functools
 import torch
 from torch import nn
 
+from hypliloc.model.pointnet2 import SharedMLP
 from hypliloc.model.resnet import BasicBlock, ResNet
 
-__all__ = ["live_taps", "TrimmedConv2d", "ChannelsLastResNet", "apply", "freeze"]
+__all__ = [
+    "live_taps", "TrimmedConv2d", "ChannelsLastConv2d", "use_fast_kernels", "fold_batch_norms", "freeze",
+    "fuse_for_inference",
+]
 
 
 def live_taps(size: int, kernel: int, stride: int, padding: int, dilation: int) -> tuple[int, int, int] | None:
@@ -129,22 +147,67 @@ def _memory_format(w: torch.Tensor) -> torch.memory_format:
     return torch.contiguous_format
 
 
-class ChannelsLastResNet(ResNet):
-    """:class:`hypliloc.model.resnet.ResNet` computed in channels-last layout: the input is made channels-last and
-    the weights are kept so (:func:`apply` converts them), so the convolutions, batch norms and the stem's max-pool
+class ChannelsLastConv2d(nn.Conv2d):
+    """``nn.Conv2d`` that first makes a 4-D input channels-last: as the stem of a :class:`hypliloc.model.resnet.ResNet`
+    whose weights are channels-last (:func:`use_fast_kernels` converts them), it makes the whole trunk compute in
+    that layout (each layer's output keeps its input's), so the convolutions, batch norms and the stem's max-pool
     run oneDNN's and ATen's channels-last CPU kernels, which vectorise over channels: ATen's CPU max-pool does so
     only in this layout, and the stem's single-channel 7x7 convolution's backward is several times faster in it.
-    The output is a channels-last tensor of the plain trunk's shape and values (up to float rounding).
+    The trunk's output is a channels-last tensor of the plain trunk's shape and values (up to float rounding).
 
     Measured with ``benchmarks/train_speed.py`` (docs/hypliloc.md, "Where the training step's time goes").
 
-    Shapes: as ``ResNet``, ``(B, C_in, H, W) -> (B, C_out, H', W')``.
+    Shapes: as ``nn.Conv2d``, ``(B, C_in, H, W) -> (B, C_out, H', W')``.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() == 4:  # anything else is refused by ResNet.forward, naming the shape
+        if x.dim() == 4:
             x = x.contiguous(memory_format=torch.channels_last)
         return super().forward(x)
+
+
+def _holding(cls: type[nn.Conv2d], conv: nn.Conv2d) -> nn.Conv2d:
+    """A ``cls`` of ``conv``'s settings holding ``conv``'s own parameters (the same tensors: an optimiser built on
+    them keeps them) and mode; it is made on the meta device, so no random number is drawn and no memory taken for
+    weights that are replaced at once."""
+    new = cls(conv.in_channels, conv.out_channels, conv.kernel_size, stride=conv.stride, padding=conv.padding,
+              dilation=conv.dilation, groups=conv.groups, bias=conv.bias is not None, padding_mode=conv.padding_mode,
+              device="meta")
+    new.weight = conv.weight
+    new.bias = conv.bias
+    return new.train(conv.training)
+
+
+def use_fast_kernels(model: nn.Module) -> nn.Module:
+    """Replace, in place, the 3x3 convolutions of every ``BasicBlock`` of ``model`` by :class:`TrimmedConv2d` and
+    the stem of every ``ResNet`` by :class:`ChannelsLastConv2d`, with that ResNet's weights made channels-last: the
+    same parameters (the same tensor objects; their values stay, the ResNets' weights change strides), the same
+    state dict. Calling it again changes nothing. Hooks registered on a replaced convolution stay with the old
+    module. Returns ``model``."""
+    for module in list(model.modules()):
+        if isinstance(module, BasicBlock):
+            for name in ("conv1", "conv2"):
+                if type(getattr(module, name)) is nn.Conv2d:
+                    setattr(module, name, _holding(TrimmedConv2d, getattr(module, name)))
+        if isinstance(module, ResNet):
+            if type(module.conv1) is nn.Conv2d:
+                module.conv1 = _holding(ChannelsLastConv2d, module.conv1)
+            module.to(memory_format=torch.channels_last)
+    return model
+
+
+def fold_batch_norms(model: nn.Module) -> nn.Module:
+    """Fold, once, the batch norms of every :class:`hypliloc.model.pointnet2.SharedMLP` of ``model`` into their
+    linear maps (:meth:`~hypliloc.model.pointnet2.SharedMLP.fold_batch_norm`; those folded already stay as they
+    are). ``model.train()`` undoes it. Returns ``model``.
+
+    Raises:
+        RuntimeError: a SharedMLP of ``model`` is in training mode (call ``model.eval()`` first).
+    """
+    for module in model.modules():
+        if isinstance(module, SharedMLP):
+            module.fold_batch_norm()
+    return model
 
 
 def freeze(model: nn.Module) -> nn.Module:
@@ -157,18 +220,14 @@ def freeze(model: nn.Module) -> nn.Module:
     return model
 
 
-def apply(model: nn.Module) -> nn.Module:
-    """Swap, in place, the 3x3 convolutions of every ``BasicBlock`` of ``model`` for :class:`TrimmedConv2d` and
-    every ``ResNet`` for :class:`ChannelsLastResNet` with its weights made channels-last (the classes and the
-    weights' strides change: the parameters, buffers and their values stay); returns ``model``."""
-    for module in list(model.modules()):
-        if isinstance(module, BasicBlock):
-            for conv in (module.conv1, module.conv2):
-                if type(conv) is nn.Conv2d:
-                    conv.__class__ = TrimmedConv2d
-                    conv._frozen = False
-                    conv._trimmed = None
-        if type(module) is ResNet:
-            module.__class__ = ChannelsLastResNet
-            module.to(memory_format=torch.channels_last)
-    return model
+def fuse_for_inference(model: nn.Module) -> nn.Module:
+    """``model`` set up for inference with fixed weights, in place: eval mode, :func:`use_fast_kernels`,
+    :func:`fold_batch_norms`, :func:`freeze`. It computes the function of the plain network in eval mode (up to
+    float rounding), under ``torch.no_grad()`` or ``torch.inference_mode()`` (a folded batch norm carries no
+    gradient: a forward that autograd records is refused). ``model.train()`` undoes the folding and the caching and
+    leaves the fast kernels, so the network trains as ``hypliloc train`` trains it; loading a state dict drops the
+    folded batch norms (the cached kernels follow the weights by themselves). Returns ``model``."""
+    model.eval()
+    use_fast_kernels(model)
+    fold_batch_norms(model)
+    return freeze(model)
