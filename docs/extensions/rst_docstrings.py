@@ -3,7 +3,7 @@ r"""The docstrings' reStructuredText, read by the site: a griffe extension (mkdo
 before its Google sections are parsed.
 
 - ``:math:`...``` and ``.. math::`` blocks become MathML (latex2mathml), which browsers lay out natively: the site
-  needs no script, font or CDN for its formulas. A ``.. math::`` body holds one equation per blank-line-separated
+  needs no script and no CDN for its formulas. A ``.. math::`` body holds one equation per blank-line-separated
   group, as in Sphinx.
 - ``:func:``, ``:meth:``, ``:class:``, ``:attr:``, ``:mod:``, ``:data:``, ``:exc:``, ``:obj:`` (with Sphinx's
   ``~name``, ``!name`` and ``title <name>`` forms) become an optional autorefs cross reference to the name the
@@ -36,6 +36,8 @@ NAMED_SPACES = {
     for sign in ("", "negative")
     for em, name in enumerate(("veryverythin", "verythin", "thin", "medium", "thick", "verythick", "veryverythick"), 1)
 }
+#: the elements that set scripts on their first child, the base
+SCRIPTS = {"msub", "msup", "msubsup", "munder", "mover", "munderover"}
 #: mathvariant values and their names in the Unicode Mathematical Alphanumeric Symbols
 VARIANT_NAMES = {
     "bold": "BOLD",
@@ -67,6 +69,11 @@ def _variant_character(char: str, variant: str, tex: str) -> str:
     raise ValueError(f"formula {tex!r}: no {variant} form of {char!r} in Unicode")
 
 
+def _local(element: ET.Element | None) -> str | None:
+    """The tag of ``element`` without its namespace."""
+    return None if element is None else element.tag.rpartition("}")[2]
+
+
 def _serialise(element: ET.Element) -> str:
     """``element`` as HTML with every text character but letters, digits and spaces written as a character
     reference, so that Markdown (emphasis, escapes) cannot alter it; tags without the MathML namespace, which the
@@ -74,7 +81,7 @@ def _serialise(element: ET.Element) -> str:
     def text(value: str | None) -> str:
         return "".join(ch if ch.isalnum() or ch == " " else f"&#x{ord(ch):X};" for ch in value or "")
 
-    tag = element.tag.rpartition("}")[2]
+    tag = _local(element)
     attrs = "".join(f' {key}="{html.escape(value)}"' for key, value in element.attrib.items())
     inner = text(element.text) + "".join(_serialise(child) + text(child.tail) for child in element)
     return f"<{tag}{attrs}>{inner}</{tag}>"
@@ -100,6 +107,11 @@ def latex_to_mathml(tex: str, *, display: bool = False) -> str:
         width = element.attrib.get("width")
         if width in NAMED_SPACES:
             element.attrib["width"] = NAMED_SPACES[width]
+        # a sized fence carrying a script (\Big)^{n}): Chromium stretches it only as the one child of a row
+        base = element[0] if len(element) else None
+        if _local(element) in SCRIPTS and _local(base) == "mo" and "minsize" in base.attrib:
+            element[0] = ET.Element(element.tag.replace(_local(element), "mrow"))
+            element[0].append(base)
     return _serialise(root)
 
 

@@ -56,6 +56,7 @@ def test_every_formula_converts(rst_docstrings, path):
         ("\\mathcal B", "<mi>\u212c</mi>"),  # a hole of the Mathematical Alphanumeric Symbols
         ("\\mathbf 1", "<mn>\U0001d7cf</mn>"),
         ("a\\!b", '<mspace width="-0.1667em">'),
+        ("\\Big)^{2}", '<msup><mrow><mo minsize="1.623em" maxsize="1.623em">&#x29;</mo></mrow>'),  # it stretches
         ("\\text{a_b *c*}", "<mtext>a&#x5F;b&#xA0;&#x2A;c&#x2A;</mtext>"),  # Markdown sees no emphasis
     ],
 )
