@@ -1,0 +1,276 @@
+"""docs/results.md's sections on the hyperbolic branch, the paper preset and the 3D branch against the committed
+records they quote: every number of their tables and prose is read back here from its record under docs/runs
+(a study's summary.json or a script's JSON record where it has the value, else the table of the study's own
+results.md), and what no record holds reads "not recorded". The ablation blocks are tests/docs/test_results_ablation.py's,
+the Welch tests of the hyperbolic branch tests/docs/test_results_significance.py's, the 3D branch's per-probe figures
+tests/docs/test_quoted_records.py's."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+DOC = ROOT / "docs" / "results.md"
+RUNS = ROOT / "docs" / "runs"
+
+HYPERBOLIC = "The hyperbolic branch: what exp_0 does to the nodes it receives"
+PAPER = "The paper preset, trained"
+POINTS = "The 3D branch at this preset"
+
+
+def section(title: str) -> str:
+    """The section ``## title`` of the page, up to the next ``## `` heading."""
+    text = DOC.read_text()
+    start = text.index(f"\n## {title}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end >= 0 else None]
+
+
+def prose(title: str) -> str:
+    return " ".join(section(title).split())
+
+
+def load(path: str) -> dict:
+    return json.loads((RUNS / path).read_text())
+
+
+def report_rows(path: str, first: str = "| run |") -> dict[str, list[str]]:
+    """``{name: cells after the name}`` of the table headed ``first`` in a study report (``| `name` | ... |`` rows)."""
+    table = (RUNS / path).read_text().split(f"\n{first}", 1)[1].split("\n\n", 1)[0]
+    rows = [ln for ln in table.splitlines() if ln.startswith("| `")]
+    return {ln.split("`")[1]: [c.strip() for c in ln.strip().strip("|").split("|")[1:]] for ln in rows}
+
+
+def doc_row(text: str, label: str, exact: bool = False) -> list[str]:
+    """The cells after the first of the one table row of ``text`` whose first cell contains ``label`` (is
+    ``label``, with ``exact``)."""
+    def first(line: str) -> str:
+        return line.split("|")[1].strip()
+
+    rows = [ln for ln in text.splitlines() if ln.lstrip().startswith("|")
+            and (first(ln.lstrip()) == label if exact else label in first(ln.lstrip()))]
+    assert len(rows) == 1, f"{label}: {len(rows)} rows"
+    return [c.strip() for c in rows[0].strip().strip("|").split("|")[1:]]
+
+
+def pct(part: float, whole: float) -> str:
+    return f"{100 * part / whole:.0f} %"
+
+
+# --- the paper preset -------------------------------------------------------------------------------------------
+
+PRESET_RUNS = ("paper-e1", "paper-e4", "paper-published-e4", "tiny-e4")
+
+
+def test_the_paper_preset_tables_are_the_reports():
+    text, report = section(PAPER), report_rows("paper-preset/results.md")
+    summary = load("paper-preset/summary.json")
+    table = text.split("\n| run | parameters |", 1)[1].split("\n\n", 1)[0]
+    for name in PRESET_RUNS:
+        assert doc_row(table, f"(`{name}`)") == report[name], name
+        m = summary[name]["mean"]  # the report's row is the summary's numbers
+        assert report[name][3:7] == [f"{m[k]:.2f}" for k in ("t_mean", "t_median", "r_mean", "r_median")]
+        assert report[name][0] == f"{summary[name]['parameters'] / 1e6:.2f} M"
+    curves = report_rows("paper-preset/results.md", "| run | epoch 1 |")
+    for name in ("paper-e4", "paper-published-e4", "tiny-e4"):
+        assert doc_row(text, f"`{name}`", exact=True) == curves[name], name
+    baseline = re.search(r"Constant-pose baseline on the same test runs: [\d.]+ m / [\d.]+ deg",
+                         (RUNS / "paper-preset" / "results.md").read_text())[0]
+    assert f"{baseline}." in " ".join(text.split())
+
+
+def test_the_paper_preset_setup_is_the_records():
+    doc, summary = prose(PAPER), load("paper-preset/summary.json")
+    assert f"ResNet34, width 512, {summary['paper-e4']['parameters'] / 1e6:.2f} M parameters" in doc
+    assert f"beside `tiny` ({summary['tiny-e4']['parameters'] / 1e6:.2f} M)" in doc
+    command = "python benchmarks/paper_preset.py --data data/sim --runs paper:1 tiny:4 paper:4 paper-published:4"
+    assert command in doc
+    assert "--runs paper:1 tiny:4 paper:4 paper-published:4`" in (RUNS / "paper-preset" / "results.md").read_text()
+    # paper-e1's summary was written by a session that found it trained: no training in its timing
+    assert summary["paper-e1"]["timing"]["epochs_trained"] == 0
+    assert "for `paper-e1` that session found the run already trained" in doc
+    assert not re.search(r"\d\d:\d\d", section(PAPER)), "a time of day that no record holds"
+
+
+def demo_records() -> list[dict]:
+    """The demo's committed records (docs/runs/demo), in the order the page quotes them, each with its epochs.csv."""
+    out = []
+    for label in ("amd-epyc-avx512bf16", "amd-epyc-avx2-forced"):
+        record = load(f"demo/{label}/record.json")
+        record["epochs_csv"] = list(csv.DictReader((RUNS / "demo" / label / "epochs.csv").open()))
+        record["config_toml"] = (RUNS / "demo" / label / "config.toml").read_text()
+        out.append(record)
+    return out
+
+
+def test_the_equal_time_bullet_is_the_records():
+    doc, summary = prose(PAPER), load("paper-preset/summary.json")
+    report = report_rows("paper-preset/results.md")
+    base = summary_baseline()
+    e1 = summary["paper-e1"]["mean"]["t_mean"]
+    assert (f"the paper model is at {pct(e1, base)} of the constant pose's error ({e1:.1f} m, "
+            f"{report['paper-e1'][-2]} s of training)") in doc
+    demos = demo_records()
+    assert all(d["epoch"] == 8 and len(d["epochs_csv"]) == 8 and "eval_every = 2" in d["config_toml"] for d in demos)
+    times = " and ".join(f"{sum(float(r['epoch_time_s']) for r in d['epochs_csv']):.0f}" for d in demos)
+    errors = " and ".join(f"{d['test']['mean']['t_mean']:.2f}" for d in demos)
+    shares = {pct(d["test"]["mean"]["t_mean"], d["test"]["baseline"]["t_mean"]) for d in demos}
+    assert len(shares) == 1 and all(f"{d['test']['baseline']['t_mean']:.2f}" == f"{base:.2f}" for d in demos)
+    assert (f"8 tiny epochs at a later commit, on the machines their run.json names, with `eval_every = 2` where "
+            f"this study validates every epoch) train {times} s (the sum of `epoch_time_s` in their epochs.csv) and "
+            f"end at {errors} m, {shares.pop()} of the same constant pose") in doc
+    paper_rates = sorted(int(x) for name in ("paper-e1", "paper-e4", "paper-published-e4")
+                         for x in report[name][-1].split("-"))
+    ratio = summary["paper-e4"]["parameters"] / summary["tiny-e4"]["parameters"]
+    assert (f"The paper model trains {paper_rates[0]}-{paper_rates[-1]} samples/s against tiny's "
+            f"{report['tiny-e4'][-1]} in this study (the report's ranges), with {ratio:.0f}x the parameters") in doc
+
+
+def summary_baseline() -> float:
+    """The constant pose's test t mean (m) as the paper-preset report prints it (the same test runs in every
+    study of this section)."""
+    text = (RUNS / "paper-preset" / "results.md").read_text()
+    return float(re.search(r"Constant-pose baseline on the same test runs: ([\d.]+) m", text)[1])
+
+
+def test_the_equal_epochs_and_stall_bullets_are_the_records():
+    doc, summary, base = prose(PAPER), load("paper-preset/summary.json"), summary_baseline()
+    t = {name: summary[name]["mean"]["t_mean"] for name in PRESET_RUNS}
+    assert (f"the paper model is at {pct(t['paper-e4'], base)} of the baseline ({t['paper-e4']:.1f} m), the same "
+            f"network in the published layout at {pct(t['paper-published-e4'], base)} ({t['paper-published-e4']:.1f} "
+            f"m) and tiny at {pct(t['tiny-e4'], base)} ({t['tiny-e4']:.1f} m)") in doc
+    low, high = t["paper-published-e4"] / t["tiny-e4"], t["paper-e4"] / t["tiny-e4"]
+    assert f"the gap to tiny ({low:.1f}-{high:.1f}x)" in doc
+    paper_row = next(ln for ln in (RUNS / "hyperbolic-branch" / "results.md").read_text().splitlines()
+                     if ln.startswith("| `paper` |"))
+    spread = paper_row.split("|")[3].split("±")[1].strip()
+    assert f"`paper` form, {spread} m at 8 epochs)" in doc
+    curves = report_rows("paper-preset/results.md", "| run | epoch 1 |")
+    fused = {name: [float(cell.split(" / ")[2]) for cell in curves[name]] for name in curves}
+    assert f"for all four epochs ({min(fused['paper-e4']):.1f}-{max(fused['paper-e4']):.1f} deg)" in doc
+    later = ", ".join(f"{x:.1f}" for x in fused["paper-published-e4"][1:])
+    assert f"from the second epoch ({later} deg)" in doc
+
+
+def test_the_learning_rate_screen_is_the_records():
+    doc, base_runs = prose(PAPER), load("paper-preset/summary.json")
+    runs = {"1e-3": base_runs["paper-e1"], "3e-4": load("paper-lr/lr0.0003/summary.json")["paper-e1"],
+            "1e-4": load("paper-lr/lr0.0001/summary.json")["paper-e1"]}
+
+    def heads(run):
+        return " / ".join(f"{run['heads'][h]['t_mean']:.1f}" for h in ("3d", "sph", "fused"))
+
+    assert (f"lr 1e-3 {heads(runs['1e-3'])} m (`paper-e1` above), lr 3e-4 {heads(runs['3e-4'])} m, lr 1e-4 "
+            f"{heads(runs['1e-4'])} m") in doc
+    sph = [runs[lr]["heads"]["sph"]["t_mean"] for lr in ("1e-3", "1e-4")]
+    assert f"(the projection head {sph[0]:.0f} -> {sph[1]:.0f} m)" in doc
+    fused_t = sorted(run["heads"]["fused"]["t_mean"] for run in runs.values())
+    fused_r = sorted(run["heads"]["fused"]["r_mean"] for run in runs.values())
+    assert (f"at every rate ({fused_t[0]:.0f}-{fused_t[-1]:.0f} m, test rotation "
+            f"{fused_r[0]:.1f}-{fused_r[-1]:.1f} deg)") in doc
+    both = load("paper-lr/lr0.0001/summary.json")["paper-published-e1"]
+    assert f"**{both['mean']['t_mean']:.1f} m / {both['mean']['r_mean']:.1f} deg after one epoch** (heads {heads(both)} m)" in doc
+    assert f"after four epochs ({base_runs['paper-e4']['mean']['t_mean']:.1f} m)" in doc
+    first = [float(report_rows(path, "| run | epoch 1 |")[name][0].split(" / ")[2]) for path, name in (
+        ("paper-preset/results.md", "paper-e1"), ("paper-preset/results.md", "paper-e4"),
+        ("paper-lr/lr0.0003/results.md", "paper-e1"), ("paper-lr/lr0.0001/results.md", "paper-e1"))]
+    published = float(report_rows("paper-lr/lr0.0001/results.md", "| run | epoch 1 |")["paper-published-e1"][0]
+                       .split(" / ")[2])
+    assert (f"({published:.1f} deg after the epoch, against {min(first):.1f}-{max(first):.1f} after the first epoch "
+            "of every paper-layout run)") in doc
+
+
+def test_the_five_epoch_run_is_its_record():
+    doc, base = prose(PAPER), summary_baseline()
+    run = load("paper-long/summary.json")["paper-published-e5"]
+    row = report_rows("paper-long/results.md")["paper-published-e5"]
+    seconds, rates = row[-2], row[-1]
+    assert f"{seconds} s of training, the report's column, at {rates} samples/s, its range" in doc
+    m = run["mean"]
+    assert (f"test **{m['t_mean']:.2f} m / {m['r_mean']:.2f} deg (median {m['t_median']:.2f} m / "
+            f"{m['r_median']:.2f} deg)**") in doc
+    heads = " / ".join(f"{run['heads'][h]['t_mean']:.1f}" for h in ("3d", "sph", "fused"))
+    assert f"heads 3D / sph / fused {heads} m, {pct(m['t_mean'], base)} of the constant pose's" in doc
+    curve = report_rows("paper-long/results.md", "| run | epoch 1 |")["paper-published-e5"]
+    fused = ", ".join(cell.split(" / ")[2] for cell in curve)
+    assert f"The fused head's validation rotation after each epoch: {fused} deg, still falling" in doc
+    tiny = load("paper-preset/summary.json")["tiny-e4"]["mean"]["t_mean"]
+    assert f"ahead of tiny's 4-epoch run ({tiny:.1f} m" in doc
+    assert f"At equal wall time ({float(seconds) / 60:.0f} minutes of training) the comparison with tiny is not recorded" in doc
+    tiny_rates = report_rows("paper-preset/results.md")["tiny-e4"][-1]
+    assert f"({rates} samples/s against tiny's {tiny_rates} above)" in doc
+    epochs = len(curve)
+    assert f"(about {float(seconds) / epochs / 60:.0f} minutes an epoch here, {seconds} s over {epochs} epochs;" in doc
+
+
+def test_the_paper_preset_section_leaves_the_lead_a_marked_place():
+    text = section(PAPER)
+    begin, end = "<!-- paper-preset-own-recipe:begin", "<!-- paper-preset-own-recipe:end -->"
+    assert text.count(begin) == 1 and text.count(end) == 1 and text.index(begin) < text.index(end)
+
+
+# --- the hyperbolic branch --------------------------------------------------------------------------------------
+
+def study_cells() -> dict[str, list[str]]:
+    """``{variant: cells after the variant}`` of the hyperbolic-branch report's table of forms."""
+    return report_rows("hyperbolic-branch/results.md", "| variant |")
+
+
+def test_the_forms_table_is_the_studys_report():
+    """Every cell but the seeds' count, the learnt c included ("fixed 0.1" for every form that does not learn it,
+    `none` too); the report's learnt c is summary.json's, and no head but the fused one is quoted."""
+    text, report = section(HYPERBOLIC), study_cells()
+    summary = load("hyperbolic-branch/summary.json")
+    for variant, cells in report.items():
+        assert doc_row(text, f"`{variant}`")[:6] == cells[1:], variant
+        cs = [seed["c"] for _, seed in sorted(summary[variant]["seeds"].items())]
+        expected = "; ".join(", ".join(f"{c:.4f}" for c in seed) for seed in cs) if any(cs) else "fixed 0.1"
+        assert cells[-1] == expected, variant
+    head = next(ln for ln in text.splitlines() if ln.startswith("| branch |"))
+    assert "sph" not in head and "3D" not in head
+    assert "the study's records keep no other head's" in " ".join(text.split())
+    base = {f"{seed['baseline']['t_mean']:.2f}" for form in summary.values() for seed in form["seeds"].values()}
+    assert len(base) == 1 and f"Constant-pose baseline on the same test runs: {base.pop()} m." in prose(HYPERBOLIC)
+    command = (RUNS / "hyperbolic-branch" / "results.md").read_text().split("Command: `", 1)[1].split("`", 1)[0]
+    assert "--seeds 3 --epochs 8" in command
+    assert "`python benchmarks/hyperbolic_branch.py --data data/sim --seeds 3 --epochs 8`" in prose(HYPERBOLIC)
+    assert not re.search(r"\d\d:\d\d", section(HYPERBOLIC)), "a time of day that no record holds"
+
+
+def test_the_forms_prose_is_the_studys():
+    doc, summary, report = prose(HYPERBOLIC), load("hyperbolic-branch/summary.json"), study_cells()
+    cols = {v: {"t": float(c[1].split(" ±")[0]), "median": c[2].split(" ±")[0]} for v, c in report.items()}
+    base = summary["paper"]["seeds"]["0"]["baseline"]["t_mean"]
+    assert f"median {cols['none']['median']} against {cols['paper']['median']} m" in doc
+    assert (f"Both forms localise: `none` at {pct(cols['none']['t'], base)} of the constant pose's error, `paper` at "
+            f"{pct(cols['paper']['t'], base)}") in doc
+    cs = [c for seed in summary["raw_learnable_c"]["seeds"].values() for c in seed["c"]]
+    assert f"every block ends at c = {min(cs):.3f}-{max(cs):.3f} from its start at 0.1" in doc
+    assert f"its translation error {cols['geodesic']['t'] / cols['paper']['t']:.1f}x the paper form's" in doc
+    p_none = re.search(r"^\| paper -> none \| t_mean \|.*\| ([\d.]+) \|$",
+                       (RUNS / "hyperbolic-branch" / "results.md").read_text(), re.M)[1]
+    p_geo = re.search(r"^\| paper -> geodesic \| r_mean \|.*\| ([\d.]+) \|$",
+                      (RUNS / "hyperbolic-branch" / "results.md").read_text(), re.M)[1]
+    assert f"below p = 0.05 only in rotation, one test of six (p = {p_geo}, 3 seeds a form)" in doc
+    gap = 1 - cols["none"]["t"] / cols["paper"]["t"]
+    assert (f"`none`'s {100 * gap:.0f} % difference from `paper` ({cols['none']['t']:.2f} against "
+            f"{cols['paper']['t']:.2f} m) gives p = {p_none}") in doc
+
+
+# --- the 3D branch ----------------------------------------------------------------------------------------------
+
+def test_the_3d_branch_shares_are_the_records():
+    doc = prose(POINTS)
+    fps, e24, tr = (load(f"{p}/metrics.json") for p in ("demo-probes/fps", "point-branch/3d-fps-e24",
+                                                         "demo-probes/fps-r816tr"))
+    base = fps["baseline"]["t_mean"]
+    assert f"{base:.2f} m / {fps['baseline']['r_mean']:.2f} deg, half of it {base / 2:.1f} m" in doc
+    assert f"test 3D head {fps['heads']['3d']['t_mean']:.1f} m, {pct(fps['heads']['3d']['t_mean'], base)} of the" in doc
+    share = pct(e24["mean"]["t_mean"], base)
+    assert f"{e24['mean']['t_median']:.2f} m, {share} of the constant pose" in doc
+    assert f"bring it only to {share}" in doc
+    sph = sorted(m["heads"]["sph"]["t_mean"] for m in (fps, tr))
+    assert f"(projection head {sph[0]:.1f}-{sph[1]:.1f} m)" in doc
