@@ -417,6 +417,26 @@ def _saved_params(ctx, tparams) -> tuple:
     return tuple(next(it) if t else f for t, f in zip(ctx.param_is_tensor, ctx.floats))
 
 
+def _block_grads(ctx, g: Tensor, bigs: tuple[Tensor, ...], block: Callable) -> list:
+    """The first-order gradients of an engine Function whose forward ran in row blocks (:func:`_row_blocks`), for
+    its inputs ``bigs`` and then its params: each input's gradient is one fresh buffer written block by block,
+    the params' gradients are summed over the blocks.
+
+    ``block(sl, graph, g_rows, into) -> param gradients``: the backward of the row block ``sl`` from its per-row
+    ``graph`` (``ctx.graph[i]``) and its rows ``g_rows`` of the incoming gradient, writing the block of each
+    input's gradient into ``into[k]`` (None for an input that needs none)."""
+    d = bigs[0].shape[-1]
+    needs = ctx.needs_input_grad[_STATIC : _STATIC + len(bigs)]
+    outs = [torch.empty_like(b) if need else None for b, need in zip(bigs, needs)]
+    flat = [None if o is None else o.view(-1, d) for o in outs]
+    g2 = g.reshape(-1, g.shape[-1])
+    total = None
+    for sl, graph in zip(ctx.blocks, ctx.graph):
+        pgrads = block(sl, graph, g2[sl], [None if o is None else o[sl] for o in flat])
+        total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
+    return [*outs, *total]
+
+
 # ----------------------------------------------------------------------------------------- RowOp: two forms
 def _reference(op: RowOp, bigs: tuple[Tensor, ...], values: tuple, dim: int, finish: bool) -> Tensor:
     """The reference form on inputs and param values in the orders of ``op`` (``finish``: run the finishing rule;
@@ -519,18 +539,13 @@ class _RowWise(torch.autograd.Function):
                 return (*static, *_cast_grads(grads[:k], bigs), *grads[k:])
             return (*static, *_rowwise_backward(ctx, ctx.graph, g, ls, ctx.shapes, dim))
         d = bigs[0].shape[-1]
-        g2, ls2 = g.reshape(-1, g.shape[-1]), [v.view(-1, d) for v in ls]
-        outs = [torch.empty_like(b) if need else None for b, need in zip(bigs, needs)]
-        outs2 = [None if o is None else o.view(-1, d) for o in outs]
-        total = None
-        for sl, graph in zip(ctx.blocks, ctx.graph):
-            n = sl.stop - sl.start
-            grads = _rowwise_backward(
-                ctx, graph, g2[sl], [v[sl] for v in ls2], [(n, d)] * k, -1, [None if o is None else o[sl] for o in outs2]
-            )
-            pgrads = grads[k:]
-            total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
-        return (*static, *outs, *total)
+        ls2 = [v.view(-1, d) for v in ls]
+
+        def block(sl, graph, g_rows, into):
+            rows = [v[sl] for v in ls2]
+            return _rowwise_backward(ctx, graph, g_rows, rows, [(sl.stop - sl.start, d)] * k, -1, into)[k:]
+
+        return (*static, *_block_grads(ctx, g, bigs, block))
 
 
 def _rowwise_forward(op, bigs, ls, values, dim, record: bool, out: Tensor | None = None):
@@ -673,17 +688,13 @@ class _ShiftedRowWise(torch.autograd.Function):
                 return (*static, *_cast_grads(grads[:2], (x, v)), *grads[2:])
             return (*static, *_shifted_backward(ctx, ctx.graph, g, x, v, s, ctx.dim, ctx.shapes))
         d = x.shape[-1]
-        need_x, need_v = needs[0], needs[1]
-        gx, gv = (torch.empty_like(x) if need_x else None), (torch.empty_like(v) if need_v else None)
-        g2, x2, v2, s2 = g.reshape(-1, d), x.view(-1, d), v.view(-1, d), s.view(-1, d)
-        gx2, gv2 = (None if t is None else t.view(-1, d) for t in (gx, gv))
-        total = None
-        for sl, graph in zip(ctx.blocks, ctx.graph):
-            into = (None if gx2 is None else gx2[sl], None if gv2 is None else gv2[sl])
+        x2, v2, s2 = x.view(-1, d), v.view(-1, d), s.view(-1, d)
+
+        def block(sl, graph, g_rows, into):
             shape = (sl.stop - sl.start, d)
-            pgrads = _shifted_backward(ctx, graph, g2[sl], x2[sl], v2[sl], s2[sl], -1, (shape, shape), into)[2:]
-            total = pgrads if total is None else [a if b is None else (b if a is None else a + b) for a, b in zip(total, pgrads)]
-        return (*static, gx, gv, *total)
+            return _shifted_backward(ctx, graph, g_rows, x2[sl], v2[sl], s2[sl], -1, (shape, shape), into)[2:]
+
+        return (*static, *_block_grads(ctx, g, (x, v), block))
 
 
 def _shifted_forward(op, x, v, values, dim, record: bool, out: Tensor | None = None, s: Tensor | None = None):
