@@ -23,7 +23,7 @@ Each op is available in two forms with the same maths:
   products, gradient penalties) it is the vector-Jacobian product of the reference form, built with autograd
   from the saved inputs, so higher derivatives are those of the formula;
 * the reference form (:func:`rowwise_reference`, :func:`shifted_rowwise_reference`): the same formula in plain
-  differentiable torch ops. It is what runs wherever :func:`hypgeo._numerics.plain_autograd` holds
+  differentiable torch ops. It is what runs wherever :func:`hypgeo._tracing.plain_autograd` holds
   (``torch.compile``, ``torch.export``, ``torch.jit.trace``, ``torch.func`` transforms, forward-mode AD), and the
   oracle the tests compare the fast form with.
 
@@ -45,7 +45,9 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from hypgeo._numerics import eager_norm64, norm_grad_coef, plain_autograd, plain_norm64, result_dtype
+from hypgeo._norms import eager_norm64, norm_grad_coef, plain_norm64
+from hypgeo._numerics import result_dtype
+from hypgeo._tracing import plain_autograd
 
 __all__ = [
     "RowOp",
@@ -469,7 +471,7 @@ def rowwise(op: RowOp, dim: int = -1, **named) -> Tensor:
     after the op's finishing rule (:class:`RowOp`).
 
     Plain eager calls take the fast Function (:class:`_RowWise`); traced and transformed programs
-    (:func:`hypgeo._numerics.plain_autograd`) take :func:`rowwise_reference`.
+    (:func:`hypgeo._tracing.plain_autograd`) take :func:`rowwise_reference`.
     """
     bigs, values = _split(op, named)
     dtype = result_dtype(*bigs)
@@ -632,7 +634,7 @@ def shifted_rowwise_reference(op: ShiftedRowOp, dim: int = -1, **named) -> Tenso
 def shifted_rowwise(op: ShiftedRowOp, dim: int = -1, **named) -> Tensor:
     """Evaluate ``a_0 (x + phi v) + a_1 x`` (see :class:`ShiftedRowOp`) on ``x``, ``v`` and the params, by name:
     ``shifted_rowwise(op, dim, x=x, v=v, c=c, dtype=dtype)``. The fast Function in plain eager code,
-    :func:`shifted_rowwise_reference` where :func:`hypgeo._numerics.plain_autograd` holds; then the op's
+    :func:`shifted_rowwise_reference` where :func:`hypgeo._tracing.plain_autograd` holds; then the op's
     finishing rule (``n`` holding ``|x|, |v|, |s|``), as in :func:`rowwise`.
     """
     (x, v), values = _split(op, named)

@@ -13,7 +13,7 @@ Both distributions have an event ``(D,)`` (a point of the ball) and a batch shap
   definite matrices", 2017; Mathieu et al. 2019, with the normaliser in their appendix): the maximum-entropy density
   :math:`\propto \exp(-d_c(\mu, z)^2 / 2\sigma^2)`.
 
-Numerics follow :mod:`hypgeo._numerics`: distances and tangent vectors come from :mod:`hypgeo.poincare` in the
+Numerics follow :mod:`hypgeo._norms`: distances and tangent vectors come from :mod:`hypgeo.poincare` in the
 input dtype, and every per-distribution or per-sample scalar (radii, log-Jacobians, normalisers) is computed in
 float64, then cast back. See ``docs/distributions.md`` for the measured accuracy and the sampler's cost.
 """

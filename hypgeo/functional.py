@@ -20,7 +20,10 @@ import torch
 from torch import Tensor
 
 from hypgeo import poincare
-from hypgeo._numerics import TINY, as_curvature, check_vectors, gap, result_dtype, same_size, sq_norm64
+from hypgeo._boundary import gap
+from hypgeo._limits import TINY
+from hypgeo._norms import sq_norm64
+from hypgeo._numerics import as_curvature, check_vectors, result_dtype, same_size
 
 __all__ = ["unidirectional_mlr", "poincare_fc", "beta_split", "beta_concat"]
 

@@ -28,7 +28,10 @@ from __future__ import annotations
 
 import torch
 
-from hypgeo._numerics import Float64Curvature, TINY, as_curvature, boundary_margin, clamp_inside_, sq_norm64
+from hypgeo._boundary import clamp_inside_
+from hypgeo._limits import TINY, boundary_margin
+from hypgeo._norms import sq_norm64
+from hypgeo._numerics import Float64Curvature, as_curvature
 
 __all__ = [
     "poincare_to_lorentz",
@@ -57,7 +60,7 @@ def _check_inside(sq_norm: torch.Tensor, cv: Float64Curvature, what: str) -> tor
 
 def _to_ball(y64: torch.Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> torch.Tensor:
     """Round a float64 ball point to ``dtype``, then move rows the rounding put beyond the default boundary
-    ``sqrt(c)|x| <= 1 - eps(dtype)`` back inside (:func:`hypgeo._numerics.clamp_inside_`; a constant for autograd)."""
+    ``sqrt(c)|x| <= 1 - eps(dtype)`` back inside (:func:`hypgeo._boundary.clamp_inside_`; a constant for autograd)."""
     sc = cv.sqrt_c.detach() if isinstance(cv.sqrt_c, torch.Tensor) else cv.sqrt_c
     return clamp_inside_(y64.to(dtype), sc, 1.0 - boundary_margin(dtype), dim)  # y64 is a fresh buffer either way
 
@@ -99,7 +102,7 @@ def lorentz_to_poincare(y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: 
     The time coordinate is recomputed from the space coordinates with the constraint
     :math:`\langle y, y\rangle_L = -1/c`, so a point a rounding error off the sheet is first moved onto it along
     the time axis; the result satisfies :math:`\sqrt{c}\|x\| < 1` before rounding, and the rounded result lies inside
-    the default boundary of the dtype (:func:`hypgeo._numerics.clamp_inside_`).
+    the default boundary of the dtype (:func:`hypgeo._boundary.clamp_inside_`).
 
     Args:
         y: ``(..., D + 1)`` points on the upper sheet (``y_0 > 0``), time coordinate first along ``dim``.

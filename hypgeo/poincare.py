@@ -18,9 +18,9 @@ Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
   plain differentiable ops; second derivatives work everywhere.
 * Precision: squared norms and inner products are accumulated in float64 and every per-row scalar (shape
   ``(..., 1)``) is computed in float64, then cast back; ``(..., D)`` tensors stay in the input dtype. See
-  :mod:`hypgeo._numerics`.
+  :mod:`hypgeo._norms` and :mod:`hypgeo._limits`.
 * Boundary policy: every op that returns a point returns it inside the default boundary
-  ``sqrt(c)|x| <= 1 - eps(dtype)`` (:func:`hypgeo._numerics.max_norm`). Inputs are expected inside the closed
+  ``sqrt(c)|x| <= 1 - eps(dtype)`` (:func:`hypgeo._limits.max_norm`). Inputs are expected inside the closed
   ball; points on or outside the sphere give finite (not NaN/Inf) but meaningless results, as if they sat just
   beyond the last float below the sphere. :func:`project` maps any point into the ball, and can also enforce a
   smaller maximum hyperbolic radius.
@@ -34,29 +34,12 @@ import math
 import torch
 from torch import Tensor
 
-from hypgeo._numerics import (
-    Float64Curvature,
-    TINY,
-    as_curvature,
-    asinh_ratio,
-    boundary_margin,
-    boundary_scale,
-    capped_ratio,
-    check_vectors,
-    clamp_inside_,
-    dot64,
-    gap,
-    gap_floor,
-    max_radius,
-    min_gap,
-    norm64,
-    plain_autograd,
-    plain_norm64,
-    result_dtype,
-    same_size,
-    sq_norm64,
-    tanh_ratio,
-)
+from hypgeo._boundary import boundary_scale, clamp_inside_, gap
+from hypgeo._limits import TINY, boundary_margin, gap_floor, max_radius, min_gap
+from hypgeo._norms import dot64, norm64, plain_norm64, sq_norm64
+from hypgeo._numerics import Float64Curvature, as_curvature, check_vectors, result_dtype, same_size
+from hypgeo._ratios import asinh_ratio, capped_ratio, tanh_ratio
+from hypgeo._tracing import plain_autograd
 from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise
 
 __all__ = [
@@ -105,14 +88,14 @@ def _with_scalar(dtype: torch.dtype, r: float | Tensor) -> torch.dtype:
 
 def _bound(cv: Float64Curvature, dtype: torch.dtype) -> tuple:
     """``(sqrt_c, m)`` of the default boundary ``sqrt(c)|x| <= m = 1 - eps(dtype)``, for
-    :func:`hypgeo._numerics.clamp_inside_` (detached: the final correction is a constant for the backward)."""
+    :func:`hypgeo._boundary.clamp_inside_` (detached: the final correction is a constant for the backward)."""
     sc = cv.sqrt_c.detach() if isinstance(cv.sqrt_c, Tensor) else cv.sqrt_c
     return sc, 1.0 - boundary_margin(dtype)
 
 
 def _inside(y: Tensor, cv: Float64Curvature, dim: int) -> Tensor:
     """``y`` (a fresh tensor) with every row inside the default boundary of its dtype after rounding
-    (:func:`hypgeo._numerics.clamp_inside_`); out of place when ``y`` takes part in autograd."""
+    (:func:`hypgeo._boundary.clamp_inside_`); out of place when ``y`` takes part in autograd."""
     if y.requires_grad and not plain_autograd(y, cv.c) and not y.is_meta:
         return clamp_inside_(y.clone(), *_bound(cv, y.dtype), dim) if _any_outside(y, cv, dim) else y
     return clamp_inside_(y, *_bound(cv, y.dtype), dim)
@@ -131,7 +114,7 @@ def _bound_of(c: float | Tensor, dtype: torch.dtype) -> tuple:
 
 
 def _finish_inside(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
-    """Finishing rule of an op returning points: :func:`hypgeo._numerics.clamp_inside_`."""
+    """Finishing rule of an op returning points: :func:`hypgeo._boundary.clamp_inside_`."""
     return clamp_inside_(out, *_bound_of(c, dtype), dim)
 
 
@@ -149,7 +132,7 @@ def _copy_rows_(out: Tensor, src: Tensor, rows: Tensor, dim: int, negate: bool =
 def _gyro_identities(out: Tensor, xs: dict, n: dict | None, dim: int, c, dtype, negate_y: bool) -> Tensor:
     r"""Finishing rule of :func:`mobius_add` (:func:`mobius_sub` with ``negate_y``): the identities
     :math:`x \oplus 0 = x` and :math:`0 \oplus y = y` hold bit for bit (the general factors round them by an
-    ulp), then :func:`hypgeo._numerics.clamp_inside_`."""
+    ulp), then :func:`hypgeo._boundary.clamp_inside_`."""
     if n is not None and not out.is_meta:
         _copy_rows_(out, xs["x"], n["y"] == 0, dim)
         _copy_rows_(out, xs["y"], (n["x"] == 0) & (n["y"] != 0), dim, negate=negate_y)
@@ -189,7 +172,7 @@ def _gyro_factors(gx: Tensor, gy: Tensor, cs2: Tensor, dtype: torch.dtype) -> li
     .. math:: x \oplus_c y = \frac{g_x s + c\|s\|^2 x}{g_x g_y + c\|s\|^2},\qquad
               1 - c\|x \oplus_c y\|^2 = \frac{g_x g_y}{g_x g_y + c\|s\|^2},
 
-    and a result beyond the default boundary is scaled back onto it (:func:`hypgeo._numerics.boundary_scale`).
+    and a result beyond the default boundary is scaled back onto it (:func:`hypgeo._boundary.boundary_scale`).
     """
     den = gx * gy + cs2
     scale = boundary_scale(gx * gy / den, dtype) / den
@@ -496,6 +479,7 @@ def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     return rowwise(_LOGMAP0, dim, y=y, c=cv.c, dtype=y.dtype)
 
 
+
 def _rf_expmap_shift(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> Tensor:
     """``phi`` with ``w = phi v`` the second summand of :func:`expmap`: ``tanh(t)/(sqrt(c)|v|)``,
     ``t = sqrt(c)|v| / g_x`` (``lambda_x / 2 = 1 / g_x``)."""
@@ -515,7 +499,7 @@ def _rf_expmap(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> dict:
 
 def _finish_expmap(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype) -> Tensor:
     r"""Finishing rule of :func:`expmap`: ill-conditioned rows recomputed (:func:`_expmap_fixup`),
-    :math:`\exp_x(0) = x` bit for bit, then :func:`hypgeo._numerics.clamp_inside_`."""
+    :math:`\exp_x(0) = x` bit for bit, then :func:`hypgeo._boundary.clamp_inside_`."""
     if n is not None and not out.is_meta:
         _expmap_fixup(out, xs["x"], xs["v"], n["x"], n["v"], n["s"], c, dtype, dim)
         _copy_rows_(out, xs["x"], n["v"] == 0, dim)
@@ -774,7 +758,7 @@ def _pairwise_euclidean(x: Tensor, y: Tensor) -> Tensor:
     from exact differences (16-bit inputs in float32: CPU ``torch.cdist`` has no 16-bit kernel).
 
     Eager: ``torch.cdist`` with torch's own first-order backward, and a differentiable one for higher derivatives
-    (:class:`_PairwiseEuclidean`). Traced or transformed (:func:`hypgeo._numerics.plain_autograd`): the
+    (:class:`_PairwiseEuclidean`). Traced or transformed (:func:`hypgeo._tracing.plain_autograd`): the
     reference form :func:`_pairwise_euclidean_reference`."""
     acc = _sum_dtype(x.dtype)
     x, y = x.to(acc), y.to(acc)
@@ -882,7 +866,7 @@ def _radial_finish(out: Tensor, x: Tensor, n: Tensor | None, c: float | Tensor, 
     the float64 norm of ``x``, None in the reference form): rows so far out that their factor would be subnormal in
     the dtype, or whose float64 norm overflows, are put on the boundary from a power-of-two rescaled copy
     (:func:`_far_rows_onto_boundary`); then rows whose rounded result is still beyond ``m`` are moved inside
-    (:func:`hypgeo._numerics.clamp_inside_`), which makes ``project`` idempotent bit for bit."""
+    (:func:`hypgeo._boundary.clamp_inside_`), which makes ``project`` idempotent bit for bit."""
     sc = _bound_of(c, torch.float64)[0]
     out = _far_rows_onto_boundary(out, x, n, sc, m, dim)
     return clamp_inside_(out, sc, m, dim)
@@ -911,7 +895,7 @@ def project(
     r"""Map points into the ball: rows with :math:`\|x\| > \rho` are rescaled to norm :math:`\rho`, others kept.
 
     :math:`\rho` is the default boundary :math:`(1 - \epsilon_{dtype})/\sqrt c`
-    (:func:`hypgeo._numerics.max_norm`), or, with ``max_radius`` (a positive hyperbolic distance from the
+    (:func:`hypgeo._limits.max_norm`), or, with ``max_radius`` (a positive hyperbolic distance from the
     origin), :math:`\min(\tanh(\sqrt c\,r/2)/\sqrt c, \text{default})`. ``x: (..., D)`` -> ``(..., D)``.
     """
     check_vectors(dim, x=x)
@@ -992,7 +976,7 @@ def geodesic(t: float | Tensor, x: Tensor, y: Tensor, *, c: float | Tensor = 1.0
 
 def _onto_gap_floor(x64: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
     """Float64 copies of ``dtype`` points whose gap ``1 - c|x|^2`` is below ``dtype``'s floor (on or outside the
-    sphere) moved radially to the gap :func:`hypgeo._numerics.gap_floor` of ``dtype``: where every op of that dtype
+    sphere) moved radially to the gap :func:`hypgeo._limits.gap_floor` of ``dtype``: where every op of that dtype
     puts them (the policy for points outside), now with coordinates that agree with the gap. Rows inside are left
     bit for bit. Without it :func:`geodesic` floored such a point's float64 gap at float64's 1e-16, and a float16
     point on the sphere got the gradient 1e16 (inf in float16)."""

@@ -12,6 +12,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 import hypgeo._numerics as N
 from hypgeo import poincare as P
+from hypgeo._norms import eager_norm64
 from tests.hypgeo.cases import CASES
 
 F64 = torch.float64
@@ -92,7 +93,7 @@ def test_chunked_norm_is_cpu_only():
     for device, expect_one in (("cpu", False), ("meta", True)):
         x = torch.empty(262_144, 64, device=device)
         with _Ops() as ops:
-            N.eager_norm64(x, -1)
+            eager_norm64(x, -1)
         calls = sum(n == "aten.linalg_vector_norm" for n in ops.names)
         assert (calls == 1) == expect_one, (device, calls)
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from hypgeo import poincare as P
-from hypgeo._numerics import boundary_margin
+from hypgeo._limits import boundary_margin
 
 F32, F64 = torch.float32, torch.float64
 

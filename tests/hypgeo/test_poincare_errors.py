@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from hypgeo import poincare as P
-from hypgeo._numerics import max_norm
+from hypgeo._limits import max_norm
 
 X = torch.full((2, 3), 0.1)
 Y = torch.full((2, 3), -0.2)

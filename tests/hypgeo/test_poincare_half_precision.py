@@ -18,7 +18,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import hypgeo.poincare as P
-from hypgeo._numerics import max_radius
+from hypgeo._limits import max_radius
 
 F16, BF16, F32, F64 = torch.float16, torch.bfloat16, torch.float32, torch.float64
 DTYPES = [F16, BF16, F32, F64]

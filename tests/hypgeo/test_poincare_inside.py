@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hypgeo import lorentz, poincare as P
-from hypgeo._numerics import boundary_margin, max_radius, radius_to_norm
+from hypgeo._limits import boundary_margin, max_radius, radius_to_norm
 from hypgeo.nn import HyperbolicAttention, MobiusLinear, ToPoincare
 from tests.hypgeo.strategies import ALL_CURVATURES, directions
 

@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hypgeo import poincare as P
-from hypgeo._numerics import max_norm, max_radius
+from hypgeo._limits import max_norm, max_radius
 from tests.hypgeo.strategies import ALL_CURVATURES, directions
 
 DTYPES = [torch.float32, torch.float64]

@@ -13,7 +13,7 @@ import torch
 import torch.autograd.forward_ad as fwAD
 
 import hypgeo.poincare as P
-from hypgeo._numerics import plain_autograd
+from hypgeo._tracing import plain_autograd
 
 F32 = torch.float32
 

@@ -22,7 +22,7 @@ import torch
 import torch.autograd.forward_ad as fwAD
 
 from hypgeo import poincare as P
-from hypgeo._numerics import boundary_margin, max_radius, min_gap
+from hypgeo._limits import boundary_margin, max_radius, min_gap
 from hypgeo.nn import HypMLR
 
 mp.mp.dps = 50

@@ -15,7 +15,7 @@ import torch
 
 import hypgeo._rowwise as R
 from hypgeo import poincare as P
-from hypgeo._numerics import boundary_margin
+from hypgeo._limits import boundary_margin
 
 F32, F64 = torch.float32, torch.float64
 

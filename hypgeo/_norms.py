@@ -1,0 +1,129 @@
+"""Safe float64 norms: squared norms, norms and inner products of ``(..., D)`` tensors accumulated in float64 as
+``(..., 1)`` per-row scalars, with backwards that stay in the input dtype.
+
+Big tensors ``(..., D)`` are touched only in their own dtype; per-row scalars -- squared norms, inner products, the
+gap ``1 - c|x|^2`` and every transcendental function -- are computed in float64, with reductions accumulated in
+float64 straight from the input (``torch.linalg.vector_norm(..., dtype=float64)``; a product of two float32 numbers
+is exact in float64). The gap of a float32 point is then exact up to float64 rounding, which is where the accuracy
+near the boundary comes from. In eager code on CPU the norms are taken in cache-sized chunks
+(:func:`eager_norm64`); where :func:`hypgeo._tracing.plain_autograd` holds, in plain differentiable ops.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from hypgeo._tracing import plain_autograd
+
+__all__ = ["norm64", "sq_norm64", "dot64", "eager_norm64", "plain_norm64", "norm_grad_coef"]
+
+
+class _Norm64(torch.autograd.Function):
+    """Euclidean norm accumulated in float64, with a backward that stays in the input dtype.
+
+    Autograd's own backward of ``vector_norm(..., dtype=float64)`` upcasts the whole ``(..., D)`` tensor; this
+    one forms ``x * (g / |x|)`` with the per-row factor cast down first (0 where ``|x| = 0``: a subgradient;
+    capped at the dtype's largest float, which only matters for norms below its smallest normal number). The
+    backward is written in differentiable ops, so second derivatives work (``create_graph=True``).
+    """
+
+    @staticmethod
+    def forward(x: Tensor, dim: int) -> Tensor:
+        return eager_norm64(x, dim)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        x, _ = inputs
+        ctx.save_for_backward(x, output)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        x, n = ctx.saved_tensors
+        return x * norm_grad_coef(g, n, x.dtype), None
+
+
+def norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
+    """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|``, cast to ``dtype``: 0 where ``|x| = 0``
+    (where it multiplies ``x = 0``: the subgradient 0, whose own derivative is then 0 too, not NaN), capped at the
+    dtype's largest float for norms below its smallest normal number."""
+    big = torch.finfo(dtype).max
+    pos = n > 0
+    coef = torch.where(pos, g / torch.where(pos, n, 1.0), 0.0)
+    return coef.clamp(-big, big).to(dtype)
+
+
+#: Elements per chunk of the eager float64 norm: each float64 temporary stays in cache, and a chunk is below
+#: ATen's parallel grain size, so no thread synchronisation per chunk (it costs more than it saves under load).
+_CHUNK_ELEMENTS = 1 << 15
+
+
+def eager_norm64(x: Tensor, dim: int) -> Tensor:
+    """``vector_norm(x, dtype=float64)`` over ``dim``, in row chunks for a contiguous CPU tensor reduced over its
+    last axis. Unchunked, the CPU reduction upcasts the whole tensor into a fresh float64 buffer, which costs about
+    three times as much (memory traffic and page faults) as the chunked loop. On other devices (a GPU fuses the
+    upcast into the reduction) and for small tensors: one call."""
+    d = x.shape[dim] if x.dim() else 1
+    if (
+        x.device.type != "cpu"
+        or x.dim() == 0
+        or dim % x.dim() != x.dim() - 1
+        or not x.is_contiguous()
+        or x.numel() <= 2 * _CHUNK_ELEMENTS
+    ):
+        return torch.linalg.vector_norm(x, dim=dim, keepdim=True, dtype=torch.float64)
+    flat = x.reshape(-1, d)
+    out = torch.empty(flat.shape[0], 1, dtype=torch.float64, device=x.device)
+    step = max(1, _CHUNK_ELEMENTS // max(d, 1))
+    for i in range(0, flat.shape[0], step):
+        torch.linalg.vector_norm(flat[i : i + step], dim=-1, keepdim=True, dtype=torch.float64, out=out[i : i + step])
+    return out.reshape(x.shape[:-1] + (1,))
+
+
+def plain_norm64(x: Tensor, dim: int) -> Tensor:
+    """The float64 norm over ``dim`` in plain differentiable ops, ``(..., 1)``: ``sqrt`` of the float64 sum of
+    squares, 0 at 0 with first and second derivatives 0 there (``vector_norm``'s own second derivative at 0 is
+    NaN). The form :func:`plain_autograd` programs and the reference formulas use."""
+    sq = torch.sum(x.to(torch.float64).square(), dim=dim, keepdim=True)
+    pos = sq > 0
+    return torch.where(pos, torch.sqrt(torch.where(pos, sq, 1.0)), 0.0)
+
+
+def norm64(x: Tensor, dim: int) -> Tensor:
+    """Euclidean norm over ``dim`` accumulated in float64: ``x: (..., D) -> (..., 1)`` float64.
+    Its gradient at 0 is 0 (a subgradient), not NaN."""
+    if plain_autograd(x):
+        return plain_norm64(x, dim)
+    return _Norm64.apply(x, dim)
+
+
+class _SqNorm64(torch.autograd.Function):
+    """Squared Euclidean norm accumulated in float64 (the square of :func:`eager_norm64`), with the backward
+    ``2 g x`` formed in the input dtype (per-row factor cast down first, capped at the dtype's largest float);
+    smooth everywhere, so its second derivative ``2 g I`` holds at ``x = 0`` too."""
+
+    @staticmethod
+    def forward(x: Tensor, dim: int) -> Tensor:
+        return eager_norm64(x, dim).square()
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(inputs[0])
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        (x,) = ctx.saved_tensors
+        big = torch.finfo(x.dtype).max
+        return x * (2.0 * g).clamp(-big, big).to(x.dtype), None
+
+
+def sq_norm64(x: Tensor, dim: int) -> Tensor:
+    """Squared Euclidean norm over ``dim`` in float64, ``(..., 1)``."""
+    if plain_autograd(x):
+        return torch.sum(x.to(torch.float64).square(), dim=dim, keepdim=True)
+    return _SqNorm64.apply(x, dim)
+
+
+def dot64(x: Tensor, y: Tensor, dim: int) -> Tensor:
+    """Inner product over ``dim`` summed in float64 (products rounded in the input dtype), ``(..., 1)``."""
+    return torch.sum(x * y, dim=dim, keepdim=True, dtype=torch.float64)
