@@ -10,10 +10,22 @@ and on the inputs of the call (see :func:`plain_autograd`).
 from __future__ import annotations
 
 import torch
-import torch.autograd.forward_ad as _forward_ad
+import torch.autograd.forward_ad as forward_ad
 from torch import Tensor
 
 __all__ = ["plain_autograd"]
+
+#: The private torch state :func:`plain_autograd` reads where torch has no public API for the question (dotted
+#: paths): whether a ``torch.func`` transform is active on this thread, and whether this thread traces (a tracing
+#: context, a fake or a proxy tensor mode). tests/hypgeo/test_tracing_hooks.py fails, naming the path, if a torch
+#: release removes one or it stops reporting what it is read for.
+_PRIVATE_HOOKS = (
+    "torch._C._functorch.peek_interpreter_stack",
+    "torch._guards.TracingContext.try_get",
+    "torch._C._get_dispatch_mode",
+    "torch._C._TorchDispatchModeKey.FAKE",
+    "torch._C._TorchDispatchModeKey.PROXY",
+)
 
 
 def plain_autograd(*tensors) -> bool:
@@ -29,13 +41,18 @@ def plain_autograd(*tensors) -> bool:
     another thread inside a ``dual_level`` or a ``torch.compile`` session does not move this thread's ops to the
     reference form (torch keeps the forward-AD level and the compile flag process-wide; see
     :func:`_traced_on_this_thread` and :func:`_any_dual`).
+
+    Read through public torch API: ``torch.compiler.is_dynamo_compiling``, ``torch.compiler.is_compiling``,
+    ``torch.jit.is_tracing``, ``torch.autograd.forward_ad.unpack_dual``. Where torch has none, private state
+    (:data:`_PRIVATE_HOOKS`): functorch's thread-local interpreter stack, and the per-thread tracing state that
+    confirms ``is_compiling``.
     """
     return (
         torch.compiler.is_dynamo_compiling()  # Dynamo folds it to True in traced code; False in eager code
         or (torch.compiler.is_compiling() and _traced_on_this_thread())
         or torch.jit.is_tracing()
         or torch._C._functorch.peek_interpreter_stack() is not None  # thread-local (functorch's TLS)
-        or (_forward_ad._current_level >= 0 and _any_dual(tensors))
+        or _any_dual(tensors)
     )
 
 
@@ -53,10 +70,11 @@ def _traced_on_this_thread() -> bool:
 
 
 def _any_dual(tensors) -> bool:
-    """Whether one of ``tensors`` (others ignored) carries a forward-mode tangent at the current level. The level
-    is process-wide in torch, the tangent belongs to the tensor: a thread whose tensors have none keeps the fast
-    form while another thread is inside ``dual_level()``."""
+    """Whether one of ``tensors`` (others ignored) carries a forward-mode tangent at the current level
+    (``unpack_dual`` finds none outside a ``dual_level``). The level is process-wide in torch, the tangent belongs
+    to the tensor: a thread whose tensors have none keeps the fast form while another thread is inside
+    ``dual_level()``."""
     for t in tensors:
-        if isinstance(t, Tensor) and _forward_ad.unpack_dual(t).tangent is not None:
+        if isinstance(t, Tensor) and forward_ad.unpack_dual(t).tangent is not None:
             return True
     return False
