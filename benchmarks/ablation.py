@@ -499,7 +499,7 @@ def run_study(
     current directory, the repository root).
     """
     from hypliloc.sim.simulator import simulate
-    from hypliloc.train import prepare_data
+    from hypliloc.prepare import prepare_data
 
     tables = list(TABLES) if tables is None else list(tables)
     selected = select_variants(tables, variants)

@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     stamped(f"{len(todo)} runs to do: " + ", ".join(f"{v}/seed{s} ({st})" for v, s, st in todo))
     if todo and not args.dry_run:
         from hypliloc.sim.simulator import PRESETS, simulate
-        from hypliloc.train import prepare_data
+        from hypliloc.prepare import prepare_data
 
         if args.cache:
             cache = args.cache

@@ -88,8 +88,9 @@ PREPARE_CHILD = textwrap.dedent(
             f.write(str(data))
         return {"interrupted": False}
     if __name__ == "__main__":  # the preprocessing workers are spawned: they import this file
+        from hypliloc.cli import main
         T.train = fake_train
-        sys.exit(T.main(sys.argv[2:]))
+        sys.exit(main(["train", *sys.argv[2:]], command_line=["python", "-m", "hypliloc.train", *sys.argv[2:]]))
     """
 )
 
@@ -128,7 +129,7 @@ NODE_CHILD = textwrap.dedent(
     import torch
     import torch.distributed as dist
     import hypliloc.data.preprocess as pp
-    import hypliloc.train as T
+    from hypliloc.prepare import prepare_data_once
     torch.set_num_threads(1)
     real = pp.preprocess
     def counted(*a, **kw):
@@ -142,7 +143,7 @@ NODE_CHILD = textwrap.dedent(
         out, root = sys.argv[2], sys.argv[3]
         cfg = fakes.fake_config(epochs=2, batch_size=8, preprocess={"num_points": 32, "height": 16, "width": 64},
                                 model="tiny")
-        cache = T.prepare_data_once("sim", root, cfg, os.path.join(out, "cache"), progress=False)
+        cache = prepare_data_once("sim", root, cfg, os.path.join(out, "cache"), progress=False)
         with open(os.path.join(out, f"cache{dist.get_rank()}"), "w") as f:
             f.write(str(cache))
         _, model, loss = fakes.run_fake(cfg, os.path.join(out, "run"), dropout=0.0)

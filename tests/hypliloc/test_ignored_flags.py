@@ -19,7 +19,8 @@ import pytest
 from hypliloc.cli import main
 from hypliloc.config import get_preset
 from hypliloc.data import preprocess as pp
-from hypliloc.train import fit_to_cache, train
+from hypliloc.prepare import fit_to_cache
+from hypliloc.train import train
 
 #: a short run in this process
 FAST = ["--epochs", "1", "--processes", "1", "--amp", "none", "--batch-size", "4", "--eval-batch-size", "4",
@@ -97,6 +98,6 @@ def test_the_run_records_the_caches_preprocessing_and_resumes(tmp_path, tiny_cac
 @pytest.mark.parametrize("asked", ["num_points=1024", "fov_deg=None"])
 def test_settings_equal_to_the_caches_pass_the_check(tiny_cache, asked):
     from hypliloc.config import parse_key_values
-    from hypliloc.train import check_preprocess_given
+    from hypliloc.prepare import check_preprocess_given
 
     check_preprocess_given(parse_key_values([asked], "--preprocess"), tiny_cache)

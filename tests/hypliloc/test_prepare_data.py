@@ -1,4 +1,4 @@
-"""hypliloc.train.prepare_data: the cache is sized for the model, its range image over the whole field of view;
+"""hypliloc.prepare.prepare_data: the cache is sized for the model, its range image over the whole field of view;
 ``hypliloc preprocess`` then ``hypliloc train`` with no preset fit together."""
 
 import argparse
@@ -13,7 +13,7 @@ import pytest
 from hypliloc.config import PRESETS, get_preset
 from hypliloc.data.dataset import LidarPoseDataset
 from hypliloc.sim.simulator import SimConfig, simulate
-from hypliloc.train import prepare_data
+from hypliloc.prepare import prepare_data
 
 
 @pytest.fixture(scope="module")

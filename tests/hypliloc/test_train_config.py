@@ -53,7 +53,7 @@ def _default_preset(command, argv):
 def test_every_command_defaults_to_the_same_preset(tmp_path, monkeypatch):
     from hypliloc import demo
     from hypliloc.data import preprocess as pp
-    from hypliloc.train import prepare_data
+    from hypliloc.prepare import prepare_data
 
     root = str(tmp_path)
     assert _default_preset("preprocess", ["--dataset", "sim", "--root", root]) == DEFAULT_PRESET

@@ -222,7 +222,7 @@ def measure(
 
 
 def _measure_in_subprocess(preset: str, variant: str | None, opts: dict) -> dict:
-    cmd = [sys.executable, "-m", "hypliloc.bench", "--worker", "--preset", preset, "--runs", str(opts["runs"]),
+    cmd = [sys.executable, "-m", "hypliloc", "bench", "--worker", "--preset", preset, "--runs", str(opts["runs"]),
            "--warmup", str(opts["warmup"]), "--device", opts["device"]]
     if variant:
         cmd += ["--variant", variant]
@@ -427,14 +427,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    from hypliloc.cli import add_debug_argument, guarded
+if __name__ == "__main__":  # python -m hypliloc.bench is the hypliloc bench command
+    from hypliloc.cli import main
 
-    parser = argparse.ArgumentParser(prog="hypliloc bench", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    add_debug_argument(parser)
-    return guarded("hypliloc bench", run, parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["bench", *sys.argv[1:]]))

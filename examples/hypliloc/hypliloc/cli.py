@@ -3,6 +3,8 @@
 Each subcommand lives in the module that does the work; that module exposes
 ``add_arguments(parser: argparse.ArgumentParser) -> None`` and ``run(args: argparse.Namespace) -> int``.
 The module is imported only when its subcommand is used, so ``hypliloc simulate`` does not import the model.
+The command modules import nothing from this one: ``python -m hypliloc.train`` (torchrun's entry point) and
+``python -m hypliloc.bench`` come here from their ``__main__`` blocks.
 
 Errors: a mistake of the user's (a missing or unreadable path, a bad value, a checkpoint or cache that does not fit)
 raises ``ValueError`` or an ``OSError`` (``FileNotFoundError``, ``FileExistsError``, ...) whose message names the
@@ -96,7 +98,10 @@ def guarded(prog: str, run, args: argparse.Namespace | None, debug: bool = False
         return 130
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, command_line: list[str] | None = None) -> int:
+    """``hypliloc COMMAND ...`` with ``argv`` (default ``sys.argv[1:]``) as its arguments, the command first. Returns
+    the exit status. ``command_line``: the command as typed, for run.json and the resume hints (default
+    ``["hypliloc", *argv]``; ``python -m hypliloc.train`` gives its own)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     command = argv[0] if argv and argv[0] in COMMANDS else None
     parser = build_parser(only=command)
@@ -106,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         if rc:
             return rc
     args = parser.parse_args(argv)
-    args.argv = ["hypliloc", *argv]  # the command line as typed, for run.json and resume hints
+    args.argv = ["hypliloc", *argv] if command_line is None else list(command_line)
     module = importlib.import_module(COMMANDS[args.command][0])
     return guarded(f"hypliloc {args.command}", module.run, args)
 

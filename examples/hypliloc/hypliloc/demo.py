@@ -52,7 +52,8 @@ def run_demo(
     from hypliloc.sim.simulator import simulate
     from hypliloc.evaluate import evaluate
     from hypliloc.study import training_progress
-    from hypliloc.train import prepare_data, train
+    from hypliloc.prepare import prepare_data
+    from hypliloc.train import train
 
     out_dir, data_dir = Path(out), Path(data)
     config = get_preset("tiny", **(overrides or {}))
