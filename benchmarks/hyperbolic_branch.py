@@ -66,17 +66,17 @@ def run_config(variant: str, seed: int, epochs: int, overrides: dict | None = No
 
 def learnt_curvatures(checkpoint: Path) -> list[float]:
     """The learnt curvature ``c`` of every fusion block of a checkpoint, in the model's order (empty for a fixed one):
-    ``softplus(isp_c)`` (``...to_ball.curvature.isp_c``, hypgeo's and geoopt's parametrisation), or ``exp(log_c)``
-    for a checkpoint of the earlier form (``...to_ball.curvature.log_c``)."""
+    ``softplus(isp_c)`` (``...to_ball.curvature.isp_c``, hypgeo's and geoopt's parametrisation); a checkpoint of
+    the earlier form (``...to_ball.curvature.log_c``) is converted first by ``hypgeo.nn.maps.migrate_log_c``."""
     import torch
 
+    from hypgeo.nn.maps import migrate_log_c
     from hypliloc.checkpoint import load_checkpoint
 
     state = load_checkpoint(checkpoint)["model"]
-    forms = {"isp_c": torch.nn.functional.softplus, "log_c": torch.exp}
-    found = {k[: -len(name)]: forms[name](state[k].double()) for k in state for name in forms
-             if k.endswith("to_ball.curvature." + name)}
-    return [float(c) for c in found.values()]
+    migrate_log_c(state)
+    return [float(torch.nn.functional.softplus(state[k].double())) for k in state
+            if k.endswith("to_ball.curvature.isp_c")]
 
 
 def collect(out: Path, variants: list[str], seeds: list[int]) -> dict:

@@ -15,8 +15,12 @@ tensor of shape ``(B, 1)`` (one curvature per row of ``(B, D)`` points), as geoo
   only when ``learnable=True``, in torch's default dtype, following ``.to()`` / ``.double()`` like any parameter
   (so :attr:`dtype` does, and a geoopt checkpoint loads into this ball and back).
 * A fixed ``c`` is used by the ops in float64, exactly as given (a float32 ``isp_c`` would move ``c = 0.7`` by
-  4e-8, beyond a float64 point's precision): the float64 value is kept beside ``isp_c`` (not saved; rebuilt from
-  ``isp_c`` when a checkpoint with another value is loaded).
+  4e-8, beyond a float64 point's precision): the float64 value is kept beside ``isp_c`` (not saved).
+* Loading a state (``load_state_dict``) follows the one rule of ``hypgeo._softplus_curvature``, the rule of the
+  layers' ``hypgeo.nn.Curvature`` too: a learnable ``c`` loads the saved ``isp_c``; a fixed ``c`` loads a saved
+  value that is its own (to float32's rounding, or the saved dtype's where coarser: a geoopt checkpoint of the
+  same ``c >= 0.05`` loads) and refuses any other with a ``ValueError`` naming both values, where geoopt's ball
+  would take it silently.
 
 Points outside the ball (the policy, see ``docs/numerics.md``):
 
@@ -48,7 +52,7 @@ from geoopt.utils import broadcast_shapes, size2shape
 
 from hypgeo import poincare
 from hypgeo._numerics import as_curvature, norm64
-from hypgeo._softplus_curvature import curvature_of, isp_parameter
+from hypgeo._softplus_curvature import curvature_of, isp_parameter, migrate_log_c, refuse_another_curvature
 
 __all__ = ["PoincareBall"]
 
@@ -100,10 +104,12 @@ class PoincareBall(geoopt.PoincareBall):
         return self
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        before = self.isp_c.detach().clone()
+        # The holders' one rule (hypgeo._softplus_curvature): a fixed c refuses another saved value, so its exact
+        # float64 value stays the truth; a learnable one loads whatever isp_c holds.
+        migrate_log_c(state_dict, prefix)
+        if not self.learnable:
+            refuse_another_curvature(state_dict, prefix, self._c64, holder="ball")
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        if not torch.equal(before, self.isp_c.detach()):  # another c was loaded: that value is now the truth
-            self._c64 = curvature_of(self.isp_c.detach().to(torch.float64)).to(self._c64.device)
 
     @property
     def c(self) -> torch.Tensor:

@@ -20,9 +20,9 @@ from torch import Tensor, nn
 
 from hypgeo import poincare
 from hypgeo._numerics import as_curvature
-from hypgeo._softplus_curvature import PARAMETER, curvature_of, isp_of, isp_parameter
+from hypgeo._softplus_curvature import curvature_of, isp_parameter, migrate_log_c, refuse_another_curvature
 
-__all__ = ["Curvature", "ToPoincare", "FromPoincare", "check_curvature", "clip_features"]
+__all__ = ["Curvature", "ToPoincare", "FromPoincare", "check_curvature", "clip_features", "migrate_log_c"]
 
 
 def check_curvature(c: float) -> float:
@@ -50,11 +50,15 @@ class Curvature(nn.Module):
     The learnable form is the one of ``hypgeo.PoincareBall`` and ``geoopt.PoincareBall`` (geoopt's softplus
     parametrisation, ``hypgeo._softplus_curvature``): the parameter ``isp_c`` of a layer's ``...curvature`` and the
     ``isp_c`` of a ball load into each other. A checkpoint of the earlier ``c = exp(log_c)`` form (a key
-    ``...curvature.log_c``) still loads: the key is converted to the ``isp_c`` of the same ``c`` before loading.
+    ``...curvature.log_c``) still loads: :func:`migrate_log_c` converts the key to the ``isp_c`` of the same ``c``
+    before loading.
 
     A fixed ``c`` is also a float64 buffer ``c`` (it stays float64 through ``.to(dtype)``), so it is saved in the
-    layer's ``state_dict``; loading a checkpoint whose ``c`` differs raises ``ValueError`` naming the key and both
-    values, instead of silently running the weights in another geometry.
+    layer's ``state_dict``. Loading follows the one rule of both curvature holders (this and ``PoincareBall``,
+    ``hypgeo._softplus_curvature``): a learnable ``c`` loads the saved value; a fixed ``c`` refuses a checkpoint
+    holding another one (as ``c``, ``isp_c`` or ``log_c``) with a ``ValueError`` naming the key and both values,
+    instead of silently running the weights in another geometry: ``c`` is part of the layer's definition, a
+    constant of compiled graphs, and adopting another value would leave every copy of it out of date.
     """
 
     def __init__(self, c: float = 1.0, learnable: bool = False) -> None:
@@ -63,7 +67,6 @@ class Curvature(nn.Module):
         self.learnable = bool(learnable)
         if self.learnable:
             self.isp_c = isp_parameter(torch.tensor(c, dtype=torch.float64))
-            self.register_load_state_dict_pre_hook(_isp_from_log_c)
         else:
             self.value = c
             self.register_buffer("c", torch.tensor(c, dtype=torch.float64))
@@ -76,14 +79,9 @@ class Curvature(nn.Module):
         return self
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
-        key = prefix + "c"
-        if not self.learnable and key in state_dict:
-            theirs = float(state_dict[key])
-            if theirs != self.value:
-                raise ValueError(
-                    f"{key}: the checkpoint was saved with curvature c={theirs!r}, this layer has c={self.value!r}; "
-                    f"build the layer with c={theirs!r} to load it"
-                )
+        migrate_log_c(state_dict, prefix)
+        if not self.learnable:
+            refuse_another_curvature(state_dict, prefix, self.c, holder="layer")
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self) -> float | Tensor:
@@ -91,16 +89,6 @@ class Curvature(nn.Module):
 
     def extra_repr(self) -> str:
         return "learnable" if self.learnable else f"c={self.value}"
-
-
-def _isp_from_log_c(module: Curvature, state_dict: dict, prefix: str, *args) -> None:
-    """Load-state-dict pre-hook of a learnable ``Curvature``: a key ``prefix + "log_c"`` (the earlier
-    ``c = exp(log_c)`` form) becomes ``prefix + "isp_c"`` of the same ``c``, eq. (2) of ``_softplus_curvature``
-    evaluated in float64 and rounded once to the saved dtype. A state that already has ``isp_c`` is left alone."""
-    old, new = prefix + "log_c", prefix + PARAMETER
-    if old in state_dict and new not in state_dict:
-        log_c = state_dict.pop(old)
-        state_dict[new] = isp_of(torch.exp(log_c.to(torch.float64))).to(log_c.dtype)
 
 
 def clip_features(x: Tensor, r: float, dim: int = -1) -> Tensor:

@@ -215,10 +215,11 @@ def test_curvature_attributes():
     assert torch.equal(learn.k, -learn.c)
     # Large c: the inverse softplus must not overflow.
     assert PoincareBall(c=500.0, learnable=True).c.item() == pytest.approx(500.0, rel=1e-6)
-    # State dicts round-trip.
+    # State dicts round-trip; a fixed ball refuses another c (the rule: tests/hypgeo/test_curvature_loading.py).
     other = PoincareBall(c=1.0)
-    other.load_state_dict(fixed.state_dict())
-    assert other.c.item() == pytest.approx(0.5, rel=1e-7)  # c of the saved float32 isp_c, as in geoopt
+    with pytest.raises(ValueError, match=r"isp_c: .*c=0\.5, this ball has c=1\.0"):
+        other.load_state_dict(fixed.state_dict())
+    assert other.c.item() == 1.0
     same = PoincareBall(c=0.5)
     same.load_state_dict(fixed.state_dict())
     assert same.c.item() == 0.5  # the same checkpointed value keeps the exact c

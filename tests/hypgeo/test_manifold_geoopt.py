@@ -358,11 +358,14 @@ def test_batched_curvature():
 
 
 def test_checkpoints_load_both_ways():
-    """Old code: our fixed ball saved ``fixed_c``, so a geoopt checkpoint (``isp_c``) did not load."""
+    """Old code: our fixed ball saved ``fixed_c``, so a geoopt checkpoint (``isp_c``) did not load. A fixed ball
+    takes geoopt's checkpoint of its own ``c`` and refuses another (geoopt's ball adopts it)."""
     theirs = geoopt.PoincareBall(c=0.3)
-    ours = PoincareBall(c=2.0)
+    ours = PoincareBall(c=0.3)
     ours.load_state_dict(theirs.state_dict())
-    assert ours.c.item() == pytest.approx(theirs.c.item(), rel=1e-7)  # softplus of geoopt's float32 isp_c
+    assert ours.c.item() == 0.3  # geoopt's float32 isp_c of 0.3 is 0.3 to its rounding: the exact c stays
+    with pytest.raises(ValueError, match=r"isp_c: .*c=0\.3\d*, this ball has c=2\.0"):  # geoopt's 0.3000001
+        PoincareBall(c=2.0).load_state_dict(theirs.state_dict())
     back = geoopt.PoincareBall(c=5.0)
     back.load_state_dict(PoincareBall(c=0.8).state_dict())
     assert back.c.item() == pytest.approx(0.8, rel=1e-6)

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hypgeo.nn.maps import migrate_log_c
 from hypliloc.runlock import replace_whole, writing
 
 FORMAT = 1
@@ -104,12 +105,14 @@ def restore_training_state(state: dict, *, model: torch.nn.Module, loss: torch.n
     global RNG to its saved state, and return where the run continues.
 
     A checkpoint of the earlier learnable curvature ``c = exp(log_c)`` (keys ``...curvature.log_c``) resumes as
-    ``c = softplus(isp_c)``: the module's load hook converts the value, and :func:`_carry_curvature_moments`
-    converts the optimiser's moments of that parameter."""
-    model.load_state_dict(state["model"])
+    ``c = softplus(isp_c)``: ``hypgeo.nn.maps.migrate_log_c`` converts the values (hypgeo's one place for it), and
+    :func:`_carry_curvature_moments` converts the optimiser's moments of those parameters."""
+    model_state = dict(state["model"])
+    converted = migrate_log_c(model_state)
+    model.load_state_dict(model_state)
     loss.load_state_dict(state["loss"])
     optimizer.load_state_dict(state["optimizer"])
-    _carry_curvature_moments(model, optimizer, [k for k in state["model"] if k.endswith(".log_c")])
+    _carry_curvature_moments(model, optimizer, converted)
     scheduler.load_state_dict(state["scheduler"])
     point = ResumePoint(int(state["epoch"]), int(state["step"]), dict(state["best"]), int(state.get("batch", 0)),
                         state.get("partial"))
@@ -122,8 +125,9 @@ _LINEAR_MOMENTS = ("exp_avg", "momentum_buffer")
 _QUADRATIC_MOMENTS = ("exp_avg_sq", "max_exp_avg_sq")
 
 
-def _carry_curvature_moments(model: torch.nn.Module, optimizer: torch.optim.Optimizer, log_c_keys: list[str]) -> None:
-    r"""Express the optimiser's moments of each converted ``log_c`` in the new parameter ``isp_c``.
+def _carry_curvature_moments(model: torch.nn.Module, optimizer: torch.optim.Optimizer, isp_keys: list[str]) -> None:
+    r"""Express the optimiser's moments of each converted ``log_c`` in its new parameter ``isp_c`` (the keys
+    ``isp_keys`` that ``migrate_log_c`` wrote).
 
     With :math:`\log c = \log \operatorname{softplus}(\mathrm{isp}_c)` the chain rule gives
     :math:`g_{\mathrm{isp}} = s\, g_{\log c}` with :math:`s = \sigma(\mathrm{isp}_c) / \operatorname{softplus}(
@@ -131,8 +135,8 @@ def _carry_curvature_moments(model: torch.nn.Module, optimizer: torch.optim.Opti
     Adam's next step is then the one the old run would have taken, mapped into ``isp_c``.
     """
     done: set[int] = set()  # a curvature shared by several sub-layers has one key per sub-layer, one state
-    for key in log_c_keys:
-        param = model.get_parameter(key[: -len("log_c")] + "isp_c")
+    for key in isp_keys:
+        param = model.get_parameter(key)
         moments = optimizer.state.get(param)
         if not moments or id(param) in done:
             continue
