@@ -29,7 +29,9 @@ Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
+from typing import Callable
 
 import torch
 from torch import Tensor
@@ -56,6 +58,8 @@ __all__ = [
     "logmap",
     "expmap0",
     "logmap0",
+    "mobius_fn_apply",
+    "mobiusify",
     "dist",
     "dist0",
     "cdist",
@@ -478,6 +482,40 @@ def logmap0(y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     cv = as_curvature(c, y, dim=dim)
     return rowwise(_LOGMAP0, dim, y=y, c=cv.c, dtype=y.dtype)
 
+
+def mobius_fn_apply(fn: Callable, x: Tensor, *args, c: float | Tensor = 1.0, dim: int = -1, **kwargs) -> Tensor:
+    r"""Mobius version of a function [HNN eq. 26] (geoopt's ``mobius_fn_apply``): ``fn`` applied in the
+    tangent space at the origin,
+
+    .. math:: f^{\otimes_c}(x) = \exp^c_0\big(f(\log^c_0(x))\big),
+
+    with ``args`` and ``kwargs`` passed on to ``fn``. Mobius versions compose,
+    :math:`(f \circ g)^{\otimes_c} = f^{\otimes_c} \circ g^{\otimes_c}`, and a linear ``fn`` gives
+    :func:`mobius_matvec`. The two maps carry the ball's numerics: :func:`logmap0` from the exact float64 gap,
+    :func:`expmap0` capped at the default boundary of the dtype of ``fn``'s result.
+
+    ``fn`` maps tangent vectors ``(..., D)`` to ``(..., E)`` along ``dim`` (a tensor ``c`` broadcasts against the
+    rows of its result too); ``x: (..., D)`` -> ``(..., E)`` in the dtype of ``fn``'s result. A ``fn`` that is
+    not callable raises TypeError, and so does a result that is not a tensor (named ``fn_result``).
+    """
+    if not callable(fn):
+        raise TypeError(f"mobius_fn_apply: fn must be callable, got {type(fn).__name__}")
+    check_vectors(dim, x=x)
+    v = fn(logmap0(x, c=c, dim=dim), *args, **kwargs)
+    check_vectors(dim, fn_result=v)
+    return expmap0(v, c=c, dim=dim)
+
+
+def mobiusify(fn: Callable) -> Callable:
+    r"""The Mobius version of ``fn`` as a function (geoopt's ``mobiusify``): ``mobiusify(fn)(x, *args, c=c,
+    dim=dim, **kwargs)`` is :func:`mobius_fn_apply` ``(fn, x, *args, c=c, dim=dim, **kwargs)``, so ``c`` and
+    ``dim`` are the wrapper's keywords, not ``fn``'s. Usable as a decorator."""
+
+    @functools.wraps(fn)
+    def mobius_fn(x: Tensor, *args, c: float | Tensor = 1.0, dim: int = -1, **kwargs) -> Tensor:
+        return mobius_fn_apply(fn, x, *args, c=c, dim=dim, **kwargs)
+
+    return mobius_fn
 
 
 def _rf_expmap_shift(n: dict, *, c: float | Tensor, dtype: torch.dtype) -> Tensor:

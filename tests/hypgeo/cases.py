@@ -18,6 +18,9 @@ def case_vector(seed, shape=(3, 4)):
     return torch.randn(shape, generator=torch.Generator().manual_seed(seed), dtype=F64)
 
 
+#: ``x, w -> exp_0(log_0(x) @ w)``: the Mobius version of a matrix product, made once as a user makes it
+_MOBIUS_MATMUL = P.mobiusify(torch.matmul)
+
 # each entry: (function of (*tensors, c), tensors); c is a leaf tensor so its gradient is checked too
 CASES = {
     "mobius_add": (lambda x, y, c: P.mobius_add(x, y, c=c), (case_point(0), case_point(1))),
@@ -34,6 +37,8 @@ CASES = {
     "logmap": (lambda x, y, c: P.logmap(x, y, c=c), (case_point(11), case_point(12))),
     "expmap0": (lambda v, c: P.expmap0(v, c=c), (case_vector(13),)),
     "logmap0": (lambda y, c: P.logmap0(y, c=c), (case_point(14),)),
+    "mobius_fn_apply": (lambda x, c: P.mobius_fn_apply(torch.tanh, x, c=c), (case_point(40),)),
+    "mobiusify": (lambda x, w, c: _MOBIUS_MATMUL(x, w, c=c), (case_point(41), case_vector(42, (4, 5)) / 3)),
     "dist": (lambda x, y, c: P.dist(x, y, c=c), (case_point(15), case_point(16))),
     "dist0": (lambda x, c: P.dist0(x, c=c), (case_point(17),)),
     "cdist": (lambda x, y, c: P.cdist(x, y, c=c), (case_point(18), case_point(19, (2, 4), (0.3, 1.0)))),

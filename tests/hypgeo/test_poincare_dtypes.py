@@ -35,6 +35,8 @@ MIXED = {
     "logmap": lambda a, b: P.logmap(a, b),
     "expmap0": None,
     "logmap0": None,
+    "mobius_fn_apply": None,  # one point; fn's own promotions are its own
+    "mobiusify": None,
     "dist": lambda a, b: P.dist(a, b),
     "dist0": None,
     "cdist": lambda a, b: P.cdist(a, b),
@@ -91,6 +93,8 @@ SINGLE = {
     "conformal_factor": lambda a, c: P.conformal_factor(a, c=c),
     "expmap0": lambda a, c: P.expmap0(a, c=c),
     "logmap0": lambda a, c: P.logmap0(a, c=c),
+    "mobius_fn_apply": lambda a, c: P.mobius_fn_apply(torch.tanh, a, c=c),
+    "mobiusify": lambda a, c: P.mobiusify(torch.tanh)(a, c=c),
     "dist0": lambda a, c: P.dist0(a, c=c),
     "project": lambda a, c: P.project(a, c=c),
 }
