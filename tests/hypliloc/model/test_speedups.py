@@ -283,6 +283,16 @@ def test_building_the_network_changes_no_module_type_and_the_call_shares_the_par
     model.backbones["sph"].resnet.load_state_dict(plain.state_dict())  # a plain trunk's weights fit
 
 
+def test_use_fast_kernels_is_trimmed_kernels_and_channels_last_trunks():
+    trimmed = speedups.trim_kernels(build_model("tiny"))
+    trunk = trimmed.backbones["sph"].resnet
+    assert type(trunk.layer1[0].conv1) is TrimmedConv2d and type(trunk.conv1) is torch.nn.Conv2d
+    assert trunk.layer1[0].conv1.weight.is_contiguous()  # NCHW, as benchmarks/train_speed.py compares
+    trunk = speedups.channels_last_trunks(build_model("tiny")).backbones["sph"].resnet
+    assert type(trunk.layer1[0].conv1) is torch.nn.Conv2d and type(trunk.conv1) is ChannelsLastConv2d
+    assert trunk.layer1[0].conv1.weight.is_contiguous(memory_format=torch.channels_last)
+
+
 def _tiny_inputs(model, batch=2):
     g = torch.Generator().manual_seed(1)
     return (torch.randn(batch, model.config.num_points, 3, generator=g) * 10,

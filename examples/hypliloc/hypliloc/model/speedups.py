@@ -1,9 +1,10 @@
 """Speed-ups of the HypLiLoc network that compute the same function, each applied when asked, in place.
 
-* :func:`use_fast_kernels` (``HypLiLoc.use_fast_kernels()``), for training and inference: every 3x3 convolution
-  of a :class:`hypliloc.model.resnet.BasicBlock` is replaced by a :class:`TrimmedConv2d` (kernel taps that only
-  meet the zero padding left out), and every :class:`hypliloc.model.resnet.ResNet` computes in channels-last
-  layout (its stem becomes a :class:`ChannelsLastConv2d`, its weights are made channels-last). The new modules
+* :func:`use_fast_kernels` (``HypLiLoc.use_fast_kernels()``), for training and inference: :func:`trim_kernels`
+  replaces every 3x3 convolution of a :class:`hypliloc.model.resnet.BasicBlock` by a :class:`TrimmedConv2d` (kernel
+  taps that only meet the zero padding left out), and :func:`channels_last_trunks` makes every
+  :class:`hypliloc.model.resnet.ResNet` compute in channels-last layout (its stem becomes a
+  :class:`ChannelsLastConv2d`, its weights are made channels-last). The new modules
   hold the old ones' parameters: the parameters, state dict keys and values stay, so a checkpoint loads either
   way and the outputs agree up to float rounding (the trimmed sums lose only zero terms; the channels-last kernels
   sum in another order). ``hypliloc train`` builds its network with them
@@ -34,8 +35,8 @@ from hypliloc.model.pointnet2 import SharedMLP
 from hypliloc.model.resnet import BasicBlock, ResNet
 
 __all__ = [
-    "live_taps", "TrimmedConv2d", "ChannelsLastConv2d", "use_fast_kernels", "fold_batch_norms", "freeze",
-    "fuse_for_inference",
+    "live_taps", "TrimmedConv2d", "ChannelsLastConv2d", "trim_kernels", "channels_last_trunks", "use_fast_kernels",
+    "fold_batch_norms", "freeze", "fuse_for_inference",
 ]
 
 
@@ -178,22 +179,34 @@ def _holding(cls: type[nn.Conv2d], conv: nn.Conv2d) -> nn.Conv2d:
     return new.train(conv.training)
 
 
-def use_fast_kernels(model: nn.Module) -> nn.Module:
-    """Replace, in place, the 3x3 convolutions of every ``BasicBlock`` of ``model`` by :class:`TrimmedConv2d` and
-    the stem of every ``ResNet`` by :class:`ChannelsLastConv2d`, with that ResNet's weights made channels-last: the
-    same parameters (the same tensor objects; their values stay, the ResNets' weights change strides), the same
-    state dict. Calling it again changes nothing. Hooks registered on a replaced convolution stay with the old
-    module. Returns ``model``."""
+def trim_kernels(model: nn.Module) -> nn.Module:
+    """Replace, in place, the 3x3 convolutions of every ``BasicBlock`` of ``model`` by :class:`TrimmedConv2d`
+    holding their parameters (the same tensor objects). Calling it again changes nothing; hooks registered on a
+    replaced convolution stay with the old module. Returns ``model``."""
     for module in list(model.modules()):
         if isinstance(module, BasicBlock):
             for name in ("conv1", "conv2"):
                 if type(getattr(module, name)) is nn.Conv2d:
                     setattr(module, name, _holding(TrimmedConv2d, getattr(module, name)))
+    return model
+
+
+def channels_last_trunks(model: nn.Module) -> nn.Module:
+    """Make every ``ResNet`` of ``model`` compute in channels-last layout, in place: its stem replaced by a
+    :class:`ChannelsLastConv2d` holding its parameters, its weights made channels-last (the same tensor objects and
+    values, other strides). Calling it again changes nothing. Returns ``model``."""
+    for module in list(model.modules()):
         if isinstance(module, ResNet):
             if type(module.conv1) is nn.Conv2d:
                 module.conv1 = _holding(ChannelsLastConv2d, module.conv1)
             module.to(memory_format=torch.channels_last)
     return model
+
+
+def use_fast_kernels(model: nn.Module) -> nn.Module:
+    """:func:`trim_kernels` and :func:`channels_last_trunks`: the same parameters and state dict, the function of
+    the plain network up to float rounding. Returns ``model``."""
+    return channels_last_trunks(trim_kernels(model))
 
 
 def fold_batch_norms(model: nn.Module) -> nn.Module:
