@@ -200,8 +200,8 @@ def test_outside_points_are_reported_and_projected_by_every_factor():
     inside = ours.projx(far)
     assert ours.check_point_on_manifold(inside)
     for i, ball in enumerate(ours.manifolds):
-        torch.testing.assert_close(ours.take_submanifold_value(inside, i), ball.projx(ours.take_submanifold_value(far, i)),
-                                   rtol=0, atol=0)
+        part = ours.take_submanifold_value
+        torch.testing.assert_close(part(inside, i), ball.projx(part(far, i)), rtol=0, atol=0)
 
 
 def test_batched_matvec_of_one_ball_is_geoopts_with_a_curvature_per_row():
