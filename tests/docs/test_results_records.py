@@ -274,3 +274,128 @@ def test_the_3d_branch_shares_are_the_records():
     assert f"bring it only to {share}" in doc
     sph = sorted(m["heads"]["sph"]["t_mean"] for m in (fps, tr))
     assert f"(projection head {sph[0]:.1f}-{sph[1]:.1f} m)" in doc
+
+
+# --- what exp_0 does: benchmarks/hyperbolic_inputs.py's records --------------------------------------------------
+
+INPUTS = RUNS / "hyperbolic-inputs"
+
+
+def ball_cells(block: dict) -> list[str]:
+    """A block of a hyperbolic_inputs record as the page's table prints it."""
+    return [f"{block['norm_median']:.3g} ({block['norm_p5']:.3g}-{block['norm_p95']:.3g})",
+            f"{block['ball_median']:.3g}", f"{block['sqrt_c_ball_max']:.3f}", f"{block['radius_median']:.3g}",
+            f"{block['scale_spread']:.2g}"]
+
+
+def inputs_record(name: str) -> dict:
+    return load(f"hyperbolic-inputs/{name}.json")
+
+
+def exp0_part() -> str:
+    return section(HYPERBOLIC).split("\n### The four forms", 1)[0]
+
+
+def test_the_exp0_table_is_its_records():
+    """Every record under docs/runs/hyperbolic-inputs is in the table, block by block; a row without a record
+    reads "not recorded" in every measured cell; each record is of the command the page gives, at a clean commit."""
+    text = exp0_part()
+    table = [ln for ln in text.split("\n| layout |", 1)[1].split("\n\n", 1)[0].splitlines()[2:]]
+    records = sorted(INPUTS.glob("*.json"))
+    assert records
+    for path in records:
+        record = json.loads(path.read_text())
+        assert record["command"][0] == "benchmarks/hyperbolic_inputs.py"
+        assert record["command"][record["command"].index("--out") + 1] == str(path.relative_to(ROOT))
+        assert (record["split"], record["scans"], record["network"]["preset"]) == ("val", 64, "tiny")
+        assert record["git"]["dirty"] is False
+        for block, stats in record["blocks"].items():
+            row = [ln for ln in table if f"(runs/hyperbolic-inputs/{path.name})) | {block} |" in ln]
+            assert len(row) == 1, (path.name, block)
+            assert row[0].rstrip().endswith("| " + " | ".join(ball_cells(stats)) + " |"), (path.name, block)
+    unrecorded = [ln for ln in table if "(runs/hyperbolic-inputs/" not in ln]
+    assert unrecorded and all(ln.count("| not recorded") == 5 for ln in unrecorded)
+    assert len(table) == sum(len(json.loads(p.read_text())["blocks"]) for p in records) + len(unrecorded)
+    assert all(f"`--model \"{k}='{v}'\"`" in " ".join(text.split())
+               for p in records for k, v in json.loads(p.read_text())["network"]["model_overrides"].items())
+
+
+# --- what the pose heads receive: benchmarks/head_inputs.py's records --------------------------------------------
+
+HEADS = RUNS / "head-inputs"
+
+
+def head_cells(record: dict) -> list[str]:
+    """A head_inputs record as the page's table prints it: the fused head's mean |p_i|, spread and |p|_1, the
+    projection head's spread and |p|_1."""
+    fused, sph = record["heads"]["fused"], record["heads"]["sph"]
+    return [f"{fused['mean_abs']:.4f}", f"{fused['spread']:.4f}", f"{fused['l1']:.1f}",
+            f"{sph['spread']:.3f} / {sph['l1']:.0f}"]
+
+
+def head_table() -> list[str]:
+    return section(PAPER).split("\n  | network | record |", 1)[1].split("\n\n", 1)[0].splitlines()[2:]
+
+
+def test_the_head_inputs_table_is_its_records():
+    table, records = head_table(), sorted(HEADS.glob("*.json"))
+    assert records
+    for path in records:
+        record = json.loads(path.read_text())
+        assert record["command"][0] == "benchmarks/head_inputs.py"
+        assert record["command"][record["command"].index("--out") + 1] == str(path.relative_to(ROOT))
+        assert (record["split"], record["scans"], record["network"]["checkpoint"]) == ("train", 64, None)
+        assert record["git"]["dirty"] is False
+        row = [ln for ln in table if f"| [{path.name}](runs/head-inputs/{path.name}) |" in ln]
+        assert len(row) == 1, path.name
+        assert row[0].rstrip().endswith("| " + " | ".join(head_cells(record)) + " |"), path.name
+    unrecorded = [ln for ln in table if "](runs/head-inputs/" not in ln]
+    assert all([c.strip() for c in ln.strip().strip("|").split("|")][-4:] == ["not recorded"] * 4 for ln in unrecorded)
+    assert len(table) == len(records) + len(unrecorded)
+    assert all("checkpoint not kept" in ln for ln in unrecorded if "after 4 epochs" in ln)
+
+
+def test_the_exp0_prose_is_its_records():
+    doc = " ".join(exp0_part().split())
+    paper = inputs_record("fresh-tiny-paper-layout")["blocks"]
+    cells = [ball_cells(b) for b in paper.values()]
+    assert cells[0][:4] == cells[1][:4]  # the same constant rescaling in both blocks
+    b, spread = paper["1"], max(block["scale_spread"] for block in paper.values())
+    assert spread < 1e-6
+    assert (f"`tanh(sqrt(c)) / sqrt(c)` = {b['ball_median']:.3f} in both blocks (scale spread at most {spread:.2g}, "
+            "float rounding)") in doc
+    assert f"input shrunk by {100 * (1 - b['ball_median']):.0f} %" in doc
+    assert f"(the nodes sit at radius {cells[0][3]}, {100 * b['sqrt_c_ball_max']:.0f} % of the way" in doc
+    published = inputs_record("fresh-tiny")["blocks"]
+    b, c = published["2"], ball_cells(published["2"])
+    assert f"(scale spread {ball_cells(published['1'])[4]})" in doc and published["1"]["scale_spread"] < 1e-6
+    assert f"of norm {b['norm_p5']:.3g}-{b['norm_p95']:.3g} (5-95 %) on the fresh network" in doc
+    below = 100 * (1 - b["c"] ** 0.5 * b["ball_median"])
+    assert (f"at hyperbolic radius {c[3]} (median), squashed against the boundary: ball norms of median {c[1]}, "
+            f"{below:.1f} % below `1/sqrt(c) = 3.16`, the largest {100 * (1 - b['sqrt_c_ball_max']):.2f} % below it") in doc
+    assert f"The scale varies {1 + b['scale_spread']:.2g}x over the nodes" in doc
+    assert f"onto a sphere of radius about {b['ball_median']:.2g}," in doc
+    raw = inputs_record("fresh-tiny-raw")["blocks"]
+    r1, r2 = ball_cells(raw["1"]), ball_cells(raw["2"])
+    assert (f"block 1 receives norms {r1[0]}, ball norm {r1[1]}, hyperbolic radius {r1[3]}, scale spread {r1[4]} "
+            "(so exp_0 now bends") in doc
+    assert f"(norms {r2[0]}, radius {r2[3]}, spread {r2[4]})" in doc
+    assert f"(a fresh network: block 1 at median radius {r1[3]}, scale spread {r1[4]})." in prose(HYPERBOLIC)
+
+
+def test_the_head_inputs_prose_is_its_records():
+    """The paper layout's fused head against the projection head of the same fresh network, and that head against
+    a fresh tiny's; the published layout's fresh network has no record yet, and the page says so."""
+    doc = prose(PAPER)
+    assert not (HEADS / "fresh-paper.json").exists()
+    assert "The published layout's fresh row is not recorded yet" in doc
+    heads = load("head-inputs/fresh-paper-printed-layout.json")["heads"]
+    fused, sph = heads["fused"], heads["sph"]
+    assert (f"the paper layout's fused head reads inputs of `|p|_1` {fused['l1']:.1f} that vary over the scans by "
+            f"{fused['spread']:.4f} a channel, where the projection head of the same network reads `|p|_1` "
+            f"{sph['l1']:.0f} varying by {sph['spread']:.3f}") in doc
+    assert fused["spread"] < sph["spread"] / 10 and fused["l1"] < sph["l1"] / 10
+    tiny = load("head-inputs/fresh-tiny.json")["heads"]["sph"]["l1"]
+    assert (f"Its first layer reads `|p|_1` of {sph['l1']:.0f} on a fresh network (the ResNet34's 512 pooled "
+            f"channels) against {tiny:.0f} for a fresh tiny, so at `lr = 1e-3` one Adam step can move it "
+            f"{sph['l1'] / tiny:.0f} times as far") in doc
