@@ -399,3 +399,14 @@ def test_the_head_inputs_prose_is_its_records():
     assert (f"Its first layer reads `|p|_1` of {sph['l1']:.0f} on a fresh network (the ResNet34's 512 pooled "
             f"channels) against {tiny:.0f} for a fresh tiny, so at `lr = 1e-3` one Adam step can move it "
             f"{sph['l1'] / tiny:.0f} times as far") in doc
+
+
+def test_the_3d_branch_machine_is_its_records():
+    """"bfloat16 on the 2-core AVX512-BF16 EPYC": every record of the section ran there, in bfloat16."""
+    runs = sorted((RUNS / "demo-probes").glob("*/run.json")) + sorted((RUNS / "point-branch").glob("*/run.json"))
+    assert len(runs) == 9
+    for path in runs:
+        record = json.loads(path.read_text())
+        assert (record["machine"]["cores"], record["machine"]["cpu_model"]) == (2, "AMD EPYC"), path
+        assert record["precision"]["resolved"] == "bf16" and "AVX512-BF16" in record["precision"]["reason"], path
+    assert "(bfloat16 on the 2-core AVX512-BF16 EPYC)" in prose(POINTS)
