@@ -5,9 +5,10 @@ steps; variants take turns, ``--rounds`` times, so a machine whose load changes 
 per variant: the median step time and samples/s, and the ratio to the first variant. Variants:
 
 * ``fp32``: float32, as ``hypliloc train`` runs where bfloat16 is not native (``amp="auto"``): the network as
-  ``build_model`` gives it (ResNet trunks in channels-last layout, :mod:`hypliloc.model.speedups`) and the fused
-  Adam of :func:`hypliloc.train.make_optimizer`;
-* ``fp32-nchw``: fp32 with the ResNet trunks turned back into plain ``ResNet`` in the default (NCHW) layout;
+  ``hypliloc train`` builds it (``model.use_fast_kernels()``: trimmed 3x3 kernels, ResNet trunks in channels-last
+  layout, :mod:`hypliloc.model.speedups`) and the fused Adam of :func:`hypliloc.train.make_optimizer`;
+* ``fp32-nchw``: fp32 with the trimmed kernels only (``speedups.trim_kernels``), the trunks in the default (NCHW)
+  layout;
 * ``fp32-adam-loop``: fp32 with ``torch.optim.Adam``'s per-parameter loop instead of its fused kernel;
 * ``bf16``: ``torch.autocast("cpu", dtype=torch.bfloat16)`` around the forward pass (``--amp bf16``);
 * ``bf16+cl``: bf16 with the images and the whole network in channels-last memory format;
@@ -41,20 +42,11 @@ from hypliloc.config import TrainConfig
 from hypliloc.data.dataset import LidarPoseDataset
 from hypliloc.loss import PoseLoss
 from hypliloc.model import build_model
-from hypliloc.model.resnet import ResNet
-from hypliloc.model.speedups import ChannelsLastResNet
+from hypliloc.model.speedups import trim_kernels
 from hypliloc.precision import bf16_native
 from hypliloc.provenance import cpu_model
 from hypliloc.train import make_optimizer
 
-
-def plain_trunks(model: torch.nn.Module) -> torch.nn.Module:
-    """Undo the channels-last trunks of :func:`hypliloc.model.speedups.apply`: plain ``ResNet`` in NCHW layout."""
-    for module in model.modules():
-        if type(module) is ChannelsLastResNet:
-            module.__class__ = ResNet
-            module.to(memory_format=torch.contiguous_format)
-    return model
 
 VARIANTS = {
     "fp32": dict(amp=False, channels_last=False, model={}),
@@ -99,7 +91,9 @@ def main() -> None:
         torch.manual_seed(0)
         model = build_model(args.preset, **v["model"])
         if v.get("nchw"):
-            plain_trunks(model)
+            trim_kernels(model)
+        else:
+            model.use_fast_kernels()
         if v["channels_last"]:
             model = model.to(memory_format=torch.channels_last)
         if v.get("compile"):
