@@ -410,3 +410,64 @@ def test_the_3d_branch_machine_is_its_records():
         assert (record["machine"]["cores"], record["machine"]["cpu_model"]) == (2, "AMD EPYC"), path
         assert record["precision"]["resolved"] == "bf16" and "AVX512-BF16" in record["precision"]["reason"], path
     assert "(bfloat16 on the 2-core AVX512-BF16 EPYC)" in prose(POINTS)
+
+
+# --- the paper preset trained with its own recipe ------------------------------------------------------------------
+
+#: the record folders of the own-recipe runs, in the order the table lists them, and what each changed
+OWN_RECIPE = (
+    ("paper-recipe", "none (the preset as `--preset paper` had it: lr 1e-3, `sq_init = -3`)"),
+    ("paper-recipe-lr0.0001", "`lr = 1e-4` (the published code's)"),
+    ("paper-recipe-lr0.0001-sq2", "`lr = 1e-4`, `sq_init = 2` (the tiny recipe's loss-weight start)"),
+)
+
+
+def own_recipe_runs() -> list[tuple[str, str, Path]]:
+    """(folder, change, run record directory) of every recorded own-recipe run."""
+    runs = []
+    for folder, change in OWN_RECIPE:
+        for run in sorted((RUNS / folder).glob("*/metrics.json")):
+            runs.append((folder, change, run.parent))
+    return runs
+
+
+def own_recipe_table() -> str:
+    """The table of docs/results.md's own-recipe paragraph, from the run records (metrics.json, epochs.csv,
+    timing.json)."""
+    lines = ["| record | change to the recipe | epochs | training s | validation t mean of the fused head per epoch (m) "
+             "| test t mean / median (m) | test r mean / median (deg) | test t mean 3D / sph / fused (m) "
+             "| fused t mean / baseline |",
+             "|---|---|---:|---:|---|---:|---:|---|---:|"]
+    for folder, change, run in own_recipe_runs():
+        m = json.loads((run / "metrics.json").read_text())
+        timing = json.loads((run / "timing.json").read_text())
+        with open(run / "epochs.csv", newline="") as f:
+            curve = [float(row["val/heads/fused/t_mean"]) for row in csv.DictReader(f)]
+        mean, heads = m["mean"], m["heads"]
+        per_epoch = ", ".join(f"{v:.1f}" for v in curve)
+        per_head = " / ".join(f"{heads[h]['t_mean']:.1f}" for h in ("3d", "sph", "fused"))
+        lines.append(
+            f"| [{folder}/{run.name}](runs/{folder}/{run.name}/metrics.json) | {change} | {timing['epochs_trained']} "
+            f"| {timing['train_s']:.0f} | {per_epoch} | {mean['t_mean']:.2f} / {mean['t_median']:.2f} "
+            f"| {mean['r_mean']:.2f} / {mean['r_median']:.2f} | {per_head} "
+            f"| {pct(heads['fused']['t_mean'], m['baseline']['t_mean'])} |")
+    return "\n".join(lines)
+
+
+def test_the_own_recipe_table_is_its_records():
+    text = section(PAPER)
+    begin = text.index("<!-- paper-preset-own-recipe:begin")
+    block = text[text.index("-->", begin) + 3:text.index("<!-- paper-preset-own-recipe:end -->")]
+    assert own_recipe_table() in block, f"docs/results.md's own-recipe table should read:\n{own_recipe_table()}"
+    assert len(own_recipe_runs()) == sum(1 for ln in block.splitlines() if ln.startswith("| [paper-recipe"))
+
+
+def test_the_own_recipe_prose_is_its_records():
+    doc = prose(PAPER)
+    with open(RUNS / "paper-recipe" / "paper-published-paper-recipe-e5" / "epochs.csv", newline="") as f:
+        sq = [float(row["train/sq"]) for row in csv.DictReader(f)]
+    assert f"`train/sq` {sq[0]:.2f} after the first epoch, {sq[-1]:.2f} after the fifth" in doc
+    published = json.loads((RUNS / "paper-recipe" / "paper-published-paper-recipe-e5" / "metrics.json").read_text())
+    assert published["mean"]["r_median"] < 20 and "test median under 20 deg" in doc
+    lr = json.loads((RUNS / "paper-recipe-lr0.0001" / "paper-published-paper-recipe-e3" / "metrics.json").read_text())
+    assert f"{pct(lr['heads']['fused']['t_mean'], lr['baseline']['t_mean'])} of the baseline after 3" in doc
