@@ -50,12 +50,20 @@ def test_data_md_gives_the_cache_keys_the_code_computes():
     assert world in doc
 
 
-def test_reproduce_oxford_quotes_the_bench_record():
+def test_reproduce_oxford_quotes_the_paper_recipe_record():
+    """The CPU training time of docs/reproduce-oxford.md is the paper preset's own-recipe record."""
+    import csv
     import json
 
-    record = json.loads((ROOT / "docs" / "runs" / "bench" / "amd-epyc-avx512bf16" / "bench.json").read_text())["float32"]
+    run = ROOT / "docs" / "runs" / "paper-recipe" / "paper-published-paper-recipe-e5"
+    timing = json.loads((run / "timing.json").read_text())
+    with open(run / "epochs.csv", newline="") as f:
+        rates = [float(row["samples_per_s"]) for row in csv.DictReader(f)]
     doc = " ".join((ROOT / "docs" / "reproduce-oxford.md").read_text().split())
-    assert f"takes {record['latency_ms']:.1f} ms on a 2-core AMD EPYC ({record['cpu_time_ms']:.1f} ms of CPU time" in doc
+    epochs = timing["epochs_trained"]
+    assert (f"{timing['train_s']:.0f} s of training for {epochs} epochs, {min(rates):.0f}-{max(rates):.0f} "
+            "samples/s") in doc
+    assert f"take about {timing['train_s'] / epochs * 150 / 3600:.0f} hours on such a CPU" in doc
 
 
 def test_no_record_names_a_directory_of_the_machine_it_ran_on():
