@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module d
 import doc_markers  # noqa: E402  (the tables written into a docs file)
 
 from hypgeo import poincare  # noqa: E402
-from hypgeo._numerics import max_radius  # noqa: E402
+from hypgeo._limits import max_radius  # noqa: E402
 from hypgeo.nn import (  # noqa: E402
     HyperbolicAttention,
     HypMLR,
@@ -146,7 +146,9 @@ def _bf16_numerator_midpoint(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``attention_midpoint`` with its numerator product in bfloat16 (as autocast would run it): what hypgeo
     avoids by running that product in float32 under autocast."""
     from hypgeo.poincare import _midpoint_from_sums
-    from hypgeo._numerics import as_curvature, gap, sq_norm64
+    from hypgeo._boundary import gap
+    from hypgeo._norms import sq_norm64
+    from hypgeo._numerics import as_curvature
 
     weights = torch.softmax(x @ x.mT, -1).float()
     lam = 2.0 / gap(sq_norm64(x, -1), as_curvature(1.0, x), x.dtype)

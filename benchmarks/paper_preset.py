@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
                      _timing(out / run_name(*spec, recipe)))
     if todo:
         from hypliloc.sim.simulator import simulate
-        from hypliloc.train import prepare_data
+        from hypliloc.prepare import prepare_data
 
         data = Path(args.data)
         simulate(data, config=PRESETS[args.sim_preset], progress=False)

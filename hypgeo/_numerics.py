@@ -19,14 +19,6 @@ from torch import Tensor
 
 from hypgeo._tracing import plain_autograd
 
-# Names that live elsewhere and are still imported from here, until their importers take them from their homes:
-# manifold.py imports norm64 from here; tests/hypgeo/nn/ball_kit.py boundary_margin; tests/hypgeo/strategies.py,
-# tests/hypgeo/test_manifold_geoopt.py, tests/hypgeo/nn/test_mixed_precision.py max_radius;
-# tests/hypgeo/test_manifold.py max_norm; benchmarks/mixed_precision.py max_radius, gap, sq_norm64.
-from hypgeo._boundary import gap  # noqa: F401
-from hypgeo._limits import boundary_margin, max_norm, max_radius  # noqa: F401
-from hypgeo._norms import norm64, sq_norm64  # noqa: F401
-
 __all__ = ["Float64Curvature", "as_curvature", "check_vectors", "same_size", "result_dtype"]
 
 

@@ -51,7 +51,8 @@ from geoopt.manifolds.base import ScalingInfo
 from geoopt.utils import broadcast_shapes, size2shape
 
 from hypgeo import poincare
-from hypgeo._numerics import as_curvature, norm64
+from hypgeo._norms import norm64
+from hypgeo._numerics import as_curvature
 from hypgeo._softplus_curvature import curvature_of, isp_parameter, migrate_log_c, refuse_another_curvature
 
 __all__ = ["PoincareBall"]

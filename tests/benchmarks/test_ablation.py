@@ -135,7 +135,8 @@ def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
 
 def test_partial_run_resumes(ablation, tmp_path):
     """An interrupted training (last.pt short of its epochs, nothing evaluated) continues where it stopped."""
-    from hypliloc.train import prepare_data, train
+    from hypliloc.prepare import prepare_data
+    from hypliloc.train import train
 
     out, data = tmp_path / "abl", tmp_path / "sim"
     from hypliloc.sim.simulator import simulate

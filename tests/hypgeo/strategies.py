@@ -14,7 +14,7 @@ import math
 import torch
 from hypothesis import strategies as st
 
-from hypgeo._numerics import max_radius
+from hypgeo._limits import max_radius
 
 #: curvature magnitudes for identities (moderate) and for NaN/Inf-freedom (the full supported range)
 CURVATURES = st.floats(min_value=1e-3, max_value=1e2)

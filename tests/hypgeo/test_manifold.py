@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import hypgeo.manifold
 from hypgeo import PoincareBall, poincare
-from hypgeo._numerics import max_norm
+from hypgeo._limits import max_norm
 
 C = 0.7
 D = 5

@@ -18,7 +18,7 @@ import torch
 
 from hypgeo import PoincareBall
 from hypgeo import poincare as P
-from hypgeo._numerics import max_radius
+from hypgeo._limits import max_radius
 from hypgeo.nn import HypMLR, MobiusLinear, ToPoincare
 
 F32, F64 = torch.float32, torch.float64

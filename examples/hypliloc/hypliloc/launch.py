@@ -15,7 +15,7 @@ threads, and they synchronise once per step (the gradient all-reduce) instead of
 Ctrl-C reaches every process of the terminal's process group: each finishes its step, they agree to stop at the
 same step (the loop all-reduces the stop flag), rank 0 alone says so and writes a resumable ``last.pt``; this process
 ignores the first SIGINT meanwhile and returns rank 0's result (``"interrupted": True``). The cache is checked to fit
-the model before the processes start (:func:`hypliloc.train.fit_to_cache`). When a process fails, the others are
+the model before the processes start (:func:`hypliloc.prepare.fit_to_cache`). When a process fails, the others are
 stopped and its error is raised here with its type when that is a built-in ``ValueError`` or ``OSError`` kind (the
 user errors the command line prints as one ``error:`` line; a subclass of them as its nearest built-in class,
 with its message), else as a ``RuntimeError`` naming the rank and type.

@@ -71,8 +71,7 @@ from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import DistInfo, env_local_rank, env_world_size, resolve_device, setup_distributed
 from hypliloc.inputs import batch_to, model_inputs, model_modalities
 from hypliloc.precision import announce, precision_record
-# prepare_data: benchmarks/paper_preset.py imports it from here (hypliloc.prepare is its home)
-from hypliloc.prepare import check_preprocess_given, fit_to_cache, prepare_data, prepare_data_once  # noqa: F401
+from hypliloc.prepare import check_preprocess_given, fit_to_cache, prepare_data_once
 from hypliloc.samplers import SkipSampler, WeightedShardSampler, epoch_generator, turn_weights
 from hypliloc.scalars import ScalarLog
 

@@ -9,7 +9,7 @@ import math
 import torch
 
 from hypgeo import poincare
-from hypgeo._numerics import boundary_margin
+from hypgeo._limits import boundary_margin
 from tests.hypgeo.strategies import ball_points, directions
 
 

@@ -15,7 +15,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from hypgeo import poincare
-from hypgeo._numerics import max_radius
+from hypgeo._limits import max_radius
 from hypgeo.nn import (
     HyperbolicAttention,
     HypMLR,

@@ -138,7 +138,7 @@ class PreprocessConfig:
 #: Named settings, each the input of a model preset. "paper": 4096 FPS points and the 32 x 720 range image the paper's
 #: network takes, its rows over the sensor's whole vertical field of view (what ``hypliloc train --dataset`` makes
 #: for the ``paper`` model); "published": the bottom half of a 64 x 720 image over that field of view, our reading of
-#: the authors' crop (it keeps only the downward-looking beams: see ``hypliloc.train.prepare_data``); "tiny": the
+#: the authors' crop (it keeps only the downward-looking beams: see ``hypliloc.prepare.prepare_data``); "tiny": the
 #: ``tiny`` model's 1024 points (uniform random sampling, as the ``tiny`` training preset asks: a fifth of FPS's cost
 #: per scan) and 32 x 360 image.
 PRESETS: dict[str, PreprocessConfig] = {

@@ -53,7 +53,7 @@ class ModelConfig:
     Inputs:
         num_points: points per scan N (paper 4096).
         image_shape: spherical projection image (C, H, W) (paper 1 x 32 x 720, the size of the published
-            code's cropped 64 x 720 image; ``hypliloc.train.prepare_data`` makes its rows span the sensor's field
+            code's cropped 64 x 720 image; ``hypliloc.prepare.prepare_data`` makes its rows span the sensor's field
             of view).
         bev_shape: BEV image (C, H', W') when "bev" is in ``modalities``, else None.
         modalities: which inputs the model uses, a subset of ("3d", "sph", "bev") (Table 5).
