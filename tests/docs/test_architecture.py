@@ -17,8 +17,6 @@ import ast
 import re
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = ROOT / "examples" / "hypliloc" / "hypliloc"
 DOC = ROOT / "docs" / "architecture.md"
@@ -164,20 +162,10 @@ def _tangles(graph: dict[str, set[str]]) -> list[set[str]]:
     return sorted((set(p) for p in parts if len(p) > 1), key=sorted)
 
 
-#: the circle through configfile: it checks a --config file against the flags of every command that takes one
-#: (importing train, evaluate and bench by name), and it writes their config.toml files (imported for that by rundir,
-#: which train imports, and by evaluate). Its writer (dumps, write) in a module of its own removes it.
-CONFIGFILE_CIRCLE = {"configfile", "evaluate", "rundir", "train"}
-
-
-@pytest.mark.xfail(strict=True, reason="the configfile circle (CONFIGFILE_CIRCLE)")
 def test_the_import_graph_has_no_circle():
-    assert _cycle(import_graph()) is None, f"import circle: {' -> '.join(_cycle(import_graph()))}"
-
-
-def test_the_only_circle_is_the_configfile_one():
-    tangles = _tangles(import_graph())
-    assert tangles == [CONFIGFILE_CIRCLE], f"modules that import one another: {tangles}"
+    graph = import_graph()
+    assert _cycle(graph) is None, (f"import circle: {' -> '.join(_cycle(graph))}; modules that import one another: "
+                                   f"{_tangles(graph)}")
 
 
 def test_the_tangle_finder_finds_them():

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from hypliloc import configfile
+from hypliloc import configfile, tomlwriter
 from hypliloc.cli import main
 from hypliloc.config import config_from_args, get_preset
 from hypliloc.train import add_arguments
@@ -16,7 +16,7 @@ from hypliloc.train import add_arguments
 def test_dumps_reads_back():
     cfg = get_preset("tiny", model_overrides={"sa_radii": (0.2, 0.4), "hyperbolic": False}, lr=3e-4,
                      preprocess={"fov_deg": None, "crop_bottom_half": True})
-    text = configfile.dumps({"train": {"data": 'a "quoted" path', **cfg.to_dict()}})
+    text = tomlwriter.dumps({"train": {"data": 'a "quoted" path', **cfg.to_dict()}})
     back = configfile.tomllib.loads(text)["train"]
     assert back["data"] == 'a "quoted" path' and back["lr"] == 3e-4 and back["augment"] is True
     assert back["model_overrides"] == {"sa_radii": [0.2, 0.4], "hyperbolic": False}

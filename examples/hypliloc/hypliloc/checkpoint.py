@@ -20,8 +20,8 @@ weights, configs and data only: it is for evaluating);
 trained on and its :func:`hypliloc.data.preprocess.cache_key` (None for data that is no cache, e.g. test fakes;
 checkpoints written before it was recorded lack the entry).
 
-Writing goes to a temporary file in the same directory, is flushed and fsync'ed, then ``os.replace``'d over the
-target (atomic on POSIX), and the directory is fsync'ed: a crash leaves either the old or the new file, never a
+Writing follows :mod:`hypliloc.atomic` (a temporary file in the same directory, flushed and fsync'ed,
+``os.replace``'d over the target, the directory fsync'ed): a crash leaves either the old or the new file, never a
 torn one, and a failed write (a full disk) raises :class:`hypliloc.runlock.WriteError` naming the target and leaves
 the old file.
 """
@@ -38,7 +38,8 @@ import numpy as np
 import torch
 
 from hypgeo.nn.maps import migrate_log_c
-from hypliloc.runlock import replace_whole, writing
+from hypliloc import atomic
+from hypliloc.runlock import writing
 
 FORMAT = 1
 
@@ -153,7 +154,8 @@ def _carry_curvature_moments(model: torch.nn.Module, optimizer: torch.optim.Opti
 
 
 def atomic_save(obj, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically (temp file + fsync + ``os.replace`` + directory fsync).
+    """``torch.save(obj)`` to ``path`` atomically (:func:`hypliloc.atomic.write`: temp file + fsync +
+    ``os.replace`` + directory fsync).
 
     Raises:
         hypliloc.runlock.WriteError: an ``OSError`` on the way (a full disk: ``ENOSPC``), naming ``path``; the
@@ -162,7 +164,7 @@ def atomic_save(obj, path: str | os.PathLike) -> Path:
     path = Path(path)
     with writing(path):
         path.parent.mkdir(parents=True, exist_ok=True)
-    return replace_whole(path, lambda f: torch.save(obj, f), binary=True)
+        return atomic.write(path, lambda f: torch.save(obj, f), binary=True)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:

@@ -1,4 +1,4 @@
-"""``--config FILE``: command-line defaults from a TOML file, and the resolved settings written back as TOML.
+"""``--config FILE``: command-line defaults from a TOML file, checked against the command's flags.
 
 TOML, read with the standard library's ``tomllib`` (``tomli``, its backport, on Python 3.10): no third-party parser
 is needed to read it, and unlike YAML it has one way to write each value (no implicit typing of ``no`` / ``1e-3`` /
@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 import difflib
 import importlib
-import json
-import math
 import sys
 from pathlib import Path
 
@@ -212,58 +210,3 @@ def apply_defaults(parser: argparse.ArgumentParser, table: dict, path, command: 
         if dest in defaults and action.required:
             action.required = False  # given by the file; the command line may still override it
     parser.set_defaults(**defaults)
-
-
-def dumps(tables: dict[str, dict]) -> str:
-    """TOML text of ``{table name: {key: value}}``; nested dicts become sub-tables ``[name.key]``."""
-    lines: list[str] = []
-
-    def table(name: str, body: dict) -> None:
-        lines.append(f"[{name}]")
-        nested = []
-        for key, value in body.items():
-            if isinstance(value, dict):
-                nested.append((key, value))
-            elif value is None:
-                lines.append(f"# {key}: None (TOML has no null; left to the default)")
-            else:
-                lines.append(f"{_key(key)} = {_value(value, f'{name}.{key}')}")
-        lines.append("")
-        for key, value in nested:
-            table(f"{name}.{_key(key)}", value)
-
-    for name, body in tables.items():
-        table(name, body)
-    return "\n".join(lines)
-
-
-def _key(key: str) -> str:
-    return key if key.replace("_", "").replace("-", "").isalnum() else json.dumps(key)
-
-
-def _value(value, where: str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a TOML basic string uses JSON's escapes
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_value(v, where) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(v, where)}" for k, v in value.items()) + "}"
-    if value is None:
-        raise ValueError(f"{where}: TOML cannot hold None inside an array or inline table")
-    raise ValueError(f"{where}: cannot write a {type(value).__name__} to TOML")
-
-
-def write(path, tables: dict[str, dict]) -> Path:
-    path = Path(path)
-    path.write_text(dumps(tables))
-    return path

@@ -45,6 +45,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from hypliloc import atomic
 from hypliloc import checkpoint as ckpt_io
 from hypliloc import metrics as M
 from hypliloc import runlock
@@ -395,8 +396,8 @@ def write_evaluation(inputs: Inputs, out_dir: str | os.PathLike, *, batch_size: 
         with runlock.writing(out_dir / "trajectory.png"):
             trajectory_figure(pred["t_gt_m"], pred["t_pred_m"], pred["t_err"], pred["run"],
                               out_dir / "trajectory.png", z_up=bool(getattr(datasets[split], "z_up", False)))
-    text = json.dumps(result, indent=2) + "\n"
-    runlock.replace_whole(out_dir / "metrics.json", lambda f: f.write(text), binary=False)
+    with runlock.writing(out_dir / "metrics.json"):
+        atomic.write_text(out_dir / "metrics.json", json.dumps(result, indent=2) + "\n")
     if verbose:
         print(M.metrics_markdown(result))
         print()
@@ -432,7 +433,7 @@ def run(args: argparse.Namespace) -> int:
     """``hypliloc evaluate``: every input checked (:func:`load_inputs`) before ``--out`` is created; then, holding
     its lock, an earlier evaluation there is refused without ``--overwrite`` (:func:`claim_out_dir`), the flags
     are written to config.toml and the evaluation's files after it."""
-    from hypliloc import configfile
+    from hypliloc import tomlwriter
 
     inputs = load_inputs(args.checkpoint, args.data, split=args.split, device=args.device, amp=args.amp,
                          other_data=args.other_data)
@@ -441,7 +442,7 @@ def run(args: argparse.Namespace) -> int:
         skip = ("command", "argv", "config", "debug", "overwrite")  # overwrite: what this run did, not a setting
         resolved = {k: v for k, v in vars(args).items() if k not in skip}
         with runlock.writing(Path(args.out) / "config.toml"):
-            configfile.write(Path(args.out) / "config.toml", {"evaluate": resolved})
+            tomlwriter.write(Path(args.out) / "config.toml", {"evaluate": resolved})
         write_evaluation(inputs, args.out, batch_size=args.batch_size, amp=args.amp, plot=not args.no_plot,
                          other_data=args.other_data, command=getattr(args, "argv", None),
                          progress=not args.no_progress)

@@ -10,7 +10,8 @@
 A resumed run appends a shorter record (command, time, commit, the epoch and step it continued from) to
 ``"resumes"`` instead of replacing the first. :func:`record_precision` adds ``"precision": {"requested",
 "resolved", "reason", "bf16_native"}`` (:func:`hypliloc.precision.precision_record`) to the latest of these: the
-autocast precision asked for (``"auto"`` as configured) and what it became on the machine that ran it.
+autocast precision asked for (``"auto"`` as configured) and what it became on the machine that ran it. Both
+replace ``run.json`` whole (:func:`hypliloc.atomic.write_text`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import subprocess
 import sys
 from importlib import metadata
 from pathlib import Path
+
+from hypliloc import atomic
 
 #: where the package lives: the git checkout asked for its commit
 _HERE = Path(__file__).resolve().parent
@@ -117,8 +120,7 @@ def write_run_json(out_dir, record: dict, resumed: dict | None = None) -> Path:
             {"command": record["command"], "started": record["started"], "git": record["git"], **resumed}
         )
         record = existing
-    path.write_text(json.dumps(record, indent=2) + "\n")
-    return path
+    return atomic.write_text(path, json.dumps(record, indent=2) + "\n")
 
 
 def record_precision(out_dir, precision: dict) -> Path:
@@ -133,5 +135,4 @@ def record_precision(out_dir, precision: dict) -> Path:
         raise FileNotFoundError(f"{path}: no run.json to record the precision in")
     record = json.loads(path.read_text())
     (record["resumes"][-1] if record.get("resumes") else record)["precision"] = precision
-    path.write_text(json.dumps(record, indent=2) + "\n")
-    return path
+    return atomic.write_text(path, json.dumps(record, indent=2) + "\n")

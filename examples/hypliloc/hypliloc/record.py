@@ -13,7 +13,8 @@ A record is a directory (under ``docs/runs/<study>/<run>/`` of the repository) h
     record.json    the summary the docs quote: the machine, the seconds, the test errors of every head and
                    of the baselines
 
-Never a checkpoint. Paths inside the copied text files are made relative to the run's root (the clone the run was made
+Never a checkpoint. Each file is replaced whole (:mod:`hypliloc.atomic`), so a record is never left with half a
+file. Paths inside the copied text files are made relative to the run's root (the clone the run was made
 in), so no record names a directory of the machine it ran on: an absolute path outside that root keeps only its
 last two parts, behind ``.../``.
 """
@@ -24,6 +25,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from hypliloc import atomic
 
 __all__ = ["relative_paths", "write_demo_record", "write_run_record", "describe_demo", "DEMO_FILES", "RUN_FILES"]
 
@@ -77,14 +80,15 @@ def _copy_record(files: dict, out: Path, dest: Path, root: Path, what: str = "ru
     dest.mkdir(parents=True, exist_ok=True)
     for name, src in files.items():
         if name.endswith(".png"):  # a figure: copied as it is
-            (dest / name).write_bytes((out / src).read_bytes())
+            data = (out / src).read_bytes()
+            atomic.write(dest / name, lambda f: f.write(data), binary=True)
             continue
         text = (out / src).read_text()
         if name.endswith(".json"):
             text = json.dumps(relative_paths(json.loads(text), root), indent=2) + "\n"
         elif name.endswith(".toml"):
             text = _relative_text(text, root)
-        (dest / name).write_text(text)
+        atomic.write_text(dest / name, text)
 
 
 def write_run_record(run_out, dest, *, root, metrics: str = "metrics.json") -> None:
@@ -121,7 +125,7 @@ def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: 
     if wall_s:
         timings["wall_s"] = {**wall_s, "total": sum(wall_s.values())}
     timings["env"] = dict(env or {})
-    (dest / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+    atomic.write_text(dest / "timings.json", json.dumps(timings, indent=2) + "\n")
     metrics = json.loads((dest / "metrics.json").read_text())
     run = json.loads((dest / "run.json").read_text())
     timings = json.loads((dest / "timings.json").read_text())
@@ -137,7 +141,7 @@ def write_demo_record(demo_out, dest, *, root, wall_s: dict | None = None, env: 
         "test": {k: metrics[k] for k in ("mean", "baseline", "retrieval") if k in metrics},
         "heads": metrics.get("heads", {}),
     }
-    (dest / "record.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic.write_text(dest / "record.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 

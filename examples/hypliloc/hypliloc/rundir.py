@@ -5,8 +5,9 @@ holds a run (:func:`claim_run_dir`) unless asked to replace it; a resumed one ke
 covers (:func:`truncate_log`).
 
 Every write here raises :class:`hypliloc.runlock.WriteError` naming its file when it fails (a full disk), and the
-files a resume reads are replaced whole (a temporary file renamed): config.json, config.toml, run.json, the
-learning curve, the epoch copies and a truncated log.jsonl. A log line or CSV row torn by a failed append is
+files a resume reads are replaced whole by :mod:`hypliloc.atomic`'s rule (a temporary file in the directory,
+fsync'ed, renamed over the file, the directory fsync'ed): config.json, config.toml, run.json, the learning curve,
+the epoch copies and a truncated log.jsonl. A log line or CSV row torn by a failed append is
 dropped when the run resumes (:func:`truncate_log`, :func:`drop_torn_tail`).
 """
 
@@ -20,8 +21,9 @@ import shutil
 import sys
 from pathlib import Path
 
+from hypliloc import atomic
 from hypliloc.config import TrainConfig
-from hypliloc.runlock import replace_whole, writing
+from hypliloc.runlock import writing
 
 __all__ = ["RESULT_FILES", "RUN_FILES", "claim_run_dir", "truncate_log", "epoch_copy", "keep_epoch_copies",
            "write_provenance", "write_resolved_config", "write_learning_curve", "epoch_summary", "resume_hint",
@@ -57,9 +59,10 @@ def claim_run_dir(out_dir: Path, overwrite: bool) -> None:
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
-    """``path`` holding ``text``, replaced whole: a temporary file in its directory, fsync'ed, renamed over it (a
-    failed write leaves the old file and no temporary)."""
-    return replace_whole(path, lambda f: f.write(text), binary=False)
+    """``path`` holding ``text``, replaced whole (:func:`hypliloc.atomic.write_text`: a failed write leaves the old
+    file and no temporary, and is a :class:`hypliloc.runlock.WriteError` naming ``path``)."""
+    with writing(path):
+        return atomic.write_text(path, text)
 
 
 def append_line(path: Path, line: str) -> None:
@@ -117,7 +120,7 @@ def epoch_copy(out_dir: Path, epoch: int) -> Path:
 
 def keep_epoch_copies(out_dir: Path, last_path: Path, epoch: int, keep_last: int) -> None:
     """With ``keep_last > 0``: ``epoch-NNNN.pt`` for this epoch (a hard link to ``last.pt`` where the file system
-    allows, else a copy to a temporary file renamed when complete), and only the ``keep_last`` latest such files
+    allows, the directory then fsync'ed, else a copy written by :func:`hypliloc.atomic.write`), and only the ``keep_last`` latest such files
     kept (older ones are removed only after the new one is there)."""
     if keep_last <= 0:
         return
@@ -129,7 +132,9 @@ def keep_epoch_copies(out_dir: Path, last_path: Path, epoch: int, keep_last: int
             os.link(last_path, target)
         except OSError:
             with open(last_path, "rb") as source:
-                replace_whole(target, lambda f: shutil.copyfileobj(source, f), binary=True)
+                atomic.write(target, lambda f: shutil.copyfileobj(source, f), binary=True)
+        else:
+            atomic.sync_directory(out_dir)  # the new entry on disk, as atomic.write's rename
     for old in sorted(out_dir.glob("epoch-*.pt"))[:-keep_last]:
         old.unlink()
 
@@ -139,8 +144,9 @@ def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache,
     """run.json (see :mod:`hypliloc.provenance`) with the TrainConfig, the model's resolved ModelConfig (when the
     preset is a known one), how the batch was split and ``precision`` (:func:`hypliloc.provenance.record_precision`).
 
-    It is built in the directory ``.run.json.tmp`` and renamed over run.json when complete (a fixed name: one
-    writer per run directory, so one that a killed run left is the next run's to replace). A resume appends its
+    It is built in the directory ``.run.json.tmp`` (a fixed name: one writer per run directory, so one that a
+    killed run left is the next run's to replace) and, when complete, written over run.json by
+    :func:`hypliloc.atomic.write`. A resume appends its
     entry to the existing run.json; one that cannot be read (torn by a failed write) is replaced by this run's
     record, with a note on stderr."""
     from hypliloc.provenance import record_precision, run_record, write_run_json
@@ -169,9 +175,8 @@ def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache,
             write_run_json(stage, run_record(command, device, cache, configs), resumed=resumed)
             if precision is not None:
                 record_precision(stage, precision)
-            with open(stage / "run.json", "rb+") as f:
-                os.fsync(f.fileno())
-            os.replace(stage / "run.json", target)
+            with open(stage / "run.json", "rb") as staged:
+                atomic.write(target, lambda f: shutil.copyfileobj(staged, f), binary=True)
         finally:
             shutil.rmtree(stage, ignore_errors=True)
 
@@ -179,29 +184,26 @@ def write_provenance(out_dir: Path, config: TrainConfig, command, device, cache,
 def write_resolved_config(out_dir: Path, config: TrainConfig, data) -> Path:
     """``OUT/config.toml``: every TrainConfig field as resolved (preset and flags applied) and the cache, as a
     ``--config`` file that gives this run again (``hypliloc train --config OUT/config.toml --out NEW``); replaced
-    whole."""
-    from hypliloc import configfile
+    whole (:func:`hypliloc.tomlwriter.write`)."""
+    from hypliloc import tomlwriter
 
     body = {"data": None if data is None else str(data), **config.to_dict()}
-    return write_text_atomic(out_dir / "config.toml", configfile.dumps({"train": body}))
+    path = out_dir / "config.toml"
+    with writing(path):
+        return tomlwriter.write(path, {"train": body})
 
 
 def write_learning_curve(log_path: Path, png: Path) -> None:
-    """``learning_curve.png`` from the run's ``log.jsonl`` (written atomically: the temporary file
-    ``.learning_curve.tmp.png``, then renamed; a failed write leaves the previous figure and no temporary, and one
-    that a killed run left is replaced by the next figure: one writer per run directory)."""
+    """``learning_curve.png`` from the run's ``log.jsonl``, written atomically (:func:`hypliloc.atomic.write_named`
+    through the fixed temporary ``.learning_curve.tmp.png``: a failed write leaves the previous figure and no
+    temporary, and one that a killed run left is replaced by the next figure: one writer per run directory)."""
     from hypliloc.plots import learning_curve_figure
 
     records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
-    tmp = png.with_name(f".{png.stem}.tmp.png")
+    title = f"{png.parent.name}: validation error per epoch"
     with writing(png):
-        try:
-            learning_curve_figure(records, tmp, title=f"{png.parent.name}: validation error per epoch")
-            os.replace(tmp, png)
-        except BaseException:
-            if tmp.exists():
-                tmp.unlink()
-            raise
+        atomic.write_named(png, lambda tmp: learning_curve_figure(records, tmp, title=title),
+                           temp=f".{png.stem}.tmp.png")
 
 
 def epoch_summary(record: dict, epochs: int, eta_s: float) -> str:

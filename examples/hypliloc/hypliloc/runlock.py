@@ -5,7 +5,7 @@ and gives it back when the block ends, normally, on an error or on Ctrl-C. The l
 file, which also holds the holder's pid, host, start time and command (one JSON line): the kernel drops the flock
 when its process ends, however it ends, so a file whose flock nobody holds was left by a holder that was killed
 or crashed; it is taken over with a note naming that holder, and the temporary files of the writes that holder
-had not finished (``.*.tmp``, see :func:`replace_whole`) are removed. Where the file system has no ``flock`` (it
+had not finished (:func:`hypliloc.atomic.temporaries`) are removed. Where the file system has no ``flock`` (it
 answers ENOLCK / EOPNOTSUPP), the file alone decides: it is taken over when its pid is not alive on this host,
 and refused otherwise. A second writer is refused with :class:`RunDirLocked`, naming the holder. Several processes of
 one DDP run share one lock: rank 0 holds it on behalf of the others (``torchrun``), or the parent that
@@ -24,17 +24,17 @@ import json
 import os
 import socket
 import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import IO, Callable
+
+from hypliloc.atomic import temporaries
 
 try:
     import fcntl
 except ImportError:  # not POSIX: the file alone decides
     fcntl = None
 
-__all__ = ["LOCK_NAME", "RunDirLocked", "WriteError", "hold", "holder", "replace_whole", "writing"]
+__all__ = ["LOCK_NAME", "RunDirLocked", "WriteError", "hold", "holder", "writing"]
 
 LOCK_NAME = ".lock"
 
@@ -82,32 +82,6 @@ def writing(path: str | os.PathLike, *others: str | os.PathLike):
         text = err.strerror or (os.strerror(code) if code is not None else (str(err) or type(err).__name__))
         named = next((str(o) for o in others if err.filename is not None and str(o) == str(err.filename)), str(path))
         raise WriteError(code, text, named) from err
-
-
-def replace_whole(path: Path, write: Callable[[IO], None], binary: bool) -> Path:
-    """``path`` replaced whole by what ``write(file)`` writes: a temporary file in its directory
-    (``.NAME.XXXXXXXX.tmp``), flushed and fsync'ed, renamed over ``path``, then the directory fsync'ed. A failure
-    anywhere leaves the previous ``path`` as it was and no temporary file, and is a :class:`WriteError` naming
-    ``path``; the temporary of a process killed before its rename is removed by the next :func:`hold` of the
-    directory (it takes over the lock that process left)."""
-    with writing(path):
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb" if binary else "w") as f:
-                write(f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    return path
 
 
 def _alive(pid: int) -> bool:
@@ -219,13 +193,11 @@ def _acquire_file(out_dir: Path, path: Path, command: str) -> int:
 
 
 def _remove_temporaries(out_dir: Path) -> None:
-    """Remove the temporary files (``.*.tmp``: :func:`replace_whole`'s, :mod:`hypliloc.scalars`') in ``out_dir``
-    that a holder which ended without releasing the lock left; called with the lock held, so none is being
-    written."""
-    for tmp in out_dir.glob(".*.tmp"):
-        if tmp.is_file() and not tmp.is_symlink():
-            with writing(tmp), contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+    """Remove the temporary files of atomic writes (:func:`hypliloc.atomic.temporaries`) in ``out_dir`` that a
+    holder which ended without releasing the lock left; called with the lock held, so none is being written."""
+    for tmp in temporaries(out_dir):
+        with writing(tmp), contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
 
 
 def _release(path: Path, fd: int) -> None:

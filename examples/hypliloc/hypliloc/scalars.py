@@ -4,9 +4,9 @@
 throughput of that step, wall clock). ``epochs.csv``: one row per epoch, the log.jsonl record flattened to scalars
 with ``/`` joining the keys (``train/loss``, ``val/t_mean``, ``val/heads/sph/t_median``, ...). A row with a key the
 file has no column for (the first validated epoch after unvalidated ones) rewrites the file with the wider header;
-cells a row lacks are empty. A rewrite (that one, and a resume's truncation) replaces the file whole: a temporary
-``.NAME.tmp`` beside it, fsync'ed, renamed over it, so a kill or a full disk on the way leaves the rows as they
-were.
+cells a row lacks are empty. A rewrite (that one, and a resume's truncation) replaces the file whole
+(:func:`hypliloc.atomic.write`, through the temporary ``.NAME.tmp`` beside it), so a kill or a full disk on the way
+leaves the rows as they were.
 
 TensorBoard: with the ``tensorboard`` package importable, the same scalars go to ``tb/`` under the run directory
 (``torch.utils.tensorboard.SummaryWriter``); without it nothing else happens. A resumed run first drops the rows
@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from pathlib import Path
+
+from hypliloc import atomic
 
 
 def flatten(record: dict, prefix: str = "") -> dict[str, float]:
@@ -52,29 +53,16 @@ class _Csv:
         self._rewrite(self.columns, rows)
 
     def _rewrite(self, columns: list[str], rows: list[dict]) -> None:
-        """The file replaced whole by the header ``columns`` and ``rows``: the temporary ``.NAME.tmp`` beside it (a
-        fixed name: one writer per run directory, :func:`hypliloc.runlock.hold`, which removes one that a killed
-        writer left), fsync'ed, renamed over the file, the directory fsync'ed. A failure leaves the file as it
-        was and no temporary, and is an ``OSError`` naming the file."""
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        try:
-            with open(tmp, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=columns)
-                writer.writeheader()
-                writer.writerows(rows)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-            dir_fd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
-        except BaseException as err:
-            tmp.unlink(missing_ok=True)
-            if isinstance(err, OSError):
-                err.filename = str(self.path)
-            raise
+        """The file replaced whole by the header ``columns`` and ``rows`` (:func:`hypliloc.atomic.write`), through
+        the temporary ``.NAME.tmp`` beside it (a fixed name: one writer per run directory,
+        :func:`hypliloc.runlock.hold`, which removes one that a killed writer left). A failure leaves the file as
+        it was and no temporary, and is an ``OSError`` naming the file."""
+        def write(f) -> None:
+            writer = csv.DictWriter(f, fieldnames=columns)
+            writer.writeheader()
+            writer.writerows(rows)
+
+        atomic.write(self.path, write, newline="", temp=f".{self.path.name}.tmp")
 
     def write(self, row: dict) -> None:
         added = [k for k in row if k not in (self.columns or [])]

@@ -15,8 +15,9 @@ Cache layout (``preprocess`` returns ``<base>/<dataset>-<config key>-<source key
                          the reference of the rotation targets (PreprocessConfig.rotation_frame)
     manifest.json        runs, per-split counts, bad files skipped, and the protocol's notes
 
-A scan is finished when its ``.npz`` exists (written to a temporary name, then renamed), so an interrupted run
-resumes where it stopped.
+Every file is written atomically (:mod:`hypliloc.atomic`: a temporary file in the same directory, fsync'ed, renamed
+over the file, the directory fsync'ed). A scan is finished when its ``.npz`` exists, so an interrupted run resumes
+where it stopped.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+
+from hypliloc import atomic
 
 from .registry import DATASETS, SPLITS, DatasetSpec, ScanIndex, SensorSpec, get_dataset
 from .poses import heading_gap_reference, rotation_target
@@ -231,18 +234,9 @@ def _process_scan(task) -> tuple[str, str | None, str | None]:
 
 
 def _replace_npz(path: Path, arrays: dict) -> None:
-    """Write ``path`` atomically (temporary file in the same directory, then ``os.replace``): a process reading the
-    cache meanwhile, such as a second training run on it, sees the old file or the new one, never half of one."""
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def _replace_text(path: Path, text: str) -> None:
-    """``path.write_text(text)``, atomically as :func:`_replace_npz`."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    """``np.savez(path, **arrays)``, atomically (:func:`hypliloc.atomic.write`): a process reading the cache
+    meanwhile, such as a second training run on it, sees the old file or the new one, never half of one."""
+    atomic.write(path, lambda f: np.savez(f, **arrays), binary=True)
 
 
 def _raise(kind: str, message: str):
@@ -324,7 +318,7 @@ def _check_cache_identity(cache: Path, identity: dict) -> None:
                              "directory")
     else:
         cache.mkdir(parents=True, exist_ok=True)
-        _replace_text(path, json.dumps(identity, indent=2, sort_keys=True))
+        atomic.write_text(path, json.dumps(identity, indent=2, sort_keys=True))
 
 
 def _index_runs(spec: DatasetSpec, root: Path, parts: dict, needed: list[str], skip_bad: bool):
@@ -411,7 +405,7 @@ def preprocess(
     for run, rows in selected.items():
         index = indexes[run]
         (cache / run).mkdir(parents=True, exist_ok=True)
-        for stale in (cache / run).glob(".*.tmp.npz"):  # left by an interrupted run
+        for stale in atomic.temporaries(cache / run):  # left by an interrupted run
             stale.unlink()
         for i in sorted(set(rows)):
             out = cache / run / f"{index.timestamps[i]}.npz"
@@ -429,7 +423,7 @@ def preprocess(
     stats = translation_stats(spec, train_poses[:, :3, 3])
     reference = heading_gap_reference(train_poses[:, :3, :3]) if config.rotation_frame == "heading_gap" else None
     stats["rotation_ref"] = [1.0, 0.0, 0.0, 0.0] if reference is None else reference.tolist()
-    _replace_text(cache / "stats.json", json.dumps(stats, indent=2))
+    atomic.write_text(cache / "stats.json", json.dumps(stats, indent=2))
     counts = _write_splits(cache, parts, splits, indexes, runs, stats)
     manifest = {
         "dataset": dataset,
@@ -440,7 +434,7 @@ def preprocess(
         "notes": notes,
         "sensor": dataclasses.asdict(spec.sensor),
     }
-    _replace_text(cache / "manifest.json", json.dumps(manifest, indent=2))
+    atomic.write_text(cache / "manifest.json", json.dumps(manifest, indent=2))
     _print_summary(dataset, cache, counts, done_now, already, skipped, notes)
     return cache
 
