@@ -1,16 +1,35 @@
 """hypgeo: numerically careful hyperbolic geometry for PyTorch.
 
-``hypgeo.poincare`` holds the functional maths of the Poincare ball, ``hypgeo.PoincareBall`` is the
-manifold object (a geoopt manifold), ``hypgeo.nn`` holds the layers and ``hypgeo.distributions`` the wrapped and
-Riemannian normals on the ball.
+The public surface is ``__all__``:
+
+* ``hypgeo.poincare``: the functional maths of the Poincare ball (Mobius operations, exp/log maps, distances,
+  transport, gyromidpoints, projection), one function per op;
+* ``hypgeo.functional``: the functional forms of the layers that are compositions of those ops (HNN++'s
+  unidirectional MLR and Poincare FC layer, beta-split and beta-concatenation), as ``torch.nn.functional`` is to
+  ``torch.nn``;
+* ``hypgeo.PoincareBall``: the manifold object (a ``geoopt.PoincareBall``) over ``hypgeo.poincare``;
+* ``hypgeo.lorentz``: conversions to and from the hyperboloid and the Klein ball, the hyperboloid distance;
+* ``hypgeo.nn``: the layers (maps, Mobius linear and MLR, attention, fusion, the transformer kit);
+* ``hypgeo.distributions``: the wrapped and Riemannian normals on the ball.
+
+Modules whose name starts with an underscore (``hypgeo._limits``, ``hypgeo._rowwise``, ...) are the
+implementation, outside the public surface: they may change without notice.
 """
 
 __version__ = "0.1.0"
 
 from hypgeo import lorentz  # noqa: E402  (Lorentz/Klein conversions)
 from hypgeo import poincare  # noqa: E402  (functional Poincare-ball ops)
-from hypgeo import nn  # noqa: E402  (layers: maps, Mobius linear, attention, fusion)
+from hypgeo import functional  # noqa: E402  (functional forms of the layers: MLR, FC, beta-split/concat)
+from hypgeo import nn  # noqa: E402  (layers: maps, Mobius linear, attention, fusion, transformer kit)
 from hypgeo import distributions  # noqa: E402  (WrappedNormal, RiemannianNormal)
 from hypgeo.manifold import PoincareBall  # noqa: E402  (the geoopt manifold)
 
-__all__ = ["PoincareBall", "distributions", "lorentz", "poincare"]
+__all__ = [
+    "PoincareBall",
+    "distributions",
+    "functional",
+    "lorentz",
+    "nn",
+    "poincare",
+]

@@ -10,7 +10,13 @@
   ``ln(8/eps)/sqrt(c)``.
 * Ratios such as ``tanh(t)/t`` and ``asinh(t)/t`` are evaluated with ``|t|`` floored at :data:`TINY`
   (:mod:`hypgeo._ratios`).
+* "Inside the ball" has one definition, :func:`inside_ball`: a finite float64 rescaled norm ``sqrt(c)|x|`` below
+  ``1 + slack``, with ``slack = 0`` (the open ball) for the checks before a division by the gap and
+  :data:`NORM64_ROUNDING` for points a distribution is handed.
+* Positive float64 quantities that may underflow to 0 before a division or a logarithm are floored at
+  :data:`POSITIVE_FLOOR64`.
 
+A private module: it exports nothing (``__all__ = []``), and the modules of hypgeo import its names by name.
 See ``docs/numerics.md``.
 """
 
@@ -21,11 +27,62 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["TINY", "boundary_margin", "min_gap", "gap_floor", "max_norm", "max_radius", "radius_to_norm"]
+__all__: list[str] = []
 
 #: Floor for the absolute argument of the float64 ratios ``asinh(t)/t`` and ``tanh(t)/t``. Both equal 1 to
 #: float64 precision for ``|t| < 1e-8``, so any floor far below that is exact; 1e-150 keeps its square normal.
 TINY = 1e-150
+
+#: Floor of a float64 quantity that is positive in exact arithmetic but may underflow to 0 (or round to 0) before
+#: it divides or its logarithm is taken (the Riemannian normal's sampler: masses, integrals, slopes, densities and
+#: its uniform draws). 1e-300 is below every value that carries information there and above float64's smallest
+#: normal number (2.2e-308), so its reciprocal (1e300) and its logarithm (-690.8) are finite.
+POSITIVE_FLOOR64 = 1e-300
+
+#: The largest float64 below 1, ``1 - 2**-53``: the upper clamp of a uniform draw fed to an inverse CDF that is
+#: infinite at 1.
+BELOW_ONE64 = 1.0 - 2.0**-53
+
+#: Slack of :func:`inside_ball` for points handed to a distribution of :mod:`hypgeo.distributions` (its ``loc``,
+#: and a ``log_prob`` value checked against the support): the rounding of a float64 rescaled norm ``sqrt(c)|x|``
+#: measured again from a point's coordinates. Measured that way on CPU, the float64 outputs of the ops of
+#: :mod:`hypgeo.poincare` lie on or inside the default boundary ``1 - eps`` (``expmap0``, ``project``,
+#: ``mobius_add``, ``expmap`` of far points, D from 2 to 100, c from 0.1 to 9); a point bounded under another
+#: rounding (another reduction order or device, a curvature rounded otherwise) is accepted up to 4 eps(float64)
+#: = 8.9e-16 above the sphere, and a point measuring ``1 + 8.9e-16`` or more is refused.
+NORM64_ROUNDING = 4 * float(torch.finfo(torch.float64).eps)
+
+
+def inside_ball(rescaled_norm: Tensor, *, slack: float = 0.0) -> Tensor:
+    r"""Which points are inside the ball: the one definition of hypgeo's checks.
+
+    A point ``x`` of the ball :math:`\{x : c\|x\|^2 < 1\}` is inside when its rescaled norm
+    :math:`r = \sqrt c\,\|x\|`, measured in float64, is finite and below ``1 + slack``:
+
+    .. math:: \operatorname{inside}(r) = [\,r \text{ finite}\,] \wedge [\,r < 1 + \text{slack}\,]
+
+    (elementwise; NaN and Inf are outside). The tolerance, by caller:
+
+    * ``slack = 0`` (the open ball): :meth:`hypgeo.PoincareBall.check_point` and the input checks of
+      :mod:`hypgeo.lorentz`, whose maps divide by the gap :math:`1 - c\|x\|^2` and need it positive. With
+      ``slack = 0`` the test on the square :math:`r^2 = c\|x\|^2` is the same test (:math:`r < 1 \iff r^2 < 1`
+      for :math:`r \ge 0`), which is what :mod:`hypgeo.lorentz` passes: the float64 gap it divides by.
+    * ``slack =`` :data:`NORM64_ROUNDING`: the parameter and support checks of :mod:`hypgeo.distributions`, which
+      accept a point an op put on the default boundary once its norm is measured again.
+
+    Args:
+        rescaled_norm: float64 rescaled norms :math:`\sqrt c\,\|x\|`, any shape ``(...)``.
+        slack: a finite float ``>= 0``.
+
+    Returns:
+        a bool tensor of the shape of ``rescaled_norm``.
+
+    Raises:
+        ValueError: ``slack`` negative, not finite or not a number, naming it.
+    """
+    if isinstance(slack, bool) or not isinstance(slack, (int, float)) or not (0.0 <= slack < math.inf):
+        raise ValueError(f"inside_ball: slack must be a finite float >= 0, got {slack!r}")
+    return torch.isfinite(rescaled_norm) & (rescaled_norm < 1.0 + slack)
 
 
 def boundary_margin(dtype: torch.dtype) -> float:

@@ -29,6 +29,7 @@ from torch import Tensor
 from torch.distributions import Distribution, constraints
 
 from hypgeo import poincare as P
+from hypgeo._limits import BELOW_ONE64, NORM64_ROUNDING, POSITIVE_FLOOR64, inside_ball
 from hypgeo._numerics import as_curvature
 
 __all__ = ["WrappedNormal", "RiemannianNormal"]
@@ -100,14 +101,10 @@ def _broadcast_points(loc: Tensor, value: Tensor) -> tuple[Tensor, Tensor]:
     return loc.expand(shape), value.expand(shape)
 
 
-#: Points are accepted with ``sqrt(c)|x| <= 1 + _ROUNDING`` measured in float64: a float64 point that an op of
-#: :mod:`hypgeo.poincare` put on the default boundary ``1 - eps`` measures up to ``1 + 2.2e-16`` once rounded.
-_ROUNDING = 4 * torch.finfo(_F64).eps
-
-
-def _inside(rn: Tensor) -> Tensor:
-    """Which rescaled float64 norms ``sqrt(c)|x|`` belong to points of the ball (finite, see :data:`_ROUNDING`)."""
-    return torch.isfinite(rn) & (rn <= 1.0 + _ROUNDING)
+def _in_support(rn: Tensor) -> Tensor:
+    """Which rescaled float64 norms ``sqrt(c)|x|`` belong to points of the distributions' support: hypgeo's one
+    test (:func:`hypgeo._limits.inside_ball`) with the slack :data:`hypgeo._limits.NORM64_ROUNDING`."""
+    return inside_ball(rn, slack=NORM64_ROUNDING)
 
 
 def _check_loc(loc: Tensor, c: float | Tensor) -> None:
@@ -117,7 +114,7 @@ def _check_loc(loc: Tensor, c: float | Tensor) -> None:
         return
     cv = as_curvature(c)
     rn = cv.sqrt_c * torch.linalg.vector_norm(loc.detach(), dim=-1, keepdim=True, dtype=_F64)
-    ok = _inside(rn)
+    ok = _in_support(rn)
     if not bool(ok.all()):
         worst = float(rn.detach().nan_to_num(float("inf")).max())
         raise ValueError(
@@ -147,7 +144,7 @@ def _as_tensor(v: float | Tensor, like: Tensor, name: str) -> Tensor:
 
 class _Ball(constraints.Constraint):
     """Support of the distributions: points ``z: (..., D)`` with ``sqrt(c)|z| < 1`` (checked in float64, up to
-    :data:`_ROUNDING`)."""
+    :data:`hypgeo._limits.NORM64_ROUNDING`: :func:`_in_support`)."""
 
     event_dim = 1
 
@@ -157,7 +154,7 @@ class _Ball(constraints.Constraint):
 
     def check(self, value: Tensor) -> Tensor:
         rn = as_curvature(self.c).sqrt_c * torch.linalg.vector_norm(value, dim=-1, keepdim=True, dtype=_F64)
-        return _inside(rn).squeeze(-1)
+        return _in_support(rn).squeeze(-1)
 
 
 class _BallNormal(Distribution):
@@ -327,7 +324,7 @@ def _log_g_closed(a: np.ndarray, s: float) -> np.ndarray:
             out.append(y * y + math.log1p(math.erf(y)))
         else:
             e = math.erfc(-y)  # erfcx(-y) = e^{y^2} erfc(-y) ~ 1 / (-y sqrt(pi)) once erfc underflows
-            out.append(math.log(e) + y * y if e > 1e-300 else -math.log(-y * math.sqrt(math.pi)))
+            out.append(math.log(e) + y * y if e > POSITIVE_FLOOR64 else -math.log(-y * math.sqrt(math.pi)))
     return np.array(out)
 
 
@@ -560,11 +557,11 @@ def _radial_sample(n: int, s: Tensor, u: Tensor) -> Tensor:
     fh_left = torch.gather(cum_qh, 1, j)
     cell_mass = torch.gather(cell_q, 1, j)
     w_b = width[:, None]
-    target = torch.clamp_min(ut - f_left, 1e-300)  # mass to cover inside the cell
+    target = torch.clamp_min(ut - f_left, POSITIVE_FLOOR64)  # mass to cover inside the cell
     # distance from the cell's left end: start from linear interpolation, then Newton steps on
     # log I(x) = log(target) in log(x - left), I(x) = int_left^x q: exact in one step for a power law
     # I ~ (x - left)^k, which is what q ~ x^n near 0 and a steep q inside a cell look like
-    dx = w_b * (target / torch.clamp_min(cell_mass, 1e-300)).clamp(1e-6, 1.0)
+    dx = w_b * (target / torch.clamp_min(cell_mass, POSITIVE_FLOOR64)).clamp(1e-6, 1.0)
     sbs, rbs = sd[:, None, None], ref[:, None, None]
 
     def partial(xv: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -577,14 +574,16 @@ def _radial_sample(n: int, s: Tensor, u: Tensor) -> Tensor:
 
     for _ in range(_NEWTON_STEPS):
         iq, _, qx = partial(left + dx)
-        slope = dx * qx / torch.clamp_min(iq, 1e-300)  # d log I / d log(x - left)
-        step = (torch.log(torch.clamp_min(iq, 1e-300)) - torch.log(target)) / torch.clamp_min(slope, 1e-300)
+        slope = dx * qx / torch.clamp_min(iq, POSITIVE_FLOOR64)  # d log I / d log(x - left)
+        step = (torch.log(torch.clamp_min(iq, POSITIVE_FLOOR64)) - torch.log(target)) / torch.clamp_min(
+            slope, POSITIVE_FLOOR64
+        )
         dx = torch.minimum(dx * torch.exp(-step.clamp(-5.0, 5.0)), w_b)
     x = left + dx
     iq, iqh, qx = partial(x)
     cdf = (f_left + iq) / total_q[:, None]
     dcdf_ds = (fh_left + iqh - cdf * total_qh[:, None]) / total_q[:, None]
-    dx_ds = -dcdf_ds / torch.clamp_min(qx / total_q[:, None], 1e-300)
+    dx_ds = -dcdf_ds / torch.clamp_min(qx / total_q[:, None], POSITIVE_FLOOR64)
     x, dx_ds = x.transpose(0, 1), dx_ds.transpose(0, 1)
     return x + dx_ds * (s - sd)  # value x; gradient dx/ds in s (implicit reparameterisation)
 
@@ -673,7 +672,7 @@ class RiemannianNormal(_BallNormal):
         scale64 = self.scale.to(_F64)
         sigma = scale64.reshape(-1)
         s = (self._sqrt_c64() * scale64).expand(self.batch_shape).reshape(-1)
-        u = torch.rand((sample_shape.numel(), s.shape[0]), dtype=_F64, device=dev).clamp(1e-300, 1.0 - 2**-53)
+        u = torch.rand((sample_shape.numel(), s.shape[0]), dtype=_F64, device=dev).clamp(POSITIVE_FLOOR64, BELOW_ONE64)
         x = _radial_sample(self.dim - 1, s, u) if u.numel() > 0 else u
         r = (x * sigma).reshape(sample_shape + self.batch_shape)  # hyperbolic radii, float64
         g = torch.randn(shape, dtype=dtype, device=dev)

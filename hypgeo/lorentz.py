@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 
 from hypgeo._boundary import clamp_inside_
-from hypgeo._limits import TINY, boundary_margin
+from hypgeo._limits import TINY, boundary_margin, inside_ball
 from hypgeo._norms import sq_norm64
 from hypgeo._numerics import Float64Curvature, as_curvature
 
@@ -44,9 +44,10 @@ __all__ = [
 
 
 def _check_inside(sq_norm: torch.Tensor, cv: Float64Curvature, what: str) -> torch.Tensor:
-    """Return ``c * |x|^2`` (float64) from a float64 squared norm; raise if any is not strictly below 1."""
+    """Return ``c * |x|^2`` (float64) from a float64 squared norm; raise if a point is not inside the open ball
+    (:func:`hypgeo._limits.inside_ball` with no slack, on the square ``c|x|^2`` whose gap the maps divide by)."""
     cx2 = cv.c * sq_norm
-    bad = ~(cx2.detach() < 1.0)
+    bad = ~inside_ball(cx2.detach())
     if bool(bad.any()):
         c_all = torch.as_tensor(cv.c, dtype=torch.float64).detach().expand_as(cx2)
         c_val = c_all[bad].flatten()[0].item()

@@ -28,7 +28,8 @@ Points outside the ball (the policy, see ``docs/numerics.md``):
   (``sqrt(c)|x| <= 1 - eps(dtype)``, hyperbolic radius 16.6 in float32, 36.7 in float64, see
   :mod:`hypgeo._numerics`) are scaled radially inside it; points inside are returned unchanged.
 * :meth:`check_point` raises ``ValueError`` naming the largest offending norm (and the bound ``1/sqrt(c)``) for a
-  point that is not finite or not strictly inside the ball; :meth:`check_point_on_manifold` returns
+  point that is not finite or not strictly inside the ball (:func:`hypgeo._limits.inside_ball` with no slack: the
+  float64 ``sqrt(c)|x| < 1``); :meth:`check_point_on_manifold` returns
   ``False`` with the same message as the reason, and :meth:`assert_check_point_on_manifold` raises it.
 * The other ops never return NaN/Inf for such points (the functional ops floor the gap ``1 - c|x|^2``), but
   their results describe a point at the boundary, not the input: project first.
@@ -51,6 +52,7 @@ from geoopt.manifolds.base import ScalingInfo
 from geoopt.utils import broadcast_shapes, size2shape
 
 from hypgeo import poincare
+from hypgeo._limits import gap_floor, inside_ball
 from hypgeo._norms import norm64
 from hypgeo._numerics import as_curvature
 from hypgeo._softplus_curvature import curvature_of, isp_parameter, migrate_log_c, refuse_another_curvature
@@ -152,7 +154,7 @@ class PoincareBall(geoopt.PoincareBall):
         with torch.no_grad():
             n = norm64(x, dim)
             scaled = n * self.c.detach().double().sqrt()
-            bad = ~(scaled < 1.0)
+            bad = ~inside_ball(scaled)  # the open ball, no slack
             if not bool(bad.any()):
                 return None
             bound = torch.broadcast_to(self.radius.detach().double(), scaled.shape)
@@ -404,11 +406,12 @@ class PoincareBall(geoopt.PoincareBall):
     def inv_sproj(self, x: torch.Tensor, *, dim: int = -1) -> torch.Tensor:
         r"""Inverse stereographic projection, ball to hyperboloid (time coordinate last, geoopt's layout):
         :math:`(\lambda_x x,\ (\lambda_x - 1)/\sqrt c)` with :math:`\lambda_x - 1 = (1 + c\|x\|^2)/(1 - c\|x\|^2)`
-        from the exact float64 gap. ``x: (..., D)`` -> ``(..., D + 1)``."""
+        from the exact float64 gap, floored at :func:`hypgeo._limits.gap_floor` (a point on or outside the sphere
+        stays finite). ``x: (..., D)`` -> ``(..., D + 1)``."""
         lam = poincare.conformal_factor(x, c=self.c, dim=dim, keepdim=True)
         c64 = self.c.to(torch.float64)
         cx2 = c64 * norm64(x, dim).square()
-        time = ((1.0 + cx2) / (torch.clamp_min(1.0 - cx2, torch.finfo(x.dtype).eps / 2) * c64.sqrt())).to(x.dtype)
+        time = ((1.0 + cx2) / (torch.clamp_min(1.0 - cx2, gap_floor(x.dtype)) * c64.sqrt())).to(x.dtype)
         space = x * lam
         return torch.cat([space, time.expand_as(space.narrow(dim, 0, 1))], dim=dim)
 

@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import hypgeo.manifold
-from hypgeo import PoincareBall, poincare
-from hypgeo._limits import max_norm
+from hypgeo import PoincareBall, lorentz, poincare
+from hypgeo._limits import NORM64_ROUNDING, inside_ball, max_norm
+from hypgeo.distributions import WrappedNormal
 
 C = 0.7
 D = 5
@@ -282,6 +283,48 @@ def test_check_point_raises_with_the_norm():
     with torch.no_grad():
         p.proj_()
     assert ball.check_point(p) is True
+
+
+#: Rescaled norms sqrt(c)|x| around the sphere, in float64 steps: 1 - 2**-53 is the largest float below 1, and
+#: 1 + k eps the k-th float above it.
+_EPS64 = torch.finfo(torch.float64).eps
+_AROUND_ONE = [1 - 2 * _EPS64, 1 - _EPS64, 1 - _EPS64 / 2, 1.0, 1 + _EPS64, 1 + 3 * _EPS64, 1 + 4 * _EPS64,
+               1 + 5 * _EPS64, 1 + 16 * _EPS64, math.inf, math.nan]
+
+
+@pytest.mark.parametrize("c", [1.0, 4.0])
+def test_the_inside_checks_are_one_definition(c):
+    """PoincareBall.check_point, the input checks of hypgeo.lorentz and the parameter check of hypgeo.distributions
+    all apply hypgeo._limits.inside_ball: the open ball (no slack) for the first two, the slack NORM64_ROUNDING
+    (4 eps of float64) for the third. Points on one axis, c = 4 a power of 4, so every norm below is exact."""
+    ball = PoincareBall(c=c)
+    for r in _AROUND_ONE:
+        x = torch.tensor([[r / math.sqrt(c), 0.0]], dtype=torch.float64)
+        rn = torch.tensor(r, dtype=torch.float64)
+        strict = bool(inside_ball(rn))
+        tolerant = bool(inside_ball(rn, slack=NORM64_ROUNDING))
+        assert strict == (r < 1), r  # NaN and Inf are outside
+        assert tolerant == (r < 1 + 4 * _EPS64), r
+        assert ball.check_point_on_manifold(x) is strict, r
+        for convert in (lorentz.poincare_to_lorentz, lorentz.poincare_to_klein, lorentz.klein_to_poincare):
+            try:
+                convert(x, c=c)
+                converted = True
+            except ValueError:
+                converted = False
+            assert converted is strict, (convert.__name__, r)
+        try:
+            WrappedNormal(x[0], 0.5, c=c)
+            built = True
+        except ValueError:
+            built = False
+        assert built is tolerant, r
+
+
+@pytest.mark.parametrize("slack", [-1e-16, math.inf, math.nan, "0", True])
+def test_inside_ball_refuses_a_bad_slack(slack):
+    with pytest.raises(ValueError, match="slack"):
+        inside_ball(torch.zeros(3, dtype=torch.float64), slack=slack)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
