@@ -416,9 +416,9 @@ def test_the_3d_branch_machine_is_its_records():
 
 #: the record folders of the own-recipe runs, in the order the table lists them, and what each changed
 OWN_RECIPE = (
-    ("paper-recipe", "none (the preset as `--preset paper` had it: lr 1e-3, `sq_init = -3`)"),
+    ("paper-recipe", "none: as published (lr 1e-3, `sq_init = -3`)"),
     ("paper-recipe-lr0.0001", "`lr = 1e-4` (the published code's)"),
-    ("paper-recipe-lr0.0001-sq2", "`lr = 1e-4`, `sq_init = 2` (the tiny recipe's loss-weight start)"),
+    ("paper-recipe-lr0.0001-sq2", "`lr = 1e-4`, `sq_init = 2`: the `paper` preset"),
 )
 
 
@@ -471,3 +471,9 @@ def test_the_own_recipe_prose_is_its_records():
     assert published["mean"]["r_median"] < 20 and "test median under 20 deg" in doc
     lr = json.loads((RUNS / "paper-recipe-lr0.0001" / "paper-published-paper-recipe-e3" / "metrics.json").read_text())
     assert f"{pct(lr['heads']['fused']['t_mean'], lr['baseline']['t_mean'])} of the baseline after 3" in doc
+    both = json.loads((RUNS / "paper-recipe-lr0.0001-sq2" / "paper-published-paper-recipe-e2" / "metrics.json")
+                      .read_text())
+    fused, base = both["heads"]["fused"], both["baseline"]
+    assert fused["t_mean"] <= 0.5 * base["t_mean"]
+    assert f"ends 2 epochs at {pct(fused['t_mean'], base['t_mean'])} of the baseline" in doc
+    assert f"(test r mean {fused['r_mean']:.1f} deg against {base['r_mean']:.2f})" in doc

@@ -20,9 +20,9 @@ def parse(argv):
 
 def test_presets():
     paper = PRESETS["paper"]
-    assert (paper.epochs, paper.batch_size, paper.lr, paper.weight_decay) == (150, 32, 1e-3, 5e-4)
+    assert (paper.epochs, paper.batch_size, paper.lr, paper.weight_decay) == (150, 32, 1e-4, 5e-4)
     assert (paper.schedule, paper.step_size, paper.gamma, paper.model) == ("step", 20, 0.5, "paper")
-    assert (paper.sx_init, paper.sq_init, paper.preprocess) == (0.0, -3.0, {})
+    assert (paper.sx_init, paper.sq_init, paper.preprocess) == (0.0, 2.0, {})
     assert (paper.threads, paper.processes, paper.num_workers, paper.eval_every) == (0, 1, 2, 1)
     assert PRESETS["tiny"].model == "tiny"
     assert TrainConfig.from_dict(paper.to_dict()) == paper
@@ -38,7 +38,7 @@ def test_the_field_defaults_are_the_tiny_preset():
         "cosine", 2.0, 1, 2, 0, 2)
     # the paper preset is written out: every field it does not name is the tiny recipe's, equal in both
     differ = {k for k, v in PRESETS["paper"].to_dict().items() if tiny.to_dict()[k] != v}
-    assert differ == {"model", "preprocess", "epochs", "weight_decay", "schedule", "sq_init", "threads", "processes",
+    assert differ == {"model", "preprocess", "epochs", "lr", "weight_decay", "schedule", "threads", "processes",
                       "num_workers", "eval_every"}
     assert TrainConfig().preprocess is not TrainConfig().preprocess  # a fresh dict each time
 

@@ -15,9 +15,13 @@ did not learn, docs/hypliloc.md), and ``TrainConfig().model`` names the ``tiny``
 
 Presets:
 
-* ``paper``: the paper's Sec. 4.1 settings: Adam, lr 1e-3, weight decay 5e-4, batch 32, 150 epochs; the step
-  schedule of the published code (StepLR, step 20, gamma 0.5), the published loss weights' start (``sq_init = -3``),
-  model preset ``paper``; torch's default threads, one process, two loader workers, validated every epoch.
+* ``paper``: the paper's Sec. 4.1 settings: Adam, weight decay 5e-4, batch 32, 150 epochs; the step schedule of the
+  published code (StepLR, step 20, gamma 0.5), model preset ``paper``; torch's default threads, one process, two
+  loader workers, validated every epoch. Two values are not the paper's: lr 1e-4 (the published code's; the paper
+  prints 1e-3) and ``sq_init = 2`` (the published code starts at -3). As published, the fused head's translation
+  stayed at the constant pose's in 5 epochs on the simulated city (99 % of its error) and lr 1e-4 alone left it at
+  87 % after 3; with both changes it ended 2 epochs at 34 % (records in docs/runs/paper-recipe*, docs/results.md,
+  "The paper preset with its own training recipe").
 * ``tiny`` (``TrainConfig()``): the ``tiny`` model on the simulated city, for ``make demo``: 8 epochs (validated
   every 2), global batch 32 over two local processes of one intra-op thread each (``processes=2``,
   :mod:`hypliloc.launch`; data loaded in the training processes), Adam lr 1e-3 without weight decay, cosine
@@ -161,13 +165,13 @@ PRESETS: dict[str, TrainConfig] = {
         preprocess={},  # the model's point count and image size, FPS as the published code (prepare_data)
         epochs=150,  # Sec. 4.1: 150 epochs
         batch_size=32,  # Sec. 4.1: batch 32
-        lr=1e-3,  # Sec. 4.1: Adam, learning rate 1e-3 (the published code: 1e-4)
+        lr=1e-4,  # the published code's; Sec. 4.1 prints 1e-3, whose translation did not learn (module docstring)
         weight_decay=5e-4,  # Sec. 4.1 and the published code: weight decay 5e-4
         schedule="step",  # the published code's schedule: StepLR(step_size=20, gamma=0.5) per epoch
         step_size=20,
         gamma=0.5,
-        sx_init=0.0,  # the published code's initial loss weights (hypliloc.loss.PoseLoss)
-        sq_init=-3.0,
+        sx_init=0.0,  # the published code's initial translation weight (hypliloc.loss.PoseLoss)
+        sq_init=2.0,  # not the published -3 (rotation weighed e^3 times translation at the start): the tiny recipe's
         threads=0,  # not the paper's: torch's default threads, one process, two loader workers
         processes=1,
         num_workers=2,
