@@ -74,9 +74,24 @@ def now() -> str:
     return f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
 
 
+def cpu_capability() -> str:
+    """The kernels torch's CPU code runs here and the CPU's bfloat16 units, e.g. ``ATen AVX512, AVX512-BF16`` or
+    ``ATen AVX2, no AMX/AVX512-BF16``: ``torch.backends.cpu.get_cpu_capability()`` (which
+    ``ATEN_CPU_CAPABILITY=avx2`` lowers) and the ``amx_tile`` / ``avx512_bf16`` flags of /proc/cpuinfo (absent on
+    other platforms: reported as none)."""
+    flags: set[str] = set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = set(next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), []))
+    except OSError:
+        pass
+    units = [name for flag, name in (("amx_tile", "AMX"), ("avx512_bf16", "AVX512-BF16")) if flag in flags]
+    return f"ATen {torch.backends.cpu.get_cpu_capability()}, " + (" + ".join(units) if units else "no AMX/AVX512-BF16")
+
+
 def machine(*libraries: ModuleType, device: torch.device | None = None) -> str:
     """What the run measures on, for a report's ``Machine:`` line: the CPU model (from /proc/cpuinfo where there is
-    one) and its logical cores (behind the GPU's name when ``device`` is a CUDA device), the versions of torch
+    one), its logical cores, the kernels torch runs on it (:func:`cpu_capability`) (behind the GPU's name when ``device`` is a CUDA device), the versions of torch
     (with its intra-op thread count), of each of ``libraries`` and of Python, and the 1-minute load average now
     (NaN where the platform has none), which the line calls the load "at the start"."""
     cpu = platform.processor() or platform.machine()
@@ -86,7 +101,7 @@ def machine(*libraries: ModuleType, device: torch.device | None = None) -> str:
     except OSError:
         pass
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    where = f"{cpu}, {os.cpu_count()} logical cores"
+    where = f"{cpu}, {os.cpu_count()} logical cores, {cpu_capability()}"
     if device is not None and device.type == "cuda":
         where = f"{torch.cuda.get_device_name(device)} (host: {where})"
     versions = "".join(f"{lib.__name__} {lib.__version__}, " for lib in libraries)

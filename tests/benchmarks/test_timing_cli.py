@@ -99,8 +99,21 @@ def test_machine_names_cores_threads_and_each_library():
     import hypgeo
 
     line = _cli().machine(hypgeo)
-    assert " logical cores, torch " in line and f"(intra-op threads: {torch.get_num_threads()})" in line
+    assert f" logical cores, ATen {torch.backends.cpu.get_cpu_capability()}, " in line
+    assert ", torch " in line and f"(intra-op threads: {torch.get_num_threads()})" in line
     assert f", hypgeo {hypgeo.__version__}, Python " in line and "; 1-minute load average at the start: " in line
+
+
+def test_cpu_capability_names_the_bf16_units_from_the_cpu_flags(tmp_path, monkeypatch):
+    import builtins
+
+    real_open = builtins.open
+    for flags, units in (("fpu avx2 amx_tile avx512_bf16", "AMX + AVX512-BF16"), ("fpu avx2", "no AMX/AVX512-BF16")):
+        info = tmp_path / "cpuinfo"
+        info.write_text(f"model name\t: X\nflags\t\t: {flags}\n")
+        monkeypatch.setattr(builtins, "open", lambda p, *a, **k: real_open(info if p == "/proc/cpuinfo" else p, *a, **k))
+        assert _cli().cpu_capability() == f"ATen {torch.backends.cpu.get_cpu_capability()}, {units}"
+        monkeypatch.setattr(builtins, "open", real_open)
 
 
 def test_publish_prints_the_report_and_writes_it_with_its_parents(tmp_path, capsys):
