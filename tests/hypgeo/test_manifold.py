@@ -294,10 +294,12 @@ _AROUND_ONE = [1 - 2 * _EPS64, 1 - _EPS64, 1 - _EPS64 / 2, 1.0, 1 + _EPS64, 1 + 
 
 @pytest.mark.parametrize("c", [1.0, 4.0])
 def test_the_inside_checks_are_one_definition(c):
-    """PoincareBall.check_point, the input checks of hypgeo.lorentz and the parameter check of hypgeo.distributions
-    all apply hypgeo._limits.inside_ball: the open ball (no slack) for the first two, the slack NORM64_ROUNDING
-    (4 eps of float64) for the third. Points on one axis, c = 4 a power of 4, so every norm below is exact."""
+    """PoincareBall.check_point, the input checks of hypgeo.lorentz and the loc and support checks of
+    hypgeo.distributions all apply hypgeo._limits.inside_ball: the open ball (no slack) for the first two, the
+    slack NORM64_ROUNDING (4 eps of float64) for the third. Points on one axis and sqrt(c) = 1 or 2, so every
+    rescaled norm below is exact."""
     ball = PoincareBall(c=c)
+    support = WrappedNormal(torch.zeros(2, dtype=torch.float64), 0.5, c=c).support
     for r in _AROUND_ONE:
         x = torch.tensor([[r / math.sqrt(c), 0.0]], dtype=torch.float64)
         rn = torch.tensor(r, dtype=torch.float64)
@@ -319,6 +321,7 @@ def test_the_inside_checks_are_one_definition(c):
         except ValueError:
             built = False
         assert built is tolerant, r
+        assert bool(support.check(x)) is tolerant, r  # what log_prob checks a value against (validate_args)
 
 
 @pytest.mark.parametrize("slack", [-1e-16, math.inf, math.nan, "0", True])
