@@ -3,6 +3,7 @@
 AVX2-only EPYC) and amd-epyc-avx2-forced.md (the demo records' machine running the AVX2 kernels); hypliloc.md's
 probe figures are those of docs/runs/demo-probes."""
 
+import math
 import re
 from pathlib import Path
 
@@ -163,3 +164,46 @@ def test_results_md_gives_the_hyperbolic_branch_wall_times_of_its_study():
 
     assert (f"took longest, {span('geodesic')} each against {span('none')} for `none`" in doc
             and f"`paper`'s {span('paper')} shows" in doc)
+
+
+def geometry_block(threads: int) -> str:
+    """docs/numerics.md's report of ``benchmarks/geometry.py --threads N --docs docs/numerics.md``."""
+    doc = (ROOT / "docs" / "numerics.md").read_text()
+    begin, end = f"<!-- geometry-threads-{threads}:begin -->", f"<!-- geometry-threads-{threads}:end -->"
+    assert begin in doc and end in doc, f"docs/numerics.md lacks the markers {begin} ... {end}"
+    return doc[doc.index(begin):doc.index(end)]
+
+
+def table_rows(block: str, heading: str) -> list[list[str]]:
+    """The cells of the table under ``## heading`` (header and rule left out)."""
+    part = block[block.index(f"## {heading}"):]
+    part = part[: part.index("\n## ", 3)] if "\n## " in part[3:] else part
+    rows = [ln.strip("|").split("|") for ln in part.splitlines() if ln.startswith("|")]
+    return [[c.strip() for c in r] for r in rows[2:]]
+
+
+def geometry_claims() -> str:
+    """README's "What sets it apart" sentence, from the two geometry reports in docs/numerics.md: the range table's
+    float32 / float64 radii (the smaller of the two hypgeo columns), the largest hypgeo error of the float32
+    accuracy table (all radii to 15, rounded up to a power of ten) and geoopt's `dist` error at radius 8, the
+    range of the speed ratios at 2 threads and at 1, and the CPU of the runs."""
+    two, one = geometry_block(2), geometry_block(1)
+    radius = {(r[0], r[1]): min(float(r[2]), float(r[3])) for r in table_rows(two, "Range")}
+    accuracy = table_rows(two, "Accuracy")
+    worst = max(float(v) for r in accuracy for i, v in enumerate(r[1:]) if i % 2 == 0)
+    bound = 10.0 ** math.ceil(math.log10(worst))
+    geoopt_dist8 = next(float(r[2]) for r in accuracy if r[0] == "8")
+    ratios = {t: [float(r[3].rstrip("x")) for r in table_rows(b, "Speed")] for t, b in ((2, two), (1, one))}
+    cpu = re.search(r"^Machine: (.*?), torch ", two, re.M).group(1)
+    assert cpu == re.search(r"^Machine: (.*?), torch ", one, re.M).group(1), "the two reports ran on different CPUs"
+    return (f"float32 points reach hyperbolic radius {radius['float32', 'hypgeo']:.1f} from the origin (geoopt: "
+            f"{radius['float32', 'geoopt']:.1f}), float64 {radius['float64', 'hypgeo']:.0f} (geoopt: "
+            f"{radius['float64', 'geoopt']:.1f}); `dist`, `dist0` and `logmap0` in float32 stay within {bound:.0e} "
+            f"relative error of a 60-digit evaluation up to radius 15 (geoopt's `dist`: {geoopt_dist8:.1e} at radius "
+            f"8); forward+backward of the core ops runs {min(ratios[2]):.2f}x-{max(ratios[2]):.2f}x as fast as "
+            f"geoopt's eager ops at 2 threads and {min(ratios[1]):.2f}x-{max(ratios[1]):.2f}x at one thread ({cpu})")
+
+
+def test_the_readme_geometry_figures_are_the_numerics_reports():
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert geometry_claims() in readme, f"README.md should say: {geometry_claims()}"
