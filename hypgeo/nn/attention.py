@@ -1,13 +1,21 @@
-"""Attention over node sets: the GA layer of HypLiLoc, its learnable-metric form, and hyperbolic attention.
+r"""Attention over node sets: dot-product graph attention, attention with a learnable metric, attention on the ball.
 
-All layers read node sets batch-first, ``x: (B, N, C)``, and an optional ``mask: (B, N)`` bool tensor that is True
-for real nodes. Padded nodes (mask False) receive no attention weight, so they never change the outputs of real
-nodes; the outputs at padded nodes are zero (the origin, for the hyperbolic layer). A row whose keys are all padded
-gives zero weights, never NaN.
+Every node attends to every node of its set (attention over the complete graph of the nodes). All layers read
+node sets batch-first, ``x: (B, N, C)``, and an optional ``mask: (B, N)`` bool tensor that is True for real nodes.
+Padded nodes (mask False) receive no attention weight, so they never change the outputs of real nodes; the outputs
+at padded nodes are zero (the origin, for the hyperbolic layer). A row whose keys are all padded gives zero
+weights, never NaN.
 
-In the Euclidean layers each head ``k`` works on its own slice of width ``d = C / heads`` of one shared linear map,
-as in the paper's eq. (FC) ``P_k = P W_k + b_k``, and queries, keys and values are all ``P_k``. The hyperbolic layer
-has separate query, key and value maps.
+In the Euclidean layers (``GraphAttention``, ``MetricAttention``) each head ``k`` works on its own slice of width
+``d = C / heads`` of one shared linear map, :math:`P_k = X W_k + b_k` (``X: (N, C)`` the nodes of one set,
+``P_k: (N, d)``), and :math:`P_k` serves as the queries, the keys and the values: the dot-product attention
+:math:`\mathrm{softmax}(Q K^\top / \sqrt{d})\, V` of Vaswani et al. (NeurIPS 2017, "Attention is all you need",
+eq. 1) with :math:`Q = K = V = P_k`, the scaling by :math:`1/\sqrt d` optional (``AttentionStyle.scaled``), and the
+heads concatenated as in their multi-head attention (Sec. 3.2.2) without the output map :math:`W^O`.
+``HyperbolicAttention`` has separate query, key and value maps into the ball (Gulcehre et al., ICLR 2019).
+
+The hypliloc example builds its graph attention layers from ``GraphAttention`` and ``MetricAttention``: see
+examples/hypliloc/hypliloc/model/config.py for the settings the paper uses.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import poincare
-from hypgeo._numerics import same_size
+from hypgeo.nn._checks import check_nodes, flag, head_width, one_of, zero_padded_rows
 from hypgeo.nn.maps import Curvature
 
 __all__ = [
@@ -38,16 +46,21 @@ __all__ = [
 
 @dataclass(frozen=True)
 class AttentionStyle:
-    """What happens around the attention product ``A_k P_k`` of a Euclidean attention layer.
+    r"""What happens around the attention product :math:`A_k P_k` of a Euclidean attention layer.
 
-    The output is built in this order: ``y = concat_k A_k P_k``; ``y = y + x`` if ``residual``;
-    ``y = LayerNorm(y)`` if ``layer_norm``; ``y = ReLU(y)`` if ``relu``. ``scaled`` divides the attention scores
-    by ``sqrt(d)`` before the softmax.
+    The output is built in this order: :math:`y = \Vert_k\, A_k P_k` (the heads concatenated);
+    :math:`y \leftarrow y + x` if ``residual``; :math:`y \leftarrow \mathrm{LayerNorm}(y)` if ``layer_norm`` (Ba,
+    Kiros, Hinton, "Layer normalization", 2016); :math:`y \leftarrow \mathrm{ReLU}(y)` if ``relu``. ``scaled``
+    divides the attention scores by :math:`\sqrt d` before the softmax (Vaswani et al. 2017, eq. 1).
 
-    Presets (see ``ATTENTION_STYLES``): ``"plain"`` is the bare product (no scaling, nothing around it: the
-    GA equations (Ak)/(AMk) of HypLiLoc as printed); ``"layernorm_relu"`` is LayerNorm then ReLU on the output (no
-    scaling, no residual: the HypLiLoc authors' code); ``"transformer"`` is the usual post-norm block (scaled,
-    residual, LayerNorm).
+    Presets (see ``ATTENTION_STYLES``):
+
+    - ``"plain"``: the bare product, :math:`y = \Vert_k\, \mathrm{softmax}(S_k) P_k` with unscaled scores
+      :math:`S_k` (nothing around it).
+    - ``"layernorm_relu"``: :math:`y = \mathrm{ReLU}(\mathrm{LayerNorm}(\Vert_k\, \mathrm{softmax}(S_k) P_k))`,
+      unscaled, no residual.
+    - ``"transformer"``: the post-norm sublayer of Vaswani et al. (2017, Sec. 3.1),
+      :math:`y = \mathrm{LayerNorm}(x + \Vert_k\, \mathrm{softmax}(S_k / \sqrt d) P_k)`.
     """
 
     scaled: bool = False
@@ -72,31 +85,23 @@ def resolve_style(style: str | AttentionStyle) -> AttentionStyle:
     """Return the ``AttentionStyle`` named by ``style`` (a key of ``ATTENTION_STYLES``) or ``style`` itself."""
     if isinstance(style, AttentionStyle):
         return style
-    if isinstance(style, str) and style in ATTENTION_STYLES:
-        return ATTENTION_STYLES[style]
-    raise ValueError(f"unknown attention style {style!r}; expected an AttentionStyle or one of {sorted(ATTENTION_STYLES)}")
+    one_of("style", style, ATTENTION_STYLES, "attention style", expected="an AttentionStyle or ")
+    return ATTENTION_STYLES[style]
 
 
-def _check_heads(dim: int, heads: int) -> int:
-    """Validate ``dim`` and ``heads`` and return the per-head width ``dim // heads``."""
-    if not isinstance(dim, int) or dim <= 0:
-        raise ValueError(f"dim must be a positive int, got {dim!r}")
-    if not isinstance(heads, int) or heads <= 0:
-        raise ValueError(f"heads must be a positive int, got {heads!r}")
-    if dim % heads != 0:
-        raise ValueError(f"heads={heads} does not divide dim={dim}")
-    return dim // heads
-
-
-def _check_nodes(x: Tensor, dim: int, mask: Tensor | None) -> None:
-    """Check that ``x`` is a ``(B, N, dim)`` node set and ``mask`` a matching ``(B, N)`` bool tensor."""
-    if x.dim() != 3 or not same_size(x.shape[-1], dim):
-        raise ValueError(f"expected nodes of shape (B, N, {dim}), got {tuple(x.shape)}")
-    if mask is not None:
-        if mask.dtype != torch.bool:
-            raise ValueError(f"mask must be a bool tensor, got dtype {mask.dtype}")
-        if mask.dim() != 2 or not all(same_size(a, b) for a, b in zip(mask.shape, x.shape[:2])):
-            raise ValueError(f"mask shape {tuple(mask.shape)} does not match nodes {tuple(x.shape[:2])}")
+def _check_metric(metric: str | None, metric_init: str | None) -> str | None:
+    """Check ``metric`` (one of ``METRICS``) and ``metric_init`` (one of ``METRIC_INITS`` or None, and one that
+    ``metric`` can start from); return the start, ``default_metric_init(metric)`` for None."""
+    one_of("metric", metric, METRICS, "metric")
+    if metric_init is None:
+        return default_metric_init(metric)
+    one_of("metric_init", metric_init, METRIC_INITS, "metric init")
+    if metric_init == "zeros" and default_metric_init(metric) != "zeros":
+        raise ValueError(
+            f"metric_init='zeros' is not positive definite, so it cannot start metric={metric!r}; "
+            "use metric_init='identity'"
+        )
+    return metric_init
 
 
 def masked_softmax(scores: Tensor, mask: Tensor | None) -> Tensor:
@@ -118,20 +123,16 @@ def masked_softmax(scores: Tensor, mask: Tensor | None) -> Tensor:
     return torch.softmax(scores, dim=-1) * keep
 
 
-def _zero_padded(y: Tensor, mask: Tensor | None) -> Tensor:
-    """Set the rows of padded nodes of ``y: (B, N, C)`` to zero."""
-    return y if mask is None else y * mask[..., None]
-
-
 class _MultiHeadNodeAttention(nn.Module):
     """Shared body of the Euclidean attention layers: one linear map split into heads, a styled output."""
 
     def __init__(self, dim: int, heads: int, *, bias: bool, style: str | AttentionStyle) -> None:
         super().__init__()
-        self.head_dim = _check_heads(dim, heads)
+        self.head_dim = head_width(dim, heads)
         self.dim = dim
         self.heads = heads
         self.style = resolve_style(style)
+        flag("bias", bias)
         self.proj = nn.Linear(dim, dim, bias=bias)
         self.norm = nn.LayerNorm(dim) if self.style.layer_norm else None
 
@@ -141,7 +142,7 @@ class _MultiHeadNodeAttention(nn.Module):
 
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         """``x: (B, N, C)``, ``mask: (B, N)`` bool or None -> ``(B, N, C)``."""
-        _check_nodes(x, self.dim, mask)
+        check_nodes(x, self.dim, mask)
         b, n, _ = x.shape
         h = self.proj(x).view(b, n, self.heads, self.head_dim).transpose(1, 2)
         scores = self._scores(h)
@@ -155,28 +156,36 @@ class _MultiHeadNodeAttention(nn.Module):
             y = self.norm(y)
         if self.style.relu:
             y = torch.relu(y)
-        return _zero_padded(y, mask)
+        return zero_padded_rows(y, mask)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.heads}, style={self.style}"
 
 
 class GraphAttention(_MultiHeadNodeAttention):
-    r"""Multi-head attention over the complete graph of the nodes: the GA layer of HypLiLoc (Sec. 3.2).
+    r"""Multi-head dot-product attention over the complete graph of the nodes, queries = keys = values.
+
+    For the nodes :math:`X` ``(N, C)`` of one set and each head ``k`` (width ``d = C / heads``):
 
     .. math::
-        P_k = P W_k + b_k \quad\text{(eq. FC)}, \qquad
-        A_k = \mathrm{softmax}(P_k P_k^\top) \quad\text{(eq. Ak)}, \qquad
-        P^{GA} = \Vert_k\, A_k P_k .
+        P_k = X W_k + b_k, \qquad
+        A_k = \mathrm{softmax}\big(P_k P_k^\top\big), \qquad
+        Y = \Vert_k\, A_k P_k ,
+
+    the dot-product attention of Vaswani et al. (NeurIPS 2017, eq. 1) with :math:`Q = K = V = P_k` (``W_k: (C, d)``,
+    ``P_k: (N, d)``, ``A_k: (N, N)`` row-stochastic over the real keys, ``Y: (N, C)``). That is the ``"plain"`` style;
+    the ``style`` adds the scaling by :math:`1/\sqrt d`, a residual, LayerNorm or ReLU around it
+    (``AttentionStyle``).
 
     Args:
-        dim: node width ``C`` (input and output).
-        heads: number of heads; must divide ``dim``.
-        bias: whether the linear map has the bias ``b_k``.
-        style: an ``AttentionStyle`` or a preset name: ``"plain"`` (default, the equations as printed),
-            ``"layernorm_relu"`` (LayerNorm and ReLU on the output, as the authors' code), ``"transformer"``.
+        dim: node width ``C`` (input and output), a positive int.
+        heads: number of heads, a positive int dividing ``dim``.
+        bias: whether the linear map has the biases :math:`b_k` (a bool).
+        style: an ``AttentionStyle`` or a preset name of ``ATTENTION_STYLES``: ``"plain"`` (default, the bare
+            product above), ``"layernorm_relu"`` (LayerNorm then ReLU on the output), ``"transformer"`` (scaled
+            scores, a residual and a post-norm LayerNorm).
 
-    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool (True for real nodes) -> ``(B, N, C)``.
+    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool (True for real nodes) or None -> ``(B, N, C)``.
     """
 
     def __init__(self, dim: int, heads: int = 8, *, bias: bool = True, style: str | AttentionStyle = "plain") -> None:
@@ -193,33 +202,33 @@ def default_metric_init(metric: str | None) -> str:
 
 
 class _LearnableMetric(nn.Module):
-    """A learnable ``(d, d)`` (or ``(heads, d, d)``) matrix under one of the constraints of the paper's Table 4.
+    r"""A learnable ``(d, d)`` (or ``(heads, d, d)``) matrix :math:`M` under one of four constraints.
 
-    Parametrisations (``W``, ``S`` unconstrained, ``L`` lower triangular with diagonal ``exp(l)``):
+    Parametrisations (:math:`W`, :math:`S` unconstrained, :math:`L` lower triangular with diagonal
+    :math:`\exp(l)`, the log-Cholesky parametrisation of Pinheiro and Bates, "Unconstrained parametrizations for
+    variance-covariance matrices", Statistics and Computing, 1996):
 
-    - ``"free"``: ``M = W``.
-    - ``"symmetric"``: ``M = (W + W^T) / 2``.
-    - ``"positive_definite"``: ``M = L L^T + (S - S^T) / 2``, so ``x^T M x = |L^T x|^2 > 0`` for ``x != 0``
-      while ``M`` need not be symmetric.
-    - ``"riemannian"``: ``M = L L^T``, symmetric positive definite (a Cholesky factor with positive diagonal).
+    - ``"free"``: :math:`M = W`.
+    - ``"symmetric"``: :math:`M = (W + W^\top) / 2`.
+    - ``"positive_definite"``: :math:`M = L L^\top + (S - S^\top) / 2`, so
+      :math:`x^\top M x = \|L^\top x\|^2 > 0` for :math:`x \ne 0` (the skew part adds nothing to the quadratic
+      form) while :math:`M` need not be symmetric.
+    - ``"riemannian"``: :math:`M = L L^\top`, symmetric positive definite.
+
+    ``init="identity"`` starts at :math:`M = I` (:math:`W = I`, or :math:`l = 0`, :math:`L = I`, :math:`S = 0`);
+    ``init="zeros"`` starts at :math:`M = 0` and is refused by the positive definite constraints.
     """
 
     def __init__(self, metric: str, init: str, size: tuple[int, ...]) -> None:
         super().__init__()
-        if metric not in METRICS or metric is None:
-            raise ValueError(f"unknown metric {metric!r}; expected one of {list(METRICS)}")
-        if init not in METRIC_INITS:
-            raise ValueError(f"unknown metric init {init!r}; expected one of {list(METRIC_INITS)}")
+        one_of("metric", metric, METRICS[:-1], "metric")
+        _check_metric(metric, one_of("metric_init", init, METRIC_INITS, "metric init"))
         self.metric = metric
         d = size[-1]
         eye = torch.eye(d).expand(size).clone()
         if metric in ("free", "symmetric"):
             self.weight = nn.Parameter(eye if init == "identity" else torch.zeros(size))
             return
-        if init == "zeros":
-            raise ValueError(
-                f"init='zeros' is not positive definite, so it cannot start metric={metric!r}; use init='identity'"
-            )
         # Raw Cholesky factor: strict lower part as is, diagonal as log; zeros give L = I, so M starts at I.
         self.cholesky = nn.Parameter(torch.zeros(size))
         if metric == "positive_definite":
@@ -239,27 +248,37 @@ class _LearnableMetric(nn.Module):
 
 
 class MetricAttention(_MultiHeadNodeAttention):
-    r"""Graph attention with a learnable feature metric ``M``: the fusion GA layer of HypLiLoc, eq. (AMk).
+    r"""Graph attention whose scores are a learnable bilinear form: a feature metric :math:`M` between the nodes.
+
+    With :math:`P_k = X W_k + b_k` as in ``GraphAttention`` (``(N, d)`` per head, ``d = C / heads``):
 
     .. math::
-        A_k^M = \mathrm{softmax}(P_k M P_k^\top), \qquad P^{GA} = \Vert_k\, A_k^M P_k .
+        A^M_k = \mathrm{softmax}\big(P_k M P_k^\top\big), \qquad Y = \Vert_k\, A^M_k P_k ,
+
+    the score :math:`s(p_i, p_j) = p_i^\top M p_j` being the "general" score of Luong, Pham, Manning (EMNLP 2015,
+    "Effective approaches to attention-based neural machine translation", Sec. 3.1) between the nodes of one set,
+    with :math:`M` ``(d, d)`` (one for all heads) or ``(heads, d, d)`` under one of the constraints ``METRICS``.
+    :math:`M = I` is ``GraphAttention``; :math:`M = 0` gives uniform weights over the real keys.
 
     Args:
-        dim: node width ``C``.
-        heads: number of heads; must divide ``dim``. ``M`` has the per-head width ``d = C / heads``.
-        metric: the constraint on ``M`` (the paper's Table 4): ``"free"`` (no constraint, the paper's best and the
-            default), ``"symmetric"``, ``"positive_definite"`` (``x^T M x > 0`` for ``x != 0``, not necessarily
-            symmetric), ``"riemannian"`` (symmetric positive definite), or ``None`` (no ``M``: plain GA).
-        metric_init: ``"zeros"`` (the published code: attention starts uniform) or ``"identity"`` (starts as
-            plain GA); None (the default) picks the one the metric can start from: ``"zeros"`` for ``"free"`` and
-            ``"symmetric"``, ``"identity"`` for the positive definite constraints, which cannot start at zeros.
-        share_metric: one ``M`` for all heads (the published code, default) or one per head.
-        bias: whether the linear map has a bias.
-        style: an ``AttentionStyle`` or preset name (``"plain"``, ``"layernorm_relu"``, ``"transformer"``).
+        dim: node width ``C``, a positive int.
+        heads: number of heads, a positive int dividing ``dim``; :math:`M` has the per-head width ``d = C / heads``.
+        metric: the constraint on :math:`M`: ``"free"`` (none; the default), ``"symmetric"``
+            (:math:`M = M^\top`), ``"positive_definite"`` (:math:`x^\top M x > 0` for :math:`x \ne 0`, not
+            necessarily symmetric), ``"riemannian"`` (symmetric positive definite), or None (no :math:`M`: the
+            scores of ``GraphAttention``).
+        metric_init: ``"zeros"`` (:math:`M = 0`: attention starts uniform) or ``"identity"`` (:math:`M = I`:
+            starts as ``GraphAttention``); None (the default) picks the one the metric can start from
+            (``default_metric_init``): ``"zeros"`` for ``"free"`` and ``"symmetric"``, ``"identity"`` for the
+            positive definite constraints, which cannot start at zeros.
+        share_metric: one :math:`M` for all heads (default) or one per head (a bool).
+        bias: whether the linear map has the biases :math:`b_k` (a bool).
+        style: an ``AttentionStyle`` or preset name (``"plain"``, ``"layernorm_relu"``, ``"transformer"``), as
+            in ``GraphAttention``.
 
     ``metric_matrix`` is the constrained matrix, ``(d, d)`` or ``(heads, d, d)``, or None when ``metric=None``.
 
-    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool -> ``(B, N, C)``.
+    Shapes: ``x: (B, N, C)``, ``mask: (B, N)`` bool or None -> ``(B, N, C)``.
     """
 
     def __init__(
@@ -274,11 +293,10 @@ class MetricAttention(_MultiHeadNodeAttention):
         style: str | AttentionStyle = "plain",
     ) -> None:
         super().__init__(dim, heads, bias=bias, style=style)
-        if metric not in METRICS:
-            raise ValueError(f"unknown metric {metric!r}; expected one of {list(METRICS)}")
-        size = (self.head_dim, self.head_dim) if share_metric else (heads, self.head_dim, self.head_dim)
-        if metric_init is None:
-            metric_init = default_metric_init(metric)
+        metric_init = _check_metric(metric, metric_init)
+        size = (self.head_dim, self.head_dim)
+        if not flag("share_metric", share_metric):
+            size = (heads, *size)
         self.metric = None if metric is None else _LearnableMetric(metric, metric_init, size)
 
     @property
@@ -296,15 +314,16 @@ class HyperbolicAttention(nn.Module):
     r"""Multi-head attention inside the Poincare ball: distance scores, gyromidpoint aggregation.
 
     For each head ``k`` (width ``d = C / heads``), queries, keys and values are ball points of the ``d``-ball,
-    made by a tangent-space affine map (the Mobius matrix-vector product plus a tangent bias):
+    made by a tangent-space affine map, the Mobius version of :math:`u \mapsto W u + b` (Ganea et al., NeurIPS 2018,
+    "Hyperbolic neural networks", eq. 26, with the exp and log maps at the origin of their eqs. 13-14):
 
     .. math::
         q_i = \exp^c_0(W^Q_k \log^c_0 x_i + b^Q_k), \quad k_j = \dots, \quad v_j = \dots
 
-    Scores are negative hyperbolic distances with a learnable inverse temperature :math:`\beta > 0`
-    (Gulcehre et al., ICLR 2019, "Hyperbolic Attention Networks"), and each output is the gyromidpoint
-    (Ungar's weighted midpoint, ``poincare.weighted_midpoint``, computed by ``poincare.attention_midpoint`` with
-    matrix products) of the values:
+    Scores are negative hyperbolic distances :math:`d_c` (Ganea et al. 2018, eq. 9) with a learnable inverse
+    temperature :math:`\beta > 0` (Gulcehre et al., ICLR 2019, "Hyperbolic attention networks"), and each output
+    is the weighted gyromidpoint of the values (Ungar, "Barycentric calculus in Euclidean and hyperbolic geometry",
+    2010; ``poincare.weighted_midpoint``, computed by ``poincare.attention_midpoint`` with matrix products):
 
     .. math::
         \alpha_{ij} = \mathrm{softmax}_j\big(-\beta\, d_c(q_i, k_j)\big), \qquad
@@ -317,20 +336,24 @@ class HyperbolicAttention(nn.Module):
     :math:`-2\beta\|q_i - k_j\|`.
 
     Args:
-        dim: node width ``C``.
-        heads: number of heads; must divide ``dim``.
-        c: curvature, > 0.
-        bias: whether the affine maps have biases.
+        dim: node width ``C``, a positive int.
+        heads: number of heads, a positive int dividing ``dim``.
+        c: curvature, a finite number > 0 (the ball has curvature ``-c``).
+        bias: whether the affine maps have biases (a bool).
 
-    Shapes: ``x: (B, N, C)`` ball points, ``mask: (B, N)`` bool -> ``(B, N, C)`` ball points; padded nodes
+    Parameters: ``qkv`` (``C -> 3C``: the query, key and value maps), ``out`` (:math:`W^O`, :math:`b^O`,
+    ``C -> C``) and ``log_beta`` (:math:`\log\beta`, zero: :math:`\beta = 1`).
+
+    Shapes: ``x: (B, N, C)`` ball points, ``mask: (B, N)`` bool or None -> ``(B, N, C)`` ball points; padded nodes
     (mask False) get no weight and output the origin.
     """
 
     def __init__(self, dim: int, heads: int = 8, c: float = 1.0, *, bias: bool = True) -> None:
         super().__init__()
-        self.head_dim = _check_heads(dim, heads)
+        self.head_dim = head_width(dim, heads)
         self.dim = dim
         self.heads = heads
+        flag("bias", bias)
         self.curvature = Curvature(c)
         self.qkv = nn.Linear(dim, 3 * dim, bias=bias)
         self.out = nn.Linear(dim, dim, bias=bias)
@@ -343,7 +366,7 @@ class HyperbolicAttention(nn.Module):
 
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         """``x: (B, N, C)`` in the ball, ``mask: (B, N)`` bool or None -> ``(B, N, C)`` in the ball."""
-        _check_nodes(x, self.dim, mask)
+        check_nodes(x, self.dim, mask)
         c = self.curvature()
         b, n, _ = x.shape
         # under autocast the maps run in the autocast dtype; their outputs are cast back to the points' dtype
@@ -358,7 +381,7 @@ class HyperbolicAttention(nn.Module):
         mid = poincare.attention_midpoint(v, weights, c=c).to(v.dtype)  # (B, H, N, d); float32 weights for 16 bits
         joined = poincare.logmap0(mid, c=c).transpose(1, 2).reshape(b, n, self.dim)
         y = poincare.project(poincare.expmap0(self.out(joined).to(x.dtype), c=c), c=c)
-        return _zero_padded(y, mask)
+        return zero_padded_rows(y, mask)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.heads}"

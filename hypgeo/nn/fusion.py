@@ -1,11 +1,16 @@
-r"""Space-specific interaction of HypLiLoc (Sec. 3.4): attention in Euclidean and hyperbolic space, fused.
+r"""A two-space attention block: attention on node features in Euclidean space and on their image in the Poincare
+ball, summed with learnable weights.
 
 .. math::
-    F^{E} = F, \qquad F^{H} = \exp^c_0(F), \qquad
-    F^{space} = w^{E}\, \mathrm{GA}_E(F^{E}) + w^{H}\, \mathrm{GA}_H(F^{H}),
+    x^{E} = x, \qquad x^{H} = \mathrm{proj}\big(\exp^c_0(x)\big), \qquad
+    y = w^{E}\, \mathrm{Att}_E(x^{E}) + w^{H}\, \mathrm{Att}_H(x^{H}),
 
-with ``GA`` the metric attention of eq. (AMk) and :math:`w^E, w^H` learnable weights (starting at 1, as in the
-published code).
+with :math:`\exp^c_0` the exponential map at the origin (Ganea et al., NeurIPS 2018, "Hyperbolic neural
+networks", eq. 13 at x = 0; ``ToPoincare``), :math:`\mathrm{Att}_E` a ``MetricAttention``,
+:math:`\mathrm{Att}_H` attention on the ball points (two forms, ``DualSpaceAttention``) and :math:`w^E, w^H`
+learnable scalars, initialised to 1. The module is ``fusion`` because it fuses two spaces; the hypliloc example's
+feature fusion block (``hypliloc.model.fusion``) uses it as its space-specific interaction: see
+examples/hypliloc/hypliloc/model/config.py for the settings the paper uses.
 """
 
 from __future__ import annotations
@@ -13,8 +18,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from hypgeo.nn.attention import AttentionStyle, HyperbolicAttention, MetricAttention
-from hypgeo.nn.maps import FromPoincare, ToPoincare
+from hypgeo.nn._checks import flag, one_of, positive_number
+from hypgeo.nn.attention import AttentionStyle, HyperbolicAttention, MetricAttention, _check_metric, resolve_style
+from hypgeo.nn.maps import FromPoincare, ToPoincare, check_curvature
 
 __all__ = ["DualSpaceAttention", "HYPERBOLIC_BRANCHES"]
 
@@ -23,34 +29,38 @@ HYPERBOLIC_BRANCHES = ("ball_coordinates", "geodesic")
 
 
 class DualSpaceAttention(nn.Module):
-    r"""The paper's space-specific interaction: a Euclidean and a hyperbolic attention branch, summed with weights.
+    r"""A Euclidean and a hyperbolic attention branch on the same nodes, summed with learnable weights.
 
-    Branches:
+    Branches (the module docstring has the formula):
 
-    - Euclidean: ``MetricAttention`` on ``F``.
-    - Hyperbolic, ``hyperbolic="ball_coordinates"`` (the HypLiLoc authors' code): ``F^H = proj(exp_0^c(F))`` and
-      ``MetricAttention`` applied to the ball coordinates as if they were Euclidean; no log map back.
-    - Hyperbolic, ``hyperbolic="geodesic"``: ``HyperbolicAttention`` on ``F^H`` (distance scores, gyromidpoint),
-      mapped back with ``log_0^c`` so both branches add in the same (tangent) space.
+    - Euclidean, :math:`\mathrm{Att}_E`: ``MetricAttention`` on ``x``.
+    - Hyperbolic, ``hyperbolic="ball_coordinates"``: :math:`\mathrm{Att}_H` is ``MetricAttention`` applied to
+      the coordinates of the ball points :math:`x^H = \mathrm{proj}(\exp^c_0(x))` as if they were Euclidean
+      vectors; no log map back, so the branch's output is a Euclidean vector.
+    - Hyperbolic, ``hyperbolic="geodesic"``: :math:`\mathrm{Att}_H(x^H) = \log^c_0(\mathrm{HA}(x^H))`, with
+      :math:`\mathrm{HA}` the ``HyperbolicAttention`` (distance scores, gyromidpoint) and :math:`\log^c_0` its
+      inverse map (Ganea et al. 2018, eq. 14 at x = 0), so both branches add in the same (tangent) space.
 
     The branch's sub-layers (``to_ball``, and for ``"geodesic"`` the attention and ``from_ball``) hold one
     ``Curvature`` object between them, so a learnable ``c`` is the same number in the exp map, the distances and the
     log map, and moves in all of them at once (each sub-layer's ``state_dict`` keys stay as they were).
 
     Args:
-        dim: node width ``C``.
-        heads: attention heads; must divide ``dim``.
-        c: curvature of the hyperbolic branch, > 0 (the published code uses 0.1).
+        dim: node width ``C``, a positive int.
+        heads: attention heads, a positive int dividing ``dim``.
+        c: curvature of the hyperbolic branch, a finite number > 0 (default 0.1).
         metric: passed to every ``MetricAttention`` (see there), as are the next three.
-        metric_init: the start of ``M`` (None: the one ``metric`` can start from).
-        share_metric: one ``M`` for all heads, or one per head.
-        style: what surrounds the attention product; ``"layernorm_relu"`` is the authors' LayerNorm + ReLU.
-        hyperbolic: ``"ball_coordinates"`` or ``"geodesic"``.
-        clip_r: feature clipping radius of the ``ToPoincare`` map into the ball (None: no clipping).
-        max_radius: projection radius of that map (None: the dtype's default boundary).
+        metric_init: the start of :math:`M` (None: the one ``metric`` can start from).
+        share_metric: one :math:`M` for all heads, or one per head (a bool).
+        style: what surrounds each attention product (an ``AttentionStyle`` or a preset name: ``"plain"``,
+            ``"layernorm_relu"``, ``"transformer"``).
+        hyperbolic: ``"ball_coordinates"`` or ``"geodesic"`` (``HYPERBOLIC_BRANCHES``).
+        clip_r: feature clipping radius of the ``ToPoincare`` map into the ball, > 0 (None: no clipping).
+        max_radius: projection radius of that map, > 0 (None: the dtype's default boundary).
         learnable_c: learn ``c`` (as ``softplus(isp_c)``, starting at ``c``), shared by the branch's sub-layers.
-        euclidean_branch: False drops the Euclidean branch (the paper's "w/o Euclidean" ablation).
-        hyperbolic_branch: False drops the hyperbolic branch ("w/o hyperbolic"); at least one branch must stay.
+        euclidean_branch: False drops the Euclidean branch (:math:`y = w^H \mathrm{Att}_H(x^H)`).
+        hyperbolic_branch: False drops the hyperbolic branch (:math:`y = w^E \mathrm{Att}_E(x)`); at least one
+            branch must stay.
 
     ``branch_weights`` holds :math:`(w^E, w^H)` (only the weights of the branches in use), initialised to ones.
 
@@ -77,8 +87,17 @@ class DualSpaceAttention(nn.Module):
         hyperbolic_branch: bool = True,
     ) -> None:
         super().__init__()
-        if hyperbolic not in HYPERBOLIC_BRANCHES:
-            raise ValueError(f"unknown hyperbolic branch {hyperbolic!r}; expected one of {list(HYPERBOLIC_BRANCHES)}")
+        one_of("hyperbolic", hyperbolic, HYPERBOLIC_BRANCHES, "hyperbolic branch")
+        # checked here as well as in the sub-layers, so a configuration without the sub-layer that reads an
+        # argument still refuses a bad value of it
+        check_curvature(c)
+        positive_number("clip_r", clip_r, none_ok=True)
+        positive_number("max_radius", max_radius, none_ok=True)
+        _check_metric(metric, metric_init)
+        resolve_style(style)
+        for name, value in (("share_metric", share_metric), ("learnable_c", learnable_c),
+                            ("euclidean_branch", euclidean_branch), ("hyperbolic_branch", hyperbolic_branch)):
+            flag(name, value)
         if not (euclidean_branch or hyperbolic_branch):
             raise ValueError("euclidean_branch=False and hyperbolic_branch=False leave no branch; keep at least one")
         self.hyperbolic_mode = hyperbolic

@@ -1,5 +1,7 @@
 r"""Hyperbolic neural network layers of Ganea et al. (NeurIPS 2018, "Hyperbolic Neural Networks", HNN).
 
+HNN's layers live here and HNN++'s fully-connected layer, with ``nn.Linear``'s parameter count, in
+``hypgeo.nn.poincare_linear``.
 ``MobiusLinear`` is the Mobius version of an affine map; ``HypMLR`` is multinomial logistic regression whose
 decision boundaries are gyroplanes. Both take and return ball points ``(..., D)``; the ball maths lives in
 ``hypgeo.poincare``. Ball-valued parameters (biases, gyroplane offsets) are stored as tangent vectors at the origin
@@ -14,21 +16,10 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import poincare
-from hypgeo._numerics import same_size
+from hypgeo.nn._checks import check_width, flag, positive_int
 from hypgeo.nn.maps import Curvature
 
 __all__ = ["MobiusLinear", "HypMLR"]
-
-
-def _check_features(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return value
-
-
-def _check_width(x: Tensor, width: int) -> None:
-    if x.dim() == 0 or not same_size(x.shape[-1], width):
-        raise ValueError(f"expected ball points of shape (..., {width}), got {tuple(x.shape)}")
 
 
 class MobiusLinear(nn.Module):
@@ -41,22 +32,23 @@ class MobiusLinear(nn.Module):
         in_features: width of the input ball points.
         out_features: width of the output ball points.
         c: curvature (> 0) of both balls.
-        bias: whether to add the Mobius bias ``b``.
+        bias: whether to add the Mobius bias ``b`` (a bool).
 
     Shapes: ``x: (..., in_features)`` -> ``(..., out_features)``.
     """
 
     def __init__(self, in_features: int, out_features: int, c: float = 1.0, bias: bool = True) -> None:
         super().__init__()
-        self.in_features = _check_features("in_features", in_features)
-        self.out_features = _check_features("out_features", out_features)
+        self.in_features = positive_int("in_features", in_features)
+        self.out_features = positive_int("out_features", out_features)
+        flag("bias", bias)
         self.curvature = Curvature(c)
         self.weight = nn.Parameter(torch.empty(out_features, in_features))
         nn.init.kaiming_uniform_(self.weight, a=math.sqrt(5))
         self.bias = nn.Parameter(torch.zeros(out_features)) if bias else None
 
     def forward(self, x: Tensor) -> Tensor:
-        _check_width(x, self.in_features)
+        check_width(x, self.in_features)
         c = self.curvature()
         y = poincare.mobius_matvec(self.weight, x, c=c)
         if self.bias is not None:
@@ -97,15 +89,15 @@ class HypMLR(nn.Module):
 
     def __init__(self, in_features: int, n_classes: int, c: float = 1.0) -> None:
         super().__init__()
-        self.in_features = _check_features("in_features", in_features)
-        self.n_classes = _check_features("n_classes", n_classes)
+        self.in_features = positive_int("in_features", in_features)
+        self.n_classes = positive_int("n_classes", n_classes)
         self.curvature = Curvature(c)
         self.offset = nn.Parameter(torch.zeros(n_classes, in_features))
         self.normal = nn.Parameter(torch.empty(n_classes, in_features))
         nn.init.kaiming_uniform_(self.normal, a=math.sqrt(5))
 
     def forward(self, x: Tensor) -> Tensor:
-        _check_width(x, self.in_features)
+        check_width(x, self.in_features)
         c = self.curvature()
         # The K gyroplanes in float64 whatever the layer's dtype (K x D numbers): a float32 p_k near the boundary
         # would move its plane by the rounding of p_k itself (a gap of 3e-6 known to 1e-7), so float32 and

@@ -1,19 +1,18 @@
 r"""Layers between Euclidean features and the Poincare ball: the exp and log maps at the origin.
 
-The paper (Sec. 3.3, "Hyperbolic Embedding") takes features as tangent vectors at the base point 0 and embeds them
-with the exponential map
+Euclidean features are read as tangent vectors at the origin of the ball and embedded with the exponential map
+(Ganea et al., NeurIPS 2018, "Hyperbolic neural networks", eq. 13 at x = 0)
 
 .. math::
     \exp^c_0(v) = \tanh(\sqrt{c}\,\|v\|)\,\frac{v}{\sqrt{c}\,\|v\|},
 
 the case :math:`x = 0` of :math:`\exp^c_x(v) = x \oplus_c \tanh(\sqrt{c}\,\lambda^c_x \|v\| / 2)\,v/(\sqrt{c}\|v\|)`
-(:math:`\lambda^c_0 = 2`). Its inverse is :math:`\log^c_0(y) = \operatorname{artanh}(\sqrt{c}\|y\|)\,y/(\sqrt{c}\|y\|)`.
+(:math:`\lambda^c_0 = 2`). Its inverse is :math:`\log^c_0(y) = \operatorname{artanh}(\sqrt{c}\|y\|)\,y/(\sqrt{c}\|y\|)`
+(their eq. 14 at x = 0).
 The ball maths lives in ``hypgeo.poincare``; these modules own the curvature and the options.
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 from torch import Tensor, nn
@@ -21,6 +20,7 @@ from torch import Tensor, nn
 from hypgeo import poincare
 from hypgeo._numerics import as_curvature
 from hypgeo._softplus_curvature import curvature_of, isp_parameter, migrate_log_c, refuse_another_curvature
+from hypgeo.nn._checks import axis, flag, positive_number
 
 __all__ = ["Curvature", "ToPoincare", "FromPoincare", "check_curvature", "clip_features", "migrate_log_c"]
 
@@ -30,15 +30,6 @@ def check_curvature(c: float) -> float:
     if isinstance(c, bool) or not isinstance(c, (int, float)):
         raise ValueError(f"curvature c of a layer must be a number > 0, got {c!r}")
     return as_curvature(c).c
-
-
-def _positive_or_none(name: str, value: float | None) -> float | None:
-    """``value`` as a float after checking it is a finite number > 0; None passes through."""
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
-        raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
-    return float(value)
 
 
 class Curvature(nn.Module):
@@ -64,7 +55,7 @@ class Curvature(nn.Module):
     def __init__(self, c: float = 1.0, learnable: bool = False) -> None:
         super().__init__()
         c = check_curvature(c)
-        self.learnable = bool(learnable)
+        self.learnable = flag("learnable", learnable)
         if self.learnable:
             self.isp_c = isp_parameter(torch.tensor(c, dtype=torch.float64))
         else:
@@ -109,10 +100,11 @@ class ToPoincare(nn.Module):
         learnable_c: learn ``c`` (as ``softplus(isp_c)``, so it stays positive; see ``Curvature``).
         clip_r: if given (> 0), clip feature norms to ``r`` before the map (Guo et al., CVPR 2022); ``r`` around 1
             to 2.3 keeps gradients away from the vanishing region near the boundary.
-        max_radius: if given, project to at most this hyperbolic distance from the origin
-            (``poincare.project``); None keeps the dtype's default boundary. The published HypLiLoc code projects
-            to Euclidean norm ``(1 - 1e-3)/sqrt(c)``, i.e. ``max_radius = 2 artanh(1 - 1e-3)/sqrt(c)``.
-        dim: the feature dimension.
+        max_radius: if given (> 0), project to at most this hyperbolic distance from the origin
+            (``poincare.project``); None keeps the dtype's default boundary. A cap on the Euclidean norm,
+            :math:`\sqrt c\,\|y\| \le 1 - \delta`, is
+            ``max_radius`` :math:`= 2 \operatorname{artanh}(1 - \delta)/\sqrt c`, since :math:`d_c(0, y) = 2 \operatorname{artanh}(\sqrt c\,\|y\|)/\sqrt c`.
+        dim: the feature dimension (an int).
 
     Shapes: ``x: (..., D)`` (e.g. a node set ``(B, N, C)``) -> same shape, every row strictly inside the ball.
     """
@@ -126,10 +118,10 @@ class ToPoincare(nn.Module):
         dim: int = -1,
     ) -> None:
         super().__init__()
-        self.curvature = Curvature(c, learnable_c)
-        self.max_radius = _positive_or_none("max_radius", max_radius)
-        self.clip_r = _positive_or_none("clip_r", clip_r)
-        self.dim = dim
+        self.curvature = Curvature(c, flag("learnable_c", learnable_c))
+        self.max_radius = positive_number("max_radius", max_radius, none_ok=True)
+        self.clip_r = positive_number("clip_r", clip_r, none_ok=True)
+        self.dim = axis("dim", dim)
 
     @property
     def c(self) -> float | Tensor:
@@ -153,15 +145,15 @@ class FromPoincare(nn.Module):
     Args:
         c: curvature, > 0; pass the ``c`` of the matching ``ToPoincare`` (``to_ball.c``) to invert it.
         learnable_c: learn ``c`` (as ``softplus(isp_c)``).
-        dim: the feature dimension.
+        dim: the feature dimension (an int).
 
     Shapes: ``y: (..., D)`` inside the ball -> ``(..., D)``.
     """
 
     def __init__(self, c: float = 1.0, learnable_c: bool = False, dim: int = -1) -> None:
         super().__init__()
-        self.curvature = Curvature(c, learnable_c)
-        self.dim = dim
+        self.curvature = Curvature(c, flag("learnable_c", learnable_c))
+        self.dim = axis("dim", dim)
 
     @property
     def c(self) -> float | Tensor:

@@ -15,30 +15,10 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import poincare
-from hypgeo._numerics import same_size
-from hypgeo.nn.linear import _check_features, _check_width
+from hypgeo.nn._checks import check_rows_mask, check_width, flag, positive_int, positive_number, zero_padded_rows
 from hypgeo.nn.maps import Curvature
 
 __all__ = ["PoincareBatchNorm", "PoincareLayerNorm"]
-
-
-def _check_positive(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
-def _check_mask(x: Tensor, mask: Tensor | None) -> None:
-    if mask is None:
-        return
-    if not isinstance(mask, Tensor) or mask.dtype != torch.bool:
-        raise ValueError(f"mask must be a bool tensor, got {mask.dtype if isinstance(mask, Tensor) else type(mask).__name__}")
-    if mask.dim() != x.dim() - 1 or not all(same_size(a, b) for a, b in zip(mask.shape, x.shape[:-1])):
-        raise ValueError(f"mask shape {tuple(mask.shape)} does not match the points' rows {tuple(x.shape[:-1])}")
-
-
-def _zero_padded(y: Tensor, mask: Tensor | None) -> Tensor:
-    return y if mask is None else y * mask.unsqueeze(-1).to(y.dtype)
 
 
 class PoincareBatchNorm(nn.Module):
@@ -75,11 +55,9 @@ class PoincareBatchNorm(nn.Module):
 
     def __init__(self, dim: int, *, c: float = 1.0, momentum: float = 0.1, eps: float = 1e-5) -> None:
         super().__init__()
-        self.dim = _check_features("dim", dim)
-        self.momentum = _check_positive("momentum", momentum)
-        if self.momentum > 1.0:
-            raise ValueError(f"momentum must be in (0, 1], got {momentum!r}")
-        self.eps = _check_positive("eps", eps)
+        self.dim = positive_int("dim", dim)
+        self.momentum = positive_number("momentum", momentum, at_most=1)
+        self.eps = positive_number("eps", eps)
         self.curvature = Curvature(c)
         self.mean = nn.Parameter(torch.zeros(dim))
         self.scale = nn.Parameter(torch.ones(()))
@@ -87,8 +65,8 @@ class PoincareBatchNorm(nn.Module):
         self.register_buffer("running_var", torch.ones(()))
 
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
-        _check_width(x, self.dim)
-        _check_mask(x, mask)
+        check_width(x, self.dim)
+        check_rows_mask(x, mask)
         c = self.curvature()
         if self.training:
             rows = x.reshape(-1, self.dim)
@@ -104,7 +82,7 @@ class PoincareBatchNorm(nn.Module):
         beta = poincare.expmap0(self.mean, c=c)
         v = poincare.parallel_transport(mu, beta, poincare.logmap(mu, x, c=c), c=c)
         y = poincare.expmap(beta, v * (self.scale * torch.rsqrt(var + self.eps)), c=c)
-        return _zero_padded(y, mask)
+        return zero_padded_rows(y, mask)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, momentum={self.momentum}, eps={self.eps}"
@@ -134,16 +112,15 @@ class PoincareLayerNorm(nn.Module):
 
     def __init__(self, dim: int, *, c: float = 1.0, eps: float = 1e-5, elementwise_affine: bool = True) -> None:
         super().__init__()
-        self.dim = _check_features("dim", dim)
-        self.eps = _check_positive("eps", eps)
-        if not isinstance(elementwise_affine, bool):
-            raise ValueError(f"elementwise_affine must be a bool, got {elementwise_affine!r}")
+        self.dim = positive_int("dim", dim)
+        self.eps = positive_number("eps", eps)
+        flag("elementwise_affine", elementwise_affine)
         self.curvature = Curvature(c)
         self.weight = nn.Parameter(torch.ones(dim)) if elementwise_affine else None
         self.bias = nn.Parameter(torch.zeros(dim)) if elementwise_affine else None
 
     def forward(self, x: Tensor) -> Tensor:
-        _check_width(x, self.dim)
+        check_width(x, self.dim)
         c = self.curvature()
         u = torch.nn.functional.layer_norm(poincare.logmap0(x, c=c), (self.dim,), eps=self.eps) / math.sqrt(self.dim)
         if self.weight is not None:

@@ -2,7 +2,8 @@ r"""HNN++'s Poincare fully-connected layer (Shimizu, Mukuta, Harada, "Hyperbolic
 
 Unlike :class:`hypgeo.nn.MobiusLinear` (HNN's :math:`\exp_0(W\log_0 x) \oplus b`, ``D_out (D_in + D_out)``
 numbers with the ball bias), it has exactly the parameters of ``torch.nn.Linear``: a direction per output and a
-scalar offset per output. The maths is :func:`hypgeo.functional.poincare_fc`.
+scalar offset per output. The maths is :func:`hypgeo.functional.poincare_fc`. A module of its own beside
+``hypgeo.nn.linear``, which holds HNN's layers: this one holds HNN++'s.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import functional as F
-from hypgeo.nn.linear import _check_features, _check_width
+from hypgeo.nn._checks import check_width, flag, positive_int
 from hypgeo.nn.maps import Curvature
 
 __all__ = ["PoincareLinear"]
@@ -50,17 +51,16 @@ class PoincareLinear(nn.Module):
 
     def __init__(self, in_features: int, out_features: int, *, c: float = 1.0, bias: bool = True) -> None:
         super().__init__()
-        self.in_features = _check_features("in_features", in_features)
-        self.out_features = _check_features("out_features", out_features)
-        if not isinstance(bias, bool):
-            raise ValueError(f"bias must be a bool, got {bias!r}")
+        self.in_features = positive_int("in_features", in_features)
+        self.out_features = positive_int("out_features", out_features)
+        flag("bias", bias)
         self.curvature = Curvature(c)
         std = 1.0 / math.sqrt(2.0 * in_features * out_features)
         self.weight = nn.Parameter(torch.randn(out_features, in_features) * std)
         self.bias = nn.Parameter(torch.zeros(out_features)) if bias else None
 
     def forward(self, x: Tensor) -> Tensor:
-        _check_width(x, self.in_features)
+        check_width(x, self.in_features)
         return F.poincare_fc(x, self.weight, self.bias, c=self.curvature())
 
     def extra_repr(self) -> str:

@@ -18,8 +18,8 @@ from torch import Tensor, nn
 from hypgeo import functional as F
 from hypgeo import poincare
 from hypgeo._numerics import same_size
-from hypgeo.nn.attention import _check_heads, _check_nodes, _zero_padded, masked_softmax
-from hypgeo.nn.linear import _check_features, _check_width
+from hypgeo.nn._checks import check_nodes, check_width, flag, head_width, one_of, positive_int, zero_padded_rows
+from hypgeo.nn.attention import masked_softmax
 from hypgeo.nn.maps import Curvature
 from hypgeo.nn.norm import PoincareBatchNorm, PoincareLayerNorm
 from hypgeo.nn.poincare_linear import PoincareLinear
@@ -73,8 +73,9 @@ class PoincareMultiheadAttention(nn.Module):
 
     def __init__(self, dim: int, heads: int = 8, *, c: float = 1.0, bias: bool = True) -> None:
         super().__init__()
-        self.head_dim = _check_heads(dim, heads)
+        self.head_dim = head_width(dim, heads)
         self.dim, self.heads = dim, heads
+        flag("bias", bias)
         self.curvature = Curvature(c)
         self.q, self.k, self.v, self.out = (PoincareLinear(dim, dim, c=c, bias=bias) for _ in range(4))
         self.log_tau = nn.Parameter(torch.zeros(()))
@@ -84,7 +85,7 @@ class PoincareMultiheadAttention(nn.Module):
         return torch.stack(F.beta_split(y, [self.head_dim] * self.heads, c=c), dim=1)
 
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
-        _check_nodes(x, self.dim, mask)
+        check_nodes(x, self.dim, mask)
         c = self.curvature()
         q, k, v = (self._split(f(x), c) for f in (self.q, self.k, self.v))
         weights = masked_softmax(-torch.exp(self.log_tau) * poincare.cdist(q, k, c=c), mask)  # (B, H, N, N)
@@ -93,7 +94,7 @@ class PoincareMultiheadAttention(nn.Module):
             # ones; its outputs are zeroed below
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
         heads = poincare.attention_midpoint(v, weights, c=c).to(v.dtype).unbind(dim=1)  # H x (B, N, d)
-        return _zero_padded(self.out(F.beta_concat(heads, c=c)), mask)
+        return zero_padded_rows(self.out(F.beta_concat(heads, c=c)), mask)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.heads}"
@@ -122,9 +123,7 @@ class PoincareResidual(nn.Module):
 
     def __init__(self, mode: str = "add", *, c: float = 1.0) -> None:
         super().__init__()
-        if mode not in RESIDUALS:
-            raise ValueError(f"unknown residual mode {mode!r}; expected one of {list(RESIDUALS)}")
-        self.mode = mode
+        self.mode = one_of("mode", mode, RESIDUALS, "residual mode")
         self.curvature = Curvature(c)
 
     def forward(self, x: Tensor, fx: Tensor) -> Tensor:
@@ -158,17 +157,15 @@ class PoincareFeedForward(nn.Module):
         self, dim: int, hidden: int | None = None, *, c: float = 1.0, activation: str = "gelu", bias: bool = True
     ) -> None:
         super().__init__()
-        self.dim = _check_features("dim", dim)
-        self.hidden = 4 * dim if hidden is None else _check_features("hidden", hidden)
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(ACTIVATIONS)}")
-        self.activation = activation
+        self.dim = positive_int("dim", dim)
+        self.hidden = 4 * dim if hidden is None else positive_int("hidden", hidden)
+        self.activation = one_of("activation", activation, sorted(ACTIVATIONS), "activation")
         self.curvature = Curvature(c)
         self.fc1 = PoincareLinear(dim, self.hidden, c=c, bias=bias)
         self.fc2 = PoincareLinear(self.hidden, dim, c=c, bias=bias)
 
     def forward(self, x: Tensor) -> Tensor:
-        _check_width(x, self.dim)
+        check_width(x, self.dim)
         c = self.curvature()
         h = poincare.expmap0(ACTIVATIONS[self.activation](poincare.logmap0(self.fc1(x), c=c)), c=c)
         return self.fc2(h)
@@ -216,9 +213,11 @@ class PoincareTransformerLayer(nn.Module):
         bias: bool = True,
     ) -> None:
         super().__init__()
-        if norm not in NORMS:
-            raise ValueError(f"unknown norm {norm!r}; expected one of {list(NORMS)}")
-        self.dim, self.norm = dim, norm
+        self.dim, self.norm = dim, one_of("norm", norm, NORMS, "norm")
+        # named as this layer's arguments (the blocks call them ``hidden`` and ``mode``)
+        if ffn_dim is not None:
+            positive_int("ffn_dim", ffn_dim)
+        one_of("residual", residual, RESIDUALS, "residual mode")
         self.attn = PoincareMultiheadAttention(dim, heads, c=c, bias=bias)
         self.ffn = PoincareFeedForward(dim, ffn_dim, c=c, activation=activation, bias=bias)
         self.residual = PoincareResidual(residual, c=c)
@@ -236,10 +235,10 @@ class PoincareTransformerLayer(nn.Module):
         return norm(x, mask) if isinstance(norm, PoincareBatchNorm) else norm(x)
 
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
-        _check_nodes(x, self.dim, mask)
+        check_nodes(x, self.dim, mask)
         h = self.residual(x, self.attn(self._apply_norm(self.norm1, x, mask), mask))
         y = self.residual(h, self.ffn(self._apply_norm(self.norm2, h, mask)))
-        return _zero_padded(y, mask)
+        return zero_padded_rows(y, mask)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, norm={self.norm!r}"
@@ -262,7 +261,7 @@ class PoincareTransformer(nn.Module):
 
     def __init__(self, dim: int, depth: int, heads: int = 8, *, c: float = 1.0, **layer_kwargs: Any) -> None:
         super().__init__()
-        self.depth = _check_features("depth", depth)
+        self.depth = positive_int("depth", depth)
         self.layers = nn.ModuleList(
             PoincareTransformerLayer(dim, heads, c=c, **layer_kwargs) for _ in range(depth)
         )

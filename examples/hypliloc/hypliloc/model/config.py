@@ -8,6 +8,27 @@ point units, so the defaults here are 4 m and 8 m (the radii PosePN++ uses on ra
 
 ``ABLATIONS`` maps the rows of the paper's Tables 3-5 (and the supplement's hyperbolic-branch option) to field
 overrides; ``ModelConfig.variant(name)`` applies one.
+
+The paper's attention and embedding are general layers of ``hypgeo.nn``, and these fields choose their settings:
+
+- GA (Sec. 3.2, eqs. FC and Ak: ``P_k = P W_k + b_k``, ``A_k = softmax(P_k P_k^T)``, heads concatenated) is
+  ``hypgeo.nn.GraphAttention``; the GA with the learnable metric (eq. AMk, ``softmax(P_k M P_k^T)``) is
+  ``hypgeo.nn.MetricAttention``. The equations as printed have no scaling and nothing around the product (the
+  ``"plain"`` style, ``attention_style="paper"``); the published code puts LayerNorm then ReLU after each
+  attention (``"layernorm_relu"``, ``attention_style="published"``).
+- The constraints on M are the rows of Table 4 (``metric``; "free" is the paper's best). The published code starts
+  M at zeros (``metric_init``) and shares one M among the heads (``MetricAttention``'s default
+  ``share_metric=True``, which the model keeps).
+- The hyperbolic embedding (Sec. 3.3) is ``exp_0^c`` (``hypgeo.nn.ToPoincare``) at c = 0.1 (``curvature``, the
+  published code's). The published code also projects exp_0^c(F) to Euclidean norm ``(1 - 1e-3)/sqrt(c)``
+  (``ToPoincare(max_radius=2 artanh(1 - 1e-3)/sqrt(c))``); the model keeps the dtype's default boundary. The two
+  agree on nodes of norm at most ``artanh(1 - 1e-3)/sqrt(c)``, about 12.0 at c = 0.1 (an l2-normalised node lands
+  at ``sqrt(c) |exp_0^c(F)| = tanh(sqrt(0.1))``, about 0.306), and differ on longer ones.
+- The space-specific interaction (Sec. 3.4, ``F^space = w^E GA_E(F) + w^H GA_H(exp_0^c(F))``) is
+  ``hypgeo.nn.DualSpaceAttention``: the paper's and the published code's hyperbolic branch is metric attention on
+  the coordinates of exp_0^c(F) (``hyperbolic="paper"``, the ``"ball_coordinates"`` branch), and ``w^E, w^H``
+  are learnable and start at 1, as in the published code. Dropping a branch is the "w/o Euclidean" /
+  "w/o hyperbolic" row of Table 3 (``euclidean_branch``, ``hyperbolic_branch``).
 """
 
 from __future__ import annotations
