@@ -26,7 +26,7 @@ Points outside the ball (the policy, see ``docs/numerics.md``):
 
 * :meth:`projx` maps every point into the ball: points beyond the dtype-aware boundary
   (``sqrt(c)|x| <= 1 - eps(dtype)``, hyperbolic radius 16.6 in float32, 36.7 in float64, see
-  :mod:`hypgeo._numerics`) are scaled radially inside it; points inside are returned unchanged.
+  :mod:`hypgeo._limits`) are scaled radially inside it; points inside are returned unchanged.
 * :meth:`check_point` raises ``ValueError`` naming the largest offending norm (and the bound ``1/sqrt(c)``) for a
   point that is not finite or not strictly inside the ball (:func:`hypgeo._limits.inside_ball` with no slack: the
   float64 ``sqrt(c)|x| < 1``); :meth:`check_point_on_manifold` returns
