@@ -16,15 +16,15 @@ from torch import Tensor
 
 from hypgeo._tracing import plain_autograd
 
-__all__ = ["norm64", "sq_norm64", "dot64", "eager_norm64", "plain_norm64", "norm_grad_coef"]
+__all__ = ["norm64", "sq_norm64", "dot64", "eager_norm64", "plain_norm64", "norm_grad_coef", "norm_grad"]
 
 
 class _Norm64(torch.autograd.Function):
     """Euclidean norm accumulated in float64, with a backward that stays in the input dtype.
 
     Autograd's own backward of ``vector_norm(..., dtype=float64)`` upcasts the whole ``(..., D)`` tensor; this
-    one forms ``x * (g / |x|)`` with the per-row factor cast down first (0 where ``|x| = 0``: a subgradient;
-    capped at the dtype's largest float, which only matters for norms below its smallest normal number). The
+    one forms ``x * (g / |x|)`` with the per-row factor cast down first (0 where ``|x| = 0``: a subgradient; rows
+    of a tiny norm, whose factor leaves the dtype's range, as :func:`norm_grad` says). The
     backward is written in differentiable ops, so second derivatives work (``create_graph=True``).
     """
 
@@ -34,23 +34,69 @@ class _Norm64(torch.autograd.Function):
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
-        x, _ = inputs
+        x, dim = inputs
+        ctx.dim = dim
         ctx.save_for_backward(x, output)
 
     @staticmethod
     def backward(ctx, g: Tensor):
         x, n = ctx.saved_tensors
-        return x * norm_grad_coef(g, n, x.dtype), None
+        v, f = norm_grad(x, g, n, ctx.dim)
+        return v * f, None
 
 
 def norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
     """Per-row factor ``g / |x|`` of the norm's gradient ``g x / |x|``, cast to ``dtype``: 0 where ``|x| = 0``
     (where it multiplies ``x = 0``: the subgradient 0, whose own derivative is then 0 too, not NaN), capped at the
-    dtype's largest float for norms below its smallest normal number."""
+    dtype's largest float (the rows where that cap, or a float64 norm below float64's smallest normal number,
+    matters are those :func:`norm_grad` rewrites)."""
     big = torch.finfo(dtype).max
     pos = n > 0
     coef = torch.where(pos, g / torch.where(pos, n, 1.0), 0.0)
     return coef.clamp(-big, big).to(dtype)
+
+
+def norm_grad(x: Tensor, g: Tensor, n: Tensor, dim: int) -> tuple[Tensor, Tensor]:
+    r"""The gradient ``g x / |x|`` of a norm ``n = |x|`` (float64 ``(..., 1)``, as :func:`eager_norm64` gives it)
+    for the per-row upstream gradient ``g`` (float64 ``(..., 1)``), as a pair ``(v, f)`` whose product ``v * f``
+    (``f`` in the dtype of ``x``) is it: ``(x, norm_grad_coef(g, n))`` for every row whose factor ``g / |x|`` is
+    a finite number of the dtype; 0 at ``x = 0`` (a subgradient).
+
+    Rows of a tiny norm (subnormal coordinates: a float32 row of norm ``1e-40`` has ``g/|x| = 2e40`` for
+    ``g = 2``, beyond float32's range, and the old cap gave the gradient ``1e-40 * 3.4e38 = 0.034``; a float64 row
+    below ``2.2e-308`` has a norm that is itself a subnormal of a few bits) get ``v`` = their direction
+    ``x / |x|``, computed in float64 from ``x / max|x_i|`` (a division of two representable numbers: no
+    overflow, no underflow, correctly rounded), and ``f = g``. The test is one per-row comparison; only where it
+    finds such a row (a host read on the ``(..., 1)`` factors) is ``x`` copied and those rows rewritten.
+    """
+    dtype = x.dtype
+    big = torch.finfo(dtype).max
+    pos = n > 0
+    q = torch.where(pos, g / torch.where(pos, n, 1.0), 0.0)
+    tiny_rows = q.abs() > big
+    if dtype == torch.float64:
+        tiny_rows = tiny_rows | (pos & (n < _TINY64) & (g != 0))
+    coef = q.clamp(-big, big).to(dtype)
+    if not bool(tiny_rows.any()):
+        return x, coef
+    if x.dim() == 0:
+        return torch.sign(x), g.clamp(-big, big).to(dtype).reshape(g.shape)
+    shape = torch.broadcast_shapes(x.shape, n.shape)
+    row_shape = shape[: dim % len(shape)] + (1,) + shape[dim % len(shape) + 1 :]
+    rows = torch.broadcast_to(tiny_rows, row_shape).movedim(dim, -1)[..., 0]
+    v = torch.broadcast_to(x, shape).clone()
+    sub = v.movedim(dim, -1)[rows].to(torch.float64)
+    sub = sub / sub.abs().amax(dim=-1, keepdim=True)
+    v.movedim(dim, -1)[rows] = (sub / torch.linalg.vector_norm(sub, dim=-1, keepdim=True)).to(dtype)
+    return v, torch.where(tiny_rows, g.clamp(-big, big), q.clamp(-big, big)).to(dtype)
+
+
+#: float64's smallest normal number: a float64 norm below it is a subnormal of fewer than 52 bits.
+_TINY64 = float(torch.finfo(torch.float64).tiny)
+
+#: Below this float64 norm the float64 squares of a float64 row are subnormal (or 0), so ``vector_norm`` loses
+#: bits; :func:`eager_norm64` recomputes such rows from a rescaled copy (2^-510, the square 2^-1020 is normal).
+_SMALL64 = 2.0**-510
 
 
 #: Elements per chunk of the eager float64 norm: each float64 temporary stays in cache, and a chunk is below
@@ -63,6 +109,30 @@ def eager_norm64(x: Tensor, dim: int) -> Tensor:
     last axis. Unchunked, the CPU reduction upcasts the whole tensor into a fresh float64 buffer, which costs about
     three times as much (memory traffic and page faults) as the chunked loop. On other devices (a GPU fuses the
     upcast into the reduction) and for small tensors: one call."""
+    n = _eager_norm64(x, dim)
+    if x.dtype == torch.float64:
+        small = n < _SMALL64  # includes 0: a row of subnormal float64 numbers has float64 squares 0
+        if bool(small.any()):
+            n = _small_rows_norm(x, n, small, dim)
+    return n
+
+
+def _small_rows_norm(x: Tensor, n: Tensor, small: Tensor, dim: int) -> Tensor:
+    """``n`` with the rows ``small`` (float64 rows whose squares underflow) recomputed as
+    ``m |x / m|``, ``m = max|x_i|`` (the row scaled to a maximum of 1, so its squares are normal)."""
+    if x.dim() == 0:
+        return x.abs().to(torch.float64).reshape(n.shape)
+    rows = small.movedim(dim, -1)[..., 0]
+    sub = x.movedim(dim, -1)[rows]
+    m = sub.abs().amax(dim=-1, keepdim=True)
+    fixed = torch.where(m > 0, m * torch.linalg.vector_norm(sub / torch.where(m > 0, m, 1.0), dim=-1, keepdim=True), 0.0)
+    n = n.clone()
+    n.movedim(dim, -1)[rows] = fixed
+    return n
+
+
+def _eager_norm64(x: Tensor, dim: int) -> Tensor:
+    """:func:`eager_norm64` without the rescaled recomputation of tiny float64 rows."""
     d = x.shape[dim] if x.dim() else 1
     if (
         x.device.type != "cpu"

@@ -52,7 +52,8 @@ def as_curvature(
 ) -> Float64Curvature:
     """Validate ``c`` (and its shape against ``points``) and return its float64 form.
 
-    A number (Python or numpy, any float or int type) must be finite and > 0, else ValueError naming it. A
+    A number (Python or numpy, any float or int type) must convert to a finite float > 0, else ValueError naming
+    it (an int too large for a float, ``10**400``, included). A
     tensor must be floating-point, and with ``points`` given it must broadcast against each point tensor with
     size 1 on the axes ``unit_axes`` of the points (default ``(dim,)``: one curvature per row, ``(..., 1)``), else
     ValueError naming both shapes. Its values are checked where that costs no device synchronisation: on CPU a
@@ -80,7 +81,7 @@ def as_curvature(
         return Float64Curvature(c64, torch.sqrt(c64))
     if not _is_number(c):
         raise ValueError(f"curvature c must be a positive float or a tensor, got {c!r}")
-    c = float(c)
+    c = _finite_float(c)
     if torch.compiler.is_compiling():
         # under dynamic=True a float argument is symbolic: math.isfinite would break the graph
         # (1/c > 0 rejects inf and NaN; a comparison with inf itself would specialise c to its value)
@@ -89,6 +90,22 @@ def as_curvature(
     elif not (math.isfinite(c) and c > 0.0):
         raise ValueError(f"curvature c must be finite and > 0 (ball of curvature -c); got c={c!r}")
     return Float64Curvature(c, math.sqrt(c))
+
+
+def _finite_float(c) -> float:
+    """``float(c)`` of a real number; ValueError naming ``c`` where that conversion fails (an int beyond
+    float64's range, ``10**400``, raises OverflowError in ``float``; a numpy ``longdouble`` beyond it converts to
+    ``inf``, which the caller's finiteness check refuses)."""
+    try:
+        return float(c)
+    except (OverflowError, ValueError, TypeError):
+        r = repr(c)
+        if len(r) > 40:
+            r = f"{r[:12]}...{r[-6:]} ({len(r)} characters)"
+        raise ValueError(
+            f"curvature c must be finite and > 0 (ball of curvature -c); got c={r}, which does not convert to a "
+            "finite float"
+        ) from None
 
 
 def _host_reads_are_free(t: Tensor) -> bool:

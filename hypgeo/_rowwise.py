@@ -45,7 +45,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from hypgeo._norms import eager_norm64, norm_grad_coef, plain_norm64
+from hypgeo._norms import eager_norm64, norm_grad, plain_norm64
 from hypgeo._numerics import result_dtype
 from hypgeo._tracing import plain_autograd
 
@@ -594,6 +594,8 @@ def _rowwise_backward(ctx, graph, g: Tensor, ls, shapes, dim: int, into: list | 
     # retain_graph: the per-row graph is tiny, and a second backward (retain_graph=True upstream) reuses it
     grads = torch.autograd.grad(outs, ns + leaves, gouts, allow_unused=True, retain_graph=True)
     gns = grads[:nl]
+    # each vector's norm gradient once, as (vector, per-row factor); tiny rows rewritten (norm_grad)
+    ngs = [None if gn is None else norm_grad(ls[j], gn, ns[j].detach(), dim) for j, gn in enumerate(gns)]
     big_grads = []
     for kk in range(k):
         if not needs[kk]:
@@ -605,8 +607,8 @@ def _rowwise_backward(ctx, graph, g: Tensor, ls, shapes, dim: int, into: list | 
             if cs:
                 parts.append((g, sum(cs).to(dtype)))
         for j, co in enumerate(combos):
-            if co[kk] != 0 and gns[j] is not None:
-                parts.append((ls[j], norm_grad_coef(gns[j] * co[kk], ns[j].detach(), dtype)))
+            if co[kk] != 0 and ngs[j] is not None:
+                parts.append((ngs[j][0], ngs[j][1] if co[kk] > 0 else -ngs[j][1]))
         big_grads.append(_sum_terms(parts, shapes[kk], dtype, g.device, None if into is None else into[kk]))
     return big_grads + _param_grads(ctx.param_is_tensor, grads[nl:])
 
@@ -741,7 +743,7 @@ def _shifted_backward(ctx, graph, g: Tensor, x: Tensor, v: Tensor, s: Tensor, di
     # gradient of x at the end, so in a row block it is formed in that block from the start.
     gs = g * a0 if into[0] is None or into[0].shape != torch.broadcast_shapes(g.shape, a0.shape) else torch.mul(g, a0, out=into[0])
     if g1[2] is not None:
-        gs = _accumulate(gs, s, norm_grad_coef(g1[2], ns.detach(), dtype))
+        gs = _accumulate(gs, *norm_grad(s, g1[2], ns.detach(), dim))
     gphi = _rowdot(gs, v, dim)
     g2 = torch.autograd.grad([phi], [nx, nv] + leaves, [gphi.sum_to_size(phi.shape)], allow_unused=True, retain_graph=True)
 
@@ -749,16 +751,16 @@ def _shifted_backward(ctx, graph, g: Tensor, x: Tensor, v: Tensor, s: Tensor, di
         return q if p is None else (p if q is None else p + q)
 
     gnx, gnv = add(g1[0], g2[0]), add(g1[1], g2[1])
-    wv = None if gnv is None else norm_grad_coef(gnv, nv.detach(), dtype)
-    wx = None if gnx is None else norm_grad_coef(gnx, nx.detach(), dtype)
+    wv = None if gnv is None else norm_grad(v, gnv, nv.detach(), dim)
+    wx = None if gnx is None else norm_grad(x, gnx, nx.detach(), dim)
     gleaves = [add(p, q) for p, q in zip(g1[3:], g2[2:])]
     needs = ctx.needs_input_grad[_STATIC:]
     gv = None
     if needs[1]:
-        gv = _sum_terms([(gs, phi.detach().to(dtype))] + ([] if wv is None else [(v, wv)]), shapes[1], dtype, g.device, into[1])
+        gv = _sum_terms([(gs, phi.detach().to(dtype))] + ([] if wv is None else [wv]), shapes[1], dtype, g.device, into[1])
     gx = None
     if needs[0]:
         # gs is not needed any more: it becomes the buffer of the big terms
-        terms = [(gs, None), (g, a1)] + ([] if wx is None else [(x, wx)])
+        terms = [(gs, None), (g, a1)] + ([] if wx is None else [wx])
         gx = _sum_terms(terms, shapes[0], dtype, g.device, into[0])
     return [gx, gv, *_param_grads(ctx.param_is_tensor, gleaves)]
