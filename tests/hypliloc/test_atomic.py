@@ -125,7 +125,8 @@ def test_a_directory_fsync_the_file_system_refuses_is_skipped_other_errors_raise
 def test_the_new_file_has_the_permissions_of_a_plain_open(tmp_path):
     (tmp_path / "plain.txt").write_text("p")
     atomic.write_text(tmp_path / "atomic.txt", "a")
-    assert stat.S_IMODE((tmp_path / "atomic.txt").stat().st_mode) == stat.S_IMODE((tmp_path / "plain.txt").stat().st_mode)
+    mode = [stat.S_IMODE((tmp_path / name).stat().st_mode) for name in ("atomic.txt", "plain.txt")]
+    assert mode[0] == mode[1], [oct(m) for m in mode]
 
 
 def test_a_fixed_temp_must_be_a_dot_file_name(tmp_path):

@@ -7,8 +7,8 @@ covers (:func:`truncate_log`).
 Every write here raises :class:`hypliloc.runlock.WriteError` naming its file when it fails (a full disk), and the
 files a resume reads are replaced whole by :mod:`hypliloc.atomic`'s rule (a temporary file in the directory,
 fsync'ed, renamed over the file, the directory fsync'ed): config.json, config.toml, run.json, the learning curve,
-the epoch copies and a truncated log.jsonl. A log line or CSV row torn by a failed append is
-dropped when the run resumes (:func:`truncate_log`, :func:`drop_torn_tail`).
+the epoch copies and a truncated log.jsonl. A log line or CSV row torn by a failed append is dropped when the run
+resumes (:func:`truncate_log`, :func:`drop_torn_tail`).
 """
 
 from __future__ import annotations
@@ -120,8 +120,8 @@ def epoch_copy(out_dir: Path, epoch: int) -> Path:
 
 def keep_epoch_copies(out_dir: Path, last_path: Path, epoch: int, keep_last: int) -> None:
     """With ``keep_last > 0``: ``epoch-NNNN.pt`` for this epoch (a hard link to ``last.pt`` where the file system
-    allows, the directory then fsync'ed, else a copy written by :func:`hypliloc.atomic.write`), and only the ``keep_last`` latest such files
-    kept (older ones are removed only after the new one is there)."""
+    allows, the directory then fsync'ed, else a copy written by :func:`hypliloc.atomic.write`), and only the
+    ``keep_last`` latest such files kept (older ones are removed only after the new one is there)."""
     if keep_last <= 0:
         return
     target = epoch_copy(out_dir, epoch)
