@@ -17,13 +17,36 @@ from hypgeo._tracing import plain_autograd
 if TYPE_CHECKING:  # an annotation only: hypgeo._numerics imports this module's names
     from hypgeo._numerics import Float64Curvature
 
-__all__ = ["gap", "boundary_scale", "clamp_inside_"]
+__all__ = ["gap", "input_gap", "boundary_scale", "clamp_inside_"]
 
 
 def gap(sq_norm: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor:
     """The gap ``1 - c|x|^2`` (float64) from a float64 squared norm, floored at :func:`gap_floor` so that points
     on or outside the sphere give finite results. ``2 / gap`` is the conformal factor ``lambda_x``."""
     return torch.clamp_min(1.0 - cv.c * sq_norm, gap_floor(dtype))
+
+
+def input_gap(x: Tensor, sq_norm: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
+    """:func:`gap` of the input ``x`` from its float64 squared norm, NaN on the rows of ``x`` that hold an infinite
+    coordinate (:func:`gap` floors the ``-inf`` of such a row to a finite number, as for a finite point far
+    outside the ball): the ops whose result is a per-row function of the gap alone (``conformal_factor``,
+    ``inner``, ``norm``, ``transp0``) then propagate the infinity as NaN, row by row, and finite points anywhere
+    keep finite results.
+
+    Below float64 the float64 squared norm of a finite row is finite (at most ``D (3.4e38)^2``), so ``inf`` there
+    means an infinite coordinate: one per-row test. A finite float64 row of norm beyond ``1.3e154`` has an
+    infinite float64 square too; for float64 inputs, the rows of infinite squared norm (only where there are any,
+    a host read; traced programs and meta tensors: every row) are checked coordinate by coordinate."""
+    g = gap(sq_norm, cv, dtype)
+    bad = torch.isinf(sq_norm)
+    if x.dtype == torch.float64:
+        if plain_autograd(x) or x.is_meta:
+            bad = bad & torch.isinf(x).any(dim=dim, keepdim=True)
+        elif bool(bad.any()):
+            bad = bad & torch.isinf(x.detach()).any(dim=dim, keepdim=True)
+        else:
+            return g
+    return torch.where(bad, torch.nan, g)
 
 
 def boundary_scale(g: Tensor, dtype: torch.dtype) -> Tensor:

@@ -77,7 +77,7 @@ def norm_grad(x: Tensor, g: Tensor, n: Tensor, dim: int) -> tuple[Tensor, Tensor
     if dtype == torch.float64:
         tiny_rows = tiny_rows | (pos & (n < _TINY64) & (g != 0))
     coef = q.clamp(-big, big).to(dtype)
-    if not bool(tiny_rows.any()):
+    if x.is_meta or not bool(tiny_rows.any()):
         return x, coef
     if x.dim() == 0:
         return torch.sign(x), g.clamp(-big, big).to(dtype).reshape(g.shape)
@@ -110,7 +110,7 @@ def eager_norm64(x: Tensor, dim: int) -> Tensor:
     three times as much (memory traffic and page faults) as the chunked loop. On other devices (a GPU fuses the
     upcast into the reduction) and for small tensors: one call."""
     n = _eager_norm64(x, dim)
-    if x.dtype == torch.float64:
+    if x.dtype == torch.float64 and not x.is_meta:
         small = n < _SMALL64  # includes 0: a row of subnormal float64 numbers has float64 squares 0
         if bool(small.any()):
             n = _small_rows_norm(x, n, small, dim)

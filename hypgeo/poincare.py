@@ -36,7 +36,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from hypgeo._boundary import boundary_scale, clamp_inside_, gap
+from hypgeo._boundary import boundary_scale, clamp_inside_, gap, input_gap
 from hypgeo._limits import TINY, boundary_margin, gap_floor, max_radius, min_gap
 from hypgeo._norms import dot64, norm64, plain_norm64, sq_norm64
 from hypgeo._numerics import Float64Curvature, as_curvature, check_vectors, result_dtype, same_size
@@ -415,7 +415,7 @@ def conformal_factor(x: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepd
     (``(..., 1)`` with ``keepdim``)."""
     check_vectors(dim, x=x)
     cv = as_curvature(c, x, dim=dim)
-    lam = 2.0 / gap(sq_norm64(x, dim), cv, x.dtype)
+    lam = 2.0 / input_gap(x, sq_norm64(x, dim), cv, x.dtype, dim)
     return _finish(lam, x.dtype, dim, keepdim)
 
 
@@ -866,7 +866,7 @@ def transp0(y: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> 
     check_vectors(dim, y=y, v=v)
     cv = as_curvature(c, y, v, dim=dim)
     dtype = result_dtype(y, v)
-    return v.to(dtype) * gap(sq_norm64(y, dim), cv, dtype).to(dtype)
+    return v.to(dtype) * input_gap(y, sq_norm64(y, dim), cv, dtype, dim).to(dtype)
 
 
 def inner(
@@ -879,7 +879,7 @@ def inner(
     check_vectors(dim, x=x, u=u, v=v)
     cv = as_curvature(c, x, u, v, dim=dim)
     dtype = result_dtype(x, u, v)
-    lam = 2.0 / gap(sq_norm64(x, dim), cv, dtype)
+    lam = 2.0 / input_gap(x, sq_norm64(x, dim), cv, dtype, dim)
     uv = sq_norm64(u, dim) if v is u else dot64(u.to(dtype), v.to(dtype), dim)
     return _finish(lam.square() * uv, dtype, dim, keepdim)
 
@@ -890,7 +890,7 @@ def norm(x: Tensor, u: Tensor, *, c: float | Tensor = 1.0, dim: int = -1, keepdi
     check_vectors(dim, x=x, u=u)
     cv = as_curvature(c, x, u, dim=dim)
     dtype = result_dtype(x, u)
-    lam = 2.0 / gap(sq_norm64(x, dim), cv, dtype)
+    lam = 2.0 / input_gap(x, sq_norm64(x, dim), cv, dtype, dim)
     return _finish(lam * norm64(u, dim), dtype, dim, keepdim)
 
 

@@ -1,9 +1,10 @@
 """Non-finite inputs propagate, row by row: a row of an input that holds NaN or +-Inf gives a result row that is not
 all finite, and every other row is exactly what it is without that row; no op raises for a non-finite value.
 
-Four ops break the rule for an infinite coordinate (never for NaN): they treat the row as a point far outside the
-ball, whose gap to the boundary is floored (docs/numerics.md), and return a finite number. They are strict xfails
-below, so the day they propagate the test says so."""
+The ops whose result is a per-row function of the gap ``1 - c|x|^2`` alone (``conformal_factor``, ``inner``,
+``norm``, ``transp0``) used to floor the ``-inf`` gap of a row with an infinite coordinate like that of a finite
+point far outside the ball and return a finite number; they propagate it as NaN
+(``hypgeo._boundary.input_gap``), while finite points far outside keep finite results (tested below)."""
 
 import math
 
@@ -53,10 +54,6 @@ OPS = {
 }
 
 
-#: the ops that return a finite value for a row with an infinite coordinate (the floored gap of a far point)
-INF_TO_FINITE = ("conformal_factor", "inner", "norm", "transp0")
-
-
 def _check(name, seed, row, col, bad):
     op = OPS[name]
     x, y, v = _points(seed)
@@ -77,12 +74,40 @@ def test_a_nan_row_stays_nan_and_alone(name, seed, row, col):
     _check(name, seed, row, col, math.nan)
 
 
-@pytest.mark.parametrize("name", [
-    n if n not in INF_TO_FINITE else pytest.param(n, marks=pytest.mark.xfail(
-        strict=True, reason="an infinite coordinate is taken as a far point outside the ball: finite result"))
-    for n in sorted(OPS)])
+@pytest.mark.parametrize("name", sorted(OPS))
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**16), row=st.integers(0, ROWS - 1), col=st.integers(0, D - 1),
        bad=st.sampled_from([math.inf, -math.inf]))
 def test_an_infinite_row_stays_non_finite_and_alone(name, seed, row, col, bad):
     _check(name, seed, row, col, bad)
+
+
+GAP_OPS = {
+    "conformal_factor": lambda x, v: P.conformal_factor(x, c=C),
+    "inner": lambda x, v: P.inner(x, v, c=C),
+    "inner (two vectors)": lambda x, v: P.inner(x, v, v.flip(-1), c=C),
+    "norm": lambda x, v: P.norm(x, v, c=C),
+    "transp0": lambda x, v: P.transp0(x, v, c=C),
+}
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32, torch.float64], ids=str)
+@pytest.mark.parametrize("name", sorted(GAP_OPS))
+def test_gap_ops_keep_finite_far_points_finite_and_propagate_infinities(name, dtype):
+    """The four ops that read only the gap: a finite point anywhere outside the ball (up to the dtype's largest
+    float, whose float64 squared norm overflows in float64) gives a finite result; a row with an infinite
+    coordinate gives NaN, and the other rows are bit-identical to the result without it."""
+    big = torch.finfo(dtype).max
+    x = torch.tensor([[0.1, -0.2, 0.3], [big, big, -big], [3.0, 0.0, 0.0], [0.0, 0.5, 0.0]], dtype=dtype)
+    v = torch.tensor([[0.3, 0.1, -0.2]], dtype=dtype).expand(4, 3)
+    clean = GAP_OPS[name](x, v)
+    if dtype == torch.float16 and name.startswith("inner"):  # lambda^2 = 1.7e7 of a far point exceeds float16
+        assert torch.isfinite(clean[[0, 3]]).all()  # (the points outside: honestly inf)
+    else:
+        assert torch.isfinite(clean).all(), clean
+    for bad in (math.inf, -math.inf):
+        xb = x.clone()
+        xb[3, 1] = bad
+        out = GAP_OPS[name](xb, v)
+        assert not torch.isfinite(out[3]).all()
+        assert torch.equal(out[:3], clean[:3])
