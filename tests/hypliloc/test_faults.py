@@ -408,7 +408,7 @@ def test_concurrent_writers_are_refused_then_a_killed_run_resumes(server, refere
 def test_a_killed_runs_temporaries_are_gone_when_the_run_completes(server, reference, tmp_path, on):
     """A kill after a temporary is written, before its rename: the run that completes the directory leaves no
     temporary behind (the run.json staging directory and the curve's are replaced by the next run's, those of
-    runlock.replace_whole are removed when the next run takes over the killed run's lock)."""
+    hypliloc.atomic are removed when the next run takes over the killed run's lock)."""
     out = tmp_path / "run"
     rc, err = server.run(out, on=on)
     assert rc == -signal.SIGKILL, err

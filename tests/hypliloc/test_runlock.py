@@ -146,7 +146,7 @@ def test_a_stale_lock_is_named_and_taken_over(tmp_path, capsys):
 def test_taking_over_a_lock_removes_the_temporaries_its_holder_left(tmp_path, capsys):
     out = tmp_path / "run"
     out.mkdir()
-    left = [out / ".last.pt.k3j_x9ab.tmp", out / ".steps.csv.tmp"]  # runlock.replace_whole's, scalars'
+    left = [out / ".last.pt.k3j_x9ab.tmp", out / ".steps.csv.tmp"]  # hypliloc.atomic's temporaries (random and fixed names)
     for path in left:
         path.write_bytes(b"half a file")
     (out / "last.pt").write_bytes(b"whole")

@@ -289,7 +289,7 @@ def test_a_scalar_csv_rewrite_that_fails_leaves_the_file_as_it_was(tmp_path, mon
     def full(src, dst):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), src)
 
-    monkeypatch.setattr(scalars.os, "replace", full)
+    monkeypatch.setattr(os, "replace", full)
     with pytest.raises(OSError, match="No space left on device") as got:
         log.epoch(wider)
     assert got.value.filename == str(tmp_path / "epochs.csv")  # the file, not its temporary
