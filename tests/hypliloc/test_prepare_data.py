@@ -68,7 +68,7 @@ def test_the_tiny_city_trains_with_the_tiny_preset_as_is(city, tmp_path, capfd):
 
 def test_preprocess_then_train_with_no_preset(city, tmp_path):
     # the two commands as a user types them, with nothing but the paths: both take the default preset, tiny, so the
-    # cache fits the model and the whole default run (8 epochs) trains
+    # cache fits the model and the whole default run (10 epochs) trains
     def hypliloc(*argv):
         proc = subprocess.run([sys.executable, "-m", "hypliloc", *argv], capture_output=True, text=True,
                               cwd=tmp_path, timeout=300)

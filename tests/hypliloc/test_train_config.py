@@ -33,7 +33,7 @@ def test_the_field_defaults_are_the_tiny_preset():
     assert TrainConfig() == PRESETS["tiny"] == PRESETS[DEFAULT_PRESET]
     tiny = TrainConfig()
     assert (tiny.model, tiny.preprocess, tiny.epochs, tiny.batch_size, tiny.lr, tiny.weight_decay) == (
-        "tiny", {"sampling": "random"}, 8, 32, 1e-3, 0.0)
+        "tiny", {"sampling": "random"}, 10, 32, 1e-3, 0.0)
     assert (tiny.schedule, tiny.sq_init, tiny.threads, tiny.processes, tiny.num_workers, tiny.eval_every) == (
         "cosine", 2.0, 1, 2, 0, 2)
     # the paper preset is written out: every field it does not name is the tiny recipe's, equal in both

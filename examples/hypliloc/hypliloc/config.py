@@ -22,15 +22,15 @@ Presets:
   stayed at the constant pose's in 5 epochs on the simulated city (99 % of its error) and lr 1e-4 alone left it at
   87 % after 3; with both changes it ended 2 epochs at 34 % (records in docs/runs/paper-recipe*, docs/results.md,
   "The paper preset with its own training recipe").
-* ``tiny`` (``TrainConfig()``): the ``tiny`` model on the simulated city, for ``make demo``: 8 epochs (validated
+* ``tiny`` (``TrainConfig()``): the ``tiny`` model on the simulated city, for ``make demo``: 10 epochs (validated
   every 2), global batch 32 over two local processes of one intra-op thread each (``processes=2``,
   :mod:`hypliloc.launch`; data loaded in the training processes), Adam lr 1e-3 without weight decay, cosine
   schedule, bfloat16 autocast where the machine computes it natively and float32 elsewhere (``amp="auto"``,
   :mod:`hypliloc.precision`), the loss's initial weights ``sx_init = 0`` and ``sq_init = 2`` (rotation weight e^-2
   at the start); the cache's 1024 points sampled uniformly at random, the model's centroids chosen by farthest
-  point sampling (the ``tiny`` model). Eight epochs fit the demo's 15 minutes on a 2-core AVX2-only CPU in
-  float32: at the step measured there (docs/runs/train-speed/amd-epyc-avx2.md: 0.230 s for 16 samples in one
-  process) two processes take about 7 minutes for them, an estimate from that step time. How the recipe was chosen (runs on the default city, 16 training
+  point sampling (the ``tiny`` model). Ten epochs are the fewest that met the demo's targets (test median <= 10 m,
+  mean <= 20 m, rotation median <= 4 deg) in the probes of docs/runs/demo-probes (``fps-e10`` against 8-epoch
+  probes); the demo records in docs/runs/demo/ give the time they take. How the recipe was chosen (runs on the default city, 16 training
   runs at 0.5 s, 7569 scans: two processes against one, batch 32 against 16, ``sq_init`` 2 against 0 and 1, the
   probes that did not help) is in docs/changelog.md (2026-12-15); the probes of the current recipe are in
   docs/runs/demo-probes/ and docs/hypliloc.md ("The demo").
@@ -67,7 +67,7 @@ class TrainConfig:
     model_overrides: dict = field(default_factory=dict)
     #: overrides of the data team's ``PreprocessConfig`` fields (point count / image size come from the model)
     preprocess: dict = field(default_factory=_tiny_preprocess)
-    epochs: int = 8
+    epochs: int = 10
     batch_size: int = 32
     lr: float = 1e-3
     weight_decay: float = 0.0
