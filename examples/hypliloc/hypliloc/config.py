@@ -1,5 +1,8 @@
 """Training configuration: one frozen dataclass, named presets, and the CLI flags generated from its fields.
 
+The training run's knobs live here; the network's are :mod:`hypliloc.model.config` (``ModelConfig``), and
+:mod:`hypliloc.configfile` reads ``--config`` files into either.
+
 ``TrainConfig`` holds every training knob (optimisation, schedule, data loading, mixed precision, validation
 cadence) plus the model preset / overrides and the preprocessing overrides, so a run is fully described by its
 ``config.json``. ``--preset NAME`` picks a preset; every field is also a flag (``--batch-size 8``) that overrides it.

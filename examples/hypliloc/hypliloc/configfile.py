@@ -1,5 +1,8 @@
 """``--config FILE``: command-line defaults from a TOML file, checked against the command's flags.
 
+It reads files; what the fields mean is in :mod:`hypliloc.config` and :mod:`hypliloc.model.config`, and the
+resolved ``config.toml`` a run writes comes from :mod:`hypliloc.tomlwriter`.
+
 TOML, read with the standard library's ``tomllib`` (``tomli``, its backport, on Python 3.10): no third-party parser
 is needed to read it, and unlike YAML it has one way to write each value (no implicit typing of ``no`` / ``1e-3`` /
 ``08``). The file holds one table per subcommand, keyed by the flag names with ``-`` or ``_``::

@@ -1,5 +1,7 @@
 """The model configuration: one frozen dataclass, the named presets, and the paper's ablation rows.
 
+The network's knobs live here; the training run's are :mod:`hypliloc.config` (``TrainConfig``).
+
 Every architecture knob of :class:`HypLiLoc` is a field of :class:`ModelConfig`. Where the paper
 (Wang et al., CVPR 2023, Sec. 3-4) states a choice, the ``paper`` preset follows it; where it is silent, the
 preset takes the published code's choice, and the other choice is a field. Lengths are in the units of the

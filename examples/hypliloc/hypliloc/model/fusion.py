@@ -1,5 +1,7 @@
 """The feature fusion block of HypLiLoc (Sec. 3.4): merge, space-specific and modal-specific interaction.
 
+The model's block, built on the general two-space layer :class:`hypgeo.nn.DualSpaceAttention` (``hypgeo/nn/fusion.py``).
+
 Feature merging (eq. merge): every modality's nodes, l2-normalised, and one mean-pooled node per modality
 (pooled, then l2-normalised, as the published code) form one complete graph:
 
