@@ -21,9 +21,15 @@ Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
   :mod:`hypgeo._norms` and :mod:`hypgeo._limits`.
 * Boundary policy: every op that returns a point returns it inside the default boundary
   ``sqrt(c)|x| <= 1 - eps(dtype)`` (:func:`hypgeo._limits.max_norm`). Inputs are expected inside the closed
-  ball; points on or outside the sphere give finite (not NaN/Inf) but meaningless results, as if they sat just
-  beyond the last float below the sphere. :func:`project` maps any point into the ball, and can also enforce a
-  smaller maximum hyperbolic radius.
+  ball; finite points on or outside the sphere give finite (not NaN/Inf) but meaningless results, as if they sat
+  just beyond the last float below the sphere. :func:`project` maps any point into the ball, and can also enforce a
+  smaller maximum hyperbolic radius. A row with a NaN or infinite coordinate gives a result row that is not all
+  finite, and leaves the other rows as they are.
+* Gradients: a result the op saturates (the exact result beyond the boundary, moved onto it) has the gradient of
+  that radial projection; :func:`expmap` drops the upstream component along the result explicitly
+  (:func:`_saturated_tangential`), the other ops differentiate their capped formula, which is the same in exact
+  arithmetic (docs/numerics.md). Rows of subnormal coordinates get the gradient of the formula
+  (:func:`hypgeo._norms.norm_grad`).
 """
 
 from __future__ import annotations
