@@ -156,12 +156,7 @@ class ShiftedRowOp:
             norms of ``x``, ``v`` and ``s``.
         params: names of the op's parameters, the keywords :func:`shifted_rowwise` takes and ``shift``,
             ``factors`` receive.
-        finish: the finishing rule, as in :class:`RowOp` (``n`` holding the norms of ``x``, ``v``, ``s``). In
-            the fast form it may set ``n["recomputed"]``, a per-row boolean ``(..., 1)``: the rows whose values
-            it recomputed by another method; their first-order gradient is then that of ``precise``.
-        precise: ``precise(x, v, *values, dim) -> out`` in plain differentiable ops, or None: the evaluation
-            whose gradient the rows a finishing rule recomputed take (gathered rows, or the whole op when the
-            inputs broadcast against each other or a tensor param needs a gradient).
+        finish: the finishing rule, as in :class:`RowOp` (``n`` holding the norms of ``x``, ``v``, ``s``).
     """
 
     name: str
@@ -169,7 +164,6 @@ class ShiftedRowOp:
     factors: Callable
     params: tuple[str, ...]
     finish: Callable | None = None
-    precise: Callable | None = None
     inputs: tuple[str, ...] = dataclasses.field(init=False, default=("x", "v"))
     finish_params: tuple[str, ...] = dataclasses.field(init=False)
 
@@ -187,19 +181,13 @@ class ShiftedRowOp:
         out = self.factors({"x": nx, "v": nv, "s": ns}, **dict(zip(self.params, values)))
         return [out["s"], out["x"]]
 
-    def finished(
-        self, out: Tensor, bigs: tuple, norms: list | None, values: tuple, dim: int, info: dict | None = None
-    ) -> Tensor:
-        """``finish`` on the fresh result (``out`` unchanged without one); ``norms``: ``[|x|, |v|, |s|]``;
-        ``info`` receives the rule's ``n["recomputed"]`` (see ``finish``)."""
+    def finished(self, out: Tensor, bigs: tuple, norms: list | None, values: tuple, dim: int) -> Tensor:
+        """``finish`` on the fresh result (``out`` unchanged without one); ``norms``: ``[|x|, |v|, |s|]``."""
         if self.finish is None:
             return out
         p = dict(zip(self.params, values))
         n = None if norms is None else dict(zip(("x", "v", "s"), norms))
-        res = self.finish(out, dict(zip(self.inputs, bigs)), n, dim, **{k: p[k] for k in self.finish_params})
-        if info is not None and n is not None and n.get("recomputed") is not None:
-            info["recomputed"] = n["recomputed"]
-        return res
+        return self.finish(out, dict(zip(self.inputs, bigs)), n, dim, **{k: p[k] for k in self.finish_params})
 
 
 def _split(op: RowOp | ShiftedRowOp, named: dict) -> tuple[tuple, tuple]:
@@ -380,9 +368,9 @@ def _intra_op_threads() -> int:
     return torch.get_num_threads()
 
 
-def _finish_block(op, out: Tensor, bigs: tuple, norms: list, values: tuple, dim: int, info: dict | None = None) -> None:
+def _finish_block(op, out: Tensor, bigs: tuple, norms: list, values: tuple, dim: int) -> None:
     """Run the finishing rule of ``op`` on a row block ``out`` of the result, keeping its values in ``out``."""
-    res = op.finished(out, bigs, norms, values, dim) if info is None else op.finished(out, bigs, norms, values, dim, info)
+    res = op.finished(out, bigs, norms, values, dim)
     if res is not out:
         out.copy_(res)
 
@@ -671,25 +659,15 @@ class _ShiftedRowWise(torch.autograd.Function):
         _save_params(ctx, values)
         ctx.dim, ctx.shapes = dim, (x.shape, v.shape)
         ctx.blocks = _row_blocks((x, v), values, dim)
-        info: dict = {}
         if ctx.blocks is None:
-            out, s, ctx.graph = _shifted_forward(op, x, v, values, dim, record, info=info)
-            ctx.recomputed = info.get("recomputed")
+            out, s, ctx.graph = _shifted_forward(op, x, v, values, dim, record)
         else:
             d = x.shape[-1]
             out, s = torch.empty_like(x), torch.empty_like(x)
             x2, v2, out2, s2 = (t.view(-1, d) for t in (x, v, out, s))
-            ctx.graph, masks = [], []
-            for sl in ctx.blocks:
-                info = {}
-                ctx.graph.append(_shifted_forward(op, x2[sl], v2[sl], values, -1, record, out2[sl], s2[sl], info)[2])
-                masks.append(info.get("recomputed"))
-            ctx.recomputed = None
-            if any(m_ is not None for m_ in masks):
-                ctx.recomputed = torch.cat(
-                    [torch.zeros(sl.stop - sl.start, 1, dtype=torch.bool, device=x.device) if m_ is None else m_.reshape(-1, 1)
-                     for sl, m_ in zip(ctx.blocks, masks)]
-                ).reshape(x.shape[:-1] + (1,))
+            ctx.graph = [
+                _shifted_forward(op, x2[sl], v2[sl], values, -1, record, out2[sl], s2[sl])[2] for sl in ctx.blocks
+            ]
         if record:
             ctx.save_for_backward(x, v, s, *(p for p in values if isinstance(p, Tensor)))
         return out
@@ -706,8 +684,6 @@ class _ShiftedRowWise(torch.autograd.Function):
                 lambda x_, v_, *p: _shifted_reference(op, x_, v_, p, dim, finish=False), (x, v, *values), needs, g
             )
             return (*static, *grads)
-        if ctx.recomputed is not None and ctx.op.precise is not None and bool(ctx.recomputed.any()):
-            return (*static, *_precise_rows_backward(ctx, g, x, v, tparams, needs))
         if ctx.blocks is None:
             wide = _widened(x.dtype)
             if wide is not None:  # 16-bit inputs: the big sums of the backward in float32, cast back once
@@ -725,41 +701,7 @@ class _ShiftedRowWise(torch.autograd.Function):
         return (*static, *_block_grads(ctx, g, (x, v), block))
 
 
-def _precise_rows_backward(ctx, g: Tensor, x: Tensor, v: Tensor, tparams, needs) -> list:
-    """First-order gradients of :class:`_ShiftedRowWise` when its finishing rule recomputed some rows
-    (``ctx.recomputed``): the fast gradients for the other rows, the vector-Jacobian product of ``op.precise`` for
-    those rows (gathered). Where the inputs broadcast against each other or a tensor param needs a gradient, the
-    whole op's gradient is ``op.precise``'s."""
-    op, dim = ctx.op, ctx.dim
-    values = _saved_params(ctx, tparams)
-    tparam_needs = [nd for nd, t in zip(needs[2:], ctx.param_is_tensor) if t]
-    if x.shape != v.shape or any(tparam_needs) or x.dim() == 0:
-        return reference_vjp(lambda x_, v_, *p: op.precise(x_, v_, *p, dim=dim), (x, v, *values), needs, g)
-    ctx.recomputed, rec = None, ctx.recomputed
-    grads = list(_ShiftedRowWise.backward(ctx, g)[_STATIC:])
-    ctx.recomputed = rec
-    rows = torch.broadcast_to(rec, x.shape[: dim % x.dim()] + (1,) + x.shape[dim % x.dim() + 1 :]).movedim(dim, -1)[..., 0]
-    xl, vl, gl = (t.movedim(dim, -1)[rows] for t in (x, v, torch.broadcast_to(g, x.shape)))
-    values_rows = tuple(
-        p.expand(rec.shape).movedim(dim, -1)[..., 0][rows].unsqueeze(-1) if isinstance(p, Tensor) and p.dim() else p
-        for p in values
-    )
-    with torch.enable_grad():
-        xr, vr = xl.detach().requires_grad_(needs[0]), vl.detach().requires_grad_(needs[1])
-        out = op.precise(xr, vr, *values_rows, dim=-1)
-        wrt = [t for t, nd in ((xr, needs[0]), (vr, needs[1])) if nd]
-        rg = iter(torch.autograd.grad(out, wrt, gl, allow_unused=True))
-    for k in range(2):
-        if needs[k]:
-            r = next(rg)
-            grads[k] = grads[k].clone()
-            grads[k].movedim(dim, -1)[rows] = torch.zeros_like(xl) if r is None else r.to(grads[k].dtype)
-    return grads
-
-
-def _shifted_forward(
-    op, x, v, values, dim, record: bool, out: Tensor | None = None, s: Tensor | None = None, info: dict | None = None
-):
+def _shifted_forward(op, x, v, values, dim, record: bool, out: Tensor | None = None, s: Tensor | None = None):
     """The forward of :class:`_ShiftedRowWise` on whole tensors, or on one row block with the result and ``s``
     written into ``out`` and ``s`` (:func:`_row_blocks`). Returns the result, ``s`` and the per-row graph for the
     backward (None unless ``record``)."""
@@ -782,9 +724,9 @@ def _shifted_forward(
     res = _lincomb([s, x], [t.detach().to(dtype) for t in vals], out)
     if op.finish is not None:
         if out is None:
-            res = op.finished(res, (x, v), [nx, nv, ns], values, dim, info)
+            res = op.finished(res, (x, v), [nx, nv, ns], values, dim)
         else:
-            _finish_block(op, out, (x, v), [nx, nv, ns], values, dim, info)
+            _finish_block(op, out, (x, v), [nx, nv, ns], values, dim)
     return res, s, graph
 
 

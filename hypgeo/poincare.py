@@ -25,11 +25,7 @@ Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
   just beyond the last float below the sphere. :func:`project` maps any point into the ball, and can also enforce a
   smaller maximum hyperbolic radius. A row with a NaN or infinite coordinate gives a result row that is not all
   finite, and leaves the other rows as they are.
-* Gradients: a result the op saturates (the exact result beyond the boundary, moved onto it) has the gradient of
-  that radial projection; :func:`expmap` drops the upstream component along the result explicitly
-  (:func:`_saturated_tangential`), the other ops differentiate their capped formula, which is the same in exact
-  arithmetic (docs/numerics.md). Rows of subnormal coordinates get the gradient of the formula
-  (:func:`hypgeo._norms.norm_grad`).
+* Gradients: rows of subnormal coordinates get the gradient of the formula (:func:`hypgeo._norms.norm_grad`).
 """
 
 from __future__ import annotations
@@ -48,7 +44,7 @@ from hypgeo._norms import dot64, norm64, plain_norm64, sq_norm64
 from hypgeo._numerics import Float64Curvature, as_curvature, check_vectors, result_dtype, same_size
 from hypgeo._ratios import asinh_ratio, capped_ratio, tanh_ratio
 from hypgeo._tracing import plain_autograd
-from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise, shifted_rowwise_reference
+from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise
 
 __all__ = [
     "mobius_add",
@@ -545,48 +541,14 @@ def _finish_expmap(out: Tensor, xs: dict, n: dict | None, dim: int, *, c, dtype)
     r"""Finishing rule of :func:`expmap`: ill-conditioned rows recomputed (:func:`_expmap_fixup`),
     :math:`\exp_x(0) = x` bit for bit, then :func:`hypgeo._boundary.clamp_inside_`."""
     if n is not None and not out.is_meta:
-        n["recomputed"] = _expmap_fixup(out, xs["x"], xs["v"], n["x"], n["v"], n["s"], c, dtype, dim)
+        _expmap_fixup(out, xs["x"], xs["v"], n["x"], n["v"], n["s"], c, dtype, dim)
         _copy_rows_(out, xs["x"], n["v"] == 0, dim)
     return clamp_inside_(out, *_bound_of(c, dtype), dim)
 
 
-def _expmap_traced(x: Tensor, v: Tensor, c: float | Tensor, dtype: torch.dtype, *, dim: int) -> Tensor:
-    r""":func:`expmap` in plain differentiable ops, as traced and transformed programs run it, and the form whose
-    gradient the rows :func:`_expmap_fixup` recomputes take in eager code: inputs below float64 evaluated in
-    float64 (the reference form of the formula), the rows that reach the boundary of ``dtype`` given the gradient
-    of the radial projection onto it (:func:`_saturated_tangential`), rounded to ``dtype`` and moved inside
-    (a constant for autograd)."""
-    cv = Float64Curvature.of(c)
-    out = shifted_rowwise_reference(_EXPMAP, dim, x=x.to(_F64), v=v.to(_F64), c=c, dtype=_F64)
-    out = _saturated_tangential(out, cv, dtype, dim)
-    return clamp_inside_(out.to(dtype), *_bound(cv, dtype), dim)
-
-
-def _saturated_tangential(y: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
-    r"""``y`` (float64 points) with the same values, and on the rows that lie on the boundary of ``dtype`` or
-    beyond it (``sqrt(c)|y| >= 1 - eps(dtype) - 4 eps_64``: a result the op saturates) the gradient of the radial
-    projection onto the sphere through ``y``: the upstream gradient ``g`` passes as :math:`(I - u u^T) g`,
-    :math:`u = y/|y|`, so the component along the result contributes nothing. (The derivative of the capped formula
-    is that projection in exact arithmetic; evaluated, its radial part is the difference of terms of size
-    :math:`\lambda_x^2`, rounding noise of order 1e-2 for a float32 point at the boundary.)"""
-    sc, m = _bound(cv, dtype)
-    yd = y.detach()
-    ny = plain_norm64(yd, dim)
-    sat = sc * ny >= m - 4.0 * boundary_margin(_F64)
-    u = yd / torch.where(ny > 0, ny, 1.0)
-    d = y - yd  # exactly 0; carries the gradient
-    proj = d - torch.sum(d * u, dim=dim, keepdim=True) * u
-    return torch.where(sat, yd + proj, y)
-
-
 #: ``exp_x(v) = a_0 s + a_1 x`` with ``s = x + phi v``: the Mobius sum ``x (+) w`` with ``w = phi v``.
 _EXPMAP = ShiftedRowOp(
-    name="expmap",
-    shift=_rf_expmap_shift,
-    factors=_rf_expmap,
-    params=("c", "dtype"),
-    finish=_finish_expmap,
-    precise=_expmap_traced,
+    name="expmap", shift=_rf_expmap_shift, factors=_rf_expmap, params=("c", "dtype"), finish=_finish_expmap
 )
 
 
@@ -606,10 +568,11 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     check_vectors(dim, x=x, v=v)
     cv = as_curvature(c, x, v, dim=dim)
     dtype = result_dtype(x, v)
-    if plain_autograd(x, v, cv.c):
+    if dtype != _F64 and plain_autograd(x, v, cv.c):
         # traced / transformed programs skip the eager recomputation of ill-conditioned rows (_expmap_fixup, which
         # reads values); evaluating the whole step in float64 and rounding once keeps the full travel instead
-        return _expmap_traced(x.to(dtype), v.to(dtype), cv.c, dtype, dim=dim)
+        out = shifted_rowwise(_EXPMAP, dim, x=x.to(_F64), v=v.to(_F64), c=cv.c, dtype=_F64)
+        return _inside(out.to(dtype), cv, dim)
     return shifted_rowwise(_EXPMAP, dim, x=x, v=v, c=cv.c, dtype=dtype)
 
 
@@ -620,7 +583,7 @@ _EXPMAP_AMPLIFICATION = 2.0
 
 def _expmap_fixup(
     out: Tensor, x: Tensor, v: Tensor, nx: Tensor, nv: Tensor, ns: Tensor, c: float | Tensor, dtype, dim: int
-) -> Tensor | None:
+) -> None:
     r"""Recompute in place, in float64 and by halving the step where needed (:func:`_expmap_split`), the rows of
     ``out = exp_x(v)`` that the one-shot formula in the input dtype cannot resolve.
 
@@ -630,10 +593,8 @@ def _expmap_fixup(
     :math:`A = g_x \sqrt c(|x| + |w|)/(g_x g_w + c|s|^2)`, which is large exactly for long steps from near the
     boundary that pass close to ``-x`` (``w ~ -x``): there the float32 result drifted up to 10 units short or
     outside the ball. Rows with ``A > 2`` are recomputed by :func:`_expmap_split` (float64, whose rounding is
-    2^29 times finer than float32's; for float64 inputs the splitting does the work). Returns the rows recomputed
-    or saturated (the exact endpoint beyond the boundary), None where there are none: their first-order gradient
-    is that of :func:`_expmap_traced` (the float64 formula, the radial projection's gradient where saturated),
-    the one traced and transformed programs compute.
+    2^29 times finer than float32's; for float64 inputs the splitting does the work). The backward stays that of
+    the fast formula for these rows (their gradients are as ill-conditioned as the fast path's values were).
     """
     cv = Float64Curvature.of(c.detach() if isinstance(c, Tensor) else c)
     gx = gap(nx.square(), cv, dtype)
@@ -641,12 +602,8 @@ def _expmap_fixup(
     gw = torch.clamp_min(_sech2(t), gap_floor(dtype))
     amp = gx * (cv.sqrt_c * nx + torch.tanh(t)) / (gx * gw + cv.c * ns.square())
     hard = amp > _EXPMAP_AMPLIFICATION  # (..., 1), broadcast like the rows of out
-    # saturated: the exact endpoint's gap g_x g_w / (g_x g_w + c|s|^2) below the boundary's (their gradient is
-    # that of the radial projection, which the float64 form gives: _saturated_tangential)
-    sat = gx * gw < min_gap(dtype) * (gx * gw + cv.c * ns.square())
-    any_hard, any_sat = torch.stack([hard.any(), sat.any()]).tolist()
-    if not any_hard:
-        return sat if any_sat else None
+    if not bool(hard.any()):
+        return
     out_l, x_l, v_l = (torch.broadcast_to(t_, out.shape).movedim(dim, -1) for t_ in (out, x, v))
     row_shape = out.shape[: dim % out.dim()] + (1,) + out.shape[dim % out.dim() + 1 :]
     rows = torch.broadcast_to(hard, row_shape).movedim(dim, -1)[..., 0]
@@ -654,7 +611,6 @@ def _expmap_fixup(
     c_all = torch.as_tensor(cv.c, dtype=_F64, device=out.device)
     c_rows = torch.broadcast_to(c_all, row_shape).movedim(dim, -1)[..., 0][rows].unsqueeze(-1)
     out_l[rows] = _expmap_precise(x64, v64, Float64Curvature.of(c_rows), dtype).to(out.dtype)
-    return hard | sat
 
 
 def _expmap_precise(x: Tensor, v: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor:
