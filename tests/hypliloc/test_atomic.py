@@ -103,6 +103,28 @@ def test_the_file_is_synced_before_its_rename_and_the_directory_after(tmp_path, 
     assert events == ["fsync file", "replace a.bin", "fsync dir", "fsync file", "replace b.txt", "fsync dir"]
 
 
+def test_a_file_of_a_set_is_renamed_without_fsync_and_the_cache_syncs_before_its_manifest(tmp_path, monkeypatch):
+    """``durable=False`` replaces the file whole with no fsync; preprocessing writes its scans so and calls
+    ``sync_all`` once, before the stats and the manifest that declare them."""
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd)))
+    monkeypatch.setattr(os, "replace", lambda a, b: (events.append(f"replace {Path(b).name}"), real_replace(a, b)))
+    (tmp_path / "s.npz").write_bytes(b"old")
+    atomic.write(tmp_path / "s.npz", lambda f: f.write(b"new"), binary=True, durable=False)
+    assert events == ["replace s.npz"] and (tmp_path / "s.npz").read_bytes() == b"new"
+    assert _dotfiles(tmp_path) == []
+
+    import inspect
+
+    from hypliloc.data import preprocess
+
+    source = inspect.getsource(preprocess)
+    assert "durable=False" in inspect.getsource(preprocess._replace_npz)
+    assert source.index("atomic.sync_all()") < source.index('atomic.write_text(cache / "stats.json"')
+    assert source.index("atomic.sync_all()") < source.index('atomic.write_text(cache / "manifest.json"')
+
+
 def test_a_directory_fsync_the_file_system_refuses_is_skipped_other_errors_raise(tmp_path, monkeypatch):
     real_fsync = os.fsync
 
@@ -153,7 +175,7 @@ def renames(monkeypatch):
     """The helper's rename fails (a full disk met at the last step): the paths it was asked to replace."""
     seen: list[Path] = []
 
-    def fail(path, tmp):
+    def fail(path, tmp, durable):
         seen.append(Path(path))
         assert Path(tmp).is_file() and Path(tmp).parent == Path(path).parent  # the temporary, written, beside it
         raise OSError(errno.ENOSPC, "No space left on device")

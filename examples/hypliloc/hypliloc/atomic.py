@@ -9,6 +9,13 @@ the writer, Ctrl-C) removes the temporary, leaves the old file as it was and is 
 the target (its ``filename``), not the temporary. The new file gets the permissions a plain ``open(path, "w")``
 gives (``0o666`` less the umask).
 
+One exception to the fsyncs, for a set of many files that can be made again and that a marker file declares
+complete (a preprocessing cache's scans and its ``manifest.json``): each file of the set is written with
+``durable=False`` (temporary, ``os.replace``, no fsync of the file or the directory: a reader still never sees half
+a file), and :func:`sync_all` (one ``os.sync`` of every file system) runs before the marker is written by the full
+rule, so a marker on disk means the set is on disk. An fsync costs about 7 ms on the machines these notes were
+measured on, which over the 9045 scans of the demo's cache is about a minute of CPU-idle waiting.
+
 Three forms: :func:`write` (a writer given the open temporary file), :func:`write_text`, and :func:`write_named`
 (a writer given the temporary's name, for those that open the file themselves: ``np.savez``, a figure's
 ``savefig``, which picks its format from the name's ending).
@@ -31,7 +38,7 @@ import secrets
 from pathlib import Path
 from typing import IO, Callable
 
-__all__ = ["write", "write_text", "write_named", "temporaries", "sync_directory"]
+__all__ = ["write", "write_text", "write_named", "temporaries", "sync_directory", "sync_all"]
 
 #: errnos of a directory fsync that the file system does not support (the rename stands; nothing more to do)
 _NO_DIRECTORY_SYNC = {errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP}
@@ -52,6 +59,13 @@ def sync_directory(directory: str | os.PathLike) -> None:
         os.close(fd)
 
 
+def sync_all() -> None:
+    """Write every file system's pending data to disk (``os.sync``; where the platform has none, as on Windows,
+    nothing): what a set written with ``durable=False`` needs before its completion marker."""
+    if hasattr(os, "sync"):
+        os.sync()
+
+
 def _create(path: Path, temp: str | None, suffix: str) -> tuple[int, Path]:
     """A new temporary for ``path`` in its directory, opened for writing: ``(fd, its path)``; the name ``temp``
     (replaced when it exists) or ``.NAME.XXXXXXXX.tmp<suffix>`` (created exclusively)."""
@@ -69,9 +83,10 @@ def _create(path: Path, temp: str | None, suffix: str) -> tuple[int, Path]:
     raise FileExistsError(errno.EEXIST, "no free temporary name", str(path))
 
 
-def _replace(path: Path, tmp: Path) -> Path:
+def _replace(path: Path, tmp: Path, durable: bool) -> Path:
     os.replace(tmp, path)
-    sync_directory(path.parent)
+    if durable:
+        sync_directory(path.parent)
     return path
 
 
@@ -86,10 +101,11 @@ def _failed(err: BaseException, path: Path, tmp: Path) -> None:
 
 
 def write(path: str | os.PathLike, writer: Callable[[IO], object], *, binary: bool = False,
-          newline: str | None = None, temp: str | None = None) -> Path:
+          newline: str | None = None, temp: str | None = None, durable: bool = True) -> Path:
     """``path`` replaced whole by what ``writer(f)`` writes to ``f``, the temporary opened for writing (bytes with
     ``binary``, else text with ``newline`` as ``open`` takes it), by the rule above; ``temp``: a fixed temporary
-    name (a dot file) for a directory with one writer. Returns ``path``.
+    name (a dot file) for a directory with one writer; ``durable=False``: no fsync (a file of a set that
+    :func:`sync_all` completes, see above). Returns ``path``.
 
     Raises:
         ValueError: ``temp`` is not a dot-file name.
@@ -101,8 +117,9 @@ def write(path: str | os.PathLike, writer: Callable[[IO], object], *, binary: bo
         with os.fdopen(fd, "wb" if binary else "w", newline=None if binary else newline) as f:
             writer(f)
             f.flush()
-            os.fsync(f.fileno())
-        return _replace(path, tmp)
+            if durable:
+                os.fsync(f.fileno())
+        return _replace(path, tmp, durable)
     except BaseException as err:
         _failed(err, path, tmp)
         raise
@@ -128,7 +145,7 @@ def write_named(path: str | os.PathLike, writer: Callable[[Path], object], *, su
             os.fsync(fd)
         finally:
             os.close(fd)
-        return _replace(path, tmp)
+        return _replace(path, tmp, True)
     except BaseException as err:
         _failed(err, path, tmp)
         raise

@@ -235,8 +235,10 @@ def _process_scan(task) -> tuple[str, str | None, str | None]:
 
 def _replace_npz(path: Path, arrays: dict) -> None:
     """``np.savez(path, **arrays)``, atomically (:func:`hypliloc.atomic.write`): a process reading the cache
-    meanwhile, such as a second training run on it, sees the old file or the new one, never half of one."""
-    atomic.write(path, lambda f: np.savez(f, **arrays), binary=True)
+    meanwhile, such as a second training run on it, sees the old file or the new one, never half of one. Without
+    an fsync of its own (``durable=False``): the manifest, written after :func:`hypliloc.atomic.sync_all`, is what
+    declares the scans on disk."""
+    atomic.write(path, lambda f: np.savez(f, **arrays), binary=True, durable=False)
 
 
 def _raise(kind: str, message: str):
@@ -423,6 +425,7 @@ def preprocess(
     stats = translation_stats(spec, train_poses[:, :3, 3])
     reference = heading_gap_reference(train_poses[:, :3, :3]) if config.rotation_frame == "heading_gap" else None
     stats["rotation_ref"] = [1.0, 0.0, 0.0, 0.0] if reference is None else reference.tolist()
+    atomic.sync_all()  # the scans written above (durable=False) reach the disk before the files that declare them
     atomic.write_text(cache / "stats.json", json.dumps(stats, indent=2))
     counts = _write_splits(cache, parts, splits, indexes, runs, stats)
     manifest = {
