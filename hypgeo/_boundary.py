@@ -17,7 +17,7 @@ from hypgeo._tracing import plain_autograd
 if TYPE_CHECKING:  # an annotation only: hypgeo._numerics imports this module's names
     from hypgeo._numerics import Float64Curvature
 
-__all__ = ["gap", "input_gap", "boundary_scale", "clamp_inside_"]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 
 def gap(sq_norm: Tensor, cv: Float64Curvature, dtype: torch.dtype) -> Tensor:

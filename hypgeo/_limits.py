@@ -5,7 +5,7 @@
   distance from the origin of ``ln(2/eps - 1)/sqrt(c)``: 16.6 in float32, 36.7 in float64.
   In float64 the stored point's own rounding moves its gap by a few ulps, so a point put on the boundary
   measures 35.8-37 from the origin (36.3 at c = 1); float32 points are resolved exactly.
-* Inputs on or outside the sphere never produce NaN or Inf: the gap ``1 - c|x|^2`` is floored at ``eps(dtype)/2``
+* Finite inputs on or outside the sphere never produce NaN or Inf: the gap ``1 - c|x|^2`` is floored at ``eps(dtype)/2``
   (a point just beyond the last float below the sphere), so such points behave like points at distance
   ``ln(8/eps)/sqrt(c)``.
 * Ratios such as ``tanh(t)/t`` and ``asinh(t)/t`` are evaluated with ``|t|`` floored at :data:`TINY`

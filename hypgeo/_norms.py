@@ -16,7 +16,7 @@ from torch import Tensor
 
 from hypgeo._tracing import plain_autograd
 
-__all__ = ["norm64", "sq_norm64", "dot64", "eager_norm64", "plain_norm64", "norm_grad_coef", "norm_grad"]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 
 class _Norm64(torch.autograd.Function):

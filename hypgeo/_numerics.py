@@ -19,7 +19,7 @@ from torch import Tensor
 
 from hypgeo._tracing import plain_autograd
 
-__all__ = ["Float64Curvature", "as_curvature", "check_vectors", "same_size", "result_dtype"]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 
 class Float64Curvature:

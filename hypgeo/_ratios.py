@@ -9,7 +9,7 @@ from torch import Tensor
 
 from hypgeo._limits import TINY
 
-__all__ = ["asinh_ratio", "tanh_ratio", "capped_ratio"]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 
 def asinh_ratio(t: Tensor) -> Tensor:

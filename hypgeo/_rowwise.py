@@ -49,15 +49,7 @@ from hypgeo._norms import eager_norm64, norm_grad, plain_norm64
 from hypgeo._numerics import result_dtype
 from hypgeo._tracing import plain_autograd
 
-__all__ = [
-    "RowOp",
-    "ShiftedRowOp",
-    "reference_vjp",
-    "rowwise",
-    "rowwise_reference",
-    "shifted_rowwise",
-    "shifted_rowwise_reference",
-]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 
 def _keywords(fn: Callable) -> tuple[str, ...]:

@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["PARAMETER", "curvature_of", "isp_of", "isp_parameter", "migrate_log_c", "refuse_another_curvature"]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 #: the name of the raw parameter in a ``state_dict``, as geoopt's
 PARAMETER = "isp_c"

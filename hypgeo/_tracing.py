@@ -13,7 +13,7 @@ import torch
 import torch.autograd.forward_ad as forward_ad
 from torch import Tensor
 
-__all__ = ["plain_autograd"]
+__all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 #: The private torch state :func:`plain_autograd` reads where torch has no public API for the question (dotted
 #: paths): whether a ``torch.func`` transform is active on this thread, and whether this thread traces (a tracing

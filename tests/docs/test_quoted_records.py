@@ -141,17 +141,6 @@ def test_results_md_3d_branch_section_is_its_records():
     assert f"test {ml['t_mean']:.2f} / {ml['t_median']:.2f} m, {100 * ml['t_mean'] / base['t_mean']:.0f} %" in doc
 
 
-def test_hypliloc_md_gives_the_demo_records_heads():
-    """docs/hypliloc.md ("The demo") gives both demo records' 3D and projection heads, in the records' order."""
-    import json
-
-    doc = " ".join((ROOT / "docs" / "hypliloc.md").read_text().split())
-    heads = [json.loads((ROOT / "docs" / "runs" / "demo" / label / "record.json").read_text())["heads"]
-             for label in ("amd-epyc-avx512bf16", "amd-epyc-avx2-forced")]
-    assert (f"their 3D heads are at {heads[0]['3d']['t_mean']:.1f} and {heads[1]['3d']['t_mean']:.1f} m, the "
-            f"projection heads at {heads[0]['sph']['t_mean']:.1f} and {heads[1]['sph']['t_mean']:.1f} m") in doc
-
-
 def test_results_md_gives_the_hyperbolic_branch_wall_times_of_its_study():
     import json
 
@@ -207,3 +196,24 @@ def geometry_claims() -> str:
 def test_the_readme_geometry_figures_are_the_numerics_reports():
     readme = " ".join((ROOT / "README.md").read_text().split())
     assert geometry_claims() in readme, f"README.md should say: {geometry_claims()}"
+
+
+#: the demo's targets (issue 27): test median translation, mean translation (m), median rotation (deg)
+DEMO_TARGETS = {"t_median": 10.0, "t_mean": 20.0, "r_median": 4.0}
+
+
+def test_the_readme_says_which_demo_records_meet_the_targets():
+    """README.md's verdict on the demo's targets is that of every committed demo record's test errors."""
+    import json
+
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    records = sorted((ROOT / "docs" / "runs" / "demo").glob("*/record.json"))
+    assert records
+    met = {p.parent.name: all(json.loads(p.read_text())["test"]["mean"][k] <= v for k, v in DEMO_TARGETS.items())
+           for p in records}
+    targets = "test median <= 10 m, mean <= 20 m, rotation median <= 4 deg"
+    if all(met.values()):
+        assert f"Every demo record meets the demo's targets ({targets})" in readme
+    else:
+        missed = ", ".join(f"`{name}`" for name, ok in met.items() if not ok)
+        assert f"The demo's targets ({targets}) are missed by {missed}" in readme

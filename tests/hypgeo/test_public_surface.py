@@ -26,15 +26,6 @@ NOT_LISTED = {"manifold"}
 #: Private modules whose ``__all__`` still lists names: each is another change's file (issue 29, item 6), whose line
 #: ``__all__: list[str] = []`` is yet to be made. Strict: the test of a module fails once it exports nothing, so
 #: that its entry here is removed.
-EXPORTS_PENDING = {
-    "hypgeo._boundary",
-    "hypgeo._norms",
-    "hypgeo._numerics",
-    "hypgeo._ratios",
-    "hypgeo._rowwise",
-    "hypgeo._softplus_curvature",
-    "hypgeo._tracing",
-}
 
 
 def _is_private(dotted: str) -> bool:
@@ -70,7 +61,6 @@ def test_the_walk_finds_both_kinds_of_module():
     """The lists the tests below run over are the package's: public and private modules, subpackage included."""
     assert {"hypgeo", "hypgeo.poincare", "hypgeo.functional", "hypgeo.nn", "hypgeo.nn.maps"} <= set(PUBLIC)
     assert {"hypgeo._limits", "hypgeo._rowwise"} <= set(PRIVATE)
-    assert EXPORTS_PENDING <= set(PRIVATE), sorted(EXPORTS_PENDING - set(PRIVATE))
 
 
 def test_hypgeo_all_lists_what_a_user_imports_and_every_name_resolves():
@@ -98,15 +88,7 @@ def test_public_module_all_names_exist_and_are_public(module):
             assert not _is_private(obj.__name__), f"{module}.{name} is the private module {obj.__name__}"
 
 
-@pytest.mark.parametrize(
-    "module",
-    [
-        pytest.param(m, marks=pytest.mark.xfail(strict=True, reason="its __all__ is another change's line"))
-        if m in EXPORTS_PENDING
-        else m
-        for m in PRIVATE
-    ],
-)
+@pytest.mark.parametrize("module", PRIVATE)
 def test_private_module_exports_nothing(module):
     mod = importlib.import_module(module)
     assert getattr(mod, "__all__", []) == [], f"{module}.__all__ = {mod.__all__}"
