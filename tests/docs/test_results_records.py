@@ -114,14 +114,16 @@ def test_the_equal_time_bullet_is_the_records():
     assert (f"the paper model is at {pct(e1, base)} of the constant pose's error ({e1:.1f} m, "
             f"{report['paper-e1'][-2]} s of training)") in doc
     demos = demo_records()
-    assert all(d["epoch"] == 8 and len(d["epochs_csv"]) == 8 and "eval_every = 2" in d["config_toml"] for d in demos)
+    epochs = {d["epoch"] for d in demos}
+    assert len(epochs) == 1 and all(len(d["epochs_csv"]) == d["epoch"] and "eval_every = 2" in d["config_toml"]
+                                    for d in demos)
     times = " and ".join(f"{sum(float(r['epoch_time_s']) for r in d['epochs_csv']):.0f}" for d in demos)
     errors = " and ".join(f"{d['test']['mean']['t_mean']:.2f}" for d in demos)
-    shares = {pct(d["test"]["mean"]["t_mean"], d["test"]["baseline"]["t_mean"]) for d in demos}
-    assert len(shares) == 1 and all(f"{d['test']['baseline']['t_mean']:.2f}" == f"{base:.2f}" for d in demos)
-    assert (f"8 tiny epochs at a later commit, on the machines their run.json names, with `eval_every = 2` where "
-            f"this study validates every epoch) train {times} s (the sum of `epoch_time_s` in their epochs.csv) and "
-            f"end at {errors} m, {shares.pop()} of the same constant pose") in doc
+    shares = " and ".join(pct(d["test"]["mean"]["t_mean"], d["test"]["baseline"]["t_mean"]) for d in demos)
+    assert all(f"{d['test']['baseline']['t_mean']:.2f}" == f"{base:.2f}" for d in demos)
+    assert (f"{epochs.pop()} tiny epochs at a later commit, on the machines their run.json names, with `eval_every = 2` "
+            f"where this study validates every epoch) train {times} s (the sum of `epoch_time_s` in their epochs.csv) "
+            f"and end at {errors} m, {shares} of the same constant pose") in doc
     paper_rates = sorted(int(x) for name in ("paper-e1", "paper-e4", "paper-published-e4")
                          for x in report[name][-1].split("-"))
     ratio = summary["paper-e4"]["parameters"] / summary["tiny-e4"]["parameters"]
@@ -404,7 +406,7 @@ def test_the_head_inputs_prose_is_its_records():
 def test_the_3d_branch_machine_is_its_records():
     """"bfloat16 on the 2-core AVX512-BF16 EPYC": every record of the section ran there, in bfloat16."""
     runs = sorted((RUNS / "demo-probes").glob("*/run.json")) + sorted((RUNS / "point-branch").glob("*/run.json"))
-    assert len(runs) == 9
+    assert len(runs) == 14
     for path in runs:
         record = json.loads(path.read_text())
         assert (record["machine"]["cores"], record["machine"]["cpu_model"]) == (2, "AMD EPYC"), path
