@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
-from hypgeo._limits import TINY, boundary_margin, gap_floor, min_gap
+from hypgeo._limits import ONE_PASS_SHRINK, TINY, boundary_margin, gap_floor, min_gap
 from hypgeo._norms import eager_norm64
 from hypgeo._ratios import capped_ratio
 from hypgeo._tracing import plain_autograd
@@ -56,16 +56,6 @@ def boundary_scale(g: Tensor, dtype: torch.dtype) -> Tensor:
     return capped_ratio(inner, 1.0 - g)
 
 
-#: Extra factor of the single pass of :func:`clamp_inside_` (traced and transformed programs), so that one pass
-#: suffices: rounding the factor and then each coordinate of ``y f`` to the dtype can lengthen a row by at most
-#: ``(1 + eps/2)^2 < 1/(1 - 1.5 eps)``, and the float64 norm that found the row beyond ``m`` is itself off by a few
-#: float64 ulps; ``1 - 2 eps - 16 eps_64`` covers both. (``m / n`` alone rounds to 1 for a row a fraction of an ulp
-#: beyond ``m`` and left it there.)
-_ONE_PASS_SHRINK = {
-    dt: 1.0 - 2.0 * float(torch.finfo(dt).eps) - 16.0 * float(torch.finfo(torch.float64).eps)
-    for dt in (torch.float16, torch.bfloat16, torch.float32, torch.float64)
-}
-
 #: Passes of :func:`clamp_inside_` before it gives up (pass ``i > 0`` shrinks the offending rows by at least
 #: ``1 - 2^(i-2) eps``; one to three passes suffice, see its docstring).
 _INSIDE_PASSES = 10
@@ -93,7 +83,7 @@ def clamp_inside_(y: Tensor, sqrt_c: float | Tensor, m: float | Tensor, dim: int
     if plain_autograd(y, sqrt_c, m) or y.is_meta:  # one pass, no data-dependent test
         with torch.no_grad():
             n = sqrt_c * torch.linalg.vector_norm(y.detach(), dim=dim, keepdim=True, dtype=torch.float64)
-            f = torch.where(n > m, (m / torch.clamp_min(n, TINY)) * _ONE_PASS_SHRINK[y.dtype], 1.0).to(y.dtype)
+            f = torch.where(n > m, (m / torch.clamp_min(n, TINY)) * ONE_PASS_SHRINK[y.dtype], 1.0).to(y.dtype)
         return y * f if not y.is_meta else y.mul_(f)
     with torch.no_grad():
         n = sqrt_c * eager_norm64(y.detach(), dim)

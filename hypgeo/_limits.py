@@ -15,6 +15,10 @@
   :data:`NORM64_ROUNDING` for points a distribution is handed.
 * Positive float64 quantities that may underflow to 0 before a division or a logarithm are floored at
   :data:`POSITIVE_FLOOR64`.
+* The float64 norms of :mod:`hypgeo._norms` recompute the rows below :data:`SMALL_NORM64` from a rescaled copy, and
+  the norm's gradient rewrites the float64 rows below :data:`TINY64` (a subnormal norm).
+* A dtype's own limits are read through :func:`machine_eps`, :func:`largest` and :func:`smallest_normal`, and the
+  single pass of the boundary clamp shrinks by :data:`ONE_PASS_SHRINK`.
 
 A private module: it exports nothing (``__all__ = []``), and the modules of hypgeo import its names by name.
 See ``docs/numerics.md``.
@@ -28,6 +32,26 @@ import torch
 from torch import Tensor
 
 __all__: list[str] = []
+
+def machine_eps(dtype: torch.dtype) -> float:
+    """``eps(dtype)``: the spacing of the floats of ``dtype`` above 1 (2**-10 float16, 2**-7 bfloat16, 2**-23
+    float32, 2**-52 float64)."""
+    return float(torch.finfo(dtype).eps)
+
+
+def largest(dtype: torch.dtype) -> float:
+    """The largest finite float of ``dtype`` (65504 float16, 3.4e38 float32, 1.8e308 float64): the cap of a
+    per-row factor cast to ``dtype``, so that the cast never makes an infinity; ``-largest(dtype)`` is the most
+    negative finite float (a masked score)."""
+    return float(torch.finfo(dtype).max)
+
+
+def smallest_normal(dtype: torch.dtype) -> float:
+    """The smallest positive normal float of ``dtype`` (6.1e-5 float16, 1.2e-38 float32 and bfloat16, 2.2e-308
+    float64): a floor for a norm that divides, and the test of a factor that would keep only the few bits of a
+    subnormal number."""
+    return float(torch.finfo(dtype).tiny)
+
 
 #: Floor for the absolute argument of the float64 ratios ``asinh(t)/t`` and ``tanh(t)/t``. Both equal 1 to
 #: float64 precision for ``|t| < 1e-8``, so any floor far below that is exact; 1e-150 keeps its square normal.
@@ -50,7 +74,27 @@ BELOW_ONE64 = 1.0 - 2.0**-53
 #: ``mobius_add``, ``expmap`` of far points, D from 2 to 100, c from 0.1 to 9); a point bounded under another
 #: rounding (another reduction order or device, a curvature rounded otherwise) is accepted up to 4 eps(float64)
 #: = 8.9e-16 above the sphere, and a point measuring ``1 + 8.9e-16`` or more is refused.
-NORM64_ROUNDING = 4 * float(torch.finfo(torch.float64).eps)
+NORM64_ROUNDING = 4 * machine_eps(torch.float64)
+
+#: float64's smallest normal number (2.2e-308): a float64 norm below it is a subnormal of fewer than 52 bits, so
+#: the factor ``g / |x|`` of its gradient is not a faithful float64 number; :func:`hypgeo._norms.norm_grad`
+#: rewrites such rows from their direction.
+TINY64 = smallest_normal(torch.float64)
+
+#: Below this float64 norm the float64 squares of a float64 row are subnormal (or 0), so ``vector_norm`` loses
+#: bits; :func:`hypgeo._norms.eager_norm64` recomputes such rows from a rescaled copy. 2**-510, whose square
+#: 2**-1020 is still normal (float64's smallest normal number is 2**-1022).
+SMALL_NORM64 = 2.0**-510
+
+#: Extra factor of the single pass of :func:`hypgeo._boundary.clamp_inside_` (traced and transformed programs),
+#: by dtype, so that one pass suffices: rounding the factor and then each coordinate of ``y f`` to the dtype can
+#: lengthen a row by at most ``(1 + eps/2)^2 < 1/(1 - 1.5 eps)``, and the float64 norm that found the row beyond
+#: ``m`` is itself off by a few float64 ulps; ``1 - 2 eps - 16 eps_64`` covers both. (``m / n`` alone rounds to 1
+#: for a row a fraction of an ulp beyond ``m`` and leaves it there.)
+ONE_PASS_SHRINK = {
+    dt: 1.0 - 2.0 * machine_eps(dt) - 16.0 * machine_eps(torch.float64)
+    for dt in (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+}
 
 
 def inside_ball(rescaled_norm: Tensor, *, slack: float = 0.0) -> Tensor:
@@ -90,7 +134,7 @@ def boundary_margin(dtype: torch.dtype) -> float:
 
     ``eps(dtype)`` (the float spacing above 1) is two float steps below 1: 2**-23 in float32, 2**-52 in float64.
     """
-    return float(torch.finfo(dtype).eps)
+    return machine_eps(dtype)
 
 
 def min_gap(dtype: torch.dtype) -> float:

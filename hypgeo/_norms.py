@@ -14,6 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from hypgeo._limits import SMALL_NORM64, TINY64, largest
 from hypgeo._tracing import plain_autograd
 
 __all__: list[str] = []  # a private module: its names are imported from here by name, not exported
@@ -50,7 +51,7 @@ def norm_grad_coef(g: Tensor, n: Tensor, dtype: torch.dtype) -> Tensor:
     (where it multiplies ``x = 0``: the subgradient 0, whose own derivative is then 0 too, not NaN), capped at the
     dtype's largest float (the rows where that cap, or a float64 norm below float64's smallest normal number,
     matters are those :func:`norm_grad` rewrites)."""
-    big = torch.finfo(dtype).max
+    big = largest(dtype)
     pos = n > 0
     coef = torch.where(pos, g / torch.where(pos, n, 1.0), 0.0)
     return coef.clamp(-big, big).to(dtype)
@@ -70,12 +71,12 @@ def norm_grad(x: Tensor, g: Tensor, n: Tensor, dim: int) -> tuple[Tensor, Tensor
     finds such a row (a host read on the ``(..., 1)`` factors) is ``x`` copied and those rows rewritten.
     """
     dtype = x.dtype
-    big = torch.finfo(dtype).max
+    big = largest(dtype)
     pos = n > 0
     q = torch.where(pos, g / torch.where(pos, n, 1.0), 0.0)
     tiny_rows = q.abs() > big
     if dtype == torch.float64:
-        tiny_rows = tiny_rows | (pos & (n < _TINY64) & (g != 0))
+        tiny_rows = tiny_rows | (pos & (n < TINY64) & (g != 0))
     coef = q.clamp(-big, big).to(dtype)
     if x.is_meta or not bool(tiny_rows.any()):
         return x, coef
@@ -91,14 +92,6 @@ def norm_grad(x: Tensor, g: Tensor, n: Tensor, dim: int) -> tuple[Tensor, Tensor
     return v, torch.where(tiny_rows, g.clamp(-big, big), q.clamp(-big, big)).to(dtype)
 
 
-#: float64's smallest normal number: a float64 norm below it is a subnormal of fewer than 52 bits.
-_TINY64 = float(torch.finfo(torch.float64).tiny)
-
-#: Below this float64 norm the float64 squares of a float64 row are subnormal (or 0), so ``vector_norm`` loses
-#: bits; :func:`eager_norm64` recomputes such rows from a rescaled copy (2^-510, the square 2^-1020 is normal).
-_SMALL64 = 2.0**-510
-
-
 #: Elements per chunk of the eager float64 norm: each float64 temporary stays in cache, and a chunk is below
 #: ATen's parallel grain size, so no thread synchronisation per chunk (it costs more than it saves under load).
 _CHUNK_ELEMENTS = 1 << 15
@@ -111,7 +104,7 @@ def eager_norm64(x: Tensor, dim: int) -> Tensor:
     upcast into the reduction) and for small tensors: one call."""
     n = _eager_norm64(x, dim)
     if x.dtype == torch.float64 and not x.is_meta:
-        small = n < _SMALL64  # includes 0: a row of subnormal float64 numbers has float64 squares 0
+        small = n < SMALL_NORM64  # includes 0: a row of subnormal float64 numbers has float64 squares 0
         if bool(small.any()):
             n = _small_rows_norm(x, n, small, dim)
     return n
@@ -183,7 +176,7 @@ class _SqNorm64(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g: Tensor):
         (x,) = ctx.saved_tensors
-        big = torch.finfo(x.dtype).max
+        big = largest(x.dtype)
         return x * (2.0 * g).clamp(-big, big).to(x.dtype), None
 
 

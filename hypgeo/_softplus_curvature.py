@@ -44,6 +44,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from hypgeo._limits import machine_eps
+
 __all__: list[str] = []  # a private module: its names are imported from here by name, not exported
 
 #: the name of the raw parameter in a ``state_dict``, as geoopt's
@@ -115,7 +117,7 @@ def refuse_another_curvature(state_dict: dict, prefix: str, c64: Tensor, holder:
         theirs = saved.detach().to(device=ours.device, dtype=torch.float64)
         c_theirs = theirs if name == FIXED else curvature_of(theirs)
         theirs = isp_of(theirs) if name == FIXED else theirs
-        eps = max(torch.finfo(saved.dtype).eps, torch.finfo(torch.float32).eps)
+        eps = max(machine_eps(saved.dtype), machine_eps(torch.float32))
         tol = SAME_WITHIN_EPS * eps * ours.abs().clamp_min(1.0)
         differ = ~((theirs - ours).abs() <= tol)
         if bool(differ.any()):
@@ -133,4 +135,4 @@ def _to_saved_precision(c: float, dtype: torch.dtype) -> str:
     float32 ``isp_c`` of 0.7 reads 0.7, not 0.699999988."""
     if dtype == torch.float64:
         return repr(c)
-    return f"{c:.{math.ceil(-math.log10(torch.finfo(dtype).eps))}g}"
+    return f"{c:.{math.ceil(-math.log10(machine_eps(dtype)))}g}"

@@ -29,7 +29,7 @@ from torch import Tensor
 from torch.distributions import Distribution, constraints
 
 from hypgeo import poincare as P
-from hypgeo._limits import BELOW_ONE64, NORM64_ROUNDING, POSITIVE_FLOOR64, inside_ball
+from hypgeo._limits import BELOW_ONE64, NORM64_ROUNDING, POSITIVE_FLOOR64, inside_ball, smallest_normal
 from hypgeo._numerics import as_curvature
 
 __all__ = ["WrappedNormal", "RiemannianNormal"]
@@ -676,6 +676,6 @@ class RiemannianNormal(_BallNormal):
         x = _radial_sample(self.dim - 1, s, u) if u.numel() > 0 else u
         r = (x * sigma).reshape(sample_shape + self.batch_shape)  # hyperbolic radii, float64
         g = torch.randn(shape, dtype=dtype, device=dev)
-        theta = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
+        theta = g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(smallest_normal(dtype))
         lam = P.conformal_factor(self.loc, c=self.c, keepdim=True).to(_F64)
         return P.expmap(self.loc.expand(shape), theta * (r.unsqueeze(-1) / lam).to(dtype), c=self.c)

@@ -52,7 +52,7 @@ from geoopt.manifolds.base import ScalingInfo
 from geoopt.utils import broadcast_shapes, size2shape
 
 from hypgeo import poincare
-from hypgeo._limits import gap_floor, inside_ball
+from hypgeo._limits import gap_floor, inside_ball, smallest_normal
 from hypgeo._norms import norm64
 from hypgeo._numerics import as_curvature
 from hypgeo._softplus_curvature import curvature_of, isp_parameter, migrate_log_c, refuse_another_curvature
@@ -376,7 +376,7 @@ class PoincareBall(geoopt.PoincareBall):
         r"""Point at distance ``t`` from ``x`` along the unit-speed geodesic in the direction ``u``:
         :math:`\exp_x(t\,u/\|u\|_x)` (``x`` itself where ``u = 0``)."""
         n = poincare.norm(x, u, c=self.c, dim=dim, keepdim=True)
-        return poincare.expmap(x, u * (t / n.clamp_min(torch.finfo(n.dtype).tiny)), c=self.c, dim=dim)
+        return poincare.expmap(x, u * (t / n.clamp_min(smallest_normal(n.dtype))), c=self.c, dim=dim)
 
     def mobius_coadd(self, x: torch.Tensor, y: torch.Tensor, *, dim: int = -1, project: bool = True) -> torch.Tensor:
         """Mobius coaddition ``x [+] y`` (see ``poincare.mobius_coadd``)."""

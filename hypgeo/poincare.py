@@ -39,7 +39,7 @@ import torch
 from torch import Tensor
 
 from hypgeo._boundary import boundary_scale, clamp_inside_, gap, input_gap
-from hypgeo._limits import TINY, boundary_margin, gap_floor, max_radius, min_gap
+from hypgeo._limits import TINY, boundary_margin, gap_floor, largest, max_radius, min_gap, smallest_normal
 from hypgeo._norms import dot64, norm64, plain_norm64, sq_norm64
 from hypgeo._numerics import Float64Curvature, as_curvature, check_vectors, result_dtype, same_size
 from hypgeo._ratios import asinh_ratio, capped_ratio, tanh_ratio
@@ -970,7 +970,7 @@ def _far_rows_onto_boundary(
     recomputed rows with the formula's gradient."""
     with torch.no_grad():
         rn = sc * (plain_norm64(x.detach(), dim) if n is None else n)
-        far = (rn * torch.finfo(out.dtype).tiny > m) | torch.isinf(rn)
+        far = (rn * smallest_normal(out.dtype) > m) | torch.isinf(rn)
         if n is not None and (out.is_meta or not bool(far.any())):
             return out
         fixed = _onto_boundary64(x.detach().to(_F64), sc, m, dim).to(out.dtype)
@@ -1104,7 +1104,7 @@ def _midpoint_from_sums(num: Tensor, den: Tensor, cv: Float64Curvature, dim: int
     the result capped at the default boundary.
     """
     dtype = num.dtype
-    inv = (1.0 / torch.clamp_min(den, TINY)).clamp_max(torch.finfo(dtype).max)
+    inv = (1.0 / torch.clamp_min(den, TINY)).clamp_max(largest(dtype))
     z = num * torch.where(den > 0, inv, 0.0).to(dtype)  # all weights zero: the origin, with zero gradient
     rz = torch.clamp(cv.sqrt_c * norm64(z, dim), max=1.0)
     half = 1.0 / (1.0 + torch.sqrt(torch.clamp_min(1.0 - rz.square(), gap_floor(out_dtype))))

@@ -27,6 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import poincare
+from hypgeo._limits import largest
 from hypgeo.nn._checks import check_nodes, flag, head_width, one_of, zero_padded_rows
 from hypgeo.nn.maps import Curvature
 
@@ -119,7 +120,7 @@ def masked_softmax(scores: Tensor, mask: Tensor | None) -> Tensor:
     if mask is None:
         return torch.softmax(scores, dim=-1)
     keep = mask[:, None, None, :]
-    scores = scores.masked_fill(~keep, torch.finfo(scores.dtype).min)
+    scores = scores.masked_fill(~keep, -largest(scores.dtype))
     return torch.softmax(scores, dim=-1) * keep
 
 
