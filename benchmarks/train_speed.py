@@ -16,6 +16,8 @@ per variant: the median step time and samples/s, and the ratio to the first vari
   with the training augmentation's random point order that is random sampling);
 * ``bf16+prefix``: both;
 * ``bf16+n16``: bf16 with the 3D branch's neighbour counts 16 / 16 (the tiny model's before they became 8 / 4);
+* ``fp32+c128``, ``bf16+c128``: fp32 or bf16 with the 3D branch's centroids 128 / 32 (the tiny model's before
+  they became 64 / 16);
 * ``bf16+compile``: bf16 with the network under ``torch.compile`` (inductor; the loss and the optimiser step stay
   eager). Its warm-up step is the compilation: printed as "first step", compiled into an empty inductor cache (a
   fresh temporary ``TORCHINDUCTOR_CACHE_DIR``, as on a new machine) unless ``--warm-cache``.
@@ -57,6 +59,8 @@ VARIANTS = {
     "prefix": dict(amp=False, channels_last=False, model={"sampling": "prefix"}),
     "bf16+prefix": dict(amp=True, channels_last=False, model={"sampling": "prefix"}),
     "bf16+n16": dict(amp=True, channels_last=False, model={"sa_neighbours": (16, 16)}),
+    "fp32+c128": dict(amp=False, channels_last=False, model={"sa_centroids": (128, 32)}),
+    "bf16+c128": dict(amp=True, channels_last=False, model={"sa_centroids": (128, 32)}),
     "bf16+compile": dict(amp=True, channels_last=False, model={}, compile=True),
 }
 

@@ -337,11 +337,13 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # (benchmarks/train_speed.py --variants bf16 bf16+n16: 119 against 91 samples/s at batch 16, one thread); the
     # ablation study pins 16 / 16. Centroids by farthest point sampling (the default "fps"): training shuffles each
     # scan's points, so "prefix" would take a new random set of centroids every step, and the 3D branch could not
-    # fit even 64 training scans that way (docs/runs/point-branch/fit-64.json).
+    # fit even 64 training scans that way (docs/runs/point-branch/fit-64.json). 64 / 16 centroids: a training step
+    # costs 0.69x the CPU time of 128 / 32 in float32 (0.74x in bfloat16), and in the demo's recipe the two met the
+    # demo's targets alike (probes fps-c64-e10 and fps-e10, one seed each: docs/runs/demo-probes).
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
-        sa_centroids=(128, 32),
+        sa_centroids=(64, 16),
         sa_neighbours=(8, 4),
         sa_mlps=((32, 32, 64), (64, 64, 128)),
         global_mlp=(128, 256),
