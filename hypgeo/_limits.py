@@ -33,6 +33,7 @@ from torch import Tensor
 
 __all__: list[str] = []
 
+
 def machine_eps(dtype: torch.dtype) -> float:
     """``eps(dtype)``: the spacing of the floats of ``dtype`` above 1 (2**-10 float16, 2**-7 bfloat16, 2**-23
     float32, 2**-52 float64)."""
@@ -40,7 +41,7 @@ def machine_eps(dtype: torch.dtype) -> float:
 
 
 def largest(dtype: torch.dtype) -> float:
-    """The largest finite float of ``dtype`` (65504 float16, 3.4e38 float32, 1.8e308 float64): the cap of a
+    """The largest finite float of ``dtype`` (65504 float16, 3.4e38 float32 and bfloat16, 1.8e308 float64): the cap of a
     per-row factor cast to ``dtype``, so that the cast never makes an infinity; ``-largest(dtype)`` is the most
     negative finite float (a masked score)."""
     return float(torch.finfo(dtype).max)
