@@ -217,3 +217,21 @@ def test_the_readme_says_which_demo_records_meet_the_targets():
     else:
         missed = ", ".join(f"`{name}`" for name, ok in met.items() if not ok)
         assert f"The demo's targets ({targets}) are missed by {missed}" in readme
+
+
+def cpu_step(name: str, variant: str) -> str:
+    """A train_speed record's median step CPU time (seconds, as printed) of one variant."""
+    match = re.search(rf"^\| {re.escape(variant)} \| [0-9.]+ \| [0-9.]+ \| [0-9.]+x \| ([0-9.]+) \|",
+                      (RECORDS / name).read_text(), re.M)
+    assert match, f"{name} has no {variant} row"
+    return match.group(1)
+
+
+def test_hypliloc_md_quotes_the_centroid_step_records():
+    """The CPU times behind the tiny model's 64 / 16 centroids ("The demo") are those of the two centroid records."""
+    doc = " ".join((ROOT / "docs" / "hypliloc.md").read_text().split())
+    forced, native = "amd-epyc-avx2-forced-centroids.md", "amd-epyc-avx512bf16-centroids.md"
+    assert (f"takes {cpu_step(forced, 'fp32')} s of CPU against {cpu_step(forced, 'fp32+c128')} s with 128 / 32 in "
+            f"float32 with the AVX2 kernels, and {cpu_step(native, 'bf16')} s against "
+            f"{cpu_step(native, 'bf16+c128')} s under bfloat16 autocast") in doc
+    assert "ATen AVX2" in (RECORDS / forced).read_text() and "bfloat16 native: yes" in (RECORDS / native).read_text()

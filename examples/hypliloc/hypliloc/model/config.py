@@ -338,8 +338,9 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # ablation study pins 16 / 16. Centroids by farthest point sampling (the default "fps"): training shuffles each
     # scan's points, so "prefix" would take a new random set of centroids every step, and the 3D branch could not
     # fit even 64 training scans that way (docs/runs/point-branch/fit-64.json). 64 / 16 centroids: a training step
-    # costs 0.69x the CPU time of 128 / 32 in float32 (0.74x in bfloat16), and in the demo's recipe the two met the
-    # demo's targets alike (probes fps-c64-e10 and fps-e10, one seed each: docs/runs/demo-probes).
+    # costs two thirds of the CPU time of 128 / 32 (0.077 s against 0.117 s in float32, 0.064 s against 0.097 s in
+    # bfloat16: docs/runs/train-speed/*-centroids.md), and in the demo's recipe the two met the demo's targets alike
+    # (probes fps-c64-e10 and fps-e10, one seed each: docs/runs/demo-probes).
     "tiny": ModelConfig(
         num_points=1024,
         image_shape=(1, 32, 360),
