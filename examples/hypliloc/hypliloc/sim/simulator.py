@@ -47,6 +47,7 @@ import numpy as np
 
 from hypliloc.data.oxford import BASE_TO_FIRE_HEIGHT, EXTRINSICS, INS_HEADER, RANGE_RESOLUTION
 from hypliloc.data.poses import rpy_from_rotation, se3_from_xyzrpy
+from hypliloc.memory import keep_freed_memory
 from hypliloc.sim.city import City, CityConfig, build_city, parked_cars
 from hypliloc.sim.raycast import Scene, cast_scan
 from hypliloc.sim.routes import Drive, LoopPath, serpentine_cycle
@@ -338,6 +339,9 @@ _WORKER: dict = {}
 
 
 def _init_worker(config: SimConfig, city: City, runs: list[_Run], root: Path) -> None:
+    # The ray casting's numpy temporaries are reused instead of faulted in afresh (hypliloc.memory: about half
+    # of a scan's time on the project's VMs). On the one-process path this sets the caller's malloc thresholds.
+    keep_freed_memory()
     _WORKER.clear()
     _WORKER.update(config=config, city=city, runs=runs, root=root, scenes={})
 
@@ -427,7 +431,8 @@ def simulate(root, config: SimConfig | None = None, workers: int | None = None, 
 
     If ``root`` already holds a complete simulation with the same config, nothing is redone. A non-empty ``root``
     is otherwise an error unless ``overwrite`` (and then it must be an earlier simulator output). ``workers``
-    processes (default and cap: ``os.cpu_count()``) share the scans.
+    processes (default and cap: ``os.cpu_count()``) share the scans; each keeps its freed memory for reuse
+    (:func:`hypliloc.memory.keep_freed_memory`), and with one worker that is this process.
     """
     config = SimConfig.default() if config is None else config
     root = Path(root)
