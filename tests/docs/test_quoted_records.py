@@ -21,7 +21,7 @@ def fp32_step(name: str) -> str:
 def test_the_readme_step_times_are_the_records():
     readme = " ".join((ROOT / "README.md").read_text().split())
     there, here = fp32_step("amd-epyc-avx2.md"), fp32_step("amd-epyc-avx2-forced.md")
-    assert f"takes {there} s there against {here} s here with the AVX2 kernels" in readme
+    assert f"took {there} s there against {here} s here with the AVX2 kernels" in readme
     assert "ATen capability AVX2" in (RECORDS / "amd-epyc-avx2.md").read_text()
 
 
