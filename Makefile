@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/python -m hypliloc.demo --out runs/demo --data data/sim
 
 geometry: $(STAMP)
-	$(BIN)/python benchmarks/geometry.py --out runs/geometry.md
+	$(BIN)/python -m benchmarks.geometry --out runs/geometry.md
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests

@@ -17,7 +17,7 @@ the published code's).
 
 Usage::
 
-    python benchmarks/attention_midpoint.py [--sizes paper tiny] [--repeats N] [--threads N] [--device cpu]
+    python -m benchmarks.attention_midpoint [--sizes paper tiny] [--repeats N] [--threads N] [--device cpu]
         [--out PATH] [--quick]
 
 ``--quick`` uses tiny sizes and two repeats (a smoke test, its numbers mean nothing).
@@ -29,9 +29,7 @@ import argparse
 import contextlib
 import dataclasses
 import statistics
-import sys
 import time
-from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 import torch
@@ -40,9 +38,7 @@ import hypgeo
 from hypgeo import poincare
 from hypgeo.nn import DualSpaceAttention
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
-
-import timing_cli  # noqa: E402  (options, report head, printing and writing)
+from benchmarks import timing_cli  # options, report head, printing and writing
 
 WARMUP = 2
 VARIANTS = ("paper", "geodesic_old", "geodesic_new")

@@ -4,7 +4,7 @@ Parts (``--parts``, a comma list; default all four, run in this order):
 
 * ``tests``: pytest of the tests that run on CUDA or change with it (``TEST_TARGETS``: the layers forward and
   backward on the GPU against the CPU, the ops off the CPU, the training command's device error);
-* ``geometry``: ``benchmarks/geometry.py --device cuda``, its speed table (hypgeo beside geoopt, forward +
+* ``geometry``: ``python -m benchmarks.geometry --device cuda``, its speed table (hypgeo beside geoopt, forward +
   backward) once in float32 and once in bfloat16 (``--speed-dtype``); the accuracy and range tables stay on the CPU;
 * ``bench``: ``hypliloc bench --json --device cuda`` of the ``paper`` and ``tiny`` presets, float32 (``--amp none``:
   bench's default ``auto`` would pick bfloat16 on a GPU that has it) and bfloat16 (``--amp bf16``);
@@ -150,7 +150,7 @@ def plan(part: str, device: str, work: Path, sim_preset: str, python: str = sys.
         steps = []
         for dtype in ("float32", "bfloat16"):
             report = work / f"geometry-{dtype}.md"
-            argv = [python, str(ROOT / "benchmarks" / "geometry.py"), "--device", device, "--speed-dtype", dtype,
+            argv = [python, "-m", "benchmarks.geometry", "--device", device, "--speed-dtype", dtype,
                     "--out", str(report)]
             steps.append(Step(argv + (["--quick"] if cpu else []), read=_speed_rows(report)))
         return steps

@@ -18,7 +18,7 @@ One run prints five markdown tables (and writes them with ``--out PATH``):
 
 Usage::
 
-    python benchmarks/distributions.py [--out runs/distributions.md] [--quick] [--repeats N] [--threads N]
+    python -m benchmarks.distributions [--out runs/distributions.md] [--quick] [--repeats N] [--threads N]
 
 ``--quick`` uses tiny sizes (a smoke test, its numbers mean nothing).
 """
@@ -29,9 +29,7 @@ import argparse
 import dataclasses
 import math
 import statistics
-import sys
 import time
-from pathlib import Path
 from typing import Sequence
 
 import geoopt
@@ -42,9 +40,7 @@ import hypgeo
 from hypgeo import poincare as P
 from hypgeo.distributions import RiemannianNormal, WrappedNormal, _log_normalizer, _radial_plan, _radial_sample
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
-
-import timing_cli  # noqa: E402  (options, report head, printing and writing)
+from benchmarks import timing_cli  # options, report head, printing and writing
 
 F32, F64 = torch.float32, torch.float64
 RADII = (0.5, 1.0, 2.0, 4.0, 8.0, 12.0, 15.0)

@@ -15,7 +15,7 @@ One run measures three tables and prints them as markdown (and writes them with 
 
 Usage::
 
-    python benchmarks/geometry.py [--out runs/demo/geometry.md] [--quick] [--repeats N] [--threads N]
+    python -m benchmarks.geometry [--out runs/demo/geometry.md] [--quick] [--repeats N] [--threads N]
                                   [--docs docs/numerics.md] [--device cuda] [--speed-dtype bfloat16]
 
 ``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing). ``--docs PATH`` also writes the report
@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -39,10 +38,8 @@ import torch
 
 import hypgeo
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
-
-import doc_markers  # noqa: E402  (the report written into a docs file)
-import timing_cli  # noqa: E402  (options, report head, printing and writing)
+from benchmarks import doc_markers  # the report written into a docs file
+from benchmarks import timing_cli  # options, report head, printing and writing
 
 # The radii the accuracy table reports (hyperbolic distance from the origin, c = 1).
 RADII = (1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0)

@@ -22,7 +22,7 @@ Three tables, printed as markdown (``--docs docs/numerics.md`` also writes them 
 
 Usage::
 
-    python benchmarks/mixed_precision.py [--rows N] [--seed S] [--docs docs/numerics.md]
+    python -m benchmarks.mixed_precision [--rows N] [--seed S] [--docs docs/numerics.md]
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import copy
 import platform
-import sys
 from pathlib import Path
 from typing import Callable
 
@@ -39,14 +38,9 @@ import geoopt.manifolds.stereographic.math as gm
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module doc_markers
-
-import doc_markers  # noqa: E402  (the tables written into a docs file)
-
-from hypgeo import poincare  # noqa: E402
-from hypgeo._limits import max_radius  # noqa: E402
-from hypgeo.nn import (  # noqa: E402
+from hypgeo import poincare
+from hypgeo._limits import max_radius
+from hypgeo.nn import (
     HyperbolicAttention,
     HypMLR,
     MobiusLinear,
@@ -58,6 +52,8 @@ from hypgeo.nn import (  # noqa: E402
     PoincareResidual,
     PoincareTransformer,
 )
+
+from benchmarks import doc_markers  # the tables written into a docs file
 
 BF16_EPS = torch.finfo(torch.bfloat16).eps
 D, N = 16, 8
@@ -229,7 +225,7 @@ def storage_rows(rows: int, seed: int) -> list[dict]:
 
 
 def markdown(auto: list[dict], stored: list[dict], args) -> str:
-    head = (f"`python benchmarks/mixed_precision.py --rows {args.rows} --seed {args.seed}`; torch {torch.__version__}, "
+    head = (f"`python -m benchmarks.mixed_precision --rows {args.rows} --seed {args.seed}`; torch {torch.__version__}, "
             f"geoopt {geoopt.__version__}, {platform.machine()}, width {D}, {args.rows} points. Errors in units of "
             f"the 16-bit dtype's epsilon (bfloat16 `2^-7`, float16 `2^-10`), largest over the points.")
     lines = [head, "", "bfloat16 autocast, float32 points (hypgeo layers, then the ops of both libraries):", "",

@@ -10,7 +10,7 @@ many per-row float64 calls above ATen's grain size each hypgeo variant makes (co
 
 Usage::
 
-    python benchmarks/row_blocks.py [--threads 2] [--rows 262144] [--repeats 5] [--out PATH]
+    python -m benchmarks.row_blocks [--threads 2] [--rows 262144] [--repeats 5] [--out PATH]
 
 With ``--threads 1`` no op is blocked and the two hypgeo variants are the same code.
 """
@@ -18,11 +18,8 @@ With ``--threads 1`` no op is blocked and the two hypgeo variants are the same c
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import statistics
-import sys
-from pathlib import Path
 from typing import Sequence
 
 import torch
@@ -30,20 +27,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 import hypgeo._rowwise as rowwise_engine
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
-
-import timing_cli  # noqa: E402  (options, printing and writing)
-
-
-def _geometry():
-    """``benchmarks/geometry.py`` as a module (its inputs, calls and timer)."""
-    name = "geometry_benchmark"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("geometry.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
+from benchmarks import geometry  # its inputs, calls and timer
+from benchmarks import timing_cli  # options, printing and writing
 
 
 class _RowOpCounter(TorchDispatchMode):
@@ -72,7 +57,7 @@ class _RowOpCounter(TorchDispatchMode):
 def count_row_ops(rows: int) -> dict[str, dict[str, int]]:
     """Per op: how many per-row float64 calls above the grain size one forward + backward makes, in blocks and in
     one piece (the same inputs as :func:`measure`)."""
-    geo = _geometry()
+    geo = geometry
     cfg = geo.BenchConfig(speed_rows=rows)
     ball = geo.make_balls(torch.float32)["hypgeo"]
     inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}
@@ -93,7 +78,7 @@ def count_row_ops(rows: int) -> dict[str, dict[str, int]]:
 
 def measure(rows: int, repeats: int) -> list[dict]:
     """Median forward+backward seconds per op for geoopt, hypgeo in blocks and hypgeo in one piece."""
-    geo = _geometry()
+    geo = geometry
     cfg = geo.BenchConfig(speed_rows=rows, repeats=repeats)
     balls = geo.make_balls(torch.float32)
     inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}

@@ -64,9 +64,9 @@ def preset(presets: Mapping[str, Config], args: argparse.Namespace) -> Config:
 
 
 def command(script: str, argv: Sequence[str] | None) -> str:
-    """The command line a report quotes: ``python benchmarks/<file name of script>`` and the arguments ``argv``
+    """The command line a report quotes: ``python -m benchmarks.<file stem of script>`` and the arguments ``argv``
     (None: the process's), joined by single spaces."""
-    return " ".join(["python", f"benchmarks/{Path(script).name}", *(sys.argv[1:] if argv is None else argv)])
+    return " ".join(["python", "-m", f"benchmarks.{Path(script).stem}", *(sys.argv[1:] if argv is None else argv)])
 
 
 def now() -> str:

@@ -18,7 +18,7 @@ same machine load.
 
 Usage::
 
-    python benchmarks/transform_cost.py [--threads N] [--repeats 5] [--rows 262144] [--no-compile] [--out FILE]
+    python -m benchmarks.transform_cost [--threads N] [--repeats 5] [--rows 262144] [--no-compile] [--out FILE]
 """
 
 from __future__ import annotations
@@ -27,9 +27,7 @@ import argparse
 import os
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 from typing import Callable
 
 import geoopt
@@ -37,9 +35,7 @@ import torch
 
 from hypgeo import poincare
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below, however this script is loaded
-
-import timing_cli  # noqa: E402  (options, report head, printing and writing)
+from benchmarks import timing_cli  # options, report head, printing and writing
 
 OPS: dict[str, tuple[tuple[str, ...], Callable, Callable]] = {
     # name -> (inputs, hypgeo op, geoopt method of a ball)

@@ -1,23 +1,17 @@
-"""Loading a script of benchmarks/ as a module and reading its markdown tables, for the tests of tests/benchmarks
-(a helper, not a test module)."""
+"""Importing a script of benchmarks/ as a module and reading its markdown tables, for the tests of
+tests/benchmarks (a helper, not a test module)."""
 
-import importlib.util
-import sys
+import importlib
 from pathlib import Path
 
-BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
+ROOT = Path(__file__).resolve().parents[2]
+BENCHMARKS = ROOT / "benchmarks"
 
 
 def load_benchmark(stem: str):
-    """Import ``benchmarks/<stem>.py`` as a module (registered first: its dataclasses look their module up)."""
-    name = f"{stem}_benchmark"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{stem}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    """The module ``benchmarks.<stem>``, imported as ``python -m benchmarks.<stem>`` runs it (the repository root,
+    the directory pytest runs from, on the import path)."""
+    return importlib.import_module(f"benchmarks.{stem}")
 
 
 def markdown_table(report: str, header: str) -> list[list[str]]:

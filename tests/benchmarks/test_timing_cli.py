@@ -88,8 +88,8 @@ def test_preset_picks_quick_and_replaces_repeats():
 
 def test_command_and_report_head():
     cli = _cli()
-    assert cli.command("/x/benchmarks/geometry.py", []) == "python benchmarks/geometry.py"
-    assert cli.command("geometry.py", ["--quick", "--out", "a b.md"]) == "python benchmarks/geometry.py --quick --out a b.md"
+    assert cli.command("/x/benchmarks/geometry.py", []) == "python -m benchmarks.geometry"
+    assert cli.command("geometry.py", ["--quick", "--out", "a b.md"]) == "python -m benchmarks.geometry --quick --out a b.md"
     assert cli.report_head("Title", "cmd", "2024-01-02 03:04 UTC", "here") == [
         "# Title", "", "Command: `cmd`  ", "Started: 2024-01-02 03:04 UTC  ", "Machine: here", ""
     ]

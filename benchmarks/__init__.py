@@ -1,0 +1,7 @@
+"""hypgeo's benchmarks: accuracy, range and speed of the library's ops and layers against geoopt and mpmath.
+
+Each module is a script run from the repository root as ``python -m benchmarks.NAME`` (``--help`` lists its
+options); it imports hypgeo as an installed package and its sibling helpers as ``benchmarks.timing_cli`` (a timing
+benchmark's options, checks, report head and output) and ``benchmarks.doc_markers`` (a report written between its
+markers in a docs file). HypLiLoc's studies live with the application, in ``examples/hypliloc/studies/``.
+"""
