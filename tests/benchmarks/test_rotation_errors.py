@@ -1,4 +1,5 @@
-"""benchmarks/rotation_errors.py: the motion split finds the turning scans and refuses scans out of driving order."""
+"""examples/hypliloc/studies/rotation_errors.py: the motion split finds the turning scans and refuses scans out of
+driving order."""
 
 import sys
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from hypliloc.data.poses import matrix_to_quaternion, rotation_from_rpy
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 
 def _predictions(path, shuffle=False):
@@ -30,7 +31,7 @@ def _predictions(path, shuffle=False):
 
 
 def test_heading_rate_marks_the_turn(tmp_path):
-    module = load_benchmark("rotation_errors")
+    module = load_study("rotation_errors")
     yaw = np.concatenate([np.zeros(10), np.arange(1, 10) * 10.0, np.full(10, 90.0)])
     rate = module.heading_rate(yaw, np.array(["r"] * len(yaw)))
     assert (rate[11:18] == pytest.approx(10.0)) and rate[:8].max() == 0 and rate[-8:].max() == 0
@@ -42,7 +43,7 @@ def test_motion_table(tmp_path, monkeypatch, capsys):
     path = tmp_path / "p.npz"
     _predictions(path)
     monkeypatch.setattr(sys, "argv", ["rotation_errors.py", str(path)])
-    load_benchmark("rotation_errors").main()
+    load_study("rotation_errors").main()
     out = capsys.readouterr().out
     # central differences: scans 20-28 turn 10 deg a scan, scans 19 and 29 (5 deg) and the rest do not count
     assert "| turning (> 5 deg a scan) | 9 | 11.2% | 40.00 | 40.00 | 83.5% | 9 | 1.00 |" in out
@@ -55,4 +56,4 @@ def test_scans_out_of_order_are_refused(tmp_path, monkeypatch):
     _predictions(path, shuffle=True)
     monkeypatch.setattr(sys, "argv", ["rotation_errors.py", str(path)])
     with pytest.raises(SystemExit, match="not in driving order"):
-        load_benchmark("rotation_errors").main()
+        load_study("rotation_errors").main()

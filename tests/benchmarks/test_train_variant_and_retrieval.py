@@ -1,11 +1,11 @@
-"""Smoke runs of benchmarks/train_variant.py and benchmarks/retrieval.py on the tiny simulated city."""
+"""Smoke runs of benchmarks/train_variant.py and examples/hypliloc/studies/retrieval.py on the tiny simulated city."""
 
 import re
 import sys
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_benchmark, load_study
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def test_retrieval_table(variant_run, monkeypatch, capsys):
         capsys.readouterr()
     cache = next(p for p in (data / "hypliloc_cache").iterdir() if p.is_dir())
     monkeypatch.setattr(sys, "argv", ["retrieval.py", "--cache", str(cache)])
-    load_benchmark("retrieval").main()
+    load_study("retrieval").main()
     rows = {line.split(" | ")[0].strip("| "): line for line in capsys.readouterr().out.splitlines()
             if line.startswith("| ") and "---" not in line}
     assert set(rows) >= {"nearest sph input", "nearest points input", "constant mean pose",

@@ -10,7 +10,7 @@ It prints, per input, the mean / median translation error of the retrieved poses
 the constant mean-pose baseline and the oracle (the nearest training position). An input whose retrieval is no better
 than the baseline gives the network nothing to localise with (docs/data.md, "The range image crop").
 
-``python benchmarks/retrieval.py --cache data/sim/hypliloc_cache/sim-<key>-<source> [--split test]``
+``python -m examples.hypliloc.studies.retrieval --cache data/sim/hypliloc_cache/sim-<key>-<source> [--split test]``
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ degrees a scan, central difference over the neighbouring scans of the same run, 
 writes them, which is each run's scan order) against driving straight, with each group's share of the summed
 rotation error and the r_mean / r_median ratio of the straight scans alone.
 
-``python benchmarks/rotation_errors.py runs/demo/predictions.npz [--cut 20] [--turn 5]``
+``python -m examples.hypliloc.studies.rotation_errors runs/demo/predictions.npz [--cut 20] [--turn 5]``
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ pixel by pixel with the second, beside the unshifted first image (what training 
 Printed per move length: the share of pixels filled in both, the share the truth fills and the synthetic image leaves
 empty (holes), the reverse, and the median / 90th-percentile range error (m) over pixels filled in both.
 
-``python benchmarks/viewpoint_shift.py [--scans 40] [--shifts 0.5 1 2 3]``
+``python -m examples.hypliloc.studies.viewpoint_shift [--scans 40] [--shifts 0.5 1 2 3]``
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ pass, gradients, temporaries), weights and optimizer state excluded. The slope o
 per sample. On a GPU the same float32 tensors are kept, so the slope estimates the activation memory per sample
 there (cuDNN workspaces and the allocator's caching come on top; not measured here).
 
-``python benchmarks/train_memory.py [--preset paper] [--batches 1 2 4]``
+``python -m examples.hypliloc.studies.train_memory [--preset paper] [--batches 1 2 4]``
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def main() -> None:
         return
     rows = []
     for b in args.batches:
-        out = subprocess.run([sys.executable, __file__, "--preset", args.preset, "--worker", str(b)],
+        out = subprocess.run([sys.executable, "-m", __spec__.name, "--preset", args.preset, "--worker", str(b)],
                              capture_output=True, text=True, check=True)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     print(f"| batch | step memory (MB) | resident before the step (MB) |  ({args.preset}, CPU, float32)")

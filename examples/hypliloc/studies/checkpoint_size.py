@@ -4,7 +4,7 @@ Builds each preset's network and loss, takes one Adam step (so both moment buffe
 step) and writes the two layouts ``hypliloc train`` writes (``best.pt`` without optimizer, scheduler and RNG state;
 ``last.pt`` with them) to a temporary directory.
 
-``python benchmarks/checkpoint_size.py``
+``python -m examples.hypliloc.studies.checkpoint_size``
 """
 
 from __future__ import annotations
