@@ -1,17 +1,17 @@
-"""benchmarks/cache_variant.py: its overrides win over the probe's own settings; a bad one is one line."""
+"""examples/hypliloc/studies/cache_variant.py: its overrides win over the probe's own settings; a bad one is one line."""
 
 import json
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 FAST = ["processes=1", "batch_size=2", "eval_batch_size=4"]
 
 
 @pytest.fixture(scope="module")
 def module():
-    return load_benchmark("cache_variant")
+    return load_study("cache_variant")
 
 
 def test_an_override_of_the_probes_own_setting_wins_and_the_record_says_so(module, tiny_cache, tmp_path):

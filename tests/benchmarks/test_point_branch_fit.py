@@ -1,16 +1,16 @@
-"""benchmarks/point_branch_fit.py: argument checks, the JSON it writes, what each variant feeds the network."""
+"""examples/hypliloc/studies/point_branch_fit.py: argument checks, the JSON it writes, what each variant feeds the network."""
 
 import json
 
 import pytest
 import torch
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 
 @pytest.fixture(scope="module")
 def module():
-    return load_benchmark("point_branch_fit")
+    return load_study("point_branch_fit")
 
 
 @pytest.mark.parametrize("argv, needle", [

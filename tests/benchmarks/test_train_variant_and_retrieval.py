@@ -1,11 +1,11 @@
-"""Smoke runs of benchmarks/train_variant.py and examples/hypliloc/studies/retrieval.py on the tiny simulated city."""
+"""Smoke runs of examples/hypliloc/studies/train_variant.py and examples/hypliloc/studies/retrieval.py on the tiny simulated city."""
 
 import re
 import sys
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark, load_study
+from tests.benchmarks.scripts import load_study
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def variant_run(tmp_path_factory):
 def test_train_variant_trains_evaluates_and_reports(variant_run, monkeypatch, capsys):
     data, out, argv = variant_run
     monkeypatch.setattr(sys, "argv", argv)
-    load_benchmark("train_variant").main()
+    load_study("train_variant").main()
     text = capsys.readouterr().out
     assert "\nepoch 1: t_l1/fused " in text
     m = re.search(r"RESULT smoke: test t ([\d.]+)/([\d.]+) m r ([\d.]+)/([\d.]+) deg; baseline ([\d.]+) m; ratio ([\d.]+)",
@@ -35,7 +35,7 @@ def test_retrieval_table(variant_run, monkeypatch, capsys):
     data, _, argv = variant_run
     if not (data / "hypliloc_cache").exists():  # run alone: make the cache first
         monkeypatch.setattr(sys, "argv", argv)
-        load_benchmark("train_variant").main()
+        load_study("train_variant").main()
         capsys.readouterr()
     cache = next(p for p in (data / "hypliloc_cache").iterdir() if p.is_dir())
     monkeypatch.setattr(sys, "argv", ["retrieval.py", "--cache", str(cache)])

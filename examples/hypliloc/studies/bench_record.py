@@ -9,7 +9,7 @@ ties the two.
 
 Usage::
 
-    python benchmarks/bench_record.py --out docs/runs/bench/LABEL [--runs 30] [--warmup 5] [--preset paper]
+    python -m examples.hypliloc.studies.bench_record --out docs/runs/bench/LABEL [--runs 30] [--warmup 5] [--preset paper]
 
 Run it on a quiet machine: other jobs on the cores change the latency.
 """
@@ -55,7 +55,8 @@ def describe(record: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python benchmarks/bench_record.py", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m examples.hypliloc.studies.bench_record",
+                                     description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="the record directory, e.g. docs/runs/bench/LABEL")
     parser.add_argument("--preset", default="paper", help="model preset (default: paper)")
     parser.add_argument("--runs", type=int, default=30, help="timed forward passes per measurement (default: 30)")

@@ -1,6 +1,6 @@
 """A short training run of the ``tiny`` preset on an existing cache, evaluated on its test runs: one probe of a recipe.
 
-Where ``benchmarks/train_variant.py`` simulates and preprocesses a city first, this trains on a cache that is
+Where ``examples/hypliloc/studies/train_variant.py`` simulates and preprocesses a city first, this trains on a cache that is
 already there, so probes of the training recipe share one cache. The configuration is the ``tiny`` training preset
 with ``--epochs``, validation only after the last epoch, data loaded in the training process (``num_workers=0``),
 one intra-op thread, and on top the ``--override KEY=VALUE`` TrainConfig fields (which may change any of those,
@@ -16,7 +16,7 @@ The 2-epoch probes of docs/changelog.md (2026-12-15, "How the demo's recipe was 
 FPS sampling, add ``--rotation-frame world`` for the world-frame one), with the preset of that time pinned by
 ``--override processes=1 batch_size=16 --model "sa_neighbours=(16,16)"``, e.g.::
 
-    python benchmarks/cache_variant.py lr2e3 --cache data/sim/hypliloc_cache/sim-329ca34341 --epochs 2 \\
+    python -m examples.hypliloc.studies.cache_variant lr2e3 --cache data/sim/hypliloc_cache/sim-329ca34341 --epochs 2 \\
         --override processes=1 batch_size=16 lr=0.002 --model "sa_neighbours=(16,16)"
 """
 

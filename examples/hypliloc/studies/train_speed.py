@@ -26,7 +26,7 @@ per variant: the median step time and samples/s, and the ratio to the first vari
 (with one thread it is the work itself, which other jobs on the machine change less); the header names the CPU
 (model, ATen capability, whether bfloat16 is native) and the thread count.
 
-``python benchmarks/train_speed.py --cache CACHE [--preset tiny] [--batch 16] [--threads 1] [--steps 6 --rounds 3]
+``python -m examples.hypliloc.studies.train_speed --cache CACHE [--preset tiny] [--batch 16] [--threads 1] [--steps 6 --rounds 3]
 [--variants ...] [--warm-cache]``
 """
 

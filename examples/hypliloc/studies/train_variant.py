@@ -10,10 +10,10 @@ that recipe, so a finished step is reused. Then prints the per-epoch log and one
 
 Examples (the rows of the table in docs/hypliloc.md, "The demo")::
 
-    python benchmarks/train_variant.py crop --data /tmp/sim4 --train-runs 4 --epochs 12 \\
+    python -m examples.hypliloc.studies.train_variant crop --data /tmp/sim4 --train-runs 4 --epochs 12 \\
         --preprocess height=64 crop_bottom_half=True
-    python benchmarks/train_variant.py runs8 --data /tmp/sim8 --train-runs 8 --epochs 12
-    python benchmarks/train_variant.py yaw30 --data /tmp/sim4 --train-runs 4 --epochs 12 --override yaw_jitter_deg=30
+    python -m examples.hypliloc.studies.train_variant runs8 --data /tmp/sim8 --train-runs 8 --epochs 12
+    python -m examples.hypliloc.studies.train_variant yaw30 --data /tmp/sim4 --train-runs 4 --epochs 12 --override yaw_jitter_deg=30
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ versions, per-variant curve).
 
 Usage::
 
-    python benchmarks/point_branch_fit.py --cache data/sim/hypliloc_cache/CACHE [--scans 64] [--steps 400]
+    python -m examples.hypliloc.studies.point_branch_fit --cache data/sim/hypliloc_cache/CACHE [--scans 64] [--steps 400]
         [--batch 32] [--lr 1e-3] [--seed 0] [--threads 2] [--variants prefix-shuffled prefix-fixed fps-shuffled]
         [--out docs/runs/point-branch/fit-64.json]
 """
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     from hypliloc.provenance import git_state, machine, versions
 
     result = {
-        "command": ["benchmarks/point_branch_fit.py", *(argv if argv is not None else sys.argv[1:])],
+        "command": ["-m", "examples.hypliloc.studies.point_branch_fit", *(argv if argv is not None else sys.argv[1:])],
         "cache": args.cache.name, "scans": args.scans, "steps": args.steps, "batch": args.batch, "lr": args.lr,
         "seed": args.seed, "git": git_state(), "machine": machine(), "versions": versions(),
         "constant_t_l1": (scans["t"] - scans["t"].mean(0)).abs().mean().item(),
