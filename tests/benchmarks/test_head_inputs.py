@@ -1,11 +1,11 @@
-"""benchmarks/head_inputs.py: the pose heads' input statistics on a small cache."""
+"""examples/hypliloc/studies/head_inputs.py: the pose heads' input statistics on a small cache."""
 
 import json
 
 import numpy as np
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark, markdown_table
+from tests.benchmarks.scripts import load_study, markdown_table
 
 
 def _rows(capsys):
@@ -16,7 +16,7 @@ def _rows(capsys):
 
 @pytest.mark.parametrize("layout", ["paper", "published"])
 def test_every_head_is_reported_and_the_paper_layout_feeds_the_fused_head_unit_vectors(tiny_cache, capsys, layout):
-    module = load_benchmark("head_inputs")
+    module = load_study("head_inputs")
     assert module.main(["--cache", str(tiny_cache), "--preset", "tiny", "--model", f"fusion_layout='{layout}'",
                         "--scans", "8", "--batch-size", "3"]) == 0
     rows = _rows(capsys)
@@ -31,7 +31,7 @@ def test_every_head_is_reported_and_the_paper_layout_feeds_the_fused_head_unit_v
 
 
 def test_bad_arguments_exit_with_one_error_line(tiny_cache, capsys):
-    module = load_benchmark("head_inputs")
+    module = load_study("head_inputs")
     with pytest.raises(SystemExit) as e:
         module.main(["--cache", str(tiny_cache), "--scans", "1"])
     assert e.value.code == 2 and "error: --scans must be >= 2" in capsys.readouterr().err
@@ -41,14 +41,14 @@ def test_bad_arguments_exit_with_one_error_line(tiny_cache, capsys):
 
 
 def test_out_writes_a_record_of_what_the_table_prints_with_relative_paths(tiny_cache, tmp_path, monkeypatch, capsys):
-    module = load_benchmark("head_inputs")
+    module = load_study("head_inputs")
     monkeypatch.chdir(tiny_cache.parent)
     out = tmp_path / "record.json"
     argv = ["--cache", tiny_cache.name, "--preset", "tiny", "--scans", "4", "--batch-size", "2", "--out", str(out)]
     assert module.main(argv) == 0
     printed = capsys.readouterr().out
     record = json.loads(out.read_text())
-    assert record["command"] == ["benchmarks/head_inputs.py", *argv]
+    assert record["command"] == ["-m", "examples.hypliloc.studies.head_inputs", *argv]
     assert (record["cache"], record["split"], record["scans"], record["batch_size"]) == (tiny_cache.name, "train", 4, 2)
     assert record["network"]["preset"] == "tiny" and record["network"]["checkpoint"] is None
     assert record["network"]["config"]["fusion_layout"] == "published"
@@ -57,7 +57,7 @@ def test_out_writes_a_record_of_what_the_table_prints_with_relative_paths(tiny_c
 
 
 def test_out_refuses_an_absolute_cache(tiny_cache, tmp_path, capsys):
-    module = load_benchmark("head_inputs")
+    module = load_study("head_inputs")
     with pytest.raises(SystemExit) as e:
         module.main(["--cache", str(tiny_cache), "--preset", "tiny", "--out", str(tmp_path / "r.json")])
     assert e.value.code == 2 and "relative paths only: give --cache relative" in capsys.readouterr().err

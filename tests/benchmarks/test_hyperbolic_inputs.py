@@ -1,15 +1,16 @@
-"""benchmarks/hyperbolic_inputs.py: what exp_0 does to the nodes of each fusion block, on a small cache."""
+"""examples/hypliloc/studies/hyperbolic_inputs.py: what exp_0 does to the nodes of each fusion block, on a small
+cache."""
 
 import json
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 
 @pytest.fixture(scope="module")
 def module():
-    return load_benchmark("hyperbolic_inputs")
+    return load_study("hyperbolic_inputs")
 
 
 def test_the_paper_layout_rescales_every_node_by_one_number(module, tiny_cache, tmp_path, monkeypatch, capsys):
@@ -22,7 +23,7 @@ def test_the_paper_layout_rescales_every_node_by_one_number(module, tiny_cache, 
     assert module.main(argv) == 0
     printed = capsys.readouterr().out
     record = json.loads(out.read_text())
-    assert record["command"] == ["benchmarks/hyperbolic_inputs.py", *argv]
+    assert record["command"] == ["-m", "examples.hypliloc.studies.hyperbolic_inputs", *argv]
     assert record["cache"] == tiny_cache.name and record["scans"] == 3 and record["split"] == "val"
     assert record["network"]["model_overrides"] == {"fusion_layout": "paper"}
     assert record["network"]["config"]["fusion_layout"] == "paper"

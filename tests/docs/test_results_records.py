@@ -278,9 +278,16 @@ def test_the_3d_branch_shares_are_the_records():
     assert f"(projection head {sph[0]:.1f}-{sph[1]:.1f} m)" in doc
 
 
-# --- what exp_0 does: benchmarks/hyperbolic_inputs.py's records --------------------------------------------------
+# --- what exp_0 does: the hyperbolic_inputs study's records ------------------------------------------------------
 
 INPUTS = RUNS / "hyperbolic-inputs"
+
+
+def of_study(command: list[str], name: str) -> bool:
+    """Whether a record's ``command`` (the arguments after ``python``) runs the study ``name``: ``-m
+    examples.hypliloc.studies.NAME``, or ``benchmarks/NAME.py``, the study's path in the committed records made
+    from benchmarks/ (a record keeps the command it ran)."""
+    return command[:2] == ["-m", f"examples.hypliloc.studies.{name}"] or command[:1] == [f"benchmarks/{name}.py"]
 
 
 def ball_cells(block: dict) -> list[str]:
@@ -307,7 +314,7 @@ def test_the_exp0_table_is_its_records():
     assert records
     for path in records:
         record = json.loads(path.read_text())
-        assert record["command"][0] == "benchmarks/hyperbolic_inputs.py"
+        assert of_study(record["command"], "hyperbolic_inputs")
         assert record["command"][record["command"].index("--out") + 1] == str(path.relative_to(ROOT))
         assert (record["split"], record["scans"], record["network"]["preset"]) == ("val", 64, "tiny")
         assert record["git"]["dirty"] is False
@@ -322,7 +329,7 @@ def test_the_exp0_table_is_its_records():
                for p in records for k, v in json.loads(p.read_text())["network"]["model_overrides"].items())
 
 
-# --- what the pose heads receive: benchmarks/head_inputs.py's records --------------------------------------------
+# --- what the pose heads receive: the head_inputs study's records -----------------------------------------------
 
 HEADS = RUNS / "head-inputs"
 
@@ -344,7 +351,7 @@ def test_the_head_inputs_table_is_its_records():
     assert records
     for path in records:
         record = json.loads(path.read_text())
-        assert record["command"][0] == "benchmarks/head_inputs.py"
+        assert of_study(record["command"], "head_inputs")
         assert record["command"][record["command"].index("--out") + 1] == str(path.relative_to(ROOT))
         assert (record["split"], record["scans"], record["network"]["checkpoint"]) == ("train", 64, None)
         assert record["git"]["dirty"] is False

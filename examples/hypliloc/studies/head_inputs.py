@@ -16,7 +16,7 @@ trained ``best.pt``, or a fresh network of a preset) and prints, per head, over 
 In the paper's fusion layout (``fusion_layout="paper"``) the last merge l2-normalises every node, so the fused
 head's ``p`` is a mean of unit vectors: ``|p|_2 <= 1`` and each channel of the order of ``1 / sqrt(C)``.
 
-``python benchmarks/head_inputs.py --cache CACHE [--checkpoint best.pt | --preset paper --model KEY=VALUE ...]
+``python -m examples.hypliloc.studies.head_inputs --cache CACHE [--checkpoint best.pt | --preset paper --model KEY=VALUE ...]
 [--split train] [--scans 64] [--batch-size 16] [--out FILE]`` (scans drawn with seed 0): a fresh network runs in
 training mode (the batch-norm statistics of its batches, as its first steps see them), a trained one in evaluation
 mode. ``--out FILE`` also writes the statistics as a committed record (:func:`write_record`: the command, the
@@ -126,9 +126,9 @@ def check_record_paths(parser: argparse.ArgumentParser, args: argparse.Namespace
                          f"to the working directory, got {value}")
 
 
-def write_record(path: Path, script: str, argv: list[str], args: argparse.Namespace, model: torch.nn.Module,
+def write_record(path: Path, module: str, argv: list[str], args: argparse.Namespace, model: torch.nn.Module,
                  settings: dict, results: dict) -> None:
-    """Write ``path``: ``{"command": [script, *argv], "cache": name, "cache_key", "split", **settings,
+    """Write ``path``: ``{"command": ["-m", module, *argv], "cache": name, "cache_key", "split", **settings,
     "network": {"checkpoint", "preset", "model_overrides", "config"}, "git", "machine", "versions", **results}``,
     where ``config`` is the network's resolved ModelConfig, ``settings`` the scans run and the script's own options,
     ``results`` what it measured."""
@@ -136,7 +136,7 @@ def write_record(path: Path, script: str, argv: list[str], args: argparse.Namesp
     from hypliloc.provenance import git_state, machine, versions
 
     record = {
-        "command": [script, *argv], "cache": Path(args.cache).name, "cache_key": cache_key(args.cache),
+        "command": ["-m", module, *argv], "cache": Path(args.cache).name, "cache_key": cache_key(args.cache),
         "split": args.split, **settings,
         "network": {"checkpoint": args.checkpoint, "preset": None if args.checkpoint else args.preset,
                     "model_overrides": {} if args.checkpoint else parse_key_values(args.model, "--model"),
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table(stats))
     if args.out is not None:
         settings = {"scans": len(order), "scan_order": "randperm, seed 0", "batch_size": args.batch_size}
-        write_record(args.out, "benchmarks/head_inputs.py", list(sys.argv[1:] if argv is None else argv), args,
+        write_record(args.out, __spec__.name, list(sys.argv[1:] if argv is None else argv), args,
                      model, settings, {"heads": stats})
     return 0
 

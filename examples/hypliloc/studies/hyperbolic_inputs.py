@@ -10,7 +10,7 @@ at the map into the ball of every fusion block's space-specific interaction (``D
 * the spread of the scale ``s = |exp_0(x)| / |x|`` over the nodes (``s_max / s_min - 1``): 0 means exp_0 multiplied
   every node by the same number, i.e. the "hyperbolic" branch saw a rescaled copy of the Euclidean branch's input.
 
-``python benchmarks/hyperbolic_inputs.py --cache CACHE [--checkpoint best.pt | --preset tiny --model KEY=VALUE ...]
+``python -m examples.hypliloc.studies.hyperbolic_inputs --cache CACHE [--checkpoint best.pt | --preset tiny --model KEY=VALUE ...]
 [--split val] [--scans 64] [--out FILE]`` (scans evenly spaced over the split, the network in evaluation mode);
 ``--out FILE`` also writes the statistics as a committed record (``head_inputs.write_record``: the command, the
 network's resolved ModelConfig, the cache's name and key, the code commit, machine and versions; relative paths
@@ -20,17 +20,14 @@ only).
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling script below, however this one is loaded
+from hypliloc.data.dataset import LidarPoseDataset
+from hypliloc.inputs import model_inputs, model_modalities
 
-from head_inputs import check_record_paths, load_model, network_arguments, write_record  # noqa: E402
-
-from hypliloc.data.dataset import LidarPoseDataset  # noqa: E402
-from hypliloc.inputs import model_inputs, model_modalities  # noqa: E402
+from .head_inputs import check_record_paths, load_model, network_arguments, write_record
 
 #: the scans of a forward pass
 BATCH = 16
@@ -108,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table(stats))
     if args.out is not None:
         settings = {"scans": len(picks), "scan_order": "evenly spaced over the split"}
-        write_record(args.out, "benchmarks/hyperbolic_inputs.py", list(sys.argv[1:] if argv is None else argv), args,
+        write_record(args.out, __spec__.name, list(sys.argv[1:] if argv is None else argv), args,
                      model, settings, {"blocks": stats})
     return 0
 
