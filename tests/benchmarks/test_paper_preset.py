@@ -1,18 +1,19 @@
-"""benchmarks/paper_preset.py: run specs, configurations, a two-run study on the tiny city, resume, errors."""
+"""examples/hypliloc/studies/paper_preset.py: run specs, configurations, a two-run study on the tiny city, resume,
+errors."""
 
 import json
 import re
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 FAST = ["--override", "batch_size=2", "num_workers=0", "eval_batch_size=4", "processes=1"]
 
 
 @pytest.fixture(scope="module")
 def module():
-    return load_benchmark("paper_preset")
+    return load_study("paper_preset")
 
 
 @pytest.fixture(scope="module")

@@ -86,7 +86,7 @@ def test_the_paper_preset_setup_is_the_records():
     doc, summary = prose(PAPER), load("paper-preset/summary.json")
     assert f"ResNet34, width 512, {summary['paper-e4']['parameters'] / 1e6:.2f} M parameters" in doc
     assert f"beside `tiny` ({summary['tiny-e4']['parameters'] / 1e6:.2f} M)" in doc
-    command = "python benchmarks/paper_preset.py --data data/sim --runs paper:1 tiny:4 paper:4 paper-published:4"
+    command = "python -m examples.hypliloc.studies.paper_preset --data data/sim --runs paper:1 tiny:4 paper:4 paper-published:4"
     assert command in doc
     assert "--runs paper:1 tiny:4 paper:4 paper-published:4`" in (RUNS / "paper-preset" / "results.md").read_text()
     # paper-e1's summary was written by a session that found it trained: no training in its timing

@@ -32,7 +32,7 @@ validation rotation error of every epoch beside the constant pose's), ``OUT/summ
 
 Usage::
 
-    python benchmarks/paper_preset.py [--data data/sim] [--out runs/paper-preset] [--runs paper:4 tiny:4 ...]
+    python -m examples.hypliloc.studies.paper_preset [--data data/sim] [--out runs/paper-preset] [--runs paper:4 tiny:4 ...]
                                       [--recipe tiny|paper] [--record DIR] [--sim-preset default]
                                       [--override KEY=VALUE ...] [--dry-run]
 """
@@ -291,8 +291,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.record is not None:
                 write_record(out / name, args.record / name, root, _timing(out / name))
     runs = collect(out, specs, recipe, args.record)
-    command = " ".join(["python benchmarks/paper_preset.py", f"--data {args.data}", f"--out {args.out}",
-                        f"--runs {' '.join(args.runs)}"]
+    command = " ".join(["python -m examples.hypliloc.studies.paper_preset", f"--data {args.data}",
+                        f"--out {args.out}", f"--runs {' '.join(args.runs)}"]
                        + ([f"--recipe {recipe}"] if recipe != "tiny" else [])
                        + ([f"--record {args.record}"] if args.record is not None else [])
                        + ([f"--sim-preset {args.sim_preset}"] if args.sim_preset != "default" else [])
