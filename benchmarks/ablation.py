@@ -88,7 +88,7 @@ from pathlib import Path
 
 from hypliloc.config import TrainConfig, get_preset, parse_key_values
 from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, bev_shape_for
-# the study machinery (run state, train + evaluate, mean / std); benchmarks/hyperbolic_branch.py reaches it here too
+# the study machinery (run state, train + evaluate, mean / std); the hyperbolic_branch study reaches it here too
 from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, mean_std, record_state, run_state,
                             shared_name, train_and_evaluate, write_record)
 

@@ -1,11 +1,12 @@
-"""benchmarks/hyperbolic_branch.py on the tiny city: runs, resumes without retraining, tables, Welch tests, errors."""
+"""examples/hypliloc/studies/hyperbolic_branch.py on the tiny city: runs, resumes without retraining, tables, Welch
+tests, errors."""
 
 import json
 import re
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 FAST = ["--override", "batch_size=2", "num_workers=0", "eval_batch_size=4", "processes=1", "eval_every=1"]
 
@@ -15,7 +16,7 @@ def study(tmp_path_factory):
     root = tmp_path_factory.mktemp("hypbranch")
     argv = ["--data", str(root / "sim"), "--sim-preset", "tiny", "--out", str(root / "runs"), "--seeds", "2",
             "--epochs", "1", "--variants", "paper", "raw_learnable_c", *FAST]
-    module = load_benchmark("hyperbolic_branch")
+    module = load_study("hyperbolic_branch")
     assert module.main(argv) == 0
     return module, root, argv
 
@@ -93,7 +94,7 @@ def test_a_run_of_another_configuration_is_refused(study):
     (["--cache", "/nonexistent/cache"], "--cache /nonexistent/cache: not a preprocessing cache"),
 ])
 def test_bad_arguments_give_one_error_line(tmp_path, capsys, extra, message):
-    module = load_benchmark("hyperbolic_branch")
+    module = load_study("hyperbolic_branch")
     with pytest.raises(SystemExit) as e:
         module.main(["--out", str(tmp_path), "--dry-run", *extra])
     assert e.value.code == 2
@@ -109,7 +110,7 @@ def test_learnt_curvatures_reads_the_current_and_the_earlier_parametrisation(tmp
     from hypliloc.checkpoint import FORMAT
     from hypliloc.model import build_model
 
-    module = load_benchmark("hyperbolic_branch")
+    module = load_study("hyperbolic_branch")
     model = build_model("tiny", hyperbolic="geodesic", learnable_curvature=True, fusion_blocks=3)
     wanted = [0.05, 0.3, 2.0]
     state = {}

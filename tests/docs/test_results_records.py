@@ -238,7 +238,7 @@ def test_the_forms_table_is_the_studys_report():
     assert len(base) == 1 and f"Constant-pose baseline on the same test runs: {base.pop()} m." in prose(HYPERBOLIC)
     command = (RUNS / "hyperbolic-branch" / "results.md").read_text().split("Command: `", 1)[1].split("`", 1)[0]
     assert "--seeds 3 --epochs 8" in command
-    assert "`python benchmarks/hyperbolic_branch.py --data data/sim --seeds 3 --epochs 8`" in prose(HYPERBOLIC)
+    assert "`python -m examples.hypliloc.studies.hyperbolic_branch --data data/sim --seeds 3 --epochs 8`" in prose(HYPERBOLIC)
     assert not re.search(r"\d\d:\d\d", section(HYPERBOLIC)), "a time of day that no record holds"
 
 

@@ -23,9 +23,9 @@ seeds, and every seed's t mean), the learnt curvatures, and Welch's two-sided t-
 
 Usage::
 
-    python benchmarks/hyperbolic_branch.py [--data data/sim | --cache CACHE] [--out runs/hyperbolic-branch] [--seeds 3]
-                                           [--epochs 8] [--variants paper geodesic ...]
-                                           [--override KEY=VALUE ...] [--dry-run]
+    python -m examples.hypliloc.studies.hyperbolic_branch [--data data/sim | --cache CACHE]
+        [--out runs/hyperbolic-branch] [--seeds 3] [--epochs 8] [--variants paper geodesic ...]
+        [--override KEY=VALUE ...] [--dry-run]
 """
 
 from __future__ import annotations
@@ -35,14 +35,14 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling scripts below, however this one is loaded
+from hypliloc.config import TrainConfig, get_preset, parse_key_values
+from hypliloc.record import relative_paths
+from hypliloc.study import format_mean_std, mean_std, run_state, stamped, timed_run
+from hypliloc.train import NonFiniteLossError
 
-import significance  # noqa: E402  (Welch's test)
-
-from hypliloc.config import TrainConfig, get_preset, parse_key_values  # noqa: E402
-from hypliloc.record import relative_paths  # noqa: E402
-from hypliloc.study import format_mean_std, mean_std, run_state, stamped, timed_run  # noqa: E402
-from hypliloc.train import NonFiniteLossError  # noqa: E402
+# Welch's test, shared with hypgeo's examples (examples/tree_transformer, examples/wordnet) and so kept in
+# benchmarks/: importable as a package from the repository root, where this study runs
+from benchmarks import significance
 
 #: ModelConfig overrides of each variant, on top of the tiny preset's own
 VARIANTS = {
@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     def shown(path) -> str:  # the report is committed: no directory of this machine in it
         return relative_paths(str(Path(path).resolve()), Path.cwd().resolve())
 
-    command = "python benchmarks/hyperbolic_branch.py " + " ".join(
+    command = "python -m examples.hypliloc.studies.hyperbolic_branch " + " ".join(
         [f"--cache {shown(args.cache)}" if args.cache else f"--data {shown(args.data)}", f"--out {shown(args.out)}",
          f"--seeds {args.seeds}", f"--epochs {args.epochs}"]
         + (["--variants " + " ".join(args.variants)] if args.variants != list(VARIANTS) else [])
