@@ -4,16 +4,16 @@
 # nothing reused. The demo's record (hypliloc.record: metrics, run.json with the machine and the precision,
 # epochs.csv, config.toml, the seconds of both commands) is written to docs/runs/demo/LABEL of this checkout.
 #
-# Usage: bash benchmarks/fresh_demo.sh LABEL [VAR=VALUE ...]
+# Usage: bash examples/hypliloc/studies/fresh_demo.sh LABEL [VAR=VALUE ...]
 #   LABEL      the record's directory name, e.g. amd-epyc-avx2 or xeon-amx
 #   VAR=VALUE  environment for both commands, e.g. ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 (an AMX
 #              machine running the kernels of an AVX2-only one); kept in the record's timings.json as "env"
 # Environment: FRESH_DEMO_DIR (where the clone goes; default a new directory under /tmp, removed at the end unless
 # KEEP=1).
 set -euo pipefail
-here=$(cd "$(dirname "$0")/.." && pwd)
+here=$(cd "$(dirname "$0")/../../.." && pwd)  # the repository root
 if [ $# -lt 1 ] || [[ "$1" == -* ]] || [[ "$1" == */* ]]; then
-  echo "error: usage: bash benchmarks/fresh_demo.sh LABEL [VAR=VALUE ...] (LABEL: a directory name, no '/')" >&2
+  echo "error: usage: bash examples/hypliloc/studies/fresh_demo.sh LABEL [VAR=VALUE ...] (LABEL: a directory name, no '/')" >&2
   exit 2
 fi
 label=$1
