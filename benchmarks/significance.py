@@ -9,7 +9,7 @@ mpmath). With 3 seeds a row's spread is itself uncertain, so p-values near 0.05 
 ``python benchmarks/significance.py [--doc docs/results.md] [--write]`` prints one line per comparison (the pairs
 below, named by their variants) as a markdown table; ``--write`` also puts it into the page between its
 ``significance`` markers (``benchmarks/doc_markers.py``), so the table follows the ablation tables that
-``benchmarks/ablation.py --docs`` writes from their records.
+``examples/hypliloc/studies/ablation.py --docs`` writes from their records.
 
 ``python benchmarks/significance.py --runs RESULTS_JSON --by KEY --metric NAME [NAME ...]`` tests per-seed values
 instead: ``RESULTS_JSON`` holds one record per run (a list, or an object whose ``"runs"`` is that list), the runs are

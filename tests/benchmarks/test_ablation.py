@@ -1,4 +1,4 @@
-"""benchmarks/ablation.py: the table formatting on known numbers, the variant bookkeeping, and a smoke run of the
+"""examples/hypliloc/studies/ablation.py: the table formatting on known numbers, the variant bookkeeping, and a smoke run of the
 study on the simulator's tiny city (one epoch, two rows, one seed) with its resume and refusal paths; its records
 (``--record``: written per run, a recorded run skipped on an empty ``--out``, a record of another configuration
 refused), the docs tables from the records (``--docs``) and the check that ties such tables to the records."""
@@ -12,14 +12,14 @@ import pytest
 
 from hypliloc.sim.simulator import SimConfig
 from hypliloc.model.config import ABLATIONS
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 FAST = {"batch_size": 2, "num_workers": 0, "eval_batch_size": 4}
 
 
 @pytest.fixture(scope="module")
 def ablation():
-    return load_benchmark("ablation")
+    return load_study("ablation")
 
 
 def test_tables_cover_the_ablations_and_share_equal_networks(ablation):
@@ -103,7 +103,7 @@ def test_study_smoke_resume_and_refusal(ablation, tmp_path, capsys):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["runs"]["+ga"]["0"] == json.loads((out / "+ga/seed0/eval/metrics.json").read_text())["mean"]
     assert set(json.loads((out / "timings.json").read_text())) == {"base/seed0", "+ga/seed0"}
-    assert f"`python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --out {out} --data {data}`" in table
+    assert f"`python -m examples.hypliloc.studies.ablation --tables table3 --seeds 1 --epochs 1 --out {out} --data {data}`" in table
     assert not (out / "outlier.md").exists()  # the full model did not run
     assert not (out / "table4.md").exists() and set(on_disk["tables"]) == {"table3", "table4", "table5"}
     assert on_disk["tables"]["table5"]["3d"]["simulated"]["mean"]["t_mean"]["values"] == [
@@ -261,7 +261,7 @@ def test_records_are_written_and_a_rerun_on_an_empty_out_trains_nothing(ablation
     rows = _rows(table)
     assert rows["base model"][3:7] == _cells_of(json.loads((record / "base/seed0/metrics.json").read_text()))
     assert rows["+ spherical-projection backbone"][3:] == ["not recorded"] * 4 + ["0/1", "not recorded"]
-    assert ("`python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --record docs/runs/ablation "
+    assert ("`python -m examples.hypliloc.studies.ablation --tables table3 --seeds 1 --epochs 1 --record docs/runs/ablation "
             "--data data/sim`") in table
     assert recorded["summary"]["source"] == {"records": "docs/runs/ablation"}
 
@@ -353,7 +353,7 @@ def test_docs_tables_are_the_records_numbers_and_not_recorded_for_the_rest(ablat
     baseline = f"{base['baseline']['t_mean']:.2f} / {base['baseline']['r_mean']:.2f}"
 
     t3 = _block(text, "table3")
-    assert t3.startswith("Command: `python benchmarks/ablation.py --tables table3 --seeds 1 --epochs 1 --record "
+    assert t3.startswith("Command: `python -m examples.hypliloc.studies.ablation --tables table3 --seeds 1 --epochs 1 --record "
                          "docs/runs/ablation --data data/sim` (every number below from the records under "
                          "`docs/runs/ablation/`).\n\n| row | variant | paper Full-8 (m / deg) |")
     rows = _rows(t3)

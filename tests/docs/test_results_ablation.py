@@ -1,5 +1,5 @@
 """docs/results.md's ablation tables against the study's committed records: every line and cell between the
-``ablation-{table3,table4,table5,outlier}`` markers is what ``benchmarks/ablation.py`` writes from
+``ablation-{table3,table4,table5,outlier}`` markers is what ``examples/hypliloc/studies/ablation.py`` writes from
 docs/runs/ablation ("not recorded" where a run has no record), the page's account of the records and of the
 study's setup is the script's, and no measured number of the ablation study stands outside the markers (the
 unrecorded study of 2026-12-12 is in docs/changelog.md)."""
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.benchmarks.scripts import load_benchmark
+from tests.benchmarks.scripts import load_study
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "results.md"
@@ -19,7 +19,7 @@ NO_RECORD_YET = 'No run of the study has a record yet, so every cell reads "not 
 
 @pytest.fixture(scope="module")
 def ablation():
-    return load_benchmark("ablation")
+    return load_study("ablation")
 
 
 def prose(text: str) -> str:
@@ -47,7 +47,7 @@ def test_the_page_says_whether_the_study_has_records(ablation):
         assert NO_RECORD_YET not in doc, f"{len(recorded)} runs are recorded under {RECORD.relative_to(ROOT)}"
     else:
         assert NO_RECORD_YET in doc
-    assert "python benchmarks/ablation.py --record docs/runs/ablation --docs docs/results.md" in doc
+    assert "python -m examples.hypliloc.studies.ablation --record docs/runs/ablation --docs docs/results.md" in doc
     assert '(2026-12-12, "The ablation study of 2026-12-12")' in doc
     changelog = (ROOT / "docs" / "changelog.md").read_text()
     assert "\n### The ablation study of 2026-12-12 (runs not recorded)\n" in changelog

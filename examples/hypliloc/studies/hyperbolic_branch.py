@@ -12,7 +12,7 @@ for each seed, four networks that differ only in the hyperbolic branch of the sp
   merge's l2 normalisation (so it sees their norms) at a curvature learnt per block, starting at 0.1.
 
 Each run is ``OUT/<variant>/seed<k>/train`` (``hypliloc train``) and ``OUT/<variant>/seed<k>/eval/metrics.json``
-(its ``best.pt``, chosen on the validation run, on the test runs). Resumable as ``benchmarks/ablation.py``: a run
+(its ``best.pt``, chosen on the validation run, on the test runs). Resumable as ``examples/hypliloc/studies/ablation.py``: a run
 with ``metrics.json`` is never retrained, one with a ``last.pt`` short of its epochs resumes exactly, and a run
 directory of another configuration is refused. A run whose loss turns NaN/Inf (``NonFiniteLossError``) is recorded
 in ``failed.json``, reported as diverged and not retried (the same seed diverges again); the study goes on.

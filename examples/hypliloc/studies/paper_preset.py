@@ -20,7 +20,7 @@ own cache of the same simulated city (the point count and image size follow the 
 
 Each run is ``OUT/<name>/train`` (``hypliloc train``) and ``.../eval/metrics.json`` (``best.pt`` on the test runs),
 ``<name>`` ``<model>-e<epochs>`` with the ``tiny`` recipe and ``<model>-<recipe>-recipe-e<epochs>`` with another.
-Resumable as ``benchmarks/ablation.py``'s studies: a run with ``metrics.json`` is never retrained, one with a
+Resumable as ``examples/hypliloc/studies/ablation.py``'s studies: a run with ``metrics.json`` is never retrained, one with a
 ``last.pt`` short of its epochs resumes exactly, and a run directory of another configuration is refused.
 ``--record DIR`` also writes each finished run's committed record to ``DIR/<name>`` (``hypliloc.study.write_record``:
 metrics.json, run.json, epochs.csv, config.toml, timing.json) and skips a run whose record is there, so a study

@@ -46,7 +46,7 @@ directory, so their commits merge); the derived files (tables, ``summary.json``,
 
 Docs (``--docs FILE``, with ``--record``): each table is written into ``FILE`` between ``<!-- ablation-table3:begin
 -->`` and ``<!-- ablation-table3:end -->`` (``ablation-table4``, ``ablation-table5``, ``ablation-outlier``;
-``benchmarks/doc_markers.py``) as the command line that makes it and the table of the markdown file, from the
+``benchmarks.doc_markers``) as the command line that makes it and the table of the markdown file, from the
 records: the blocks of the selected tables and the outlier filter's, once before training (so the markers are
 checked before hours of training) and after every recorded run. :func:`docs_mismatches` (for a docs test) checks
 that every line and cell between those markers is what the records give. ``--report-only`` trains nothing: it
@@ -64,7 +64,7 @@ their whole model configuration, so a directory of the plain preset's runs refus
 
 Usage::
 
-    python benchmarks/ablation.py [--tables table3 table4 table5] [--variants NAME ...] [--seeds 3]
+    python -m examples.hypliloc.studies.ablation [--tables table3 table4 table5] [--variants NAME ...] [--seeds 3]
                                   [--epochs N] [--model KEY=VALUE ...] [--out runs/ablation] [--data data/sim8]
                                   [--record docs/runs/ablation] [--docs docs/results.md] [--report-only]
                                   [--dry-run]
@@ -72,7 +72,7 @@ Usage::
 The committed study (all three tables, 3 seeds, 8 epochs, 45 trainings; the same command continues it, on any
 machine, from the records committed so far)::
 
-    python benchmarks/ablation.py --record docs/runs/ablation --docs docs/results.md
+    python -m examples.hypliloc.studies.ablation --record docs/runs/ablation --docs docs/results.md
 """
 
 from __future__ import annotations
@@ -92,8 +92,9 @@ from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, bev_shape_for
 from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, mean_std, record_state, run_state,
                             shared_name, train_and_evaluate, write_record)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module doc_markers
-from doc_markers import write_between_markers  # noqa: E402  (the tables written into a docs file)
+# the tables written into a docs file, the helper hypgeo's benchmarks use too (importable from the repository root,
+# where this study runs)
+from benchmarks.doc_markers import write_between_markers
 
 #: the training preset every run starts from (its model preset is ``tiny``)
 TRAIN_PRESET = "tiny"
@@ -647,7 +648,7 @@ def study_command(
     from the records), it and ``data`` shown relative to ``root`` when they lie under it."""
     where = f"--out {out}" if record is None else f"--record {_shown(record, root)}"
     shown_data = data if record is None else _shown(data, root)
-    text = (f"python benchmarks/ablation.py --tables {table} --seeds {seeds} --epochs {epochs} {where} "
+    text = (f"python -m examples.hypliloc.studies.ablation --tables {table} --seeds {seeds} --epochs {epochs} {where} "
             f"--data {shown_data}")
     if model:
         text += " --model " + " ".join(shlex.quote(f"{k}={v!r}") for k, v in model.items())
@@ -748,7 +749,7 @@ def docs_blocks(
 
 def write_docs(docs: Path, tables: list[str], record: Path, **study) -> None:
     """Write the blocks of ``tables`` and the outlier filter's (:func:`docs_blocks`) between their markers in
-    ``docs`` (``benchmarks/doc_markers.py``: a ValueError naming the file and markers when a pair is missing)."""
+    ``docs`` (``benchmarks.doc_markers``: a ValueError naming the file and markers when a pair is missing)."""
     wanted = tuple(b for b in DOC_BLOCKS if b in tables or b == "outlier")
     for block, text in docs_blocks(record, blocks=wanted, **study).items():
         write_between_markers(Path(docs), marker_name(block), text)
