@@ -64,6 +64,11 @@ TINY = 1e-150
 #: normal number (2.2e-308), so its reciprocal (1e300) and its logarithm (-690.8) are finite.
 POSITIVE_FLOOR64 = 1e-300
 
+#: The largest norm of a hyperboloid point's space part that :mod:`hypgeo.lorentz` returns from float64 inputs
+#: (radius about 345 at c = 1): its distances multiply two such norms and sum D products of coordinate
+#: differences and sums, which stay below float64's largest (1.8e308) for D up to about 1e7.
+LORENTZ_SPACE_MAX64 = 1e150
+
 #: The largest float64 below 1, ``1 - 2**-53``: the upper clamp of a uniform draw fed to an inverse CDF that is
 #: infinite at 1.
 BELOW_ONE64 = 1.0 - 2.0**-53

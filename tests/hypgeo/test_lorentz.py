@@ -70,7 +70,7 @@ def test_klein_round_trip(direction, radius, c):
 def test_lorentz_distance_equals_poincare_distance(dirs, r_x, r_y, c):
     x, y = ball_point(dirs[0], r_x, c), ball_point(dirs[1], r_y, c)
     lx, ly = lorentz.poincare_to_lorentz(x, c=c), lorentz.poincare_to_lorentz(y, c=c)
-    got = lorentz.lorentz_dist(lx, ly, c=c).item()
+    got = lorentz.dist(lx, ly, c=c).item()
     want = reference_dist(x, y, c).item()
     # Minkowski coordinates of size y0 carry absolute rounding of eps * y0^2 into <x-y, x-y>_L; through the
     # square root that is at most sqrt(that) in the distance.
@@ -84,7 +84,7 @@ def test_lorentz_distance_of_nearby_points_keeps_digits():
     y = x + torch.tensor([1e-6, 0.0, 0.0], dtype=torch.float64)
     lx, ly = lorentz.poincare_to_lorentz(x), lorentz.poincare_to_lorentz(y)
     want = reference_dist(x, y, 1.0)
-    torch.testing.assert_close(lorentz.lorentz_dist(lx, ly), want, rtol=1e-8, atol=0.0)
+    torch.testing.assert_close(lorentz.dist(lx, ly), want, rtol=1e-8, atol=0.0)
     textbook = torch.acosh(-lorentz.lorentz_inner(lx, ly))
     assert abs(textbook - want) / want > 1e-7
 
@@ -96,7 +96,7 @@ def test_batched_shapes_dim_and_keepdim():
     torch.testing.assert_close(lorentz.lorentz_to_poincare(y_first, dim=1), x)
     y = lorentz.poincare_to_lorentz(x)
     assert y.shape == (4, 3, 6)
-    assert lorentz.lorentz_dist(y, y[:1], keepdim=True).shape == (4, 3, 1)
+    assert lorentz.dist(y, y[:1], keepdim=True).shape == (4, 3, 1)
     assert lorentz.lorentz_inner(y, y).shape == (4, 3)
     torch.testing.assert_close(lorentz.klein_to_poincare(lorentz.poincare_to_klein(x, dim=0), dim=0), x)
 
@@ -106,7 +106,7 @@ def test_tensor_curvature_broadcasts_and_gets_gradients():
     x = torch.tensor([[0.3, 0.4], [0.1, -0.5]], dtype=torch.float64)
     y = lorentz.poincare_to_lorentz(x, c=c)
     torch.testing.assert_close(lorentz.lorentz_inner(y, y), -1 / c.detach().squeeze(-1))
-    lorentz.lorentz_dist(y, y.flip(0), c=c).sum().backward()
+    lorentz.dist(y, y.flip(0), c=c).sum().backward()
     assert c.grad is not None and torch.isfinite(c.grad).all()
 
 
@@ -125,7 +125,7 @@ def test_float32_near_boundary_keeps_float32_accuracy():
 def test_gradients_are_finite_and_point_the_right_way():
     x = torch.tensor([0.3, -0.6, 0.2], dtype=torch.float64, requires_grad=True)
     y = torch.tensor([-0.1, 0.4, 0.5], dtype=torch.float64, requires_grad=True)
-    lorentz.lorentz_dist(lorentz.poincare_to_lorentz(x), lorentz.poincare_to_lorentz(y)).backward()
+    lorentz.dist(lorentz.poincare_to_lorentz(x), lorentz.poincare_to_lorentz(y)).backward()
     assert torch.isfinite(x.grad).all() and torch.isfinite(y.grad).all()
     # Moving x towards y shortens the distance (the ball is conformal, so the chart gradient points away from y).
     assert torch.dot(x.grad, (y - x).detach()) < 0
@@ -135,7 +135,7 @@ def test_gradients_are_finite_and_point_the_right_way():
     torch.testing.assert_close(jac, torch.eye(3, dtype=torch.float64))
     # At x = y the distance is not differentiable; its gradient is 0 there, never NaN.
     z = lorentz.poincare_to_lorentz(x.detach()).requires_grad_(True)
-    lorentz.lorentz_dist(z, z.detach()).backward()
+    lorentz.dist(z, z.detach()).backward()
     assert torch.equal(z.grad, torch.zeros_like(z))
 
 
@@ -148,7 +148,7 @@ def test_bad_curvature_is_named(c):
     with pytest.raises(ValueError, match=f"c={c!r}"):
         lorentz.lorentz_to_poincare(torch.tensor([1.0, 0.0]), c=c)
     with pytest.raises(ValueError, match="got"):
-        lorentz.lorentz_dist(torch.tensor([1.0, 0.0]), torch.tensor([1.0, 0.0]), c=c)
+        lorentz.dist(torch.tensor([1.0, 0.0]), torch.tensor([1.0, 0.0]), c=c)
     with pytest.raises(ValueError, match="'one'"):
         lorentz.poincare_to_lorentz(x, c="one")
 
@@ -195,7 +195,7 @@ def test_klein_images_of_a_geodesic_are_collinear(dirs, s_x, s_y, c, t):
 @given(direction_pairs, st.floats(0.0, 8.0), st.floats(0.0, 8.0), curvatures)
 def test_lorentz_distance_equals_hypgeo_poincare_distance(dirs, s_x, s_y, c):
     x, y = ball_point(dirs[0], s_x, c), ball_point(dirs[1], s_y, c)
-    got = lorentz.lorentz_dist(lorentz.poincare_to_lorentz(x, c=c), lorentz.poincare_to_lorentz(y, c=c), c=c)
+    got = lorentz.dist(lorentz.poincare_to_lorentz(x, c=c), lorentz.poincare_to_lorentz(y, c=c), c=c)
     want = poincare.dist(x, y, c=c)
     scale = math.cosh(s_x) ** 2 + math.cosh(s_y) ** 2
     assert abs(got - want).item() <= 1e-10 * want.item() + 4 * math.sqrt(16 * F64_EPS * scale) / math.sqrt(c)
