@@ -10,6 +10,7 @@ is a 60-digit mpmath evaluation of the same rule on the same float inputs. Measu
   the rounding of the radial component of ``u_x - u_y``, squared.
 * ``dist`` of float64 inputs: within ``16 eps64 e^r + eps64^2 e^(2r) + 8 eps64`` (relative) for radii up to 30;
   the rounding of ``x_s - y_s`` itself enters linearly, so 1e-5 holds to radius 23 by this bound.
+* ``torch.compile(fullgraph=True)`` of ``dist`` and ``expmap0`` equals eager bit for bit; meta tensors pass.
 * ``dist0``, ``logmap0``, ``expmap0``: ``dist0(expmap0(v)) = |v|`` and ``logmap0(expmap0(v)) = v`` to the rounding
   of the dtype; returned points on the hyperboloid to the rounding of their time coordinate; finite forward and
   backward for every finite input of every float dtype (float64 space coordinates up to 1e150); first and second
@@ -236,3 +237,16 @@ def test_bad_arguments_are_named(fn):
         fn(torch.ones(3, 2), c=-1.0)
     with pytest.raises(ValueError, match="at least 2 coordinates"):
         lorentz.dist(torch.ones(1), torch.ones(1))
+
+
+def test_compiles_as_one_graph_and_runs_on_meta_tensors():
+    """``torch.compile(fullgraph=True)`` gives the eager results bit for bit; meta tensors give shapes."""
+    torch.manual_seed(2)
+    x, y = torch.randn(8, 5), torch.randn(8, 5)
+    dist = torch.compile(lambda a, b: lorentz.dist(a, b, c=0.5), fullgraph=True)
+    exp = torch.compile(lambda v: lorentz.expmap0(v, c=0.5), fullgraph=True)
+    assert torch.equal(dist(x, y), lorentz.dist(x, y, c=0.5))
+    assert torch.equal(exp(x), lorentz.expmap0(x, c=0.5))
+    meta = torch.empty(3, 5, device="meta")
+    for out in (lorentz.dist(meta, meta), lorentz.dist0(meta), lorentz.expmap0(meta), lorentz.logmap0(meta)):
+        assert out.device.type == "meta"
