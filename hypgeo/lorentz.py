@@ -39,9 +39,9 @@ The textbook :math:`\operatorname{arcosh}(-c \langle x, y\rangle_L)` (and the ch
 :math:`d^2`: in float64 it keeps no digit of a distance of 1e-3 at radius 15. What the float64 arithmetic of the polar form
 still rounds: for float32 inputs (whose differences are exact in float64) the radial component of
 :math:`u_x - u_y`, which enters squared, so the relative error stays below :math:`\varepsilon_{32} +
-\varepsilon_{64}^2 e^{2r}` (one float32 epsilon to radius 27, 1e-5 to radius 31); for float64 inputs the
+\varepsilon_{64}^2 e^{2r}` (1.02 float32 epsilons to radius 26, 1e-5 to radius 30); for float64 inputs the
 rounding of :math:`\Delta` itself, which enters linearly, about :math:`\varepsilon_{64} e^{r}` (1e-5 to radius
-about 23). The bounds and the inputs they were tested on are in tests/hypgeo/test_lorentz_ops.py.
+21 by the tested bound). The bounds and the inputs they were tested on are in tests/hypgeo/test_lorentz_ops.py.
 
 Numerics: every map below divides by a factor that vanishes at the boundary (:math:`1 - c\|x\|^2` or
 :math:`1 - c\|k\|^2`). The squared norm and that factor are computed in float64 whatever the input dtype, so a

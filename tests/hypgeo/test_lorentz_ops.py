@@ -5,11 +5,11 @@ is a 60-digit mpmath evaluation of the same rule on the same float inputs. Measu
 
 * ``dist`` of float32 inputs: within ``eps32 + eps64^2 e^(2r)`` (relative; ``r`` the larger radius in units of
   ``1/sqrt(c)``) of the reference for every pair within radius 31 of the origin, separations 1e-6 to 10 along the
-  radius, across it or between (the cases that cancel in the textbook forms): one float32 epsilon to radius 27,
-  1e-5 to radius 31. Differences of float32 numbers are exact in float64, so what the float64 arithmetic adds is
+  radius, across it or between (the cases that cancel in the textbook forms): 1.02 float32 epsilons to radius
+  26, 1e-5 to radius 30. Differences of float32 numbers are exact in float64, so what the float64 arithmetic adds is
   the rounding of the radial component of ``u_x - u_y``, squared.
 * ``dist`` of float64 inputs: within ``16 eps64 e^r + eps64^2 e^(2r) + 8 eps64`` (relative) for radii up to 30;
-  the rounding of ``x_s - y_s`` itself enters linearly, so 1e-5 holds to radius 23 by this bound.
+  the rounding of ``x_s - y_s`` itself enters linearly, so 1e-5 holds to radius 21 by this bound.
 * ``torch.compile(fullgraph=True)`` of ``dist`` and ``expmap0`` equals eager bit for bit; meta tensors pass.
 * ``dist0``, ``logmap0``, ``expmap0``: ``dist0(expmap0(v)) = |v|`` and ``logmap0(expmap0(v)) = v`` to the rounding
   of the dtype; returned points on the hyperboloid to the rounding of their time coordinate; finite forward and
