@@ -1,5 +1,5 @@
-"""examples/hypliloc/studies/ablation.py: the table formatting on known numbers, the variant bookkeeping, and a smoke run of the
-study on the simulator's tiny city (one epoch, two rows, one seed) with its resume and refusal paths; its records
+"""examples/hypliloc/studies/ablation.py: its recipe file, the table formatting on known numbers, the variant
+bookkeeping, and a smoke run of the study on the simulator's tiny city (one epoch, two rows, one seed) with its resume and refusal paths; its records
 (``--record``: written per run, a recorded run skipped on an empty ``--out``, a record of another configuration
 refused), the docs tables from the records (``--docs``) and the check that ties such tables to the records."""
 
@@ -20,6 +20,41 @@ FAST = {"batch_size": 2, "num_workers": 0, "eval_batch_size": 4}
 @pytest.fixture(scope="module")
 def ablation():
     return load_study("ablation")
+
+
+def test_the_recipe_is_the_committed_toml_file_arrays_as_tuples(ablation):
+    assert ablation.RECIPE_FILE.parent.name == "recipes" and ablation.RECIPE_FILE.suffix == ".toml"
+    recipe = ablation.load_recipe(ablation.RECIPE_FILE)
+    assert recipe == ablation.RECIPE
+    assert (ablation.STUDY_TRAINING, ablation.STUDY_PREPROCESS) == (recipe["training"], recipe["preprocess"])
+    assert (ablation.STUDY_MODEL, ablation.STUDY_CITY) == (recipe["model"], recipe["city"])
+    assert (ablation.TRAIN_PRESET, ablation.DEFAULT_EPOCHS, ablation.DEFAULT_SEEDS) == (
+        recipe["preset"], recipe["epochs"], recipe["seeds"])
+    # TOML arrays come back as the tuples ModelConfig and SimConfig hold
+    assert type(recipe["model"]["sa_neighbours"]) is tuple and type(recipe["city"]["runs"]) is tuple
+    assert ablation._tiny_model().sa_neighbours == recipe["model"]["sa_neighbours"]
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("seeds = 3", "seeds = 3\nextra = 1"), "missing: none, unknown: extra"),
+    (("epochs = 8\n", ""), "missing: epochs, unknown: none"),
+    (("seeds = 3", 'seeds = "3"'), "seeds must be an integer, got '3'"),
+    (("epochs = 8", "epochs = 0"), "epochs must be >= 1, got 0"),
+    (("epochs = 8", "epochs = true"), "epochs must be an integer, got True"),
+    (("batch_size = 16", "batch_sise = 16"), "[training] has no field batch_sise"),
+    (('sampling = "fps"', 'samplin = "fps"'), "[model] has no field samplin"),
+    (("[city]", "[cities]"), "missing: city, unknown: cities"),
+    (("preset = ", "preset = = "), "not a TOML file"),
+])
+def test_a_bad_recipe_is_refused_naming_the_file_and_value(ablation, tmp_path, edit, message):
+    text = ablation.RECIPE_FILE.read_text()
+    old, new = edit
+    assert old in text
+    path = tmp_path / "recipe.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ValueError) as err:
+        ablation.load_recipe(path)
+    assert str(err.value).startswith(f"{path}: ") and message in str(err.value)
 
 
 def test_tables_cover_the_ablations_and_share_equal_networks(ablation):

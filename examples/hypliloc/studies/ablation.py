@@ -7,8 +7,8 @@ validation run) on the test runs, and writes per table a markdown file with the 
 the four pose statistics (mean / median translation error in metres, mean / median rotation error in degrees)
 beside the paper's Full-8 mean errors for the same row (the paper's numbers, ``TABLES``, not ours).
 
-Data: one simulation (``--data``, default ``data/sim8``: the city the committed tables used, ``STUDY_CITY``: the
-default city with 8 training runs and a scan a second, fewer than the demo's) and one
+Data: one simulation (``--data``, default ``data/sim8``: the city the committed tables used, the recipe's ``[city]``:
+the default city with 8 training runs and a scan a second, fewer than the demo's) and one
 preprocessing cache per input setting: the spherical image only, or spherical + BEV images for the rows that use a
 BEV (the cache directory name carries the settings' hash, see ``hypliloc.data.preprocess``).
 
@@ -64,10 +64,12 @@ their whole model configuration, so a directory of the plain preset's runs refus
 
 Usage::
 
-    python -m examples.hypliloc.studies.ablation [--tables table3 table4 table5] [--variants NAME ...] [--seeds 3]
-                                  [--epochs N] [--model KEY=VALUE ...] [--out runs/ablation] [--data data/sim8]
-                                  [--record docs/runs/ablation] [--docs docs/results.md] [--report-only]
-                                  [--dry-run]
+    python -m examples.hypliloc.studies.ablation [--tables table3 table4 table5] [--variants NAME ...]
+        [--seeds 3] [--epochs N] [--model KEY=VALUE ...] [--out runs/ablation] [--data data/sim8]
+        [--record docs/runs/ablation] [--docs docs/results.md] [--report-only] [--dry-run]
+
+The study's recipe (the training preset, epochs, seeds and the fields its runs were trained with) is the committed
+TOML file ``recipes/ablation.toml`` beside this script (:func:`load_recipe`).
 
 The committed study (all three tables, 3 seeds, 8 epochs, 45 trainings; the same command continues it, on any
 machine, from the records committed so far)::
@@ -86,8 +88,13 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: its backport, a dependency of hypliloc there
+    import tomli as tomllib
+
 from hypliloc.config import TrainConfig, get_preset, parse_key_values
-from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, bev_shape_for
+from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, ModelConfig, bev_shape_for
 # the study machinery (run state, train + evaluate, mean / std); the hyperbolic_branch study reaches it here too
 from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, mean_std, record_state, run_state,
                             shared_name, train_and_evaluate, write_record)
@@ -96,23 +103,66 @@ from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, me
 # where this study runs)
 from benchmarks.doc_markers import write_between_markers
 
-#: the training preset every run starts from (its model preset is ``tiny``)
-TRAIN_PRESET = "tiny"
-#: epochs per run unless ``--epochs`` is given: the whole study is 15 distinct networks x 3 seeds, 45 runs (its
-#: unrecorded run of 2026-12-12 took 11,835 s on a 2-core machine, two runs at a time: docs/changelog.md,
-#: 2026-12-12; table5's BEV networks are the dearest); the models were still improving at epoch 8
-DEFAULT_EPOCHS = 8
-DEFAULT_SEEDS = 3
-#: what the committed tables were trained with and the tiny presets have since changed: float32 (the preset now
-#: trains in bfloat16), batch 16 in one process of one thread with one loader process (now 32 over two processes),
-#: rotation targets in the world frame (now relative to the heading-gap reference), the 3D branch's 16 / 16
-#: neighbours (now 8 / 4) and FPS centroids (now the first K of uniformly sampled points), the loss's initial
-#: rotation weight gamma = 0 (now 2), on the 8-training-run city with a scan a second (the default city now has 16
-#: runs at 0.5 s); the study's caches use full FPS (``preprocess`` is replaced, not merged)
-STUDY_TRAINING = {"amp": "none", "batch_size": 16, "processes": 1, "threads": 1, "num_workers": 1, "sq_init": 0.0}
-STUDY_PREPROCESS = {"rotation_frame": "world"}
-STUDY_MODEL = {"sa_neighbours": (16, 16), "sampling": "fps"}
-STUDY_CITY = {"runs": (8, 1, 2), "scan_interval_s": 1.0}
+#: the study's recipe, committed beside this script: the training preset every run starts from, epochs and seeds
+#: unless ``--epochs`` / ``--seeds`` are given, and the TrainConfig, preprocessing, ModelConfig and SimConfig
+#: fields the committed tables were trained with (the file says what each differs from and why)
+RECIPE_FILE = Path(__file__).resolve().parent / "recipes" / "ablation.toml"
+#: the recipe's keys and their TOML types
+RECIPE_KEYS = {"preset": str, "epochs": int, "seeds": int, "training": dict, "preprocess": dict, "model": dict,
+               "city": dict}
+
+
+def _tuples(value):
+    """``value`` with every TOML array made a tuple, inside tables too (the form ModelConfig's and SimConfig's
+    sequence fields hold, so a recipe compares equal to the configuration a record was made with)."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
+
+
+def load_recipe(path: str | Path = RECIPE_FILE) -> dict:
+    """The recipe in the TOML file ``path``: ``{"preset", "epochs", "seeds", "training", "preprocess", "model",
+    "city"}`` (:data:`RECIPE_KEYS`), arrays as tuples.
+
+    Raises:
+        ValueError: ``path`` is not TOML, lacks a key or has another, holds a value of another type or a count
+            below 1, or names a ``training`` field that ``TrainConfig`` lacks or a ``model`` field that
+            ``ModelConfig`` lacks (each naming the file and the value).
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not a TOML file: {err}") from err
+    missing, unknown = sorted(set(RECIPE_KEYS) - set(data)), sorted(set(data) - set(RECIPE_KEYS))
+    if missing or unknown:
+        raise ValueError(f"{path}: the recipe needs exactly the keys {', '.join(RECIPE_KEYS)}; missing: "
+                         f"{', '.join(missing) or 'none'}, unknown: {', '.join(unknown) or 'none'}")
+    for key, kind in RECIPE_KEYS.items():
+        value = data[key]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            what = {str: "a string", int: "an integer", dict: "a table"}[kind]
+            raise ValueError(f"{path}: {key} must be {what}, got {value!r}")
+    for key in ("epochs", "seeds"):
+        if data[key] < 1:
+            raise ValueError(f"{path}: {key} must be >= 1, got {data[key]}")
+    for key, config in (("training", TrainConfig), ("model", ModelConfig)):
+        bad = sorted(set(data[key]) - {f.name for f in dataclasses.fields(config)})
+        if bad:
+            raise ValueError(f"{path}: [{key}] has no field {', '.join(bad)}")
+    return _tuples(data)
+
+
+RECIPE = load_recipe()
+TRAIN_PRESET = RECIPE["preset"]
+DEFAULT_EPOCHS = RECIPE["epochs"]
+DEFAULT_SEEDS = RECIPE["seeds"]
+STUDY_TRAINING = RECIPE["training"]
+STUDY_PREPROCESS = RECIPE["preprocess"]
+STUDY_MODEL = RECIPE["model"]
+STUDY_CITY = RECIPE["city"]
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
 
 
