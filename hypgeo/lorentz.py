@@ -73,8 +73,11 @@ __all__ = [
     "project",
     "dist",
     "dist0",
+    "cdist",
     "expmap0",
     "logmap0",
+    "transp0",
+    "transp0back",
 ]
 
 
@@ -446,3 +449,83 @@ def logmap0(y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) ->
     vs = ys * _ratio_near_zero(cv.sqrt_c * _norm64(ys, dim), torch.asinh, -1.0 / 6.0)
     vs = vs.to(y.dtype)
     return torch.cat([torch.zeros_like(vs.narrow(dim, 0, 1)), vs], dim=dim)
+
+
+
+def cdist(x: torch.Tensor, y: torch.Tensor, *, c: float | torch.Tensor = 1.0) -> torch.Tensor:
+    r"""All pairwise distances between the rows of ``x: (..., N, D + 1)`` and ``y: (..., M, D + 1)``:
+    ``(..., N, M)``, each by :func:`dist` (time coordinates not read; float64 temporaries of ``(..., N, M, D)``).
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates, or ``x`` or ``y`` with fewer than 2 dims.
+    """
+    if x.dim() < 2 or y.dim() < 2:
+        raise ValueError(f"cdist takes (..., N, D + 1) and (..., M, D + 1); got shapes {tuple(x.shape)} and "
+                         f"{tuple(y.shape)}")
+    return dist(x.unsqueeze(-2), y.unsqueeze(-3), c=c)
+
+
+def transp0(x: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""Parallel transport of a tangent vector :math:`v = (0, v_{1:})` at the origin to the point ``x``, along the
+    geodesic between them. The transport from :math:`a` to :math:`b` is :math:`v + \frac{c\langle b, v\rangle_L}
+    {1 - c\langle a, b\rangle_L} (a + b)` (e.g. Chami et al., NeurIPS 2019, Appendix); from the origin
+    :math:`o` it is
+
+    .. math::
+        P_{o \to x}(v) = \Big(\sqrt{c}\, \langle x_{1:}, v_{1:}\rangle, \quad
+        v_{1:} + \frac{c\, \langle x_{1:}, v_{1:}\rangle}{1 + \sqrt{c}\, x_0}\, x_{1:}\Big),
+
+    sums of products only (nothing cancels), in float64, :math:`x_0` recomputed from the space part.
+
+    Args:
+        x: ``(..., D + 1)`` point, time coordinate first along ``dim`` (not read).
+        v: ``(..., D + 1)`` tangent vector at the origin, broadcastable with ``x`` (its time coordinate not read: 0).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` tangent vector at ``x`` in the promoted dtype of ``x`` and ``v``: Minkowski-orthogonal to
+        ``x``, of Minkowski norm :math:`\|v_{1:}\|`.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, or fewer than 2 coordinates along ``dim``.
+    """
+    cv = as_curvature(c)
+    xs, vs = _space(x, dim).double(), _space(v, dim).double()
+    sx0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device), cv.sqrt_c * _norm64(xs, dim))
+    xv = torch.sum(xs * vs, dim=dim, keepdim=True)
+    space = vs + (cv.c * xv / (1.0 + sx0)) * xs
+    out = torch.cat([(cv.sqrt_c * xv).expand_as(space.narrow(dim, 0, 1)), space], dim=dim)
+    return out.to(torch.promote_types(x.dtype, v.dtype))
+
+
+def transp0back(x: torch.Tensor, u: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""Parallel transport of a tangent vector ``u`` at ``x`` back to the origin, the inverse of :func:`transp0`.
+    A tangent vector at ``x`` stands for its space part, with :math:`u_0 = \langle x_{1:}, u_{1:}\rangle / x_0`
+    (the tangency :math:`\langle x, u\rangle_L = 0`) recomputed, as a point stands for its space part:
+
+    .. math::
+        P_{x \to o}(u) = \Big(0, \quad u_{1:} - \frac{c\, \langle x_{1:}, u_{1:}\rangle}
+        {\sqrt{c}\, x_0\, (1 + \sqrt{c}\, x_0)}\, x_{1:}\Big)
+
+    (the transport formula of :func:`transp0` from ``x`` to :math:`o`), in float64.
+
+    Args:
+        x: ``(..., D + 1)`` point, time coordinate first along ``dim`` (not read).
+        u: ``(..., D + 1)`` tangent vector at ``x``, broadcastable with ``x`` (its time coordinate not read).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` tangent vector at the origin (time coordinate 0) in the promoted dtype of ``x`` and ``u``.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, or fewer than 2 coordinates along ``dim``.
+    """
+    cv = as_curvature(c)
+    xs, us = _space(x, dim).double(), _space(u, dim).double()
+    sx0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device), cv.sqrt_c * _norm64(xs, dim))
+    xu = torch.sum(xs * us, dim=dim, keepdim=True)
+    space = us - (cv.c * xu / (sx0 * (1.0 + sx0))) * xs
+    out = torch.cat([torch.zeros_like(space.narrow(dim, 0, 1)), space], dim=dim)
+    return out.to(torch.promote_types(x.dtype, u.dtype))

@@ -1,4 +1,5 @@
-"""hypgeo.lorentz's hyperboloid ops (project, dist, dist0, expmap0, logmap0) as properties.
+"""hypgeo.lorentz's hyperboloid ops (project, dist, cdist, dist0, expmap0, logmap0, transp0, transp0back) as
+properties.
 
 A Lorentz tensor stands for the point of its space part (the time coordinate recomputed), so every reference here
 is a 60-digit mpmath evaluation of the same rule on the same float inputs. Measured and asserted:
@@ -11,6 +12,9 @@ is a 60-digit mpmath evaluation of the same rule on the same float inputs. Measu
 * ``dist`` of float64 inputs: within ``16 eps64 e^r + eps64^2 e^(2r) + 8 eps64`` (relative) for radii up to 30;
   the rounding of ``x_s - y_s`` itself enters linearly, so 1e-5 holds to radius 21 by this bound.
 * ``torch.compile(fullgraph=True)`` of ``dist`` and ``expmap0`` equals eager bit for bit; meta tensors pass.
+* ``transp0`` gives a tangent vector at ``x`` (Minkowski-orthogonal to it) of the same norm, ``transp0back``
+  inverts it (float64, radii to 12, to ``16 eps64 cosh(r)^2`` and ``16 eps64 cosh(r)``); every op agrees with
+  geoopt's ``Lorentz(k = 1/c)`` to its clamps (1e-6) at radii up to about 4.
 * ``dist0``, ``logmap0``, ``expmap0``: ``dist0(expmap0(v)) = |v|`` and ``logmap0(expmap0(v)) = v`` to the rounding
   of the dtype; returned points on the hyperboloid to the rounding of their time coordinate; finite forward and
   backward for every finite input of every float dtype (float64 space coordinates up to 1e150); first and second
@@ -193,6 +197,9 @@ def test_first_and_second_derivatives():
     for fn in (lorentz.dist0, lorentz.expmap0, lorentz.logmap0, lorentz.project):
         torch.autograd.gradcheck(lambda a, k: fn(a, c=k), (x, c))
         torch.autograd.gradgradcheck(lambda a, k: fn(a, c=k), (x, c))
+    for fn in (lorentz.transp0, lorentz.transp0back):
+        torch.autograd.gradcheck(lambda a, b, k: fn(a, b, c=k), (x, y, c))
+        torch.autograd.gradgradcheck(lambda a, b, k: fn(a, b, c=k), (x, y, c))
 
 
 def test_gradient_is_zero_at_coincident_points_and_at_the_origin():
@@ -250,3 +257,49 @@ def test_compiles_as_one_graph_and_runs_on_meta_tensors():
     meta = torch.empty(3, 5, device="meta")
     for out in (lorentz.dist(meta, meta), lorentz.dist0(meta), lorentz.expmap0(meta), lorentz.logmap0(meta)):
         assert out.device.type == "meta"
+
+
+def test_agrees_with_geoopts_lorentz():
+    """geoopt's ``Lorentz(k)`` is the hyperboloid ``<x, x>_L = -k``, so ``k = 1/c``. Its float64 ops clamp with
+    eps of order 1e-8, hence the tolerance; points at radii up to about 4."""
+    geoopt = pytest.importorskip("geoopt")
+    torch.manual_seed(3)
+    for c in (0.5, 1.0, 3.0):
+        m = geoopt.Lorentz(k=1 / c)
+        x = lorentz.project(torch.randn(16, 5, dtype=torch.float64), c=c)
+        v = torch.randn(16, 5, dtype=torch.float64)
+        v[:, 0] = 0
+        u = lorentz.transp0(x, v, c=c)
+        for ours, theirs in (
+            (lorentz.dist(x, x.flip(0), c=c), m.dist(x, x.flip(0))),
+            (lorentz.dist0(x, c=c), m.dist0(x)),
+            (lorentz.expmap0(v, c=c), m.expmap0(v)),
+            (lorentz.logmap0(x, c=c), m.logmap0(x)),
+            (u, m.transp0(x, v)),
+            (lorentz.transp0back(x, u, c=c), m.transp0back(x, u)),
+        ):
+            torch.testing.assert_close(ours, theirs, rtol=1e-6, atol=1e-6)
+
+
+@given(near_pairs(12.0))
+def test_transport_from_the_origin_is_tangent_isometric_and_inverted(case):
+    x, y, c, r = case
+    x = lorentz.project(x, c=c)
+    v = torch.cat([torch.zeros(1, dtype=torch.float64), y[1:] / max(float(y[1:].norm()), 1e-300)])
+    u = lorentz.transp0(x, v, c=c)
+    scale = float(x[0]) * math.sqrt(c)  # sqrt(c) x_0 = cosh r: the size of the products that cancel below
+    assert abs(lorentz.lorentz_inner(x, u).item()) <= 16 * EPS64 * scale / math.sqrt(c) * (1 + scale)
+    assert abs(lorentz.lorentz_inner(u, u).item() - 1.0) <= 16 * EPS64 * scale * scale
+    back = lorentz.transp0back(x, u, c=c)
+    assert back[0].item() == 0.0
+    assert (back - v).norm().item() <= 16 * EPS64 * (1 + scale)
+
+
+def test_cdist_is_dist_of_every_pair():
+    torch.manual_seed(4)
+    x, y = torch.randn(2, 5, 4), torch.randn(2, 3, 4)
+    got = lorentz.cdist(x, y, c=2.0)
+    assert got.shape == (2, 5, 3)
+    assert torch.equal(got[1, 4, 2], lorentz.dist(x[1, 4], y[1, 2], c=2.0))
+    with pytest.raises(ValueError, match="cdist takes"):
+        lorentz.cdist(torch.ones(4), torch.ones(3, 4))
