@@ -1,22 +1,18 @@
-"""Welch's t-test for the comparisons docs/results.md draws between rows of its ablation tables.
+"""Welch's t-test of two groups of per-seed values, for the comparisons the examples and the studies draw.
 
-Each table row of docs/results.md gives ``mean ± std`` (sample standard deviation) over ``n`` seeds for the test
-translation error; Welch's test needs nothing else: ``t = (m1 - m2) / sqrt(s1^2/n1 + s2^2/n2)`` with the
-Welch-Satterthwaite degrees of freedom ``nu = (s1^2/n1 + s2^2/n2)^2 / ((s1^2/n1)^2/(n1-1) + (s2^2/n2)^2/(n2-1))``
-and the two-sided p-value ``P(|T_nu| >= |t|) = I_{nu/(nu+t^2)}(nu/2, 1/2)`` (regularised incomplete beta, from
-mpmath). With 3 seeds a row's spread is itself uncertain, so p-values near 0.05 are weak evidence either way.
+Two summaries ``(mean, std, n)`` (sample standard deviation) are all the test needs:
+``t = (m1 - m2) / sqrt(s1^2/n1 + s2^2/n2)`` with the Welch-Satterthwaite degrees of freedom
+``nu = (s1^2/n1 + s2^2/n2)^2 / ((s1^2/n1)^2/(n1-1) + (s2^2/n2)^2/(n2-1))`` and the two-sided p-value
+``P(|T_nu| >= |t|) = I_{nu/(nu+t^2)}(nu/2, 1/2)`` (regularised incomplete beta, from mpmath). With 3 seeds a
+group's spread is itself uncertain, so p-values near 0.05 are weak evidence either way.
 
-``python benchmarks/significance.py [--doc docs/results.md] [--write]`` prints one line per comparison (the pairs
-below, named by their variants) as a markdown table; ``--write`` also puts it into the page between its
-``significance`` markers (``benchmarks/doc_markers.py``), so the table follows the ablation tables that
-``examples/hypliloc/studies/ablation.py --docs`` writes from their records.
-
-``python benchmarks/significance.py --runs RESULTS_JSON --by KEY --metric NAME [NAME ...]`` tests per-seed values
-instead: ``RESULTS_JSON`` holds one record per run (a list, or an object whose ``"runs"`` is that list), the runs are
-grouped by their ``KEY`` (in order of first appearance), and each metric of the first group is tested against every
-other group's, each group summarised as ``mean ± std (ddof 1), n``. The Poincare VAE's comparison
+``python -m benchmarks.significance --runs RESULTS_JSON --by KEY --metric NAME [NAME ...]`` tests per-seed values:
+``RESULTS_JSON`` holds one record per run (a list, or an object whose ``"runs"`` is that list), the runs are grouped
+by their ``KEY`` (in order of first appearance), and each metric of the first group is tested against every other
+group's, each group summarised as ``mean ± std (ddof 1), n``. The Poincare VAE's comparison
 (examples/poincare_vae/README.md): ``--runs examples/poincare_vae/results/results.json --by latent --metric elbo
-log_likelihood``.
+log_likelihood``. The comparisons between the rows of docs/results.md's ablation tables are HypLiLoc's study
+``examples/hypliloc/studies/ablation_significance.py``, on top of :func:`welch`.
 """
 
 from __future__ import annotations
@@ -24,48 +20,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import statistics
-import sys
 from pathlib import Path
 
 import mpmath
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module doc_markers
-from doc_markers import write_between_markers  # noqa: E402  (the table written into the page)
-
-#: the marker pair of the page's table (``<!-- significance:begin -->`` ... ``<!-- significance:end -->``)
-MARKER = "significance"
-#: what stands between the markers while the page's tables hold no number
-NO_ROWS = "The tables hold no recorded number yet, so there is nothing to test here."
-
-#: (first variant, second variant, what the comparison is in the docs)
-PAIRS = [
-    ("base", "+sph", "base -> + spherical branch"),
-    ("+sph", "+fusion", "+ spherical branch -> + fusion block"),
-    ("base", "+fusion", "base -> + fusion block"),
-    ("+fusion", "+metric", "w/o M -> + learnable metric"),
-    ("base", "+ga", "base -> + graph attention"),
-    ("+metric", "no_hyperbolic", "full -> w/o hyperbolic"),
-    ("+metric", "no_euclidean", "full -> w/o Euclidean"),
-    ("metric_free", "metric_symmetric", "no constraint -> symmetric"),
-    ("sph", "3d+sph", "Sph. -> 3D + Sph."),
-    ("bev", "3d+bev", "BEV -> 3D + BEV"),
-    ("sph", "sph+bev", "Sph. -> Sph. + BEV"),
-    ("sph+bev", "3d+sph+bev", "Sph. + BEV -> 3D + Sph. + BEV"),
-]
-
-_ROW = re.compile(r"^\| [^|]+ \| `(?P<variant>[^`]+)`[^|]*\|[^|]*\| (?P<mean>[\d.]+) ± (?P<std>[\d.]+) \|.*\| (?P<n>\d+)/\d+ \|")
-
-
-def read_rows(doc: Path) -> dict[str, tuple[float, float, int]]:
-    """``{variant: (mean, std, n)}`` of the t mean column of every ablation table row in ``doc``."""
-    rows = {}
-    for line in doc.read_text().splitlines():
-        m = _ROW.match(line)
-        if m:
-            rows.setdefault(m["variant"], (float(m["mean"]), float(m["std"]), int(m["n"])))
-    return rows
 
 
 def welch(a: tuple[float, float, int], b: tuple[float, float, int]) -> tuple[float, float, float]:
@@ -110,47 +68,15 @@ def run_tests(path: Path, by: str, metrics: list[str]) -> list[tuple[str, str, s
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--doc", default="docs/results.md", help="the page whose tables are read")
-    parser.add_argument("--runs", help="a results.json of per-run records: test per-seed values instead of --doc")
-    parser.add_argument("--by", help="with --runs: the record key that names a run's group")
-    parser.add_argument("--metric", nargs="+", help="with --runs: the record keys to test")
-    parser.add_argument("--write", action="store_true",
-                        help=f"also write the table into --doc between its <!-- {MARKER}:begin/end --> markers "
-                             "(a sentence saying there is nothing to test while its tables hold no number)")
+    parser.add_argument("--runs", required=True, help="a results.json of per-run records")
+    parser.add_argument("--by", required=True, help="the record key that names a run's group")
+    parser.add_argument("--metric", nargs="+", required=True, help="the record keys to test")
     args = parser.parse_args(argv)
-    if args.write and args.runs:
-        parser.error("--write writes the --doc comparisons; it does not go with --runs")
-    if args.runs:
-        if not args.by or not args.metric:
-            parser.error("--runs needs --by and --metric")
-        print("| metric | first group | other group | t | df | two-sided p |")
-        print("|---|---|---|---:|---:|---:|")
-        for metric, first, name, a, b, t, nu, p in run_tests(Path(args.runs), args.by, args.metric):
-            print(f"| {metric} | {first}: {a[0]:.2f} ± {a[1]:.2f} ({a[2]}) "
-                  f"| {name}: {b[0]:.2f} ± {b[1]:.2f} ({b[2]}) | {t:.2f} | {nu:.1f} | {p:.3f} |")
-        return
-    rows = read_rows(Path(args.doc))
-    table = doc_table(rows, args.doc)
-    print("\n".join(table))
-    if args.write:
-        try:
-            write_between_markers(Path(args.doc), MARKER, ("\n".join(table) if rows else NO_ROWS) + "\n")
-        except ValueError as e:  # the page lacks the marker pair
-            parser.error(str(e))
-
-
-def doc_table(rows: dict, doc: str) -> list[str]:
-    """The markdown lines of the comparisons of :data:`PAIRS` between ``rows`` (:func:`read_rows`); a pair with a
-    row missing reads ``not in DOC``."""
-    lines = ["| comparison | t mean (m) | t | df | two-sided p |", "|---|---|---:|---:|---:|"]
-    for first, second, label in PAIRS:
-        if first not in rows or second not in rows:
-            lines.append(f"| {label} | not in {doc} | | | |")
-            continue
-        a, b = rows[first], rows[second]
-        t, nu, p = welch(a, b)
-        lines.append(f"| {label} | {a[0]:.1f} ± {a[1]:.1f} -> {b[0]:.1f} ± {b[1]:.1f} | {t:.2f} | {nu:.1f} | {p:.3f} |")
-    return lines
+    print("| metric | first group | other group | t | df | two-sided p |")
+    print("|---|---|---|---:|---:|---:|")
+    for metric, first, name, a, b, t, nu, p in run_tests(Path(args.runs), args.by, args.metric):
+        print(f"| {metric} | {first}: {a[0]:.2f} ± {a[1]:.2f} ({a[2]}) "
+              f"| {name}: {b[0]:.2f} ± {b[1]:.2f} ({b[2]}) | {t:.2f} | {nu:.1f} | {p:.3f} |")
 
 
 if __name__ == "__main__":

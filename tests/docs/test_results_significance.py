@@ -1,14 +1,15 @@
 """docs/results.md's tests of significance against what they are computed from: the "Significance" table is what
-benchmarks/significance.py prints from the page's own ablation tables (while those tables hold no recorded number
-there is no such table); the 2026-12-12 tests, which went to docs/changelog.md with the unrecorded tables they
-were computed from, are still what the script prints from those tables, with their counts of p-values; and "The
-hyperbolic branch" quotes the committed study (docs/runs/hyperbolic-branch: results.md's rows and Welch tests,
+examples/hypliloc/studies/ablation_significance.py prints from the page's own ablation tables (while those tables
+hold no recorded number there is no such table); the 2026-12-12 tests, which went to docs/changelog.md with the
+unrecorded tables they were computed from, are still what the script prints from those tables, with their counts
+of p-values; and "The hyperbolic branch" quotes the committed study (docs/runs/hyperbolic-branch: results.md's rows and Welch tests,
 summary.json's per-seed values)."""
 
-import importlib.util
 import json
 import re
 from pathlib import Path
+
+from tests.benchmarks.scripts import load_study
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "results.md"
@@ -16,9 +17,7 @@ STUDY = ROOT / "docs" / "runs" / "hyperbolic-branch"
 CHANGELOG = ROOT / "docs" / "changelog.md"
 HISTORY = "### The ablation study of 2026-12-12 (runs not recorded)"
 
-_spec = importlib.util.spec_from_file_location("significance_for_results", ROOT / "benchmarks" / "significance.py")
-significance = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(significance)
+significance = load_study("ablation_significance")  # its welch is benchmarks.significance's
 
 
 def prose() -> str:
