@@ -1,10 +1,10 @@
 """A short training run of the ``tiny`` preset on an existing cache, evaluated on its test runs: one probe of a recipe.
 
-Where ``examples/hypliloc/studies/train_variant.py`` simulates and preprocesses a city first, this trains on a cache that is
-already there, so probes of the training recipe share one cache. The configuration is the ``tiny`` training preset
-with ``--epochs``, validation only after the last epoch, data loaded in the training process (``num_workers=0``),
-one intra-op thread, and on top the ``--override KEY=VALUE`` TrainConfig fields (which may change any of those,
-e.g. ``eval_every=4``) and ``--model KEY=VALUE`` ModelConfig fields. Trains into ``OUT/NAME/train``, evaluates ``best.pt`` on the test split into ``OUT/NAME`` and prints (and
+It trains on a cache that is already there, so probes of the training recipe share one cache. The configuration
+is the ``tiny`` training preset with ``--epochs``, validation only after the last epoch, data loaded in the
+training process (``num_workers=0``), one intra-op thread, and on top the ``--override KEY=VALUE`` TrainConfig
+fields (which may change any of those, e.g. ``eval_every=4``) and ``--model KEY=VALUE`` ModelConfig fields. Trains
+into ``OUT/NAME/train``, evaluates ``best.pt`` on the test split into ``OUT/NAME`` and prints (and
 appends to ``OUT/results.txt``) one line::
 
     RESULT NAME: t MEAN/MEDIAN m r MEAN/MEDIAN deg heads 3d: ..., sph: ..., fused: ... train SECONDS s
