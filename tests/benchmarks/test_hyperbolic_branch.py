@@ -123,3 +123,42 @@ def test_learnt_curvatures_reads_the_current_and_the_earlier_parametrisation(tmp
     assert module.learnt_curvatures(tmp_path / "best.pt") == pytest.approx(wanted, rel=1e-12)
     torch.save({"format": FORMAT, "model": build_model("tiny").state_dict()}, tmp_path / "fixed.pt")
     assert module.learnt_curvatures(tmp_path / "fixed.pt") == []
+
+
+def test_the_recipe_is_the_committed_toml_file():
+    module = load_study("hyperbolic_branch")
+    assert module.RECIPE_FILE.name == "hyperbolic_branch.toml" and module.RECIPE_FILE.is_file()
+    recipe = module.load_recipe(module.RECIPE_FILE)
+    assert recipe == module.RECIPE and module.VARIANTS == recipe["variants"]
+    assert (module.TRAIN_PRESET, module.DEFAULT_EPOCHS, module.DEFAULT_SEEDS) == (
+        recipe["preset"], recipe["epochs"], recipe["seeds"])
+    assert list(module.VARIANTS)[0] == "paper" and module.VARIANTS["paper"] == {}  # the file's order, paper first
+    config = module.run_config("none", 1, 2)
+    assert (config.seed, config.epochs) == (1, 2)
+    assert config.model_overrides["hyperbolic_branch"] is False
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("hyperbolic = \"geodesic\"", "hyperbolc = \"geodesic\""), "[variants.geodesic] has no field hyperbolc"),
+    (("[variants.paper]\n", "[variants]\npaper = 1\n"), "variants.paper must be a table of ModelConfig fields, got 1"),
+    (("seeds = 3", "seeds = 0"), "seeds must be >= 1, got 0"),
+    (("preset = \"tiny\"", "preset = 1"), "preset must be a string, got 1"),
+])
+def test_a_bad_recipe_is_refused_naming_the_file_and_value(tmp_path, edit, message):
+    module = load_study("hyperbolic_branch")
+    text = module.RECIPE_FILE.read_text()
+    old, new = edit
+    assert old in text
+    path = tmp_path / "recipe.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ValueError) as err:
+        module.load_recipe(path)
+    assert str(err.value).startswith(f"{path}: ") and message in str(err.value)
+
+
+def test_a_recipe_without_forms_is_refused(tmp_path):
+    module = load_study("hyperbolic_branch")
+    path = tmp_path / "recipe.toml"
+    path.write_text('preset = "tiny"\nepochs = 8\nseeds = 3\n[variants]\n')
+    with pytest.raises(ValueError, match="names no form"):
+        module.load_recipe(path)

@@ -88,11 +88,6 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10: its backport, a dependency of hypliloc there
-    import tomli as tomllib
-
 from hypliloc.config import TrainConfig, get_preset, parse_key_values
 from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, ModelConfig, bev_shape_for
 # the study machinery (run state, train + evaluate, mean / std); the hyperbolic_branch study reaches it here too
@@ -103,56 +98,30 @@ from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, me
 # where this study runs)
 from benchmarks.doc_markers import write_between_markers
 
+from . import recipe
+
 #: the study's recipe, committed beside this script: the training preset every run starts from, epochs and seeds
 #: unless ``--epochs`` / ``--seeds`` are given, and the TrainConfig, preprocessing, ModelConfig and SimConfig
 #: fields the committed tables were trained with (the file says what each differs from and why)
-RECIPE_FILE = Path(__file__).resolve().parent / "recipes" / "ablation.toml"
+RECIPE_FILE = recipe.RECIPES / "ablation.toml"
 #: the recipe's keys and their TOML types
 RECIPE_KEYS = {"preset": str, "epochs": int, "seeds": int, "training": dict, "preprocess": dict, "model": dict,
                "city": dict}
 
 
-def _tuples(value):
-    """``value`` with every TOML array made a tuple, inside tables too (the form ModelConfig's and SimConfig's
-    sequence fields hold, so a recipe compares equal to the configuration a record was made with)."""
-    if isinstance(value, list):
-        return tuple(_tuples(v) for v in value)
-    if isinstance(value, dict):
-        return {k: _tuples(v) for k, v in value.items()}
-    return value
-
-
 def load_recipe(path: str | Path = RECIPE_FILE) -> dict:
     """The recipe in the TOML file ``path``: ``{"preset", "epochs", "seeds", "training", "preprocess", "model",
-    "city"}`` (:data:`RECIPE_KEYS`), arrays as tuples.
+    "city"}`` (:data:`RECIPE_KEYS`), arrays as tuples (``recipe.load``).
 
     Raises:
         ValueError: ``path`` is not TOML, lacks a key or has another, holds a value of another type or a count
             below 1, or names a ``training`` field that ``TrainConfig`` lacks or a ``model`` field that
             ``ModelConfig`` lacks (each naming the file and the value).
     """
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: not a TOML file: {err}") from err
-    missing, unknown = sorted(set(RECIPE_KEYS) - set(data)), sorted(set(data) - set(RECIPE_KEYS))
-    if missing or unknown:
-        raise ValueError(f"{path}: the recipe needs exactly the keys {', '.join(RECIPE_KEYS)}; missing: "
-                         f"{', '.join(missing) or 'none'}, unknown: {', '.join(unknown) or 'none'}")
-    for key, kind in RECIPE_KEYS.items():
-        value = data[key]
-        if not isinstance(value, kind) or isinstance(value, bool):
-            what = {str: "a string", int: "an integer", dict: "a table"}[kind]
-            raise ValueError(f"{path}: {key} must be {what}, got {value!r}")
-    for key in ("epochs", "seeds"):
-        if data[key] < 1:
-            raise ValueError(f"{path}: {key} must be >= 1, got {data[key]}")
-    for key, config in (("training", TrainConfig), ("model", ModelConfig)):
-        bad = sorted(set(data[key]) - {f.name for f in dataclasses.fields(config)})
-        if bad:
-            raise ValueError(f"{path}: [{key}] has no field {', '.join(bad)}")
-    return _tuples(data)
+    data = recipe.load(path, RECIPE_KEYS)
+    recipe.check_fields(path, "training", data["training"], TrainConfig)
+    recipe.check_fields(path, "model", data["model"], ModelConfig)
+    return data
 
 
 RECIPE = load_recipe()

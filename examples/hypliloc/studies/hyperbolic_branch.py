@@ -36,6 +36,7 @@ import sys
 from pathlib import Path
 
 from hypliloc.config import TrainConfig, get_preset, parse_key_values
+from hypliloc.model.config import ModelConfig
 from hypliloc.record import relative_paths
 from hypliloc.study import format_mean_std, mean_std, run_state, stamped, timed_run
 from hypliloc.train import NonFiniteLossError
@@ -44,23 +45,47 @@ from hypliloc.train import NonFiniteLossError
 # benchmarks/: importable as a package from the repository root, where this study runs
 from benchmarks import significance
 
-#: ModelConfig overrides of each variant, on top of the tiny preset's own
-VARIANTS = {
-    "paper": {},
-    "geodesic": {"hyperbolic": "geodesic"},
-    "none": {"hyperbolic_branch": False},
-    "raw_learnable_c": {"ball_input": "raw", "learnable_curvature": True},
-}
-DEFAULT_EPOCHS = 8
-DEFAULT_SEEDS = 3
+from . import recipe
+
+#: the study's recipe, committed beside this script: the training preset, epochs and seeds unless ``--epochs`` /
+#: ``--seeds`` are given, and each form's ModelConfig overrides (a ``[variants.NAME]`` table)
+RECIPE_FILE = recipe.RECIPES / "hyperbolic_branch.toml"
+#: the recipe's keys and their TOML types
+RECIPE_KEYS = {"preset": str, "epochs": int, "seeds": int, "variants": dict}
+
+
+def load_recipe(path: str | Path = RECIPE_FILE) -> dict:
+    """The recipe in the TOML file ``path``: ``{"preset", "epochs", "seeds", "variants"}`` (``recipe.load``), each
+    variant a table of ModelConfig fields.
+
+    Raises:
+        ValueError: what ``recipe.load`` raises, a variant that is not a table, or one naming a field that
+            ``ModelConfig`` lacks (naming the file, the variant and the value).
+    """
+    data = recipe.load(path, RECIPE_KEYS)
+    if not data["variants"]:
+        raise ValueError(f"{path}: [variants] names no form")
+    for name, overrides in data["variants"].items():
+        if not isinstance(overrides, dict):
+            raise ValueError(f"{path}: variants.{name} must be a table of ModelConfig fields, got {overrides!r}")
+        recipe.check_fields(path, f"variants.{name}", overrides, ModelConfig)
+    return data
+
+
+RECIPE = load_recipe()
+TRAIN_PRESET = RECIPE["preset"]
+#: ModelConfig overrides of each variant, on top of the training preset's own
+VARIANTS = RECIPE["variants"]
+DEFAULT_EPOCHS = RECIPE["epochs"]
+DEFAULT_SEEDS = RECIPE["seeds"]
 STATS = ("t_mean", "t_median", "r_mean", "r_median")
 
 
 def run_config(variant: str, seed: int, epochs: int, overrides: dict | None = None) -> TrainConfig:
-    """The tiny training preset with ``overrides`` (TrainConfig fields), ``epochs``, ``seed`` and the variant's
+    """The recipe's training preset with ``overrides`` (TrainConfig fields), ``epochs``, ``seed`` and the variant's
     model overrides."""
-    preset = get_preset("tiny")
-    return get_preset("tiny", **{**(overrides or {}), "epochs": epochs, "seed": seed,
+    preset = get_preset(TRAIN_PRESET)
+    return get_preset(TRAIN_PRESET, **{**(overrides or {}), "epochs": epochs, "seed": seed,
                                  "model_overrides": {**preset.model_overrides, **VARIANTS[variant]}})
 
 
