@@ -1,4 +1,5 @@
-"""examples/hypliloc/studies/cache_variant.py: its overrides win over the probe's own settings; a bad one is one line."""
+"""examples/hypliloc/studies/cache_variant.py: its overrides win over the probe's own settings; a bad one is one
+line."""
 
 import json
 

@@ -1,4 +1,5 @@
-"""examples/hypliloc/studies/point_branch_fit.py: argument checks, the JSON it writes, what each variant feeds the network."""
+"""examples/hypliloc/studies/point_branch_fit.py: argument checks, the JSON it writes, what each variant feeds the
+network."""
 
 import json
 

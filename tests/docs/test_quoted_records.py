@@ -156,7 +156,7 @@ def test_results_md_gives_the_hyperbolic_branch_wall_times_of_its_study():
 
 
 def geometry_block(threads: int) -> str:
-    """docs/numerics.md's report of ``benchmarks/geometry.py --threads N --docs docs/numerics.md``."""
+    """docs/numerics.md's report of ``python -m benchmarks.geometry --threads N --docs docs/numerics.md``."""
     doc = (ROOT / "docs" / "numerics.md").read_text()
     begin, end = f"<!-- geometry-threads-{threads}:begin -->", f"<!-- geometry-threads-{threads}:end -->"
     assert begin in doc and end in doc, f"docs/numerics.md lacks the markers {begin} ... {end}"
