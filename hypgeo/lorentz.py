@@ -36,8 +36,8 @@ a sum of two non-negative terms: nothing cancels, whatever the radius. Both are 
 (for nearby points; when :math:`\|\Delta\|` exceeds the smaller norm, from the unit vectors directly).
 The textbook :math:`\operatorname{arcosh}(-c \langle x, y\rangle_L)` (and the chord form
 :math:`\langle x - y, x - y\rangle_L`) subtracts products of size :math:`e^{2r}` to get one of size
-:math:`d^2`: in float64 it keeps no digit of a distance of 1e-3 at radius 15. What the float64 arithmetic of the polar form
-still rounds: for float32 inputs (whose differences are exact in float64) the radial component of
+:math:`d^2`: in float64 it keeps no digit of a distance of 1e-3 at radius 15. What the float64 arithmetic of the
+polar form still rounds: for float32 inputs (whose differences are exact in float64) the radial component of
 :math:`u_x - u_y`, which enters squared, so the relative error stays below :math:`\varepsilon_{32} +
 \varepsilon_{64}^2 e^{2r}` (1.02 float32 epsilons to radius 26, 1e-5 to radius 30); for float64 inputs the
 rounding of :math:`\Delta` itself, which enters linearly, about :math:`\varepsilon_{64} e^{r}` (1e-5 to radius
@@ -234,12 +234,14 @@ def lorentz_inner(u: torch.Tensor, v: torch.Tensor, *, dim: int = -1, keepdim: b
     return res if keepdim else res.squeeze(dim)
 
 
-def _norm64(x: torch.Tensor, dim: int) -> torch.Tensor:
-    """Euclidean norm over ``dim`` in float64, ``(..., 1)``, of a row scaled by its largest coordinate first
-    (``m |x / m|``, ``m`` a constant for autograd), so float64 rows beyond ``1e154`` (whose squares overflow) and
-    below ``1e-154`` (whose squares underflow) keep their norm; 0 at 0, with first and second derivatives 0 there
-    (:func:`hypgeo._norms.plain_norm64` of the scaled row)."""
-    x = x.double()
+def _norm64(x: torch.Tensor, dim: int, source: torch.dtype | None = None) -> torch.Tensor:
+    """Euclidean norm over ``dim`` in float64, ``(..., 1)``; 0 at 0, with first and second derivatives 0 there
+    (:func:`hypgeo._norms.plain_norm64`). ``source`` is the dtype the values came from (default ``x.dtype``): a
+    float64 row is scaled by its largest coordinate first (``m |x / m|``, ``m`` a constant for autograd), so rows
+    beyond ``1e154`` (whose squares overflow) and below ``1e-154`` (whose squares underflow) keep their norm;
+    values from a narrower dtype (squares between 1e-90 and 1e77) need no scaling."""
+    if (source or x.dtype) != torch.float64:
+        return plain_norm64(x, dim)
     m = x.detach().abs().amax(dim=dim, keepdim=True)
     m = torch.where(m > 0, m, torch.ones_like(m))
     return m * plain_norm64(x / m, dim)
@@ -348,7 +350,7 @@ def dist(
     """
     cv = as_curvature(c)
     xs, ys = _space(x, dim).double(), _space(y, dim).double()
-    nx, ny = _norm64(xs, dim), _norm64(ys, dim)
+    nx, ny = _norm64(xs, dim, x.dtype), _norm64(ys, dim, y.dtype)
     one = torch.ones((), dtype=torch.float64, device=xs.device)
     sx0, sy0 = torch.hypot(one, cv.sqrt_c * nx), torch.hypot(one, cv.sqrt_c * ny)  # sqrt(c) x_0, sqrt(c) y_0
     delta_s = xs - ys
@@ -363,7 +365,7 @@ def dist(
     # from the difference (its rounding, ~ eps |delta| / |x_s| along y_s, is squared away: the form for nearby
     # points), or from the unit vectors (rounding ~ eps: the form when a point is much nearer the origin than the
     # two are to each other). Each form sees only its own rows, so the other's overflow cannot reach a gradient.
-    near = both & (_norm64(delta_s, dim) <= torch.minimum(nx, ny))
+    near = both & (_norm64(delta_s, dim, torch.promote_types(x.dtype, y.dtype)) <= torch.minimum(nx, ny))
     far = both & ~near
     w = torch.where(near, delta_s - ys * (delta_norm / torch.where(near, ny, one)), 0.0)  # (u_x - u_y) |x_s|
     ratio = torch.where(near, ny / torch.where(near, nx, one), 0.0)
@@ -446,7 +448,7 @@ def logmap0(y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) ->
     """
     cv = as_curvature(c)
     ys = _space(y, dim).double()
-    vs = ys * _ratio_near_zero(cv.sqrt_c * _norm64(ys, dim), torch.asinh, -1.0 / 6.0)
+    vs = ys * _ratio_near_zero(cv.sqrt_c * _norm64(ys, dim, y.dtype), torch.asinh, -1.0 / 6.0)
     vs = vs.to(y.dtype)
     return torch.cat([torch.zeros_like(vs.narrow(dim, 0, 1)), vs], dim=dim)
 
@@ -492,7 +494,8 @@ def transp0(x: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0, 
     """
     cv = as_curvature(c)
     xs, vs = _space(x, dim).double(), _space(v, dim).double()
-    sx0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device), cv.sqrt_c * _norm64(xs, dim))
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    sx0 = torch.hypot(one, cv.sqrt_c * _norm64(xs, dim, x.dtype))
     xv = torch.sum(xs * vs, dim=dim, keepdim=True)
     space = vs + (cv.c * xv / (1.0 + sx0)) * xs
     out = torch.cat([(cv.sqrt_c * xv).expand_as(space.narrow(dim, 0, 1)), space], dim=dim)
@@ -524,7 +527,8 @@ def transp0back(x: torch.Tensor, u: torch.Tensor, *, c: float | torch.Tensor = 1
     """
     cv = as_curvature(c)
     xs, us = _space(x, dim).double(), _space(u, dim).double()
-    sx0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device), cv.sqrt_c * _norm64(xs, dim))
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    sx0 = torch.hypot(one, cv.sqrt_c * _norm64(xs, dim, x.dtype))
     xu = torch.sum(xs * us, dim=dim, keepdim=True)
     space = us - (cv.c * xu / (sx0 * (1.0 + sx0))) * xs
     out = torch.cat([torch.zeros_like(space.narrow(dim, 0, 1)), space], dim=dim)

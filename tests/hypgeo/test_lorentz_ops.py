@@ -57,7 +57,8 @@ def near_pairs(draw, max_radius: float):
     """Two points of the hyperboloid (c given), the second moved from the first by ``sep`` at angle ``phi`` from
     the radial direction: ``(x, y, c, r)`` as float64 tensors, ``r`` the first point's radius (units of 1/sqrt c)."""
     d = draw(st.integers(2, 6))
-    direction = unit(draw(st.lists(st.floats(-1, 1), min_size=d, max_size=d).filter(lambda v: sum(t * t for t in v) > 1e-3)))
+    coordinates = st.lists(st.floats(-1, 1), min_size=d, max_size=d)
+    direction = unit(draw(coordinates.filter(lambda v: sum(t * t for t in v) > 1e-3)))
     other = draw(st.lists(st.floats(-1, 1), min_size=d, max_size=d))
     along = sum(a * b for a, b in zip(other, direction))
     perp = [a - along * b for a, b in zip(other, direction)]
@@ -118,7 +119,8 @@ def test_the_textbook_forms_lose_what_the_polar_form_keeps():
     diff = x - y
     chord = 2 * torch.asinh(0.5 * lorentz.lorentz_inner(diff, diff).clamp_min(0).sqrt()).item()
     assert abs(textbook - want) > 0.1 * want and abs(chord - want) > 0.1 * want
-    assert abs(lorentz.dist(x.float(), y.float()).item() - float(reference_dist(x.float(), y.float(), 1.0))) <= EPS32 * want
+    x32, y32 = x.float(), y.float()
+    assert abs(lorentz.dist(x32, y32).item() - float(reference_dist(x32, y32, 1.0))) <= EPS32 * want
 
 
 @given(near_pairs(12.0))
