@@ -6,7 +6,7 @@ its own (to float32's rounding, or the saved dtype's where coarser) and refuses 
 naming the key and both values, whatever form the state holds it in (a layer's ``c``, an ``isp_c``, the earlier
 ``log_c``). Old code: the ball silently took a loaded ``c`` while the layer refused it. The earlier ``c = exp(log_c)`` form is converted in one
 place, ``hypgeo.nn.maps.migrate_log_c``, which the holders, hypliloc's checkpoint loader and
-``benchmarks/hyperbolic_branch.py`` call.
+``examples/hypliloc/studies/hyperbolic_branch.py`` call.
 """
 
 from __future__ import annotations

@@ -144,7 +144,7 @@ def test_train_step_refuses_an_undecided_mode():
 
 
 def test_the_warning_quotes_the_committed_measurement():
-    """The slowdown the warning names is the one in docs/runs/train-speed/amd-epyc-avx2.md (benchmarks/train_speed.py
+    """The slowdown the warning names is the one in docs/runs/train-speed/amd-epyc-avx2.md (examples/hypliloc/studies/train_speed.py
     on an AVX2-only CPU): its fp32 and bf16 median steps, and their ratio."""
     import re
     from pathlib import Path

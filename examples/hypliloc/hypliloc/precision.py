@@ -3,7 +3,7 @@
 Where bfloat16 is only emulated it is far slower than float32. Measured on a 2-core AMD EPYC (ATen capability
 AVX2, no AMX or AVX512-BF16) with torch 2.13: one training step of the ``tiny`` preset (batch 16, one thread,
 forward + backward + Adam) took 1.31 s under bfloat16 autocast against 0.23 s in float32, 5.7x
-(``benchmarks/train_speed.py``, docs/runs/train-speed/amd-epyc-avx2.md). So ``amp="auto"`` (``TrainConfig.amp``,
+(``examples/hypliloc/studies/train_speed.py``, docs/runs/train-speed/amd-epyc-avx2.md). So ``amp="auto"`` (``TrainConfig.amp``,
 ``hypliloc evaluate --amp``) picks bfloat16 only where :func:`bf16_native` says the device computes it natively, and
 an explicit ``"bf16"`` on any other device still runs, with one warning line (:func:`announce`).
 

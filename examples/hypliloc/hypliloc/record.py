@@ -8,7 +8,7 @@ A record is a directory (under ``docs/runs/<study>/<run>/`` of the repository) h
     epochs.csv     one row per epoch: the training loss terms, samples/s, the validation errors
     config.toml    the training configuration as resolved, a file for ``hypliloc train --config``
     timings.json   the demo's seconds per step, and the wall seconds of the install and of ``make demo``
-                   when a fresh-clone script measured them (benchmarks/fresh_demo.sh)
+                   when a fresh-clone script measured them (examples/hypliloc/studies/fresh_demo.sh)
     trajectory.png the test runs' map view (hypliloc.plots): ground truth and predictions
     record.json    the summary the docs quote: the machine, the seconds, the test errors of every head and
                    of the baselines
@@ -93,7 +93,7 @@ def _copy_record(files: dict, out: Path, dest: Path, root: Path, what: str = "ru
 
 def write_run_record(run_out, dest, *, root, metrics: str = "metrics.json") -> None:
     """Copy the record of a trained and evaluated run into ``dest``: :data:`RUN_FILES` from ``run_out`` (which
-    holds train/ and the evaluation at ``metrics``: ``metrics.json`` for ``benchmarks/cache_variant.py --record``,
+    holds train/ and the evaluation at ``metrics``: ``metrics.json`` for ``examples/hypliloc/studies/cache_variant.py --record``,
     ``eval/metrics.json`` in a study's run directory), paths made relative to ``root``.
 
     Raises:

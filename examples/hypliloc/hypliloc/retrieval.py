@@ -6,7 +6,7 @@ Every query scan gets the pose of the training scan whose descriptor is nearest 
   ``r / max_range`` in [0, 1], 0 = empty) averaged over 4 x 4 pixel blocks, flattened: ``(H/4 * W/4,)``; a cache
   without a range image uses its BEV height image the same way;
 * :func:`occupancy_descriptor`: a 16 x 16 histogram of the cached points over +-40 m in the sensor's x-y plane,
-  divided by the point count (benchmarks/retrieval.py compares it with the range image).
+  divided by the point count (examples/hypliloc/studies/retrieval.py compares it with the range image).
 
 Retrieval needs no training and no ground truth of the query, so its error bounds what the inputs allow a lookup to
 reach; a model worse than retrieval has not used what its inputs carry.

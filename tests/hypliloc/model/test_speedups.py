@@ -287,7 +287,7 @@ def test_use_fast_kernels_is_trimmed_kernels_and_channels_last_trunks():
     trimmed = speedups.trim_kernels(build_model("tiny"))
     trunk = trimmed.backbones["sph"].resnet
     assert type(trunk.layer1[0].conv1) is TrimmedConv2d and type(trunk.conv1) is torch.nn.Conv2d
-    assert trunk.layer1[0].conv1.weight.is_contiguous()  # NCHW, as benchmarks/train_speed.py compares
+    assert trunk.layer1[0].conv1.weight.is_contiguous()  # NCHW, as examples/hypliloc/studies/train_speed.py compares
     trunk = speedups.channels_last_trunks(build_model("tiny")).backbones["sph"].resnet
     assert type(trunk.layer1[0].conv1) is torch.nn.Conv2d and type(trunk.conv1) is ChannelsLastConv2d
     assert trunk.layer1[0].conv1.weight.is_contiguous(memory_format=torch.channels_last)

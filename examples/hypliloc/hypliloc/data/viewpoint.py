@@ -12,7 +12,7 @@ This is the synthetic-view augmentation of absolute pose regression (new trainin
 Naseer and Burgard, IROS 2017; Moreau et al., "LENS", WACV 2022), done here on the LiDAR's own geometry. It is
 exact for the surfaces the moved sensor still sees; what it cannot know is what the scan never saw: surfaces that
 come out from behind others stay empty, and a near surface seen at a grazing angle may leave empty pixels between its
-moved samples. ``benchmarks/viewpoint_shift.py`` measures how many pixels that leaves empty against a real render
+moved samples. ``examples/hypliloc/studies/viewpoint_shift.py`` measures how many pixels that leaves empty against a real render
 from the moved pose in the simulator.
 """
 
@@ -79,7 +79,7 @@ def shift_range_image(
     footprint (a surface patch facing the sensor), moved to ``r u_k - d`` and projected again; a pixel that several
     moved points fall in keeps the nearest, a pixel none falls in is empty. Spreading each pixel over its footprint
     keeps a surface the sensor moved towards covered (with one point per pixel, a 1 m move leaves 15 % of the 32 x 360
-    image empty where the real render is filled, with 2 x 2 points 5 %: ``benchmarks/viewpoint_shift.py``). Rows
+    image empty where the real render is filled, with 2 x 2 points 5 %: ``examples/hypliloc/studies/viewpoint_shift.py``). Rows
     outside the stored crop are dropped. ``d = 0`` returns the image unchanged.
     """
     rows, width = image.shape

@@ -334,7 +334,7 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # head's error but not the fused head's (docs/results.md, "The 3D branch at this preset"). Neighbours 8 / 4: the
     # 4 m balls hold 6.9 of the 1024 points on average and the 8 m balls 2.3 centroids, so most of 16 slots repeat a
     # point already in the ball (a repeat changes no max-pool); 8 / 4 make a training step 1.31x faster
-    # (benchmarks/train_speed.py --variants bf16 bf16+n16: 119 against 91 samples/s at batch 16, one thread); the
+    # (examples/hypliloc/studies/train_speed.py --variants bf16 bf16+n16: 119 against 91 samples/s at batch 16, one thread); the
     # ablation study pins 16 / 16. Centroids by farthest point sampling (the default "fps"): training shuffles each
     # scan's points, so "prefix" would take a new random set of centroids every step, and the 3D branch could not
     # fit even 64 training scans that way (docs/runs/point-branch/fit-64.json). 64 / 16 centroids: a training step

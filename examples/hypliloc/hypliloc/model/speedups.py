@@ -156,7 +156,7 @@ class ChannelsLastConv2d(nn.Conv2d):
     only in this layout, and the stem's single-channel 7x7 convolution's backward is several times faster in it.
     The trunk's output is a channels-last tensor of the plain trunk's shape and values (up to float rounding).
 
-    Measured with ``benchmarks/train_speed.py`` (docs/hypliloc.md, "Where the training step's time goes").
+    Measured with ``examples/hypliloc/studies/train_speed.py`` (docs/hypliloc.md, "Where the training step's time goes").
 
     Shapes: as ``nn.Conv2d``, ``(B, C_in, H, W) -> (B, C_out, H', W')``.
     """
