@@ -56,6 +56,27 @@ def test_run_state_and_its_refusals(tmp_path):
         study.train_and_evaluate(config, tmp_path / "no-cache", run)
 
 
+def test_a_record_with_a_none_model_override_is_its_configuration(tmp_path):
+    """A run whose model override is None (the ablation's "w/o M": ``metric=None``) has that override only as a
+    comment in its config.toml (TOML has no null); its record is still the record of its configuration, and a
+    record of the run with the metric is refused."""
+    from hypliloc.record import RUN_FILES
+    from hypliloc.rundir import write_resolved_config
+
+    config = get_preset("tiny", epochs=2, model_overrides={"metric": None, "sa_neighbours": (16, 16)})
+    record = tmp_path / "record"
+    record.mkdir()
+    for name in RUN_FILES:
+        (record / name).write_text("{}")
+    (record / "run.json").write_text(json.dumps({"configs": {"train": study._jsonable(config.to_dict()),
+                                                              "model": study.resolved_model(config)}}))
+    write_resolved_config(record, config, "data/sim/cache")
+    assert "# metric: None" in (record / "config.toml").read_text()
+    assert study.record_state(record, config) == "done"
+    with pytest.raises(ValueError, match="another configuration"):
+        study.record_state(record, get_preset("tiny", epochs=2, model_overrides={"sa_neighbours": (16, 16)}))
+
+
 @given(st.lists(st.integers(0, 5), min_size=1, max_size=8), st.integers(0, 7))
 def test_shared_name_is_the_first_equal_network(networks, pick):
     names = [f"v{i}" for i in range(len(networks))]

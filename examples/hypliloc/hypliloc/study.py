@@ -258,6 +258,11 @@ def format_mean_std(values: list[float], digits: int = 2) -> str:
     return f"{m:.{digits}f}" if s is None else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+def _without_none(d: dict) -> dict:
+    """``d`` without its None values, in nested dicts too: what a config reads back from its TOML file."""
+    return {k: _without_none(v) if isinstance(v, dict) else v for k, v in d.items() if v is not None}
+
+
 def record_state(directory: Path, config: TrainConfig) -> str:
     """``"done"`` (a whole record of ``config``'s run) or ``"fresh"`` (no record: the directory is absent or empty).
 
@@ -285,8 +290,9 @@ def record_state(directory: Path, config: TrainConfig) -> str:
     checks = (
         ("run.json configs.train", configs.get("train"), train),
         ("run.json configs.model", configs.get("model"), resolved_model(config)),
-        # TOML has no None: a field that is None is absent from config.toml
-        ("config.toml [train]", toml, {k: v for k, v in train.items() if v is not None}),
+        # TOML has no None: a field that is None, at any depth (a model override such as metric=None), is absent
+        # from config.toml (hypliloc.tomlwriter writes it as a comment)
+        ("config.toml [train]", toml, _without_none(train)),
     )
     for name, saved, wanted in checks:
         if not isinstance(saved, dict):
