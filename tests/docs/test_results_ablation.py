@@ -28,10 +28,9 @@ def prose(text: str) -> str:
 
 def ablation_part(ablation) -> str:
     """The page from its top to the hyperbolic branch's section (the ablation study's sections), the marked
-    blocks left out."""
+    blocks left out (the tables' and the significance test's, both generated from the records)."""
     text = DOC.read_text().split("\n## The hyperbolic branch", 1)[0]
-    for block in ablation.DOC_BLOCKS:
-        name = ablation.marker_name(block)
+    for name in [ablation.marker_name(block) for block in ablation.DOC_BLOCKS] + ["significance"]:
         text = re.sub(rf"<!-- {name}:begin -->.*?<!-- {name}:end -->", "", text, flags=re.S)
     return text
 

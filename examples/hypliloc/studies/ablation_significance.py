@@ -72,11 +72,12 @@ def main(argv: list[str] | None = None) -> None:
 
 def doc_table(rows: dict, doc: str) -> list[str]:
     """The markdown lines of the comparisons of :data:`PAIRS` between ``rows`` (:func:`read_rows`); a pair with a
-    row missing reads ``not in DOC``."""
+    row that has no ``mean ± std`` (fewer than two recorded seeds, or no row of that name) says so. ``doc`` is not
+    part of the text, so the table does not depend on how the page's path was given."""
     lines = ["| comparison | t mean (m) | t | df | two-sided p |", "|---|---|---:|---:|---:|"]
     for first, second, label in PAIRS:
         if first not in rows or second not in rows:
-            lines.append(f"| {label} | not in {doc} | | | |")
+            lines.append(f"| {label} | a row with fewer than 2 recorded seeds | | | |")
             continue
         a, b = rows[first], rows[second]
         t, nu, p = welch(a, b)
