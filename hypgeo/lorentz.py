@@ -467,6 +467,16 @@ def cdist(x: torch.Tensor, y: torch.Tensor, *, c: float | torch.Tensor = 1.0) ->
     return dist(x.unsqueeze(-2), y.unsqueeze(-3), c=c)
 
 
+def _transport_parts(x: torch.Tensor, w: torch.Tensor, cv: Float64Curvature, dim: int) -> tuple:
+    """The float64 pieces of :func:`transp0` and :func:`transp0back`: the space parts of ``x`` and ``w``,
+    :math:`\sqrt{c}\, x_0` recomputed from ``x``'s space part, and :math:`\langle x_{1:}, w_{1:}\rangle`
+    (``(..., 1)``)."""
+    xs, ws = _space(x, dim).double(), _space(w, dim).double()
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    sx0 = torch.hypot(one, cv.sqrt_c * _norm64(xs, dim, x.dtype))
+    return xs, ws, sx0, torch.sum(xs * ws, dim=dim, keepdim=True)
+
+
 def transp0(x: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
     r"""Parallel transport of a tangent vector :math:`v = (0, v_{1:})` at the origin to the point ``x``, along the
     geodesic between them. The transport from :math:`a` to :math:`b` is :math:`v + \frac{c\langle b, v\rangle_L}
@@ -493,10 +503,7 @@ def transp0(x: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0, 
         ValueError: ``c`` not finite or <= 0, or fewer than 2 coordinates along ``dim``.
     """
     cv = as_curvature(c)
-    xs, vs = _space(x, dim).double(), _space(v, dim).double()
-    one = torch.ones((), dtype=torch.float64, device=xs.device)
-    sx0 = torch.hypot(one, cv.sqrt_c * _norm64(xs, dim, x.dtype))
-    xv = torch.sum(xs * vs, dim=dim, keepdim=True)
+    xs, vs, sx0, xv = _transport_parts(x, v, cv, dim)
     space = vs + (cv.c * xv / (1.0 + sx0)) * xs
     out = torch.cat([(cv.sqrt_c * xv).expand_as(space.narrow(dim, 0, 1)), space], dim=dim)
     return out.to(torch.promote_types(x.dtype, v.dtype))
@@ -526,10 +533,7 @@ def transp0back(x: torch.Tensor, u: torch.Tensor, *, c: float | torch.Tensor = 1
         ValueError: ``c`` not finite or <= 0, or fewer than 2 coordinates along ``dim``.
     """
     cv = as_curvature(c)
-    xs, us = _space(x, dim).double(), _space(u, dim).double()
-    one = torch.ones((), dtype=torch.float64, device=xs.device)
-    sx0 = torch.hypot(one, cv.sqrt_c * _norm64(xs, dim, x.dtype))
-    xu = torch.sum(xs * us, dim=dim, keepdim=True)
+    xs, us, sx0, xu = _transport_parts(x, u, cv, dim)
     space = us - (cv.c * xu / (sx0 * (1.0 + sx0))) * xs
     out = torch.cat([torch.zeros_like(space.narrow(dim, 0, 1)), space], dim=dim)
     return out.to(torch.promote_types(x.dtype, u.dtype))
