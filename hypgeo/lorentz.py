@@ -468,7 +468,7 @@ def cdist(x: torch.Tensor, y: torch.Tensor, *, c: float | torch.Tensor = 1.0) ->
 
 
 def _transport_parts(x: torch.Tensor, w: torch.Tensor, cv: Float64Curvature, dim: int) -> tuple:
-    """The float64 pieces of :func:`transp0` and :func:`transp0back`: the space parts of ``x`` and ``w``,
+    r"""The float64 pieces of :func:`transp0` and :func:`transp0back`: the space parts of ``x`` and ``w``,
     :math:`\sqrt{c}\, x_0` recomputed from ``x``'s space part, and :math:`\langle x_{1:}, w_{1:}\rangle`
     (``(..., 1)``)."""
     xs, ws = _space(x, dim).double(), _space(w, dim).double()
