@@ -1,24 +1,21 @@
-"""Importing a script of benchmarks/ or a study of examples/hypliloc/studies/ as a module and reading its markdown
-tables, for the tests of tests/benchmarks (a helper, not a test module)."""
+"""Importing a script of benchmarks/ as a module and reading the markdown tables of a report, for the tests of
+tests/benchmarks (a helper, not a test module; the tests of HypLiLoc's studies, tests/hypliloc/studies, load theirs
+with ``tests.hypliloc.studies.scripts.load_study`` and read tables with :func:`markdown_table` from here)."""
 
 import importlib
 from pathlib import Path
 
+# tests/docs/test_results_ablation.py and test_results_significance.py import the studies' loader from here
+from tests.hypliloc.studies.scripts import load_study  # noqa: F401
+
 ROOT = Path(__file__).resolve().parents[2]
 BENCHMARKS = ROOT / "benchmarks"
-STUDIES = ROOT / "examples" / "hypliloc" / "studies"
 
 
 def load_benchmark(stem: str):
     """The module ``benchmarks.<stem>``, imported as ``python -m benchmarks.<stem>`` runs it (the repository root,
     the directory pytest runs from, on the import path)."""
     return importlib.import_module(f"benchmarks.{stem}")
-
-
-def load_study(stem: str):
-    """The module ``examples.hypliloc.studies.<stem>``, imported as ``python -m examples.hypliloc.studies.<stem>``
-    runs it from the repository root."""
-    return importlib.import_module(f"examples.hypliloc.studies.{stem}")
 
 
 def markdown_table(report: str, header: str) -> list[list[str]]:

@@ -3,7 +3,7 @@ constant pose."""
 
 import sys
 
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 
 def test_retrieval_table(tiny_cache, monkeypatch, capsys):

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from tests.benchmarks.scripts import load_study, markdown_table
+from tests.benchmarks.scripts import markdown_table
+from tests.hypliloc.studies.scripts import load_study
 
 
 def _rows(capsys):

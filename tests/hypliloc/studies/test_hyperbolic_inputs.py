@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hypliloc.data.poses import matrix_to_quaternion, rotation_from_rpy
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 
 def _predictions(path, shuffle=False):

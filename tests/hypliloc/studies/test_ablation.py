@@ -12,7 +12,7 @@ import pytest
 
 from hypliloc.sim.simulator import SimConfig
 from hypliloc.model.config import ABLATIONS
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 FAST = {"batch_size": 2, "num_workers": 0, "eval_batch_size": 4}
 

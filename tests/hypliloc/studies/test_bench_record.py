@@ -7,9 +7,8 @@ import sys
 
 import pytest
 
-from tests.benchmarks.scripts import BENCHMARKS, load_study
+from tests.hypliloc.studies.scripts import ROOT, load_study
 
-ROOT = BENCHMARKS.parent
 RECORDS = sorted(p for p in (ROOT / "docs" / "runs" / "bench").glob("*/bench.json"))
 
 

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 FAST = ["--override", "batch_size=2", "num_workers=0", "eval_batch_size=4", "processes=1"]
 

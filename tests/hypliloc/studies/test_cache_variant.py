@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 FAST = ["processes=1", "batch_size=2", "eval_batch_size=4"]
 
