@@ -1,6 +1,10 @@
-"""A benchmark's report written into a docs file between a pair of markers, so that a table in the docs is the
+"""A script's report written into a docs file between a pair of markers, so that a table in the docs is the
 script's own output: ``<!-- NAME:begin -->``, a newline, the report, ``<!-- NAME:end -->`` (``geometry.py --docs``
-with one pair per thread count, ``mixed_precision.py --docs``)."""
+with one pair per thread count, ``mixed_precision.py --docs``, and HypLiLoc's studies ``ablation --docs`` and
+``ablation_significance --write``).
+
+A public tool of the repository (``benchmarks/__init__.py`` says why it lives here): :func:`write_between_markers`
+is what the benchmarks and the studies import, and the module imports only the standard library."""
 
 from __future__ import annotations
 

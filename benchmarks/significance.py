@@ -13,6 +13,13 @@ group's, each group summarised as ``mean ± std (ddof 1), n``. The Poincare VAE'
 (examples/poincare_vae/README.md): ``--runs examples/poincare_vae/results/results.json --by latent --metric elbo
 log_likelihood``. The comparisons between the rows of docs/results.md's ablation tables are HypLiLoc's study
 ``examples/hypliloc/studies/ablation_significance.py``, on top of :func:`welch`.
+
+A public tool of the repository (``benchmarks/__init__.py`` says why it lives here): :func:`welch`,
+:func:`summarise`, :func:`read_runs` and :func:`run_tests` are what hypgeo's examples and HypLiLoc's studies import,
+and the module imports only the standard library and mpmath. Run from the repository root, a script imports it as
+``from benchmarks import significance``; a script run by its file path, whose folder and not the root is on the
+import path (``python examples/tree_transformer/run.py``), loads this file with ``importlib.util`` instead of
+editing ``sys.path``.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import json
 import platform
 import statistics
@@ -33,13 +34,23 @@ COMMITTED = EXAMPLE / "results"
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))  # significance.py: Welch's test
-
-import significance  # noqa: E402
+sys.path.insert(0, str(EXAMPLE))  # the example's own package, tree_transformer/
 
 from tree_transformer.models import TokenScorer, parameter_count  # noqa: E402
 from tree_transformer.task import SPLITS, make_task  # noqa: E402
+
+
+def _load_significance():
+    """Welch's test, the repository's public tool benchmarks/significance.py, loaded from its file: the command
+    ``python examples/tree_transformer/run.py`` puts this folder, not the repository root, on the import path, and
+    the path is left as it is."""
+    spec = importlib.util.spec_from_file_location("significance", REPO / "benchmarks" / "significance.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+significance = _load_significance()
 
 #: (model, precision) of each configuration, in table order.
 CONFIGS = (("poincare", "float32"), ("poincare-midpoint", "float32"), ("euclidean", "float32"),

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
 import statistics
 import sys
@@ -29,10 +30,7 @@ import torch
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE.parents[1] / "runs" / "wordnet"
 COMMITTED = {"json": HERE / "recipe_check.json", "table": HERE / "recipe_check.md"}
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parents[1] / "benchmarks"))  # significance.py: Welch's test
-
-import significance  # noqa: E402
+sys.path.insert(0, str(HERE))  # the example's own package, wordnet_embed/
 
 from wordnet_embed.closure import load_closure  # noqa: E402
 from wordnet_embed.database import DEFAULT_DIR, WordNetMissing  # noqa: E402
@@ -40,6 +38,19 @@ from wordnet_embed.metrics import reconstruction  # noqa: E402
 from wordnet_embed.presets import PRESETS, RELEASED_MAMMALS  # noqa: E402
 from wordnet_embed.report import load_records, write_atomic  # noqa: E402
 from wordnet_embed.train import TrainConfig, max_radius, train  # noqa: E402
+
+
+def _load_significance():
+    """Welch's test, the repository's public tool benchmarks/significance.py, loaded from its file: the command
+    ``python examples/wordnet/recipe_check.py`` puts this folder, not the repository root, on the import path, and
+    the path is left as it is."""
+    spec = importlib.util.spec_from_file_location("significance", HERE.parents[1] / "benchmarks" / "significance.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+significance = _load_significance()
 
 #: The budgets compared: run.py's mammal preset and ``train-mammals.sh`` of the released code.
 RECIPES = {"preset": PRESETS["mammals"], "released": RELEASED_MAMMALS}

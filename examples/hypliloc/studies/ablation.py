@@ -94,8 +94,8 @@ from hypliloc.model.config import ABLATIONS, MODEL_PRESETS, ModelConfig, bev_sha
 from hypliloc.study import (TIMING_FILE, estimate_remaining, format_mean_std, mean_std, record_state, run_state,
                             shared_name, train_and_evaluate, write_record)
 
-# the tables written into a docs file, the helper hypgeo's benchmarks use too (importable from the repository root,
-# where this study runs)
+# the tables written into a docs file: a public tool of the repository (benchmarks/__init__.py), importable from
+# the repository root, where this study runs
 from benchmarks.doc_markers import write_between_markers
 
 from . import recipe

@@ -15,7 +15,8 @@ import argparse
 import re
 from pathlib import Path
 
-# the test and the marker writer hypgeo's side uses too (importable from the repository root, where this runs)
+# Welch's test and the marker writer: public tools of the repository (benchmarks/__init__.py), importable from the
+# repository root, where this study runs
 from benchmarks.doc_markers import write_between_markers
 from benchmarks.significance import welch
 

@@ -41,8 +41,8 @@ from hypliloc.record import relative_paths
 from hypliloc.study import format_mean_std, mean_std, run_state, stamped, timed_run
 from hypliloc.train import NonFiniteLossError
 
-# Welch's test, shared with hypgeo's examples (examples/tree_transformer, examples/wordnet) and so kept in
-# benchmarks/: importable as a package from the repository root, where this study runs
+# Welch's test: a public tool of the repository (benchmarks/__init__.py), importable from the repository root,
+# where this study runs
 from benchmarks import significance
 
 from . import recipe
