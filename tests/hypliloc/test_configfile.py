@@ -20,8 +20,40 @@ def test_dumps_reads_back():
     back = configfile.tomllib.loads(text)["train"]
     assert back["data"] == 'a "quoted" path' and back["lr"] == 3e-4 and back["augment"] is True
     assert back["model_overrides"] == {"sa_radii": [0.2, 0.4], "hyperbolic": False}
-    assert back["preprocess"] == {"crop_bottom_half": True}  # None has no TOML form: left to the default
-    assert "# fov_deg: None" in text
+    assert back["preprocess"] == {"fov_deg": {"none": True}, "crop_bottom_half": True}  # TOML has no null
+    assert tomlwriter.decode_none(back["preprocess"]) == {"fov_deg": None, "crop_bottom_half": True}
+
+
+@pytest.mark.parametrize("overrides", [{"metric": None}, {"metric": None, "metric_init": None, "heads": 2},
+                                       {"metric": "free"}, {}])
+def test_a_config_toml_gives_back_its_none_overrides(tmp_path, overrides):
+    """config.toml gives the run again when an override is None: the tiny model's metric is "free", so a run with
+    ``metric=None`` (the ablation's "w/o M") read back with the None lost would train with the metric."""
+    from hypliloc.rundir import write_resolved_config
+
+    config = get_preset("tiny", epochs=2, model_overrides=overrides)
+    write_resolved_config(tmp_path, config, "data/sim/cache")
+    p = _parser()
+    configfile.apply_defaults(p, configfile.load(tmp_path / "config.toml")["train"], tmp_path / "config.toml",
+                              "train")
+    back = config_from_args(p.parse_args(["--out", str(tmp_path / "o")]))
+    assert back == config
+    assert back.model_overrides == overrides
+
+
+def test_none_in_a_file(tmp_path, capsys):
+    """``{ none = true }`` is None: an override's None; a flag's default (the preset's value); refused for a flag
+    that must have a value, and a None inside an array has no TOML form at all."""
+    f = tmp_path / "n.toml"
+    f.write_text('[train]\nlr = { none = true }\n[train.model_overrides]\nmetric = { none = true }\n')
+    p = _parser()
+    configfile.apply_defaults(p, configfile.load(f)["train"], f, "train")
+    cfg = config_from_args(p.parse_args(["--data", "d", "--out", "o"]))
+    assert cfg.model_overrides == {"metric": None} and cfg.lr == get_preset("tiny").lr
+    line = _file_error(tmp_path, capsys, "[train]\nout = { none = true }\n")
+    assert "out = { none = true }: --out needs a value" in line
+    with pytest.raises(ValueError, match="cannot hold None inside an array"):
+        tomlwriter.dumps({"train": {"sa_radii": [1.0, None]}})
 
 
 def _parser():

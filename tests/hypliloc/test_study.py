@@ -57,9 +57,9 @@ def test_run_state_and_its_refusals(tmp_path):
 
 
 def test_a_record_with_a_none_model_override_is_its_configuration(tmp_path):
-    """A run whose model override is None (the ablation's "w/o M": ``metric=None``) has that override only as a
-    comment in its config.toml (TOML has no null); its record is still the record of its configuration, and a
-    record of the run with the metric is refused."""
+    """A run whose model override is None (the ablation's "w/o M": ``metric=None``) has it as ``{ none = true }``
+    in its config.toml (TOML has no null); its record is the record of its configuration, a record of the run with
+    the metric is refused, and so is a config.toml that lost the None (a comment in its place)."""
     from hypliloc.record import RUN_FILES
     from hypliloc.rundir import write_resolved_config
 
@@ -71,10 +71,14 @@ def test_a_record_with_a_none_model_override_is_its_configuration(tmp_path):
     (record / "run.json").write_text(json.dumps({"configs": {"train": study._jsonable(config.to_dict()),
                                                               "model": study.resolved_model(config)}}))
     write_resolved_config(record, config, "data/sim/cache")
-    assert "# metric: None" in (record / "config.toml").read_text()
+    text = (record / "config.toml").read_text()
+    assert "metric = { none = true }" in text
     assert study.record_state(record, config) == "done"
     with pytest.raises(ValueError, match="another configuration"):
         study.record_state(record, get_preset("tiny", epochs=2, model_overrides={"sa_neighbours": (16, 16)}))
+    (record / "config.toml").write_text(text.replace("metric = { none = true }", "# metric: None"))
+    with pytest.raises(ValueError, match="another configuration.*config.toml"):
+        study.record_state(record, config)
 
 
 @given(st.lists(st.integers(0, 5), min_size=1, max_size=8), st.integers(0, 7))

@@ -22,8 +22,9 @@ flags: a table that names no command (``[trian]``), a key outside any table, a k
 and a value of the wrong type (``epochs = 1.7``, ``augment = "yes"``) are each an error naming the key or table
 and, where one is near, the valid name meant (``difflib``); the ``KEY=VALUE`` tables are checked against the
 fields they set (:func:`hypliloc.fieldcheck.check_fields`).
-Writing (:func:`dumps`) covers what the settings hold: tables, strings, booleans, integers, floats, arrays; TOML
-has no null, so a ``None`` is written as a comment and left to the default.
+TOML has no null: a value written as the inline table ``{ none = true }`` (:data:`hypliloc.tomlwriter.NONE`, the
+form :mod:`hypliloc.tomlwriter` gives a ``None``) is read as ``None`` (:func:`hypliloc.tomlwriter.decode_none`), in
+a command's table and in a ``KEY=VALUE`` table alike (``metric = { none = true }`` is the file's ``--model-overrides metric=None``).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ import difflib
 import importlib
 import sys
 from pathlib import Path
+
+from hypliloc import tomlwriter
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -189,7 +192,12 @@ def apply_defaults(parser: argparse.ArgumentParser, table: dict, path, command: 
             unknown.append(key)
             continue
         where = f"{path}: [{command}] {key}"
-        if isinstance(action, argparse._AppendAction):  # KEY=VALUE flags: a table
+        value = tomlwriter.decode_none(value)
+        if value is None:
+            if action.required:
+                raise ValueError(f"{where} = {{ none = true }}: --{key.replace('_', '-')} needs a value")
+            # the flag's "not given": the preset's value, as on the command line
+        elif isinstance(action, argparse._AppendAction):  # KEY=VALUE flags: a table
             if not isinstance(value, dict):
                 raise ValueError(f"{path}: [{command}] {key} must be a table of KEY = VALUE entries")
             value = [f"{k}={_as_literal(v)}" for k, v in value.items()]

@@ -36,6 +36,7 @@ from collections.abc import Callable, Hashable, Iterable
 from pathlib import Path
 
 from hypliloc.config import TrainConfig
+from hypliloc.tomlwriter import decode_none
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -258,11 +259,6 @@ def format_mean_std(values: list[float], digits: int = 2) -> str:
     return f"{m:.{digits}f}" if s is None else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
-def _without_none(d: dict) -> dict:
-    """``d`` without its None values, in nested dicts too: what a config reads back from its TOML file."""
-    return {k: _without_none(v) if isinstance(v, dict) else v for k, v in d.items() if v is not None}
-
-
 def record_state(directory: Path, config: TrainConfig) -> str:
     """``"done"`` (a whole record of ``config``'s run) or ``"fresh"`` (no record: the directory is absent or empty).
 
@@ -285,14 +281,13 @@ def record_state(directory: Path, config: TrainConfig) -> str:
                          "again")
     train = _jsonable(config.to_dict())
     configs = json.loads((directory / "run.json").read_text()).get("configs") or {}
-    toml = tomllib.loads((directory / "config.toml").read_text()).get("train", {})
+    toml = decode_none(tomllib.loads((directory / "config.toml").read_text()).get("train", {}))
     toml.pop("data", None)  # the cache it trained on: where, not what (the settings are the config's preprocess)
     checks = (
         ("run.json configs.train", configs.get("train"), train),
         ("run.json configs.model", configs.get("model"), resolved_model(config)),
-        # TOML has no None: a field that is None, at any depth (a model override such as metric=None), is absent
-        # from config.toml (hypliloc.tomlwriter writes it as a comment)
-        ("config.toml [train]", toml, _without_none(train)),
+        # TOML has no null: a None (a model override such as metric=None) is { none = true } there
+        ("config.toml [train]", toml, train),
     )
     for name, saved, wanted in checks:
         if not isinstance(saved, dict):

@@ -2,9 +2,12 @@
 ``hypliloc evaluate`` leave in their output directory, a file that ``--config`` (:mod:`hypliloc.configfile`) reads
 back to give the run again.
 
-:func:`dumps` covers what the settings hold: tables, strings, booleans, integers, floats, arrays; TOML has no null,
-so a ``None`` is written as a comment and left to the default. Strings use JSON's escapes (those of a TOML basic
-string), and a key that is not bare (letters, digits, ``-``, ``_``) is quoted the same way.
+:func:`dumps` covers what the settings hold: tables, strings, booleans, integers, floats, arrays, and ``None``.
+TOML has no null, so a ``None`` value of a table is written as the inline table ``{ none = true }``
+(:data:`NONE`), which :mod:`hypliloc.configfile` reads back as ``None``: a model override ``metric = None`` (the
+ablation's "w/o M") must come back as None, not fall to the preset's default metric. A ``None`` inside an array or
+an inline table has no such form and is refused. Strings use JSON's escapes (those of a TOML basic string), and a
+key that is not bare (letters, digits, ``-``, ``_``) is quoted the same way.
 
 It imports no command (:mod:`hypliloc.configfile`, which reads the files, imports them all), so the commands that
 write a ``config.toml`` import this module and no circle forms.
@@ -19,7 +22,10 @@ from pathlib import Path
 
 from hypliloc import atomic
 
-__all__ = ["dumps", "write"]
+__all__ = ["NONE", "decode_none", "dumps", "write"]
+
+#: How a ``None`` value of a table is spelled in TOML, which has no null.
+NONE = {"none": True}
 
 
 def dumps(tables: dict[str, dict]) -> str:
@@ -33,7 +39,7 @@ def dumps(tables: dict[str, dict]) -> str:
             if isinstance(value, dict):
                 nested.append((key, value))
             elif value is None:
-                lines.append(f"# {key}: None (TOML has no null; left to the default)")
+                lines.append(f"{_key(key)} = {{ none = true }}  # None (TOML has no null)")
             else:
                 lines.append(f"{_key(key)} = {_value(value, f'{name}.{key}')}")
         lines.append("")
@@ -69,6 +75,16 @@ def _value(value, where: str) -> str:
     if value is None:
         raise ValueError(f"{where}: TOML cannot hold None inside an array or inline table")
     raise ValueError(f"{where}: cannot write a {type(value).__name__} to TOML")
+
+
+def decode_none(value):
+    """The reader's side of :data:`NONE`: ``None`` for the inline table ``{ none = true }``, the values of any other
+    table (dict) decoded alike, anything else as it is."""
+    if value == NONE:
+        return None
+    if isinstance(value, dict):
+        return {k: decode_none(v) for k, v in value.items()}
+    return value
 
 
 def write(path: str | os.PathLike, tables: dict[str, dict]) -> Path:
