@@ -36,15 +36,18 @@ def test_the_significance_table_is_what_the_script_prints(capsys):
     record yet, so every cell of the ablation tables reads "not recorded") the page has no table and says why."""
     rows = significance.read_rows(DOC)
     significance.main(["--doc", str(DOC)])
-    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    out = capsys.readouterr().out.splitlines()
+    printed = [ln for ln in out if ln.startswith("|")]
     text = section("Significance")
     table = [ln for ln in text.splitlines() if ln.startswith("|")]
     if rows:
         assert table == printed
+        summary = [ln for ln in out if ln.startswith("Larger than the noise")]
+        assert len(summary) == 1 and summary[0] in text
     else:
         assert table == [], "a Significance table with no recorded row of the ablation tables to compute it from"
         assert len(printed) == 2 + len(significance.PAIRS)
-        assert all(" | not in " in ln for ln in printed[2:])  # the script finds nothing to test either
+        assert all("fewer than 2 recorded seeds" in ln for ln in printed[2:])  # nothing to test either
         assert "The tables hold no recorded number yet, so there is nothing to test here" in " ".join(text.split())
         assert not re.search(r"\bp [=<] \d", text)
 
@@ -62,7 +65,8 @@ def history(tmp_path) -> Path:
 def test_the_2026_12_12_significance_table_is_what_the_script_prints_from_its_tables(tmp_path, capsys):
     page = history(tmp_path)
     significance.main(["--doc", str(page)])
-    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    # the table of that time had the first five columns of today's (no paper direction, no verdict)
+    printed = ["|".join(ln.split("|")[:6]) + "|" for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
     text = page.read_text().split("\n#### Significance\n", 1)[1].split("\n#### ", 1)[0]
     assert [ln for ln in text.splitlines() if ln.startswith("|")] == printed
     assert not any(" | not in " in ln for ln in printed)
@@ -144,7 +148,7 @@ def test_write_puts_the_table_between_the_markers_or_the_sentence_when_no_row_ha
     page = history(tmp_path)
     page.write_text(page.read_text() + "\n<!-- significance:begin -->\nold\n<!-- significance:end -->\n")
     significance.main(["--doc", str(page), "--write"])
-    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    printed = capsys.readouterr().out.splitlines()
     block = page.read_text().split("<!-- significance:begin -->\n")[1].split("<!-- significance:end -->")[0]
     assert block.splitlines() == printed and "old" not in block
     empty = tmp_path / "empty.md"
