@@ -7,8 +7,9 @@ by the public :func:`hypgeo.nn.maps.check_curvature`, which defers to hypgeo's o
 Each raises ``ValueError`` naming the argument and the bad value.
 
 Inputs of ``forward``: :func:`check_nodes` (node sets ``(B, N, C)`` with an optional ``(B, N)`` mask),
-:func:`check_width` (points ``(..., D)``) and :func:`check_rows_mask` (a mask over the rows of ``(..., D)``
-points). :func:`zero_padded_rows` sets the rows of padded nodes to zero (the origin of the ball).
+:func:`check_width` (points ``(..., D)``), :func:`check_lorentz_width` (hyperboloid points ``(..., D + 1)``)
+and :func:`check_rows_mask` (a mask over the rows of ``(..., D)`` points). :func:`zero_padded_rows` sets the rows of
+padded nodes to zero (the origin of the ball).
 """
 
 from __future__ import annotations
@@ -90,6 +91,14 @@ def check_width(x: Tensor, width: int) -> None:
     """Check that ``x`` holds ball points of shape ``(..., width)``."""
     if x.dim() == 0 or not same_size(x.shape[-1], width):
         raise ValueError(f"expected ball points of shape (..., {width}), got {tuple(x.shape)}")
+
+
+def check_lorentz_width(x: Tensor, width: int) -> None:
+    """Check that ``x`` holds hyperboloid points of space width ``width``: shape ``(..., width + 1)``, the time
+    coordinate first."""
+    if x.dim() == 0 or not same_size(x.shape[-1], width + 1):
+        raise ValueError(f"expected Lorentz points of shape (..., {width} + 1) (time coordinate first), got "
+                         f"{tuple(x.shape)}")
 
 
 def check_rows_mask(x: Tensor, mask: Tensor | None) -> None:
