@@ -18,8 +18,20 @@ exactly, so "the point" needs a rule, and here it is: a tensor ``y`` stands for 
 float64 wherever an op needs it; the given :math:`y_0` is not read (:func:`lorentz_to_poincare`, :func:`dist`,
 :func:`dist0`, :func:`logmap0`). Every point an op returns has its space part computed first and its time
 coordinate computed from the *rounded* space part, so it lies on the hyperboloid to the rounding of its own time
-coordinate (:func:`project` applies the rule to any tensor). A tangent vector at the origin
-:math:`o = (1/\sqrt{c}, 0, \dots, 0)` has :math:`v_0 = 0`; :func:`expmap0` reads only :math:`v_{1:}`.
+coordinate (:func:`project` applies the rule to any tensor; :func:`from_space` builds the point of a bare space
+part). A tangent vector at the origin :math:`o = (1/\sqrt{c}, 0, \dots, 0)` has :math:`v_0 = 0`; :func:`expmap0`
+reads only :math:`v_{1:}`. A tangent vector at any point ``x`` follows the same rule: it stands for its space part,
+with :math:`v_0 = \langle x_{1:}, v_{1:}\rangle / x_0` (the tangency :math:`\langle x, v\rangle_L = 0`)
+recomputed, and the tangent vectors the ops return have :math:`v_0` computed from their rounded space part
+(:func:`expmap`, :func:`logmap`, :func:`transp`, :func:`transp0back`). :func:`proju` and :func:`egrad2rgrad` take
+ambient vectors (a Euclidean gradient, say) and read every coordinate.
+
+**Maps at any base point without cancellation.** Far from the origin a tangent vector along the radius has a space
+part :math:`\cosh r` times its length, and the textbook formulas subtract numbers of size :math:`e^{2r}`:
+:func:`logmap` is written with the exact difference :math:`y_{1:} - x_{1:}` and :math:`\sinh^2(\sqrt{c} d/2)`
+of :func:`dist`; :func:`expmap` and :func:`transp` split the tangent vector along the radial frame of its base
+point, the part across the radius formed with exact products (Dekker's split), and step inwards through
+:math:`\sinh(r_x - z)`. Errors measured against 50-digit mpmath are in tests/hypgeo/test_lorentz_maps.py.
 
 **Distances without cancellation.** In hyperbolic polar coordinates (:math:`\sqrt{c}\,\|y_{1:}\| = \sinh r`,
 direction :math:`u`), :math:`\cosh(\sqrt{c} d) = \cosh r_x \cosh r_y - \sinh r_x \sinh r_y \cos\theta`, i.e.
@@ -78,6 +90,12 @@ __all__ = [
     "logmap0",
     "transp0",
     "transp0back",
+    "from_space",
+    "proju",
+    "egrad2rgrad",
+    "expmap",
+    "logmap",
+    "transp",
 ]
 
 
@@ -272,6 +290,64 @@ def _ratio_near_zero(z: torch.Tensor, fn, series_z2: float) -> torch.Tensor:
     return torch.where(small, 1.0 + series_z2 * z * z, fn(safe) / safe)
 
 
+def _check_pair(a: torch.Tensor, b: torch.Tensor, dim: int, op: str) -> None:
+    """Raise a ``ValueError`` naming both shapes unless ``a`` and ``b`` broadcast and have the same number of
+    coordinates along ``dim`` (shapes only: no device synchronisation, nothing for a compiled graph to break on)."""
+    try:
+        torch.broadcast_shapes(a.shape, b.shape)
+        same = a.dim() > 0 and b.dim() > 0 and a.size(dim) == b.size(dim)
+    except (RuntimeError, IndexError):
+        same = False
+    if not same:
+        raise ValueError(f"{op}: shapes {tuple(a.shape)} and {tuple(b.shape)} must broadcast, with the same number "
+                         f"of coordinates along dim={dim}")
+
+
+def _pair_parts(xs: torch.Tensor, ys: torch.Tensor, x_dtype: torch.dtype, y_dtype: torch.dtype,
+                cv: Float64Curvature, dim: int) -> tuple:
+    r"""The float64 pieces of the polar law of cosines (module docstring) for the space parts ``xs``, ``ys``
+    (float64, broadcastable; ``x_dtype`` and ``y_dtype`` the dtypes they came from), each ``(..., 1)``:
+    ``half`` :math:`= \sinh^2(\sqrt{c}\, d / 2)`, ``s`` :math:`= \sinh(r_x - r_y)`, ``angular``
+    :math:`= \sinh r_x \sinh r_y \sin^2(\theta/2) = c\|x_{1:}\|\|y_{1:}\|\|u_x - u_y\|^2/4`, the norms
+    :math:`\|x_{1:}\|`, :math:`\|y_{1:}\|` and :math:`\sqrt{c}\, x_0 = \cosh r_x`, :math:`\sqrt{c}\, y_0 = \cosh r_y`."""
+    nx, ny = _norm64(xs, dim, x_dtype), _norm64(ys, dim, y_dtype)
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    sx0, sy0 = torch.hypot(one, cv.sqrt_c * nx), torch.hypot(one, cv.sqrt_c * ny)  # sqrt(c) x_0, sqrt(c) y_0
+    delta_s = xs - ys
+    dot = torch.sum(delta_s * (xs + ys), dim=dim, keepdim=True)  # |x_s|^2 - |y_s|^2 without the subtraction
+    den = nx * sy0 + ny * sx0
+    s = cv.sqrt_c * dot / torch.where(den > 0, den, one)
+    radial = s * s / (2.0 * (1.0 + torch.sqrt(1.0 + s * s)))
+    both = nx * ny > 0
+    norm_sum = nx + ny
+    delta_norm = dot / torch.where(norm_sum > 0, norm_sum, one)
+    # sinh r_x sinh r_y sin^2(theta / 2) = c |x_s| |y_s| |u_x - u_y|^2 / 4, with u_x - u_y in one of two forms:
+    # from the difference (its rounding, ~ eps |delta| / |x_s| along y_s, is squared away: the form for nearby
+    # points), or from the unit vectors (rounding ~ eps: the form when a point is much nearer the origin than the
+    # two are to each other). Each form sees only its own rows, so the other's overflow cannot reach a gradient.
+    near = both & (_norm64(delta_s, dim, torch.promote_types(x_dtype, y_dtype)) <= torch.minimum(nx, ny))
+    far = both & ~near
+    w = torch.where(near, delta_s - ys * (delta_norm / torch.where(near, ny, one)), 0.0)  # (u_x - u_y) |x_s|
+    ratio = torch.where(near, ny / torch.where(near, nx, one), 0.0)
+    du = torch.where(far, xs / torch.where(far, nx, one) - ys / torch.where(far, ny, one), 0.0)
+    prod = torch.where(far, nx * ny, 0.0)
+    angular = (cv.c / 4.0) * (torch.sum(w * w, dim=dim, keepdim=True) * ratio
+                              + prod * torch.sum(du * du, dim=dim, keepdim=True))
+    return radial + angular, s, angular, nx, ny, sx0, sy0
+
+
+def _step_cap(cv: Float64Curvature, dtype: torch.dtype) -> torch.Tensor:
+    r"""The largest :math:`\sqrt{c}` times a radius whose point keeps a finite time coordinate in ``dtype``,
+    :math:`\operatorname{arcosh}(\sqrt{c}\, M / 2)` (``M`` the dtype's largest float), and for float64 at most
+    :math:`\operatorname{arsinh}(\sqrt{c}\,` :data:`hypgeo._limits.LORENTZ_SPACE_MAX64` :math:`)` (float64)."""
+    z_max = torch.acosh(torch.clamp(torch.as_tensor(cv.sqrt_c * (largest(dtype) / 2.0), dtype=torch.float64),
+                                    min=1.0))
+    if dtype == torch.float64:
+        z_max = torch.minimum(z_max, torch.asinh(torch.as_tensor(cv.sqrt_c * LORENTZ_SPACE_MAX64,
+                                                                  dtype=torch.float64)))
+    return z_max
+
+
 def project(y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
     r"""The point ``y`` stands for (module docstring): the space part kept, the time coordinate recomputed,
     :math:`y_0 = \sqrt{1/c + \|y_{1:}\|^2}` (float64, from the space part as given).
@@ -350,30 +426,9 @@ def dist(
     """
     cv = as_curvature(c)
     xs, ys = _space(x, dim).double(), _space(y, dim).double()
-    nx, ny = _norm64(xs, dim, x.dtype), _norm64(ys, dim, y.dtype)
+    _check_pair(x, y, dim, "dist")
+    half = _pair_parts(xs, ys, x.dtype, y.dtype, cv, dim)[0]
     one = torch.ones((), dtype=torch.float64, device=xs.device)
-    sx0, sy0 = torch.hypot(one, cv.sqrt_c * nx), torch.hypot(one, cv.sqrt_c * ny)  # sqrt(c) x_0, sqrt(c) y_0
-    delta_s = xs - ys
-    dot = torch.sum(delta_s * (xs + ys), dim=dim, keepdim=True)  # |x_s|^2 - |y_s|^2 without the subtraction
-    den = nx * sy0 + ny * sx0
-    s = cv.sqrt_c * dot / torch.where(den > 0, den, one)
-    radial = s * s / (2.0 * (1.0 + torch.sqrt(1.0 + s * s)))
-    both = nx * ny > 0
-    norm_sum = nx + ny
-    delta_norm = dot / torch.where(norm_sum > 0, norm_sum, one)
-    # sinh r_x sinh r_y sin^2(theta / 2) = c |x_s| |y_s| |u_x - u_y|^2 / 4, with u_x - u_y in one of two forms:
-    # from the difference (its rounding, ~ eps |delta| / |x_s| along y_s, is squared away: the form for nearby
-    # points), or from the unit vectors (rounding ~ eps: the form when a point is much nearer the origin than the
-    # two are to each other). Each form sees only its own rows, so the other's overflow cannot reach a gradient.
-    near = both & (_norm64(delta_s, dim, torch.promote_types(x.dtype, y.dtype)) <= torch.minimum(nx, ny))
-    far = both & ~near
-    w = torch.where(near, delta_s - ys * (delta_norm / torch.where(near, ny, one)), 0.0)  # (u_x - u_y) |x_s|
-    ratio = torch.where(near, ny / torch.where(near, nx, one), 0.0)
-    du = torch.where(far, xs / torch.where(far, nx, one) - ys / torch.where(far, ny, one), 0.0)
-    prod = torch.where(far, nx * ny, 0.0)
-    angular = (cv.c / 4.0) * (torch.sum(w * w, dim=dim, keepdim=True) * ratio
-                              + prod * torch.sum(du * du, dim=dim, keepdim=True))
-    half = radial + angular  # sinh^2(sqrt(c) d / 2)
     pos = half > 0
     d = torch.where(pos, (2.0 / cv.sqrt_c) * torch.asinh(torch.sqrt(torch.where(pos, half, one))), 0.0)
     d = d.to(torch.promote_types(x.dtype, y.dtype))
@@ -413,11 +468,7 @@ def expmap0(v: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) ->
     scaled_norm = plain_norm64(vs / m, dim)  # |v_s| / m, finite even where |v_s| overflows
     z = cv.sqrt_c * m * scaled_norm
     # the time coordinate finite in the dtype; float64 space parts at most LORENTZ_SPACE_MAX64 (dist stays finite)
-    z_max = torch.acosh(torch.clamp(torch.as_tensor(cv.sqrt_c * (largest(v.dtype) / 2.0), dtype=torch.float64),
-                                    min=1.0))
-    if v.dtype == torch.float64:
-        z_max = torch.minimum(z_max, torch.asinh(torch.as_tensor(cv.sqrt_c * LORENTZ_SPACE_MAX64,
-                                                                  dtype=torch.float64)))
+    z_max = _step_cap(cv, v.dtype)
     capped = z > z_max
     unit = vs / m / torch.where(capped, scaled_norm, torch.ones_like(scaled_norm))
     space = torch.where(capped, unit * (torch.sinh(z_max) / cv.sqrt_c),
@@ -537,3 +588,344 @@ def transp0back(x: torch.Tensor, u: torch.Tensor, *, c: float | torch.Tensor = 1
     space = us - (cv.c * xu / (sx0 * (1.0 + sx0))) * xs
     out = torch.cat([torch.zeros_like(space.narrow(dim, 0, 1)), space], dim=dim)
     return out.to(torch.promote_types(x.dtype, u.dtype))
+
+
+def from_space(xs: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""The point of the hyperboloid whose space part is ``xs``: :math:`(\sqrt{1/c + \|x_s\|^2},\ x_s)`, the time
+    coordinate computed in float64 and rounded (the rule of the module docstring, applied to a bare space part).
+
+    Args:
+        xs: ``(..., D)`` space part, ``D >= 1`` along ``dim``.
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` point in ``xs``'s dtype, time coordinate first along ``dim``; its space part is ``xs``
+        bit for bit.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, or no coordinate along ``dim``.
+    """
+    cv = as_curvature(c)
+    if xs.dim() == 0 or xs.size(dim) < 1:
+        raise ValueError(f"from_space needs a space part with at least 1 coordinate along dim={dim}, got shape "
+                         f"{tuple(xs.shape)}")
+    return _with_time(xs.double(), cv, xs.dtype, dim)
+
+
+def _tangent_at(base_s: torch.Tensor, base_norm: torch.Tensor, vec_s: torch.Tensor, cv: Float64Curvature,
+                dtype: torch.dtype, dim: int) -> torch.Tensor:
+    r"""The tangent vector at the point of space part ``base_s`` (float64, norm ``base_norm``) whose space part is
+    ``vec_s`` (float64) rounded to ``dtype``, with the time coordinate :math:`v_0 = \langle x_{1:}, v_{1:}\rangle
+    / x_0` of the *rounded* space part (float64, then rounded): the tangency :math:`\langle x, v\rangle_L = 0`
+    holds to the rounding of :math:`v_0`."""
+    rounded = vec_s.to(dtype)
+    one = torch.ones((), dtype=torch.float64, device=base_s.device)
+    x0 = torch.hypot(one / cv.sqrt_c, base_norm)
+    time = torch.sum(base_s * rounded.double(), dim=dim, keepdim=True) / x0
+    return torch.cat([time.to(dtype).expand_as(rounded.narrow(dim, 0, 1)), rounded], dim=dim)
+
+
+def _asinh_sqrt_ratio(t: torch.Tensor) -> torch.Tensor:
+    r""":math:`\operatorname{arsinh}(\sqrt t) / \sqrt t` for ``t >= 0`` (float64), by its series
+    :math:`1 - t/6 + 3t^2/40 - 5t^3/112 + 35t^4/1152` below ``t = 1e-4`` (next term below 1e-21), so that the
+    derivative in ``t`` at 0 is finite (:math:`-1/6`)."""
+    small = t < 1e-4
+    safe = torch.sqrt(torch.where(small, torch.ones_like(t), t))
+    series = 1.0 + t * (-1.0 / 6.0 + t * (3.0 / 40.0 + t * (-5.0 / 112.0 + t * (35.0 / 1152.0))))
+    return torch.where(small, series, torch.asinh(safe) / safe)
+
+
+def _split(t: torch.Tensor) -> tuple:
+    r"""Veltkamp's split of float64 ``t`` into ``hi + lo`` (exactly), ``hi`` with at most 26 significant bits, so
+    that the product of two ``hi`` parts, and of parts of numbers of at most 26 bits, is exact in float64
+    (Dekker, "A floating-point technique for extending the available precision", Numer. Math. 18, 1971);
+    :math:`|t| < 10^{300}`."""
+    gamma = t * 134217729.0  # 2^27 + 1
+    hi = gamma - (gamma - t)
+    return hi, t - hi
+
+
+def _radial_frame(xs: torch.Tensor, nx: torch.Tensor, vs: torch.Tensor, cv: Float64Curvature, dim: int) -> tuple:
+    r"""A tangent vector at ``x`` split along the radial frame of ``x`` (float64, ``(..., 1)`` scalars):
+    ``far`` (:math:`\sqrt{c}\|x_{1:}\| > 1`, the rows that use the split), the unit space direction :math:`\hat u =
+    x_{1:}/\|x_{1:}\|` (0 on the other rows), :math:`a = \langle \hat u, v_{1:}\rangle`, the part
+    :math:`p = v_{1:} - a \hat u` orthogonal to :math:`\hat u`, and :math:`b = a / \cosh r_x`, the Minkowski
+    component of ``v`` along the unit radial vector :math:`e_r = (\sinh r_x, \cosh r_x \hat u)` at ``x``, so
+    :math:`v = b\, e_r + (0, p)` and :math:`\langle v, v\rangle_L = b^2 + \|p\|^2`.
+
+    ``p`` is what the maps need most accurately: a tangent vector along the radius has a space part
+    :math:`\cosh r_x` times its length, so ``p = v_s - k x_s`` (:math:`k = \langle x_{1:}, v_{1:}\rangle /
+    \|x_{1:}\|^2`) in plain float64 would keep an error of :math:`\varepsilon_{64}\|v_{1:}\|`, that many times
+    larger than ``p``'s own rounding. The products :math:`k x_i` are therefore formed exactly from the halves of
+    :func:`_split`, each :math:`v_i - k_{hi} x_{hi}` is one rounding of an exact difference, and a second pass
+    removes the radial error of ``k`` itself: ``p`` is within a few :math:`\varepsilon_{64}\|p\|` (plus
+    :math:`2^{-26}\varepsilon_{64}\|v_{1:}\|` for float64 inputs, whose coordinates need both halves)."""
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    far = cv.sqrt_c * nx > 1.0
+    safe = torch.where(far, nx, one)
+    unit = torch.where(far, xs / safe, 0.0)
+    dot = torch.sum(xs * vs, dim=dim, keepdim=True)
+    a = torch.where(far, dot / safe, 0.0)
+    k_hi, k_lo = _split(torch.where(far, dot / (safe * safe), 0.0))
+    x_hi, x_lo = _split(xs)
+    p = (vs - k_hi * x_hi) - k_hi * x_lo - k_lo * x_hi - k_lo * x_lo
+    p = p - torch.sum(unit * p, dim=dim, keepdim=True) * unit
+    b = a / torch.hypot(one, cv.sqrt_c * nx)
+    return far, unit, a, p, b
+
+
+def proju(x: torch.Tensor, u: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""Projection of an ambient vector ``u`` onto the tangent space :math:`T_x = \{v : \langle x, v\rangle_L = 0\}`
+    (orthogonal in the Minkowski metric; e.g. Nickel & Kiela, ICML 2018, Section 3):
+
+    .. math::
+        \operatorname{proj}_x(u) = u + c\, \langle x, u\rangle_L\, x,
+
+    in float64, :math:`x_0` recomputed from ``x``'s space part. ``u`` is an ambient vector, so this is the one op
+    that reads a vector's time coordinate :math:`u_0`; the result is returned as a tangent vector (its space part
+    :math:`u_{1:} + c\langle x, u\rangle_L x_{1:}`, its time coordinate recomputed from the rounded space part,
+    :func:`expmap`), so ``proju(x, v)`` of a tangent vector ``v`` returns ``v`` to rounding.
+
+    Args:
+        x: ``(..., D + 1)`` point, time coordinate first along ``dim`` (not read).
+        u: ``(..., D + 1)`` ambient vector broadcastable with ``x``, same layout (every coordinate read).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` tangent vector at ``x`` in the promoted dtype of ``x`` and ``u``.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
+            broadcast.
+    """
+    cv = as_curvature(c)
+    xs, us = _space(x, dim).double(), _space(u, dim).double()
+    _check_pair(x, u, dim, "proju")
+    nx = _norm64(xs, dim, x.dtype)
+    x0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device) / cv.sqrt_c, nx)
+    cxu = cv.c * (torch.sum(xs * us, dim=dim, keepdim=True) - x0 * u.narrow(dim, 0, 1).double())
+    return _tangent_at(xs, nx, us + cxu * xs, cv, torch.promote_types(x.dtype, u.dtype), dim)
+
+
+def egrad2rgrad(x: torch.Tensor, g: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""Riemannian gradient at ``x`` from the Euclidean gradient ``g`` of the ambient coordinates: the inverse
+    Minkowski metric :math:`\operatorname{diag}(-1, 1, \dots, 1)` applied to ``g``, then :func:`proju`
+    (Nickel & Kiela, ICML 2018, eq. 5 and Section 3):
+
+    .. math::
+        \operatorname{grad} f(x) = h + c\, \langle x, h\rangle_L\, x, \qquad h = (-g_0, g_{1:}),
+        \quad c\langle x, h\rangle_L = c\,(x_0 g_0 + \langle x_{1:}, g_{1:}\rangle),
+
+    in float64, :math:`x_0` recomputed from ``x``'s space part, returned as a tangent vector (time coordinate
+    recomputed from the rounded space part). A loss computed through this module does not read :math:`x_0`, so
+    its :math:`g_0` is 0.
+
+    Args:
+        x: ``(..., D + 1)`` point, time coordinate first along ``dim`` (not read).
+        g: ``(..., D + 1)`` Euclidean gradient broadcastable with ``x``, same layout (every coordinate read).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` tangent vector at ``x`` in the promoted dtype of ``x`` and ``g``.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
+            broadcast.
+    """
+    cv = as_curvature(c)
+    xs, gs = _space(x, dim).double(), _space(g, dim).double()
+    _check_pair(x, g, dim, "egrad2rgrad")
+    nx = _norm64(xs, dim, x.dtype)
+    x0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device) / cv.sqrt_c, nx)
+    cxh = cv.c * (torch.sum(xs * gs, dim=dim, keepdim=True) + x0 * g.narrow(dim, 0, 1).double())
+    return _tangent_at(xs, nx, gs + cxh * xs, cv, torch.promote_types(x.dtype, g.dtype), dim)
+
+
+def expmap(x: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""Exponential map at any point ``x`` (Nickel & Kiela, ICML 2018, eq. 9):
+
+    .. math::
+        \exp_x(v) = \cosh(z)\, x + \frac{\sinh z}{z}\, v, \qquad z = \sqrt{c}\, \|v\|_L,
+        \quad \|v\|_L^2 = \langle v, v\rangle_L.
+
+    **Which tangent vector a tensor stands for.** A tensor ``v`` stands for the tangent vector at ``x`` whose
+    space part is :math:`v_{1:}`; its time coordinate is :math:`v_0 = \langle x_{1:}, v_{1:}\rangle / x_0`, the
+    tangency :math:`\langle x, v\rangle_L = 0`, and the given :math:`v_0` is not read (as a point stands for its
+    space part; :func:`logmap`, :func:`transp`, :func:`transp0back` read tangent vectors the same way and return
+    them with :math:`v_0` recomputed from the rounded space part). Project an ambient vector with :func:`proju`
+    first.
+
+    Numerics (float64): split ``v`` along the radial frame of ``x`` (:math:`\hat u = x_{1:}/\|x_{1:}\|`,
+    :math:`a = \langle \hat u, v_{1:}\rangle`, :math:`p = v_{1:} - a \hat u`, :math:`b = a / \cosh r_x`, with
+    :math:`\sqrt{c}\|x_{1:}\| = \sinh r_x`): :math:`\|v\|_L^2 = b^2 + \|p\|^2` (a sum of squares, where
+    :math:`\|v_{1:}\|^2 - v_0^2` would cancel by a factor :math:`\cosh^2 r_x`) and, with :math:`q = \sinh z / z`,
+
+    .. math::
+        \exp_x(v)_{1:} = \cosh(z)\, x_{1:} + q\, v_{1:}
+        = \Big(\frac{\sinh(r_x - z)}{\sqrt{c}} + \cosh r_x\, q\, \frac{\|p\|^2}{\|v\|_L - b}\Big)\hat u + q\, p.
+
+    The first form has no cancellation when the step points outwards (:math:`b \ge 0`) and is used there and
+    near the origin (:math:`\sqrt{c}\|x_{1:}\| \le 1`, where it cancels by at most a factor 2); the second, for
+    inward steps, writes :math:`\cosh z \sinh r_x + \sinh z \cosh r_x \cos\alpha` (:math:`\cos\alpha =
+    b/\|v\|_L`) as :math:`\sinh(r_x - z) + \sinh z \cosh r_x (1 + \cos\alpha)` with :math:`1 + \cos\alpha =
+    \|p\|^2 / (\|v\|_L (\|v\|_L - b))`, two non-negative parts, so stepping from radius 15 back to the origin
+    keeps its digits (the first form subtracts two numbers of size :math:`e^{30}/4`). The time coordinate is
+    computed from the rounded space part. Steps longer than the cap of :func:`expmap0` are shortened to it, and a
+    result beyond that radius from the origin is moved back onto it along its direction, so the result is finite
+    for finite inputs (float64 space parts up to :data:`hypgeo._limits.LORENTZ_SPACE_MAX64`).
+
+    Args:
+        x: ``(..., D + 1)`` point, time coordinate first along ``dim`` (not read).
+        v: ``(..., D + 1)`` tangent vector at ``x``, broadcastable with ``x`` (its time coordinate not read).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` point in the promoted dtype of ``x`` and ``v``, on the hyperboloid to the rounding of its
+        time coordinate.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
+            broadcast.
+    """
+    cv = as_curvature(c)
+    xs, vs = _space(x, dim).double(), _space(v, dim).double()
+    _check_pair(x, v, dim, "expmap")
+    dtype = torch.promote_types(x.dtype, v.dtype)
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    nx = _norm64(xs, dim, x.dtype)
+    far, unit, a, p, b = _radial_frame(xs, nx, vs, cv, dim)
+    # |v|_L = |p + b u| (p and b u orthogonal; the radial part of p's rounding enters squared) on the far rows,
+    # |v_s - c <x_s, v_s> x_s / (cosh r (1 + cosh r))| (the same vector, cancelling by at most cosh r < 1.5) on
+    # the others, smooth at the origin
+    ch = torch.hypot(one, cv.sqrt_c * nx)
+    near_m = vs - (cv.c * torch.sum(xs * vs, dim=dim, keepdim=True) / (ch * (1.0 + ch))) * xs
+    norm = _norm64(torch.where(far, p + b * unit, near_m), dim, v.dtype)
+    z = cv.sqrt_c * norm
+    z_max = _step_cap(cv, dtype)
+    shrink = torch.where(z > z_max, z_max / torch.where(z > z_max, z, one), 1.0)  # steps beyond the cap
+    z = torch.minimum(z, z_max)
+    q = _ratio_near_zero(z, torch.sinh, 1.0 / 6.0) * shrink  # sinh(z)/z, times the shortening of the step
+    inward = far & (b < 0)
+    r = torch.asinh(cv.sqrt_c * nx)
+    p2 = torch.sum(p * p, dim=dim, keepdim=True)
+    gap = torch.where(inward, norm - b, one)  # |v|_L - b > 0 for b < 0
+    radial = (torch.sinh(torch.where(inward, r - z, 0.0)) / cv.sqrt_c
+              + ch * q * torch.where(inward, p2 / gap, 0.0))
+    space = torch.where(inward, radial * unit + q * p, torch.cosh(z) * xs + q * vs)
+    # a result beyond the cap moved back onto it along its direction from the origin
+    n_out = _norm64(space, dim)
+    cap = torch.sinh(z_max) / cv.sqrt_c
+    over = n_out > cap
+    space = torch.where(over, space * (cap / torch.where(over, n_out, one)), space)
+    return _with_time(space, cv, dtype, dim)
+
+
+def logmap(x: torch.Tensor, y: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
+    r"""Logarithmic map at any point ``x``, the inverse of :func:`expmap` (Nickel & Kiela, ICML 2018, eq. 10 with
+    the hyperboloid of curvature :math:`-c`):
+
+    .. math::
+        \log_x(y) = \frac{\sqrt{c}\, d}{\sinh(\sqrt{c}\, d)}\,\big(y + c\langle x, y\rangle_L\, x\big),
+        \qquad \cosh(\sqrt{c}\, d) = -c\langle x, y\rangle_L.
+
+    Numerics: with :math:`-c\langle x, y\rangle_L = \cosh(\sqrt{c} d) = 1 + 2 h`,
+    :math:`h = \sinh^2(\sqrt{c}\, d / 2)` from the polar law of cosines of :func:`dist` (no cancellation), the
+    space part is
+
+    .. math::
+        \log_x(y)_{1:} = \frac{\operatorname{arsinh}\sqrt{h}}{\sqrt{h}\,\sqrt{1 + h}}\,
+        \big(\Delta - 2 h\, x_{1:}\big), \qquad \Delta = y_{1:} - x_{1:}
+
+    (:math:`\sinh(\sqrt{c} d) = 2\sqrt{h(1 + h)}`), from the exact difference :math:`\Delta` (exact in float64 for
+    float32 inputs) instead of :math:`y_{1:} - \cosh(\sqrt{c} d)\, x_{1:}`, whose two terms are of size
+    :math:`e^{r}` for a result of size :math:`d`; float64, ``arsinh(t)/t`` by its series near 0. The time
+    coordinate is recomputed from the rounded space part (the tangent-vector rule of :func:`expmap`).
+
+    Args:
+        x: ``(..., D + 1)`` base point, time coordinate first along ``dim`` (not read).
+        y: ``(..., D + 1)`` point broadcastable with ``x``, same layout (time coordinate not read).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` tangent vector at ``x`` in the promoted dtype of ``x`` and ``y``, of Minkowski norm
+        :func:`dist` ``(x, y)``; exactly 0 at ``x = y``.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
+            broadcast.
+    """
+    cv = as_curvature(c)
+    xs, ys = _space(x, dim).double(), _space(y, dim).double()
+    _check_pair(x, y, dim, "logmap")
+    half, _, _, nx, _, _, _ = _pair_parts(xs, ys, x.dtype, y.dtype, cv, dim)
+    factor = _asinh_sqrt_ratio(half) / torch.sqrt(1.0 + half)
+    space = factor * ((ys - xs) - 2.0 * half * xs)
+    return _tangent_at(xs, nx, space, cv, torch.promote_types(x.dtype, y.dtype), dim)
+
+
+def transp(x: torch.Tensor, y: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0,
+           dim: int = -1) -> torch.Tensor:
+    r"""Parallel transport of a tangent vector ``v`` at ``x`` to ``y`` along the geodesic between them (e.g.
+    Chami et al., NeurIPS 2019, Appendix A):
+
+    .. math::
+        P_{x \to y}(v) = v + \frac{c\, \langle y, v\rangle_L}{1 - c\langle x, y\rangle_L}\,(x + y),
+        \qquad 1 - c\langle x, y\rangle_L = 1 + \cosh(\sqrt{c}\, d) = 2\,(1 + h),
+
+    ``v`` read by the tangent-vector rule of :func:`expmap` (its space part), :math:`h = \sinh^2(\sqrt{c} d/2)`
+    from :func:`dist`'s law of cosines. Numerics (float64): :math:`\langle y, v\rangle_L = \langle y - x,
+    v\rangle_L` cancels by a factor :math:`\cosh^2 r_x` when written out; instead ``v`` is split along the radial
+    frame of ``x`` (:func:`expmap`: :math:`v = b\, e_r + (0, p)`), and
+
+    .. math::
+        c\langle y, v\rangle_L = \sqrt{c}\, b\, \big(-S - \cosh r_x\, \sqrt{c}\, \|y_{1:}\|\,
+        \|u_x - u_y\|^2 / 2\big) + c\, \langle y_{1:} - x_{1:}, p\rangle,
+
+    where :math:`\sqrt{c}\langle y, e_r\rangle_L = \sinh(r_y - r_x) - 2\sinh r_y \cosh r_x \sin^2(\theta/2)`
+    comes from the same two terms as the distance (:math:`S = \sinh(r_x - r_y)` over its conjugate,
+    :math:`2\sin(\theta/2) = \|u_x - u_y\|`), and :math:`\langle y_{1:}, p\rangle = \langle y_{1:} - x_{1:},
+    p\rangle` since :math:`p \perp x_{1:}`. Near the origin (:math:`\sqrt{c}\|x_{1:}\| \le 1`) the written-out form
+    :math:`\langle \Delta_{1:}, v_{1:}\rangle - \Delta_0 v_0` (:math:`\Delta_0 = \langle \Delta_{1:}, x_{1:} +
+    y_{1:}\rangle / (x_0 + y_0)`, :math:`v_0 = \langle x_{1:}, v_{1:}\rangle / x_0`) cancels by at most a factor 2
+    and is used. The result's space part is :math:`v_{1:} + k\,(x_{1:} + y_{1:})`, its time coordinate recomputed
+    at ``y`` from the rounded space part.
+
+    Args:
+        x: ``(..., D + 1)`` start point, time coordinate first along ``dim`` (not read).
+        y: ``(..., D + 1)`` end point, same layout (not read).
+        v: ``(..., D + 1)`` tangent vector at ``x`` (its time coordinate not read); all three broadcastable.
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+
+    Returns:
+        ``(..., D + 1)`` tangent vector at ``y`` in the promoted dtype of the three, of the Minkowski norm of ``v``.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
+            broadcast.
+    """
+    cv = as_curvature(c)
+    xs, ys, vs = _space(x, dim).double(), _space(y, dim).double(), _space(v, dim).double()
+    _check_pair(x, y, dim, "transp")
+    _check_pair(x, v, dim, "transp")
+    _check_pair(y, v, dim, "transp")
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    half, s, angular, nx, ny, sx0, sy0 = _pair_parts(xs, ys, x.dtype, y.dtype, cv, dim)
+    far, unit, a, p, b = _radial_frame(xs, nx, vs, cv, dim)
+    delta = ys - xs
+    # far from the origin: the radial frame of x
+    e_r = -s - sx0 * 2.0 * angular / (cv.sqrt_c * torch.where(far, nx, one))  # sqrt(c) <y, e_r>_L
+    cyv_far = cv.sqrt_c * b * torch.where(far, e_r, 0.0) + cv.c * torch.sum(delta * p, dim=dim, keepdim=True)
+    # near it: <y - x, v>_L written out, with (y_0 - x_0) and v_0 recomputed (sqrt(c) x_0 = sx0)
+    d0 = cv.sqrt_c * torch.sum(delta * (xs + ys), dim=dim, keepdim=True) / (sx0 + sy0)
+    v0 = cv.sqrt_c * torch.sum(xs * vs, dim=dim, keepdim=True) / sx0
+    cyv_near = cv.c * (torch.sum(delta * vs, dim=dim, keepdim=True) - d0 * v0)
+    cyv = torch.where(far, cyv_far, cyv_near)
+    space = vs + (cyv / (2.0 * (1.0 + half))) * (xs + ys)
+    dtype = torch.promote_types(torch.promote_types(x.dtype, y.dtype), v.dtype)
+    return _tangent_at(ys, ny, space, cv, dtype, dim)
