@@ -1,8 +1,10 @@
 """hypgeo's benchmarks: accuracy, range and speed of the library's ops and layers against geoopt and mpmath.
 
 Each module is a script run from the repository root as ``python -m benchmarks.NAME`` (``--help`` lists its
-options); it imports hypgeo as an installed package and its sibling helpers as ``benchmarks.timing_cli`` (a
-timing benchmark's options, checks, report head and output). Beside them the device check (``device_check.sh`` /
+options); it imports hypgeo as an installed package, through its public API (no ``hypgeo._*`` module and no
+name starting with ``_``: tests/benchmarks/test_public_imports.py parses every script and lists the one
+exception, ``row_blocks``' block size, whose public re-export is pending), and its sibling helpers as
+``benchmarks.timing_cli`` (a timing benchmark's options, checks, report head and output). Beside them the device check (``device_check.sh`` /
 ``device_check.py``: what only a CUDA machine shows, of both packages). HypLiLoc's studies live with the
 application, in ``examples/hypliloc/studies/``.
 

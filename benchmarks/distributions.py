@@ -38,7 +38,7 @@ import torch
 
 import hypgeo
 from hypgeo import poincare as P
-from hypgeo.distributions import RiemannianNormal, WrappedNormal, _log_normalizer, _radial_plan, _radial_sample
+from hypgeo.distributions import RiemannianNormal, WrappedNormal
 
 from benchmarks import timing_cli  # options, report head, printing and writing
 
@@ -172,13 +172,14 @@ def log_z_table(cfg: BenchConfig) -> list[dict]:
         ours, naive = 0.0, 0.0
         for s in S_VALUES:
             ref = ref_log_z(d, s, 1.0)
-            ours = max(ours, _err(float(_log_normalizer(d, torch.tensor([s], dtype=F64), 1.0)[0][0]), ref))
+            log_z = RiemannianNormal(torch.zeros(d, dtype=F64), s).log_normalizer()
+            ours = max(ours, _err(float(log_z), ref))
             try:
                 naive = max(naive, _err(_naive_closed_form(d, s), ref))
             except ValueError:  # log of a sum that cancelled to <= 0
                 naive = float("inf")
-        s_star, log_a = _radial_plan(d - 1)
-        rows.append({"d": d, "s_star": s_star, "terms": len(log_a), "hypgeo": ours, "naive": naive})
+        s_star, terms = RiemannianNormal.normalizer_plan(d)
+        rows.append({"d": d, "s_star": s_star, "terms": terms, "hypgeo": ours, "naive": naive})
     return rows
 
 
@@ -191,7 +192,8 @@ def sampler_table(cfg: BenchConfig) -> list[dict]:
         tail = 10 ** (-6 * torch.rand(half, generator=gen, dtype=F64))
         tail = torch.where(torch.arange(half) % 2 == 0, tail, 1 - tail)
         u = torch.cat([torch.rand(cfg.sampler_draws - half, generator=gen, dtype=F64), tail])[:, None]
-        x = _radial_sample(d - 1, torch.tensor([s], dtype=F64), u)[:, 0]
+        # x = r / sigma: the radii the sampler gives these uniforms (c = 1, so sigma = s)
+        x = RiemannianNormal(torch.zeros(d, dtype=F64), s).radius_icdf(u[:, 0]) / s
         f, xm = _radial_density(d, s, 1.0)
         total = mpmath.quad(f, _breaks(xm))
         errs = [
@@ -208,8 +210,8 @@ def setup_table(cfg: BenchConfig) -> list[dict]:
     rows = []
     for d in cfg.setup_dims:
         t0 = time.perf_counter()
-        s_star, log_a = _radial_plan.__wrapped__(d - 1)
-        rows.append({"d": d, "s_star": s_star, "terms": len(log_a), "seconds": time.perf_counter() - t0})
+        s_star, terms = RiemannianNormal.normalizer_plan(d, cached=False)
+        rows.append({"d": d, "s_star": s_star, "terms": terms, "seconds": time.perf_counter() - t0})
     return rows
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import math
 import platform
 from pathlib import Path
 from typing import Callable
@@ -39,7 +40,6 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from hypgeo import poincare
-from hypgeo._limits import max_radius
 from hypgeo.nn import (
     HyperbolicAttention,
     HypMLR,
@@ -139,17 +139,26 @@ def _ops(lib: str) -> dict[str, Callable]:
 
 
 def _bf16_numerator_midpoint(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """``attention_midpoint`` with its numerator product in bfloat16 (as autocast would run it): what hypgeo
-    avoids by running that product in float32 under autocast."""
-    from hypgeo.poincare import _midpoint_from_sums
-    from hypgeo._boundary import gap
-    from hypgeo._norms import sq_norm64
-    from hypgeo._numerics import as_curvature
-
+    r"""``attention_midpoint``'s formula (c = 1) with its numerator product in bfloat16 (as autocast would run
+    it): what hypgeo avoids by running that product in float32 under autocast. From public ops:
+    :math:`m_j = \tfrac12 \otimes z_j`, :math:`z_j = (W(\lambda \circ X))_j / (W(\lambda - 1))_j` with the
+    conformal factors :math:`\lambda` from ``poincare.conformal_factor`` in float64 (of the float64 copy of
+    ``x``), the numerator a bfloat16 product of float32-rounded factors, the denominator a float64 product, and
+    ``poincare.mobius_scalar_mul(0.5, z)``. ``x: (B, N, D)`` -> ``(B, N, D)``."""
     weights = torch.softmax(x @ x.mT, -1).float()
-    lam = 2.0 / gap(sq_norm64(x, -1), as_curvature(1.0, x), x.dtype)
+    lam = poincare.conformal_factor(x.double(), keepdim=True)  # (B, N, 1) float64
     num = (weights.bfloat16() @ (x * lam.float()).bfloat16()).float()
-    return _midpoint_from_sums(num, weights.double() @ (lam - 1.0), as_curvature(1.0, x), -1, x.dtype)
+    den = weights.double() @ (lam - 1.0)  # (B, N, 1) float64, at least 1: a row of weights sums to 1, lambda >= 2
+    return poincare.mobius_scalar_mul(0.5, num * (1.0 / den).to(x.dtype))  # z formed as attention_midpoint forms it
+
+
+def boundary_radius(dtype: torch.dtype) -> float:
+    """Hyperbolic distance from the origin of a point on the default boundary of ``dtype`` at c = 1,
+    ``2 artanh(1 - eps) = ln((2 - eps)/eps)`` (eps: the spacing of the floats of ``dtype`` above 1): 5.54 for
+    bfloat16, 7.62 for float16. The boundary is hypgeo's (``poincare.project`` caps the rescaled norm at
+    ``1 - eps``; tests/benchmarks/test_public_imports.py checks this radius against it)."""
+    eps = torch.finfo(dtype).eps
+    return math.log((2.0 - eps) / eps)
 
 
 def _error(y: torch.Tensor, ref: torch.Tensor, logits: bool) -> float:
@@ -204,7 +213,7 @@ def storage_rows(rows: int, seed: int) -> list[dict]:
     out = []
     for dtype in (torch.bfloat16, torch.float16):
         eps = torch.finfo(dtype).eps
-        top = max_radius(1.0, dtype)
+        top = boundary_radius(dtype)
         x = points(rows, top, seed, dtype)
         for name, (make, logits) in hypgeo_cases().items():
             torch.manual_seed(seed)

@@ -18,6 +18,7 @@ With ``--threads 1`` no op is blocked and the two hypgeo variants are the same c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 from typing import Sequence
@@ -25,10 +26,15 @@ from typing import Sequence
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-import hypgeo._rowwise as rowwise_engine
+from hypgeo._rowwise import row_block_size
 
 from benchmarks import geometry  # its inputs, calls and timer
 from benchmarks import timing_cli  # options, printing and writing
+
+
+def _one_piece():
+    """The block size raised beyond any row count: each op evaluated in one piece."""
+    return row_block_size(1 << 62)
 
 
 class _RowOpCounter(TorchDispatchMode):
@@ -61,18 +67,13 @@ def count_row_ops(rows: int) -> dict[str, dict[str, int]]:
     cfg = geo.BenchConfig(speed_rows=rows)
     ball = geo.make_balls(torch.float32)["hypgeo"]
     inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}
-    block = rowwise_engine._ROW_BLOCK
     counts: dict[str, dict[str, int]] = {}
-    try:
-        for op in geo.SPEED_OPS:
-            counts[op] = {}
-            for name, size in (("blocks", block), ("one piece", 1 << 62)):
-                rowwise_engine._ROW_BLOCK = size
-                with _RowOpCounter() as counter:
-                    geo._speed_call(ball, op, inputs)().sum().backward()
-                counts[op][name] = counter.count
-    finally:
-        rowwise_engine._ROW_BLOCK = block
+    for op in geo.SPEED_OPS:
+        counts[op] = {}
+        for name, sizing in (("blocks", contextlib.nullcontext), ("one piece", _one_piece)):
+            with sizing(), _RowOpCounter() as counter:
+                geo._speed_call(ball, op, inputs)().sum().backward()
+            counts[op][name] = counter.count
     return counts
 
 
@@ -83,21 +84,18 @@ def measure(rows: int, repeats: int) -> list[dict]:
     balls = geo.make_balls(torch.float32)
     inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}
     leaves = list(inputs.values())
-    block = rowwise_engine._ROW_BLOCK
-    variants = [("geoopt", balls["geoopt"], block), ("blocks", balls["hypgeo"], block), ("one piece", balls["hypgeo"], 1 << 62)]
+    variants = [("geoopt", balls["geoopt"], contextlib.nullcontext), ("blocks", balls["hypgeo"], contextlib.nullcontext),
+                ("one piece", balls["hypgeo"], _one_piece)]
     results = []
-    try:
-        for op in geo.SPEED_OPS:
-            times: dict[str, list[float]] = {name: [] for name, _, _ in variants}
-            for rep in range(geo.WARMUP + repeats):
-                for name, ball, size in variants[rep % 3 :] + variants[: rep % 3]:
-                    rowwise_engine._ROW_BLOCK = size
+    for op in geo.SPEED_OPS:
+        times: dict[str, list[float]] = {name: [] for name, _, _ in variants}
+        for rep in range(geo.WARMUP + repeats):
+            for name, ball, sizing in variants[rep % 3 :] + variants[: rep % 3]:
+                with sizing():
                     t = geo._time_forward_backward(geo._speed_call(ball, op, inputs), leaves)
-                    if rep >= geo.WARMUP:
-                        times[name].append(t)
-            results.append({"op": op, **{name: statistics.median(ts) for name, ts in times.items()}})
-    finally:
-        rowwise_engine._ROW_BLOCK = block
+                if rep >= geo.WARMUP:
+                    times[name].append(t)
+        results.append({"op": op, **{name: statistics.median(ts) for name, ts in times.items()}})
     return results
 
 

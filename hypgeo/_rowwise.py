@@ -38,9 +38,10 @@ out of place and without reading values); autograd differentiates the formula, n
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
-from typing import Callable
+from typing import Callable, Iterator
 
 import torch
 from torch import Tensor
@@ -324,6 +325,28 @@ def _lincomb(vs: list[Tensor], fs: list[Tensor], out: Tensor | None = None) -> T
 #: parallel region once it has more than 32,768 elements (``at::internal::GRAIN_SIZE``), so per-row ops on a block
 #: run on the calling thread.
 _ROW_BLOCK = 1 << 15
+
+
+@contextlib.contextmanager
+def row_block_size(rows: int) -> Iterator[None]:
+    """Within the ``with`` block, evaluate the per-row float64 sections of the ops in blocks of ``rows`` rows
+    (:func:`_row_blocks`; the default is :data:`_ROW_BLOCK`, 32,768); a size at or above an input's row count
+    evaluates it in one piece. The previous size is restored on exit, also when the block raises. The setting is
+    process-wide (every thread sees it), for measuring the blocks against one piece (``benchmarks/row_blocks.py``):
+    values and input gradients do not depend on it (bit for bit), a tensor curvature's gradient only to rounding
+    (tests/hypgeo/test_rowwise_blocks.py); the number of ATen parallel regions does.
+
+    Raises:
+        ValueError: ``rows`` is not a positive int (naming it).
+    """
+    global _ROW_BLOCK
+    if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
+        raise ValueError(f"rows must be a positive int, got {rows!r}")
+    before, _ROW_BLOCK = _ROW_BLOCK, rows
+    try:
+        yield
+    finally:
+        _ROW_BLOCK = before
 
 
 def _row_blocks(bigs: tuple[Tensor, ...], params: tuple, dim: int) -> list[slice] | None:

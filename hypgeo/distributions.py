@@ -647,6 +647,53 @@ class RiemannianNormal(_BallNormal):
         """``log Z(sigma)``, ``(...)`` float64 (formula in the class docstring)."""
         return _log_normalizer(self.dim, self.scale.to(_F64), self._sqrt_c64())[0]
 
+    @staticmethod
+    def normalizer_plan(dim: int, *, cached: bool = True) -> tuple[float, int]:
+        r"""How ``log Z`` is evaluated in dimension ``dim`` (``D``): ``(s*, J)``, the switch ``s*`` between the
+        positive power series (for :math:`\sqrt c\,\sigma < s^*`) and the alternating closed form (for
+        :math:`\sqrt c\,\sigma \ge s^*`), and the number ``J`` of series terms kept (:func:`_radial_plan`;
+        ``D = 1`` has no series: ``(0.0, 1)``).
+
+        The plan depends on ``D`` alone and is computed once per dimension, on first use, then cached;
+        ``cached=False`` computes it afresh without reading or filling the cache (what that one-off set-up
+        costs: ``benchmarks/distributions.py`` times it).
+
+        Raises:
+            ValueError: ``dim`` is not a positive int (naming it).
+        """
+        if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
+            raise ValueError(f"dim must be a positive int (the event size D), got {dim!r}")
+        s_star, log_a = (_radial_plan if cached else _radial_plan.__wrapped__)(dim - 1)
+        return s_star, len(log_a)
+
+    def radius_icdf(self, u: Tensor) -> Tensor:
+        r"""Hyperbolic radii :math:`r = d_c(\mu, z)` of samples, from uniforms: :math:`r = \sigma F_s^{-1}(u)`,
+        ``F_s`` the CDF of :math:`x = r/\sigma`, whose density is :math:`\propto e^{-x^2/2}\sinh^{D-1}(s x)`
+        (``s = sqrt(c) sigma``), by the sampler :meth:`rsample` uses (:func:`_radial_sample`: inverse CDF by
+        Gauss-Legendre quadrature, differentiable in ``scale`` and a tensor ``c`` by implicit
+        reparameterisation).
+
+        ``u: (S, *batch_shape)`` float64 in (0, 1) -> ``(S, *batch_shape)`` float64. :meth:`rsample` draws its
+        ``u`` with ``torch.rand`` (clamped to ``[1e-300, 1 - 2**-53]``) and places each radius along a uniform
+        direction; passing ``u`` here gives the radii for chosen quantiles (tails included).
+
+        Raises:
+            ValueError: ``u`` is not a float64 tensor of shape ``(S, *batch_shape)`` with values in (0, 1)
+                (naming its dtype, shape or offending range).
+        """
+        if not isinstance(u, Tensor) or u.dtype != _F64:
+            got = u.dtype if isinstance(u, Tensor) else type(u).__name__
+            raise ValueError(f"u must be a float64 tensor, got {got}")
+        if u.dim() != 1 + len(self.batch_shape) or tuple(u.shape[1:]) != tuple(self.batch_shape):
+            raise ValueError(f"u must have shape (S, *batch_shape) = (S, {', '.join(map(str, self.batch_shape))}), "
+                             f"got {tuple(u.shape)}")
+        if u.numel() and not bool(((u > 0) & (u < 1)).all()):
+            raise ValueError(f"u must lie in (0, 1), got values in [{float(u.min())}, {float(u.max())}]")
+        scale64 = self.scale.to(_F64)
+        s = (self._sqrt_c64() * scale64).expand(self.batch_shape).reshape(-1)
+        x = _radial_sample(self.dim - 1, s, u.reshape(u.shape[0], -1)) if u.numel() > 0 else u.reshape(u.shape[0], -1)
+        return (x * scale64.reshape(-1)).reshape(u.shape)
+
     def log_prob(self, value: Tensor) -> Tensor:
         """``-d_c(loc, value)^2 / (2 sigma^2) - log Z(sigma)``, ``value: (..., D)`` -> ``(...)`` in ``value``'s
         dtype; the distance from :func:`hypgeo.poincare.dist`, the rest in float64."""
