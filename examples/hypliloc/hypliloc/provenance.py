@@ -6,7 +6,8 @@
      "versions": {"python", "torch", "numpy", "hypgeo", "hypliloc"}, "host", "device",
      "data": {"cache", "cache_key", "root", "dataset"}, "configs": {...}}
 
-``configs`` holds the resolved settings (the TrainConfig, the model's ModelConfig, the cache's PreprocessConfig).
+``command`` is the command line as typed (:func:`typed_command`) unless the caller passes one (the ``hypliloc``
+entry point passes ``["hypliloc", ...]``). ``configs`` holds the resolved settings (the TrainConfig, the model's ModelConfig, the cache's PreprocessConfig).
 A resumed run appends a shorter record (command, time, commit, the epoch and step it continued from) to
 ``"resumes"`` instead of replacing the first. :func:`record_precision` adds ``"precision": {"requested",
 "resolved", "reason", "bf16_native"}`` (:func:`hypliloc.precision.precision_record`) to the latest of these: the
@@ -89,16 +90,25 @@ def machine() -> dict:
             "cores": os.cpu_count(), "threads": torch.get_num_threads()}
 
 
+def typed_command() -> list[str]:
+    """The command line that started this process, as typed: ``sys.orig_argv`` (the interpreter as invoked, its
+    options, then ``-m MODULE`` or the script, then the arguments), e.g. ``["python", "-m",
+    "examples.hypliloc.studies.ablation", "--record", "docs/runs/ablation"]``. ``sys.argv`` would hold the
+    module's file path (an absolute path of this machine) in place of ``-m MODULE``. ``sys.argv`` where
+    ``sys.orig_argv`` is empty (an interpreter embedded in another program)."""
+    return list(sys.orig_argv or sys.argv)
+
+
 def now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
 def run_record(command: list[str] | None, device, cache, configs: dict) -> dict:
-    """The ``run.json`` content of a run started by ``command`` (default ``sys.argv``) on ``device`` with the
-    cache ``cache`` (None for in-memory data) and the resolved ``configs`` (JSON-ready dicts)."""
+    """The ``run.json`` content of a run started by ``command`` (default :func:`typed_command`) on ``device`` with
+    the cache ``cache`` (None for in-memory data) and the resolved ``configs`` (JSON-ready dicts)."""
     data = cache_identity(cache)
     return {
-        "command": list(sys.argv if command is None else command),
+        "command": typed_command() if command is None else list(command),
         "started": now(),
         "git": git_state(),
         "versions": versions(),
