@@ -96,6 +96,7 @@ __all__ = [
     "expmap",
     "logmap",
     "transp",
+    "centroid",
 ]
 
 
@@ -929,3 +930,86 @@ def transp(x: torch.Tensor, y: torch.Tensor, v: torch.Tensor, *, c: float | torc
     space = vs + (cyv / (2.0 * (1.0 + half))) * (xs + ys)
     dtype = torch.promote_types(torch.promote_types(x.dtype, y.dtype), v.dtype)
     return _tangent_at(ys, ny, space, cv, dtype, dim)
+
+
+def centroid(x: torch.Tensor, weights: torch.Tensor | None = None, *, c: float | torch.Tensor = 1.0, dim: int = -1,
+             reducedim: int = -2, keepdim: bool = False) -> torch.Tensor:
+    r"""The Lorentz centroid (Law et al., "Lorentzian distance learning for hyperbolic representations", ICML
+    2019, eq. 7): the weighted sum of the points, normalised back onto the hyperboloid,
+
+    .. math::
+        \mu = \frac{1}{\sqrt{c}}\, \frac{s}{\sqrt{|\langle s, s\rangle_L|}}, \qquad s = \sum_i w_i x_i,
+
+    the point minimising :math:`\sum_i w_i\, d_L^2(x_i, \mu)` for the squared Lorentzian distance
+    :math:`d_L^2(a, b) = -2/c - 2\langle a, b\rangle_L`. Time coordinates are recomputed from the space parts.
+
+    Numerics (float64): :math:`-\langle s, s\rangle_L = (s_0 - \|s_{1:}\|)(s_0 + \|s_{1:}\|)` where
+    :math:`s_0^2 - \|s_{1:}\|^2` cancels by a factor :math:`e^{2r}` for points clustered at radius ``r``. With
+    :math:`e = s_{1:}/\|s_{1:}\|`, :math:`s_0 - \|s_{1:}\| = \sum_i w_i (x_{i,0} - \langle e, x_{i,1:}\rangle)`
+    and each term is a sum of two non-negative parts,
+
+    .. math::
+        x_{i,0} - \langle e, x_{i,1:}\rangle = \frac{1}{c\,(x_{i,0} + \|x_{i,1:}\|)}
+        + \frac{\|x_{i,1:}\|}{2}\, \|\hat x_i - e\|^2, \quad \hat x_i = \frac{x_{i,1:}}{\|x_{i,1:}\|}
+
+    (:math:`x_0^2 - \|x_{1:}\|^2 = 1/c` and :math:`1 - \cos\phi = \|\hat x - e\|^2/2`), so nothing cancels: the
+    cost is :math:`O(N D)`, no pairwise distances. The result's space part is :math:`s_{1:} / \sqrt{-c\langle s,
+    s\rangle_L}`, its time coordinate computed from the rounded space part.
+
+    Args:
+        x: ``(..., N, D + 1)`` points (``N`` along ``reducedim``, coordinates along ``dim``), time coordinates
+            not read.
+        weights: ``(..., N)`` non-negative weights, not all 0 (the shape of ``x`` without ``dim``, broadcastable),
+            or None for equal weights. Weights that are all 0 give the origin. The values are not checked (no
+            device synchronisation): negative weights may give a sum that is not timelike.
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+        reducedim: the dimension of the ``N`` points.
+        keepdim: keep ``reducedim`` (with size 1) in the result.
+
+    Returns:
+        ``(..., D + 1)`` point (``(..., 1, D + 1)`` with ``keepdim``) in the promoted dtype of ``x`` and
+        ``weights``, on the hyperboloid to the rounding of its time coordinate; for ``N = 1`` the point itself.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, ``dim`` and ``reducedim``
+            the same dimension, or weights whose shape does not broadcast with ``x``'s without ``dim``.
+    """
+    cv = as_curvature(c)
+    xs = _space(x, dim).double()
+    nd = x.dim()
+    if nd < 2 or (dim % nd) == (reducedim % nd):
+        raise ValueError(f"centroid takes points (..., N, D + 1) with distinct dim={dim} and reducedim={reducedim}; "
+                         f"got shape {tuple(x.shape)}")
+    dtype = x.dtype
+    if weights is None:
+        w = torch.ones_like(xs.narrow(dim, 0, 1))
+    else:
+        point_shape = tuple(s for i, s in enumerate(x.shape) if i != dim % nd)
+        try:
+            torch.broadcast_shapes(weights.shape, point_shape)
+            ok = weights.dim() <= len(point_shape)
+        except RuntimeError:
+            ok = False
+        if not ok:
+            raise ValueError(f"centroid: weights of shape {tuple(weights.shape)} do not broadcast with the points' "
+                             f"shape {point_shape} (x of shape {tuple(x.shape)} without dim={dim})")
+        w = weights.double().reshape((1,) * (len(point_shape) - weights.dim()) + tuple(weights.shape))
+        w = w.unsqueeze(dim % nd)
+        dtype = torch.promote_types(dtype, weights.dtype)
+    one = torch.ones((), dtype=torch.float64, device=xs.device)
+    nx = _norm64(xs, dim, x.dtype)
+    x0 = torch.hypot(one / cv.sqrt_c, nx)
+    ss = torch.sum(w * xs, dim=reducedim, keepdim=True)
+    s0 = torch.sum(w * x0, dim=reducedim, keepdim=True)
+    ns = _norm64(ss, dim)
+    has = ns > 0
+    e = torch.where(has, ss / torch.where(has, ns, one), 0.0)
+    pos = nx > 0
+    xhat = torch.where(pos, xs / torch.where(pos, nx, one), 0.0)
+    du = xhat - e
+    term = torch.where(has, 1.0 / (cv.c * (x0 + nx)) + 0.5 * nx * torch.sum(du * du, dim=dim, keepdim=True), x0)
+    q = cv.c * torch.sum(w * term, dim=reducedim, keepdim=True) * (s0 + ns)  # -c <s, s>_L
+    space = ss / torch.sqrt(torch.where(q > 0, q, one))
+    out = _with_time(space, cv, dtype, dim)
+    return out if keepdim else out.squeeze(reducedim)
