@@ -40,11 +40,11 @@ from torch import Tensor
 
 from hypgeo._boundary import boundary_scale, clamp_inside_, gap, input_gap
 from hypgeo._limits import TINY, boundary_margin, gap_floor, largest, max_radius, min_gap, smallest_normal
-from hypgeo._norms import dot64, norm64, plain_norm64, sq_norm64
+from hypgeo._norms import dot64, eager_norm64, norm64, plain_norm64, sq_norm64
 from hypgeo._numerics import Float64Curvature, as_curvature, check_vectors, result_dtype, same_size
 from hypgeo._ratios import asinh_ratio, capped_ratio, tanh_ratio
 from hypgeo._tracing import plain_autograd
-from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise
+from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise, shifted_rowwise_reference
 
 __all__ = [
     "mobius_add",
@@ -210,7 +210,10 @@ def mobius_add(x: Tensor, y: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) 
     .. math:: x \oplus_c y = \frac{(1 + 2c\langle x,y\rangle + c\|y\|^2)\,x + (1 - c\|x\|^2)\,y}
                                   {1 + 2c\langle x,y\rangle + c^2\|x\|^2\|y\|^2}
 
-    evaluated in the cancellation-free form of :func:`_gyro_factors` (exact at ``y = -x``).
+    evaluated in the cancellation-free form of :func:`_gyro_factors` (exact at ``y = -x``). A sum beyond the
+    default boundary is scaled radially onto it (:func:`hypgeo._boundary.boundary_scale`); its gradient is that
+    of the capped formula, which is the radial projection's (:func:`expmap`) in exact arithmetic and, these rows
+    being well conditioned, the same to rounding in eager, traced and transformed programs.
     ``x, y: (..., D)`` -> ``(..., D)``.
     """
     check_vectors(dim, x=x, y=y)
@@ -453,7 +456,9 @@ _EXPMAP0 = RowOp(
 def expmap0(v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> Tensor:
     r"""Exponential map at the origin [HNN eq. 13 at x = 0]:
     :math:`\exp^c_0(v) = \tanh(\sqrt c\|v\|)\,v/(\sqrt c\|v\|)`, capped at the default boundary (a huge ``v``
-    lands on it). ``v: (..., D)`` -> ``(..., D)``."""
+    lands on it). A capped row has the gradient of the capped factor, :math:`(1 - \epsilon) v/(\sqrt c\|v\|)`
+    there: the radial projection's (:func:`expmap`), the same to rounding in every form.
+    ``v: (..., D)`` -> ``(..., D)``."""
     check_vectors(dim, v=v)
     cv = as_curvature(c, v, dim=dim)
     return rowwise(_EXPMAP0, dim, v=v, c=cv.c, dtype=v.dtype)
@@ -562,18 +567,98 @@ def expmap(x: Tensor, v: Tensor, *, c: float | Tensor = 1.0, dim: int = -1) -> T
     :math:`1 - \tanh^2 = \operatorname{sech}^2` is exact and only ``x + w`` is formed. Rows where rounding ``x + w``
     would be amplified (long steps from near the boundary back through the origin) are recomputed in float64
     (:func:`_expmap_fixup`); in traced or transformed programs, where that data-dependent step is not available,
-    inputs below float64 are evaluated in float64 throughout and rounded once.
+    inputs below float64 are evaluated in float64 throughout and rounded once (:func:`_expmap_traced`).
+
+    The gradient of a saturated result, one in every form. A row whose result lies on the boundary of the dtype
+    (``sqrt(c)|y| >= 1 - 3 eps(dtype)``, at most ``2 eps`` inside the default boundary ``1 - eps``) has the
+    gradient of :func:`_expmap_traced`, the form traced and transformed programs evaluate: the formula in float64,
+    and where its float64 endpoint :math:`z` (a row, ``(D,)``) reaches the boundary, the radial projection onto it,
+
+    .. math:: P(z) = \frac{(1 - \epsilon)\,z}{\sqrt c\,\|z\|},\qquad
+              \frac{\partial P}{\partial z} = \frac{1 - \epsilon}{\sqrt c\,\|z\|}
+              \Big(I - \frac{z z^T}{\|z\|^2}\Big)
+
+    (the Jacobian of the normalisation :math:`z/\|z\|` by the quotient rule; for a learnable ``c`` also
+    :math:`\partial P/\partial c = -P/(2c)`): the component of the upstream gradient along the result contributes
+    nothing, the tangential rest passes through the derivative of the float64 formula. In exact arithmetic the
+    derivative of the capped formula is that projection already; evaluated, its radial part is a difference of
+    terms of size :math:`\lambda_x^2`: for ``expmap([[0.9999999]], [[-0.01]])`` in float32 (upstream gradient 1)
+    the one-shot backward is 2.4e6 and the unprojected float64 formula's -0.0156, where the result is a constant
+    and the rule gives 0. In eager code the rows on the boundary are gathered and evaluated by that form with
+    autograd (:func:`_saturated_rows`), so the first-order and the ``create_graph=True`` gradients are both its
+    derivatives and second derivatives differentiate the same gradient; their values stay the eager ones, and
+    every other row keeps its value and gradient bit for bit. Limits: a row the eager evaluation puts on the
+    boundary while the float64 one-shot endpoint falls short of it (a float64 step beyond float64's own range
+    through the origin: ``expmap([[0.9999999]], [[-0.01]])`` in float64, endpoint at ``1 - 2.1e-9``) takes the
+    unprojected float64 formula's gradient (0.0527 there), in every form alike; a row whose float64 endpoint
+    reaches the boundary while the eager result does not keeps the eager gradient (the values differ too).
     ``x, v: (..., D)`` -> ``(..., D)``.
     """
     check_vectors(dim, x=x, v=v)
     cv = as_curvature(c, x, v, dim=dim)
     dtype = result_dtype(x, v)
-    if dtype != _F64 and plain_autograd(x, v, cv.c):
+    if plain_autograd(x, v, cv.c):
         # traced / transformed programs skip the eager recomputation of ill-conditioned rows (_expmap_fixup, which
         # reads values); evaluating the whole step in float64 and rounding once keeps the full travel instead
-        out = shifted_rowwise(_EXPMAP, dim, x=x.to(_F64), v=v.to(_F64), c=cv.c, dtype=_F64)
-        return _inside(out.to(dtype), cv, dim)
-    return shifted_rowwise(_EXPMAP, dim, x=x, v=v, c=cv.c, dtype=dtype)
+        return _expmap_traced(x, v, cv, dtype, dim)
+    out = shifted_rowwise(_EXPMAP, dim, x=x, v=v, c=cv.c, dtype=dtype)
+    return _saturated_rows(out, x, v, cv, dtype, dim)
+
+
+def _expmap_traced(x: Tensor, v: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
+    r""":func:`expmap` in plain differentiable ops, as traced and transformed programs evaluate it, and the form
+    whose gradient eager rows on the boundary take (:func:`_saturated_rows`): the reference form of the formula in
+    float64 (inputs below float64 upcast), the rows whose float64 endpoint reaches the boundary of ``dtype`` moved
+    radially onto it (:func:`_radial_where_saturated`), rounded once to ``dtype`` and moved inside (a constant
+    factor for autograd, :func:`_inside`). ``x, v: (..., D)`` broadcasting, ``cv.c`` against ``(..., 1)``."""
+    z = shifted_rowwise_reference(_EXPMAP, dim, x=x.to(_F64), v=v.to(_F64), c=cv.c, dtype=_F64)
+    return _inside(_radial_where_saturated(z, cv, dtype, dim).to(dtype), cv, dim)
+
+
+def _radial_where_saturated(z: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
+    r"""``z`` (float64 points) with the rows that reach the boundary of ``dtype``
+    (``sqrt(c)|z| >= 1 - eps(dtype) - 4 eps_64``, decided on the values: a constant mask for autograd) replaced by
+    their radial projection onto it, :math:`P(z) = (1 - \epsilon) z / (\sqrt c \|z\|)` in differentiable ops
+    (norm, division, ``sqrt c``): the gradient of a saturated row is that projection's, to every order. Other rows
+    are ``z`` itself (values and gradients: ``torch.where`` passes them through)."""
+    sc, m = _bound(cv, dtype)
+    sat = sc * plain_norm64(z.detach(), dim) >= m - 4.0 * boundary_margin(_F64)
+    n = cv.sqrt_c * torch.where(sat, plain_norm64(z, dim), 1.0)
+    return torch.where(sat, z * (m / n), z)
+
+
+def _saturated_rows(out: Tensor, x: Tensor, v: Tensor, cv: Float64Curvature, dtype: torch.dtype, dim: int) -> Tensor:
+    r"""The eager result ``out`` of :func:`expmap` with its rows on the boundary of ``dtype``
+    (``sqrt(c)|out| >= 1 - 3 eps``) given the gradient of :func:`_expmap_traced` on those rows: they are gathered
+    from ``x``, ``v`` and ``c`` (broadcast to the result's rows, differentiably), evaluated by that form, and
+    written into a copy of ``out`` as ``vals + (t - t.detach())`` (the eager values ``vals``, the graph of ``t``)
+    with ``index_put``, whose backward gives these rows' upstream gradient to ``t`` only: the fast backward sees
+    zeros there, and every other row's gradient is unchanged bit for bit. Both autograd paths (first order and
+    ``create_graph=True``) then differentiate the same function. ``out`` unchanged where no gradient is recorded,
+    on the meta device, or where no row is on the boundary (one float64 norm pass and one host read)."""
+    if not (out.requires_grad and torch.is_grad_enabled()) or out.is_meta or out.numel() == 0:
+        return out
+    sc, m = _bound(cv, dtype)
+    with torch.no_grad():
+        on = sc * eager_norm64(out.detach(), dim) >= m - 2.0 * boundary_margin(dtype)
+        row_shape = out.shape[: dim % out.dim()] + (1,) + out.shape[dim % out.dim() + 1 :]
+        rows = torch.broadcast_to(on, row_shape).movedim(dim, -1).reshape(-1)
+        if not bool(rows.any()):
+            return out
+        idx = rows.nonzero().squeeze(-1)
+    d = out.shape[dim]
+
+    def flat(t: Tensor) -> Tensor:  # (rows, D) along the vector axis, broadcast to the result's shape
+        return torch.broadcast_to(t, out.shape).movedim(dim, -1).reshape(-1, d)
+
+    c = cv.c
+    if isinstance(c, Tensor):
+        c = torch.broadcast_to(c, row_shape).movedim(dim, -1).reshape(-1, 1)[idx]
+    t = _expmap_traced(flat(x)[idx], flat(v)[idx], Float64Curvature.of(c), dtype, -1).to(out.dtype)
+    of = flat(out)
+    piece = of.detach()[idx] + (t - t.detach())  # t - t.detach() is exactly 0: the eager values stay
+    moved = of.index_put((idx,), piece).reshape(out.movedim(dim, -1).shape)
+    return moved.movedim(-1, dim)
 
 
 #: :func:`_expmap_fixup` recomputes a row in float64 when rounding its ``s = x + w`` in the input dtype would be
@@ -936,7 +1021,9 @@ def project(
 
     :math:`\rho` is the default boundary :math:`(1 - \epsilon_{dtype})/\sqrt c`
     (:func:`hypgeo._limits.max_norm`), or, with ``max_radius`` (a positive hyperbolic distance from the
-    origin), :math:`\min(\tanh(\sqrt c\,r/2)/\sqrt c, \text{default})`. ``x: (..., D)`` -> ``(..., D)``.
+    origin), :math:`\min(\tanh(\sqrt c\,r/2)/\sqrt c, \text{default})`. A rescaled row has the gradient of
+    the rescaling :math:`\rho\, x/\|x\|` (the radial projection's, :func:`expmap`), the same to rounding in
+    every form. ``x: (..., D)`` -> ``(..., D)``.
     """
     check_vectors(dim, x=x)
     cv = as_curvature(c, x, dim=dim)

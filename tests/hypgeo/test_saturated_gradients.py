@@ -3,11 +3,16 @@ dtype) has the same gradient in eager code, under ``torch.func`` and under ``tor
 the rounding of the result dtype, and its ``create_graph=True`` gradient is the same function, so second
 derivatives are the derivatives of that gradient.
 
-The ops covered: ``expmap`` (whose long steps from near the boundary back through the origin are where the
-one-shot formula's backward, 2.4e6 for the float32 reproducer, and the traced form's, -0.0156, disagreed),
-and the other ops whose finishing rule caps a result at the boundary: ``expmap0``, ``mobius_add``, ``project``.
-Rows that do not saturate keep their values and gradients bit for bit (compared with the engine evaluation
-``hypgeo._rowwise.shifted_rowwise`` of expmap's formula, which computes them).
+The rule (``hypgeo.poincare.expmap``'s docstring): a row whose result lies on the boundary of the dtype has the
+gradient of ``poincare._expmap_traced``, the float64 form traced and transformed programs evaluate, in which a row
+whose float64 endpoint reaches the boundary is its radial projection onto it (the upstream component along the
+result contributes nothing). For the float32 reproducer ``expmap([[0.9999999]], [[-0.01]])`` the backward of the
+one-shot formula is 2.4e6 and that of the unprojected float64 formula -0.0156; the rule's is 0 (the result is a
+constant).
+The other ops whose finishing rule caps a result at the boundary (``expmap0``, ``mobius_add``, ``project``)
+differentiate their capped formula in every form, which agrees already. Rows that do not saturate keep their
+values and gradients bit for bit (compared with the engine evaluation ``hypgeo._rowwise.shifted_rowwise`` of
+expmap's formula, which computes them).
 """
 
 import math
@@ -18,7 +23,8 @@ import torch
 
 import hypgeo.poincare as P
 from hypgeo._limits import max_radius
-from hypgeo._rowwise import shifted_rowwise
+from hypgeo._numerics import Float64Curvature
+from hypgeo._rowwise import shifted_rowwise, shifted_rowwise_reference
 
 BACKEND = os.environ.get("HYPGEO_COMPILE_BACKEND", "aot_eager")
 F32, F64 = torch.float32, torch.float64
@@ -56,17 +62,8 @@ def _norm_at(radius):
 #: saturated rows' gradients are evaluated in float64 and rounded to the dtype; the other ops' in their dtype)
 RTOL = {F32: 1e-5, F64: 1e-9}
 
-#: the cases whose gradients disagree until saturated rows have one gradient (issue 33 item 5)
-_OPEN = pytest.mark.xfail(strict=True, reason="issue 33 item 5: saturated rows' gradients differ between forms")
-_FAILING = {("inward, 1-D", F32), ("inward, 1-D", F64), ("inward, generic", F32)}
-
-
 def _params(dtypes):
-    return [
-        pytest.param(name, dt, id=f"{name}-{str(dt)[6:]}", marks=[_OPEN] if (name, dt) in _FAILING else [])
-        for name in EXPMAP_CASES
-        for dt in dtypes
-    ]
+    return [pytest.param(name, dt, id=f"{name}-{str(dt)[6:]}") for name in EXPMAP_CASES for dt in dtypes]
 
 
 def _case(name, dtype):
@@ -107,7 +104,7 @@ def _expmap_fn(c):
 
 
 def _on_boundary(y, c, dtype):
-    """Whether every row of ``y`` lies on the boundary of ``dtype`` (within two float steps of ``1 - eps``)."""
+    """Whether every row of ``y`` lies on the boundary of ``dtype`` (at most ``2 eps`` inside ``1 - eps``)."""
     eps = torch.finfo(dtype).eps
     return bool((c**0.5 * torch.linalg.vector_norm(y.double(), dim=-1) >= 1.0 - 3.0 * eps).all())
 
@@ -136,11 +133,10 @@ def test_expmap_saturated_create_graph_gradient_equals_first_order(name, dtype):
     _close(_eager(_expmap_fn(c), (x, v), g, create_graph=True), _eager(_expmap_fn(c), (x, v), g), dtype)
 
 
-@_OPEN
 def test_issue_reproducer_gradient_of_a_constant_result():
     """The issue's reproducer: in one dimension the saturated result is the constant boundary point ``-(1 - eps)``
-    for every ``x`` near it, so its gradient is 0 (to the rounding of the float64 evaluation) in every form; the
-    eager one-shot formula gave 2.4e6, torch.func and torch.compile -0.0156."""
+    for every ``x`` near it, so its gradient is 0 (to the rounding of the float64 evaluation) in every form (the
+    one-shot formula's backward is 2.4e6 there, the unprojected float64 formula's -0.0156)."""
     x, v = torch.tensor([[0.9999999]]), torch.tensor([[-0.01]])
     g = torch.ones_like(x)
     fn = _expmap_fn(1.0)
@@ -160,19 +156,39 @@ def _engine(x, v, c=1.0):
     return shifted_rowwise(P._EXPMAP, -1, x=x, v=v, c=c, dtype=torch.promote_types(x.dtype, v.dtype))
 
 
+def _unprojected(x, v):
+    """expmap's traced form without the saturated rows' projection: the float64 formula, rounded, moved inside."""
+    z = shifted_rowwise_reference(P._EXPMAP, -1, x=x.to(F64), v=v.to(F64), c=1.0, dtype=F64)
+    return P._inside(z.to(x.dtype), Float64Curvature.of(1.0), -1)
+
+
 @pytest.mark.parametrize("dtype", [F32, F64], ids=["float32", "float64"])
 def test_expmap_ordinary_rows_bit_identical(dtype):
     """Values and gradients of the rows that do not saturate are the engine's, bit for bit: in a batch of
-    ordinary rows, and beside saturated rows (the upstream gradient of the saturated rows does not reach them)."""
+    ordinary rows, and beside saturated rows (the upstream gradient of the saturated rows does not reach them);
+    under torch.func they are those of the float64 formula without the projection."""
     g = _upstream((4, 2), dtype, seed=2)
     x, v = _mixed_batch(dtype)
     # a batch of ordinary rows only, and a bigger random one
-    xr = P.project(0.9 * torch.randn(64, 5, generator=torch.Generator().manual_seed(4), dtype=dtype))
-    vr = torch.randn(64, 5, generator=torch.Generator().manual_seed(5), dtype=dtype)
+    xr = P.expmap0(0.2 * torch.randn(64, 5, generator=torch.Generator().manual_seed(4), dtype=dtype))
+    vr = 0.2 * torch.randn(64, 5, generator=torch.Generator().manual_seed(5), dtype=dtype)
     gr = _upstream((64, 5), dtype, seed=6)
+    assert float(torch.linalg.vector_norm(P.expmap(xr, vr).double(), dim=-1).max()) < 0.999  # none saturates
     for xs, vs, gs in ((x[[1, 3]], v[[1, 3]], g[[1, 3]]), (xr, vr, gr)):
         assert torch.equal(P.expmap(xs, vs), _engine(xs, vs))
         for a, b in zip(_eager(P.expmap, (xs, vs), gs), _eager(_engine, (xs, vs), gs)):
+            assert torch.equal(a, b)
+    # a random batch in which most rows saturate: the others are the engine's rows
+    xm = P.project(0.9 * torch.randn(64, 5, generator=torch.Generator().manual_seed(4), dtype=dtype))
+    vm = torch.randn(64, 5, generator=torch.Generator().manual_seed(5), dtype=dtype)
+    inner = ~torch.tensor([_on_boundary(y, 1.0, dtype) for y in _engine(xm, vm).unsqueeze(1)])
+    assert 0 < int(inner.sum()) < 64
+    for a, b in zip(_eager(P.expmap, (xm, vm), gr), _eager(_engine, (xm, vm), gr)):
+        assert torch.equal(a[inner], b[inner])
+    # traced and transformed programs: the float64 formula unprojected (the form without the rule)
+    for xs, vs, gs in ((xr, vr, gr), (xm[inner], vm[inner], gr[inner])):
+        assert torch.equal(torch.func.vmap(P.expmap)(xs, vs), torch.func.vmap(_unprojected)(xs, vs))
+        for a, b in zip(_func(P.expmap, (xs, vs), gs), _func(_unprojected, (xs, vs), gs)):
             assert torch.equal(a, b)
     # beside saturated rows
     assert torch.equal(P.expmap(x, v), _engine(x, v))
@@ -182,7 +198,7 @@ def test_expmap_ordinary_rows_bit_identical(dtype):
         assert torch.equal(a[[1, 3]], b)
 
 
-@pytest.mark.parametrize("dtype", [pytest.param(F32, marks=_OPEN), F64], ids=["float32", "float64"])
+@pytest.mark.parametrize("dtype", [F32, F64], ids=["float32", "float64"])
 def test_expmap_mixed_batch_broadcast_and_learnable_curvature(dtype):
     """Saturated rows beside ordinary ones, a start point broadcast against several steps, and a learnable
     curvature (its gradient included): eager equals torch.func."""
