@@ -23,18 +23,11 @@ from hypgeo._limits import TINY
 from hypgeo.nn._checks import check_lorentz_width, flag, positive_int
 from hypgeo.nn.maps import Curvature
 
-__all__ = ["LorentzLinear", "LorentzMLR", "point_of_space"]
+__all__ = ["LorentzLinear", "LorentzMLR"]
 
 #: HyboNet's margin of the normalised form: :math:`\sqrt{c}\, y_0 \ge 1.1`, the output at least
 #: :math:`\operatorname{arcosh}(1.1)/\sqrt{c} \approx 0.44/\sqrt{c}` from the origin.
 _TIME_MARGIN = 1.1
-
-
-def point_of_space(space: Tensor, c: float | Tensor) -> Tensor:
-    r"""The Lorentz point ``(..., D + 1)`` whose space part is ``space: (..., D)``, its time coordinate
-    :math:`\sqrt{1/c + \|y_{1:}\|^2}` computed in float64 from the space part as rounded to its dtype
-    (:func:`hypgeo.lorentz.project` of the space part with a zero time column)."""
-    return lorentz.project(torch.nn.functional.pad(space, (1, 0)), c=c)
 
 
 class LorentzLinear(nn.Module):
@@ -100,7 +93,7 @@ class LorentzLinear(nn.Module):
         c = self.curvature()
         xp = lorentz.project(x, c=c)
         if not self.normalize:
-            return point_of_space(torch.nn.functional.linear(xp, self.weight, self.bias).to(x.dtype), c)
+            return lorentz.from_space(torch.nn.functional.linear(xp, self.weight, self.bias).to(x.dtype), c=c)
         b = (None, None) if self.bias is None else (self.bias[:1], self.bias[1:])
         s = torch.nn.functional.linear(xp, self.weight[1:], b[1]).double()
         # the time row, a per-row scalar whose rounding the sigmoid's slope amplifies: float64
@@ -108,7 +101,7 @@ class LorentzLinear(nn.Module):
         u = torch.exp(self.log_scale.double()) * torch.sigmoid(t) + (_TIME_MARGIN - 1.0)
         norm = torch.linalg.vector_norm(s, dim=-1, keepdim=True).clamp_min(TINY)
         space = torch.sqrt(u * (u + 2.0)) / math.sqrt(c) * (s / norm)
-        return point_of_space(space.to(x.dtype), c)
+        return lorentz.from_space(space.to(x.dtype), c=c)
 
     def extra_repr(self) -> str:
         return (f"in_features={self.in_features}, out_features={self.out_features}, bias={self.bias is not None}, "

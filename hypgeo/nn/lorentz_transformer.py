@@ -13,7 +13,8 @@ origin :math:`(1/\sqrt{c}, 0, \dots, 0)`.
 points :math:`v_j` with weights :math:`\alpha_j \ge 0` is :math:`\mu = s / (\sqrt{c}\, \sqrt{-\langle s,
 s\rangle_L})`, :math:`s = \sum_j \alpha_j v_j`. Written out, :math:`-\langle s, s\rangle_L = s_0^2 - \|s_{1:}\|^2`
 subtracts two numbers of size :math:`e^{2r}/c` for points at radius :math:`r` (for three points 1e-3 apart at
-radius 18 float64 gives 0.75 for 1.000001; tests/hypgeo/nn/test_lorentz_transformer.py). Here it is the sum of non-negative terms
+radius 18 float64 gives 0.75 for 1.000001; tests/hypgeo/nn/test_lorentz_transformer.py). Here it is the sum of
+non-negative terms
 
 .. math:: -c\,\langle s, s\rangle_L = \sum_{j,k} \alpha_j \alpha_k\, (-c\langle v_j, v_k\rangle_L)
           = \Big(\sum_j \alpha_j\Big)^2 + 2 \sum_{j,k} \alpha_j \alpha_k\, h_{jk},
@@ -36,7 +37,7 @@ from hypgeo import lorentz
 from hypgeo._numerics import same_size
 from hypgeo.nn._checks import check_lorentz_width, check_nodes, flag, head_width, one_of, positive_int, positive_number
 from hypgeo.nn.attention import masked_softmax
-from hypgeo.nn.lorentz_linear import LorentzLinear, point_of_space
+from hypgeo.nn.lorentz_linear import LorentzLinear
 from hypgeo.nn.maps import Curvature
 
 __all__ = [
@@ -67,14 +68,14 @@ def lorentz_centroid(v: Tensor, weights: Tensor, c: float) -> Tensor:
     w = weights.double()
     h = torch.sinh(math.sqrt(c) * lorentz.cdist(v.double(), v.double(), c=c) / 2.0).square()  # (..., N, N)
     quad = w.sum(-1).square() + 2.0 * ((w @ h) * w).sum(-1)  # -c <s, s>_L, (..., M)
-    return point_of_space((w @ space / torch.sqrt(quad).unsqueeze(-1)).to(v.dtype), c)
+    return lorentz.from_space((w @ space / torch.sqrt(quad).unsqueeze(-1)).to(v.dtype), c=c)
 
 
 def _origin_at_padded(y: Tensor, mask: Tensor | None, c: float) -> Tensor:
     """``y: (B, N, D + 1)`` with the rows where ``mask`` is False set to the origin (space part zero)."""
     if mask is None:
         return y
-    return point_of_space(y[..., 1:] * mask.unsqueeze(-1).to(y.dtype), c)
+    return lorentz.from_space(y[..., 1:] * mask.unsqueeze(-1).to(y.dtype), c=c)
 
 
 class LorentzMultiheadAttention(nn.Module):
@@ -117,7 +118,7 @@ class LorentzMultiheadAttention(nn.Module):
     def _split(self, y: Tensor, c: float) -> Tensor:
         """``(B, N, D + 1)`` -> ``(B, H, N, d + 1)``: each head's slice of the space part, time recomputed."""
         b, n = y.shape[:2]
-        return point_of_space(y[..., 1:].reshape(b, n, self.heads, self.head_dim).transpose(1, 2), c)
+        return lorentz.from_space(y[..., 1:].reshape(b, n, self.heads, self.head_dim).transpose(1, 2), c=c)
 
     def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         check_nodes(x, self.dim + 1, mask)
@@ -131,7 +132,7 @@ class LorentzMultiheadAttention(nn.Module):
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
         heads = lorentz_centroid(v, weights, c)  # (B, H, N, d + 1)
         b, n = x.shape[:2]
-        joined = point_of_space(heads[..., 1:].transpose(1, 2).reshape(b, n, self.dim), c)
+        joined = lorentz.from_space(heads[..., 1:].transpose(1, 2).reshape(b, n, self.dim), c=c)
         return _origin_at_padded(self.out(joined), mask, c)
 
     def extra_repr(self) -> str:
@@ -139,8 +140,8 @@ class LorentzMultiheadAttention(nn.Module):
 
 
 class LorentzResidual(nn.Module):
-    r"""Residual connection on the hyperboloid of LResNet (He, Lin, Yang, Hu, Ying, "Lorentzian Residual Neural
-    Networks", 2024, their eq. for :math:`x \oplus_L y`): the weighted sum of the two points normalised back onto
+    r"""Residual connection on the hyperboloid of LResNet (He et al., "Lorentzian Residual Neural Networks",
+    2024, their eq. for :math:`x \oplus_L y`): the weighted sum of the two points normalised back onto
     the hyperboloid,
 
     .. math:: z = \frac{w_x x + w_y\, f(x)}{\sqrt{c}\, \big|\|w_x x + w_y f(x)\|_L\big|}, \qquad w_x, w_y > 0,
@@ -148,9 +149,9 @@ class LorentzResidual(nn.Module):
     the weighted Lorentz centroid of the two (:func:`lorentz_centroid`, cancellation-free: :math:`-c\|s\|_L^2 =
     (w_x + w_y)^2 + 4 w_x w_y \sinh^2(\sqrt c\, d(x, f(x))/2)`). Fixed weights (default 1 and 1: the midpoint of
     the geodesic between them; Python floats, exact in float64), or learnable (``learnable=True``: :math:`w =
-    \exp(\text{log_w})`, initialised to the given weights). It is bounded by its inputs (on the geodesic between them), the safe choice when the
-    sublayer outputs can be far out, and contracts an unchanged token towards the origin when the sublayer
-    outputs the origin.
+    \exp(\text{log_w})`, initialised to the given weights). It is bounded by its inputs (on the geodesic between
+    them), the safe choice when the sublayer outputs can be far out, and contracts an unchanged token towards the
+    origin when the sublayer outputs the origin.
 
     Args:
         c: curvature magnitude, > 0.
@@ -213,7 +214,8 @@ class LorentzFeedForward(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         check_lorentz_width(x, self.dim)
         h = self.fc1(x)
-        return self.fc2(point_of_space(LORENTZ_ACTIVATIONS[self.activation](h[..., 1:]), self.curvature()))
+        act = LORENTZ_ACTIVATIONS[self.activation]
+        return self.fc2(lorentz.from_space(act(h[..., 1:]), c=self.curvature()))
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, hidden={self.hidden}, activation={self.activation!r}"

@@ -9,7 +9,6 @@ import math
 import torch
 
 from hypgeo import lorentz
-from hypgeo.nn.lorentz_linear import point_of_space
 from tests.hypgeo.strategies import directions
 
 
@@ -21,7 +20,7 @@ def far_lorentz(shape: tuple[int, ...], max_r: float, *, seed: int = 0, c: float
     r = torch.rand(*shape[:-1], 1, generator=g, dtype=torch.float64) * max_r
     r = torch.where(torch.rand(r.shape, generator=g, dtype=torch.float64) < 0.25, max_r, r)
     u = directions((*shape[:-1], shape[-1] - 1), seed + 1, torch.float64)
-    return point_of_space((torch.sinh(math.sqrt(c) * r) / math.sqrt(c) * u).to(dtype), c)
+    return lorentz.from_space((torch.sinh(math.sqrt(c) * r) / math.sqrt(c) * u).to(dtype), c=c)
 
 
 def on_sheet_gap(y: torch.Tensor, c: float = 1.0) -> float:
@@ -32,12 +31,14 @@ def on_sheet_gap(y: torch.Tensor, c: float = 1.0) -> float:
 
 
 def assert_on_sheet(y: torch.Tensor, c: float = 1.0) -> None:
-    """Every row finite, on the upper sheet, with ``|<y, y>_L + 1/c| <= 2 eps(dtype) y_0^2``: the time coordinate
-    is the float64 one of the rounded space part, rounded once (relative error eps/2, so ``y_0^2`` within eps)."""
+    """Every row finite, on the upper sheet, with ``|<y, y>_L + 1/c| <= (2 eps(dtype) + (D + 2) eps64) y_0^2``:
+    the time coordinate is the float64 one of the rounded space part (within an ulp), rounded once (so ``y_0^2``
+    within 2 eps), and the check's own float64 squares and sum of ``D + 1`` terms round by at most
+    ``(D + 2) eps64 y_0^2`` (which matters for float64 outputs only)."""
     assert torch.isfinite(y).all(), "non-finite output"
     assert bool((y[..., 0] > 0).all()), "a point off the upper sheet"
-    eps = torch.finfo(y.dtype).eps
-    assert on_sheet_gap(y, c) <= 2 * eps, (on_sheet_gap(y, c), eps)
+    bound = 2 * torch.finfo(y.dtype).eps + (y.shape[-1] + 1) * torch.finfo(torch.float64).eps
+    assert on_sheet_gap(y, c) <= bound, (on_sheet_gap(y, c), bound)
 
 
 def tangent_error(y: torch.Tensor, ref: torch.Tensor, c: float = 1.0) -> float:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from hypgeo import lorentz
-from hypgeo.nn.lorentz_linear import LorentzLinear, LorentzMLR, point_of_space
+from hypgeo.nn.lorentz_linear import LorentzLinear, LorentzMLR
 from tests.hypgeo.nn.ball_kit import assert_grads_reach_every_parameter
 from tests.hypgeo.nn.lorentz_kit import assert_on_sheet, far_lorentz, logit_error, tangent_error
 
@@ -122,7 +122,8 @@ def test_bad_input_shapes_raise(make):
 def _plane_point(a: float, z: torch.Tensor, c: float) -> torch.Tensor:
     """The point of the hyperplane nearest the origin: at signed distance ``a`` from it along ``z``."""
     zh = z / z.norm()
-    return torch.cat([torch.tensor([math.cosh(math.sqrt(c) * a)]), math.sinh(math.sqrt(c) * a) * zh]).double() / math.sqrt(c)
+    sc = math.sqrt(c)
+    return torch.cat([torch.tensor([math.cosh(sc * a)]), math.sinh(sc * a) * zh]).double() / sc
 
 
 @pytest.mark.parametrize("c", [0.5, 1.0, 3.0])
@@ -229,9 +230,3 @@ def test_bf16_autocast_keeps_float32_points_within_a_few_bf16_eps_of_float64_up_
     for g in torch.autograd.grad(scalar, [x, *layer.parameters()]):
         assert torch.isfinite(g).all()
 
-
-def test_point_of_space_recomputes_the_time_coordinate():
-    space = torch.randn(4, 3, dtype=torch.float64) * 10
-    y = point_of_space(space, 0.5)
-    assert torch.equal(y[..., 1:], space)
-    torch.testing.assert_close(y[..., 0], torch.sqrt(2.0 + (space ** 2).sum(-1)), rtol=1e-15, atol=0)

@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from hypgeo import lorentz
-from hypgeo.nn.lorentz_linear import point_of_space
 from hypgeo.nn.lorentz_transformer import (
     LorentzFeedForward,
     LorentzMultiheadAttention,
@@ -82,7 +81,7 @@ def test_centroid_keeps_its_digits_for_close_points_far_from_the_origin():
     across = across - (across @ u[1:])[:, None] * u[1:]
     across = 1e-3 * across / across.norm(dim=-1, keepdim=True)
     along = 1e-3 * base[0] * torch.tensor([[1.0], [-0.5], [0.3]], dtype=torch.float64) * u[1:]
-    v = point_of_space(base[1:] + across + along, 1.0)
+    v = lorentz.from_space(base[1:] + across + along, c=1.0)
     assert float(lorentz.cdist(v, v).max()) < 5e-3
     w = torch.tensor([[0.2, 0.5, 0.3]], dtype=torch.float64)
     mu = lorentz_centroid(v, w, 1.0)[0]
@@ -106,14 +105,14 @@ def _explicit_attention(layer, x, c):
         q, k, v = (f(x[b]) for f in (layer.q, layer.k, layer.v))
         heads = []
         for h in range(H):
-            qh, kh, vh = (point_of_space(t[:, 1 + h * d:1 + (h + 1) * d], c) for t in (q, k, v))
+            qh, kh, vh = (lorentz.from_space(t[:, 1 + h * d:1 + (h + 1) * d], c=c) for t in (q, k, v))
             rows = []
             for i in range(x.shape[1]):
                 sq = -2.0 / c - 2.0 * lorentz.lorentz_inner(qh[i], kh)
                 alpha = torch.softmax(-torch.exp(layer.log_tau) / math.sqrt(d) * sq, dim=0)
                 rows.append(_naive_centroid(vh, alpha[None], c)[0])
             heads.append(torch.stack(rows)[:, 1:])
-        outs.append(layer.out(point_of_space(torch.cat(heads, dim=-1), c)))
+        outs.append(layer.out(lorentz.from_space(torch.cat(heads, dim=-1), c=c)))
     return torch.stack(outs)
 
 
@@ -156,7 +155,7 @@ def test_padded_nodes_change_nothing_and_output_the_origin(name):
     other[~mask] = far_lorentz((int((~mask).sum()), D + 1), 9.0, seed=11, dtype=torch.float64)
     y, y_other = module(x, mask), module(other, mask)
     torch.testing.assert_close(y_other[mask], y[mask], rtol=0, atol=0)
-    origin = point_of_space(torch.zeros(D, dtype=torch.float64), 1.0)
+    origin = lorentz.from_space(torch.zeros(D, dtype=torch.float64), c=1.0)
     assert bool((y[~mask] == origin).all())
     # a batch element with no real token: finite, all origin
     empty = torch.zeros(B, N, dtype=torch.bool)
@@ -229,7 +228,7 @@ def test_feed_forward_is_two_linear_layers_around_the_activation():
     ffn = _seeded(lambda: LorentzFeedForward(D, 12, activation="tanh"))
     x = far_lorentz((3, D + 1), 4.0, dtype=torch.float64)
     h = ffn.fc1(x)
-    torch.testing.assert_close(ffn(x), ffn.fc2(point_of_space(torch.tanh(h[..., 1:]), 1.0)), rtol=0, atol=0)
+    torch.testing.assert_close(ffn(x), ffn.fc2(lorentz.from_space(torch.tanh(h[..., 1:]), c=1.0)), rtol=0, atol=0)
     assert_on_sheet(ffn(x))
 
 
