@@ -9,7 +9,12 @@ One run measures three tables and prints them as markdown (and writes them with 
    and after ``expmap0`` of a huge tangent vector, per dtype, measured by mpmath on the returned coordinates.
 3. Speed: forward + backward (``out.sum().backward()``) of mobius_add, expmap, expmap0, logmap0 and dist on
    262,144 x 64 float32 points, hypgeo.PoincareBall and geoopt.PoincareBall alternating in one process; median
-   of ``--repeats`` runs after two warm-up calls, and the ratio geoopt / hypgeo. ``--device`` (e.g. ``cuda``) and
+   of ``--repeats`` runs after two warm-up calls, and the ratio geoopt / hypgeo. Points lie at hyperbolic radii
+   spread over [0, 5]; ``expmap`` takes steps whose Riemannian length is spread over [0, 5], so every endpoint is
+   inside float32's range; a last row, ``expmap, saturating``, takes the tangent vectors of ``expmap0`` at those
+   points instead (Euclidean norm about 4, Riemannian steps of median length 28), so that about two thirds of
+   its steps end on the float32 boundary: the cost of hypgeo's rule for the gradient of a saturated result
+   (``hypgeo.poincare.expmap``), which geoopt, clamping, does not pay. ``--device`` (e.g. ``cuda``) and
    ``--speed-dtype bfloat16`` move this table's points and balls to another device and dtype (on CUDA each timed
    call is bracketed by ``torch.cuda.synchronize``); the accuracy and range tables stay on the CPU.
 
@@ -43,7 +48,9 @@ from benchmarks import timing_cli  # options, report head, printing and writing
 
 # The radii the accuracy table reports (hyperbolic distance from the origin, c = 1).
 RADII = (1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0)
-SPEED_OPS = ("mobius_add", "expmap", "expmap0", "logmap0", "dist")
+SPEED_OPS = ("mobius_add", "expmap", "expmap0", "logmap0", "dist", "expmap, saturating")
+#: the rows of the speed table whose inputs stay inside the dtype's range (the README's "core ops")
+CORE_OPS = SPEED_OPS[:5]
 LIBRARIES = ("geoopt", "hypgeo")
 # Untimed calls before the timed repeats: geoopt's TorchScript functions are profiled on the first call and
 # optimised on the second; both libraries also warm the allocator.
@@ -187,22 +194,31 @@ def range_table(cfg: BenchConfig) -> list[dict]:
 
 # -------------------------------------------------------------------------------------------------------- speed
 def _speed_inputs(cfg: BenchConfig) -> dict[str, torch.Tensor]:
-    """Float32 points (hyperbolic radii spread over about [0, 5]) and tangent vectors, ``(rows, dim)``."""
+    r"""Float32 ``(rows, dim)`` inputs at c = 1: points ``x``, ``y`` at hyperbolic radii spread over [0, 5],
+    tangent vectors ``u`` (N(0, 1/4) coordinates: at the origin, steps of length about 8) and ``v``, tangent at
+    ``x`` with Riemannian length :math:`\lambda_x |v|` spread over [0, 5] (:math:`\lambda_x = 2 / (1 - |x|^2)`)."""
     gen = torch.Generator().manual_seed(cfg.seed + 2)
     shape = (cfg.speed_rows, cfg.speed_dim)
 
-    def point() -> torch.Tensor:
+    def direction() -> torch.Tensor:
         v = torch.randn(*shape, generator=gen)
-        r = torch.rand(cfg.speed_rows, 1, generator=gen) * 5.0
-        return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True) * torch.tanh(r / 2)
+        return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True)
 
-    return {"x": point(), "y": point(), "u": torch.randn(*shape, generator=gen) * 0.5}
+    def length() -> torch.Tensor:
+        return torch.rand(cfg.speed_rows, 1, generator=gen) * 5.0
+
+    x, y = direction() * torch.tanh(length() / 2), direction() * torch.tanh(length() / 2)
+    u = torch.randn(*shape, generator=gen) * 0.5
+    lam = 2.0 / (1.0 - x.double().pow(2).sum(-1, keepdim=True))
+    v = (direction() * length() / lam).float()
+    return {"x": x, "y": y, "u": u, "v": v}
 
 
 def _speed_call(ball, op: str, t: dict[str, torch.Tensor]) -> Callable[[], torch.Tensor]:
     calls = {
         "mobius_add": lambda: ball.mobius_add(t["x"], t["y"]),
-        "expmap": lambda: ball.expmap(t["x"], t["u"]),
+        "expmap": lambda: ball.expmap(t["x"], t["v"]),
+        "expmap, saturating": lambda: ball.expmap(t["x"], t["u"]),
         "expmap0": lambda: ball.expmap0(t["u"]),
         "logmap0": lambda: ball.logmap0(t["x"]),
         "dist": lambda: ball.dist(t["x"], t["y"]),

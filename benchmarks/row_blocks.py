@@ -26,7 +26,7 @@ from typing import Sequence
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from hypgeo._rowwise import row_block_size
+from hypgeo.poincare import row_block_size
 
 from benchmarks import geometry  # its inputs, calls and timer
 from benchmarks import timing_cli  # options, printing and writing
@@ -68,7 +68,7 @@ def count_row_ops(rows: int) -> dict[str, dict[str, int]]:
     ball = geo.make_balls(torch.float32)["hypgeo"]
     inputs = {k: v.requires_grad_(True) for k, v in geo._speed_inputs(cfg).items()}
     counts: dict[str, dict[str, int]] = {}
-    for op in geo.SPEED_OPS:
+    for op in geo.CORE_OPS:
         counts[op] = {}
         for name, sizing in (("blocks", contextlib.nullcontext), ("one piece", _one_piece)):
             with sizing(), _RowOpCounter() as counter:
@@ -87,7 +87,7 @@ def measure(rows: int, repeats: int) -> list[dict]:
     variants = [("geoopt", balls["geoopt"], contextlib.nullcontext), ("blocks", balls["hypgeo"], contextlib.nullcontext),
                 ("one piece", balls["hypgeo"], _one_piece)]
     results = []
-    for op in geo.SPEED_OPS:
+    for op in geo.CORE_OPS:
         times: dict[str, list[float]] = {name: [] for name, _, _ in variants}
         for rep in range(geo.WARMUP + repeats):
             for name, ball, sizing in variants[rep % 3 :] + variants[: rep % 3]:

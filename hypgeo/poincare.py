@@ -44,7 +44,15 @@ from hypgeo._norms import dot64, eager_norm64, norm64, plain_norm64, sq_norm64
 from hypgeo._numerics import Float64Curvature, as_curvature, check_vectors, result_dtype, same_size
 from hypgeo._ratios import asinh_ratio, capped_ratio, tanh_ratio
 from hypgeo._tracing import plain_autograd
-from hypgeo._rowwise import RowOp, ShiftedRowOp, reference_vjp, rowwise, shifted_rowwise, shifted_rowwise_reference
+from hypgeo._rowwise import (
+    RowOp,
+    ShiftedRowOp,
+    reference_vjp,
+    row_block_size,
+    rowwise,
+    shifted_rowwise,
+    shifted_rowwise_reference,
+)
 
 __all__ = [
     "mobius_add",
@@ -74,6 +82,7 @@ __all__ = [
     "weighted_midpoint",
     "attention_midpoint",
     "dist2plane",
+    "row_block_size",
 ]
 
 _F64 = torch.float64

@@ -26,7 +26,7 @@ def test_quick_report_has_every_table_and_row(report):
         ("float32", "geoopt"), ("float32", "hypgeo"), ("float64", "geoopt"), ("float64", "hypgeo")
     ]
     speed = markdown_table(report, "## Speed")
-    assert [row[0] for row in speed] == ["mobius_add", "expmap", "expmap0", "logmap0", "dist"]
+    assert [row[0] for row in speed] == ["mobius_add", "expmap", "expmap0", "logmap0", "dist", "expmap, saturating"]
     for row in speed:
         geo, hyp, ratio = float(row[1]), float(row[2]), float(row[3].rstrip("x"))
         # Times are printed to 0.1 ms, the ratio from the unrounded times.

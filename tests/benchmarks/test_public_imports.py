@@ -14,11 +14,7 @@ from tests.benchmarks.scripts import BENCHMARKS, load_benchmark
 
 #: Scripts that still import a private name, each with the imports it makes and why. Strict: a script listed here
 #: must make exactly these imports, so the entry fails (and is removed) once the script stops.
-PENDING = {
-    # the engine's block size has a public accessor, hypgeo._rowwise.row_block_size, which waits for its public
-    # re-export (hypgeo.poincare, another change's file)
-    "row_blocks": {"from hypgeo._rowwise import row_block_size"},
-}
+PENDING: dict[str, set[str]] = {}
 
 
 def _private(dotted: str) -> bool:

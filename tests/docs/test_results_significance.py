@@ -9,7 +9,7 @@ import json
 import re
 from pathlib import Path
 
-from tests.benchmarks.scripts import load_study
+from tests.hypliloc.studies.scripts import load_study
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "results.md"

@@ -1,5 +1,5 @@
 """Fixtures of the hypliloc tests: writers of tiny dataset files in the real layouts (the ``write`` fixture; the
-preprocessed cache ``tiny_cache`` is in tests/conftest.py, for tests/benchmarks too)."""
+preprocessed cache ``tiny_cache`` is in tests/conftest.py, for tests/hypliloc/studies too)."""
 
 from types import SimpleNamespace
 

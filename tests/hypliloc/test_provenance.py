@@ -42,3 +42,14 @@ def test_an_interpreter_without_orig_argv_falls_back_to_argv(monkeypatch):
     monkeypatch.setattr(sys, "orig_argv", [])
     monkeypatch.setattr(sys, "argv", ["prog", "x"])
     assert provenance.typed_command() == ["prog", "x"]
+
+
+def test_the_resume_hint_gives_the_command_as_typed(monkeypatch, tmp_path):
+    """With no command passed, the Ctrl-C hint is the command line as typed (``python -m MODULE ...``), not
+    ``sys.argv``, whose first entry under ``-m`` is the module's file path."""
+    from hypliloc import rundir
+
+    monkeypatch.setattr(sys, "orig_argv", ["python", "-m", "hypliloc", "train", "--out", "o"])
+    monkeypatch.setattr(sys, "argv", ["/somewhere/hypliloc/__main__.py", "train", "--out", "o"])
+    hint = rundir.resume_hint(None, tmp_path / "last.pt", 0, 3, 7)
+    assert hint.endswith("resume with: python -m hypliloc train --out o --resume")

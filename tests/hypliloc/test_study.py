@@ -1,6 +1,6 @@
 """hypliloc.study: run states and their refusals, the shared runs of equal networks, the time estimate, mean +- std.
 
-The end-to-end paths (train, resume, evaluate a run) run in tests/benchmarks/test_ablation.py and
+The end-to-end paths (train, resume, evaluate a run) run in tests/hypliloc/studies/test_ablation.py and
 tests/hypliloc/test_demo.py; here each rule is checked on directories written by hand."""
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from hypliloc import atomic
+from hypliloc import atomic, provenance
 from hypliloc.config import TrainConfig
 from hypliloc.runlock import writing
 
@@ -216,7 +216,7 @@ def epoch_summary(record: dict, epochs: int, eta_s: float) -> str:
 
 def resume_hint(command: list[str] | None, last_path: Path, epoch: int, batches: int, step: int) -> str:
     """The line printed after Ctrl-C: where the run stopped and the command that continues it."""
-    argv = list(sys.argv if command is None else command)
+    argv = list(provenance.typed_command() if command is None else command)
     if "--resume" not in argv:
         argv.append("--resume")
     cmd = " ".join(shlex.quote(a) for a in argv)

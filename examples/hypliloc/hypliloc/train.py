@@ -65,7 +65,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from tqdm import tqdm
 
 from hypliloc import checkpoint as ckpt_io
-from hypliloc import rundir, runlock
+from hypliloc import provenance, rundir, runlock
 from hypliloc.config import TrainConfig, add_config_arguments, config_from_args, parse_key_values
 from hypliloc.data.dataset import PoseStats
 from hypliloc.distributed import DistInfo, env_local_rank, env_world_size, resolve_device, setup_distributed
@@ -305,7 +305,7 @@ def train(
     interruption would (for resume tests). A directory that already holds a run is refused unless ``resume``
     (continue it, on the same data: :func:`check_resume`) or ``overwrite`` (its run files are removed first).
     ``keep_last``: also keep ``epoch-NNNN.pt`` (resumable) for the latest ``keep_last`` epochs. ``command``: the
-    command line recorded in run.json and printed as the way to resume after Ctrl-C (default ``sys.argv``).
+    command line recorded in run.json and printed as the way to resume after Ctrl-C (default: the command as typed, ``hypliloc.provenance.typed_command``).
     Ctrl-C (SIGINT) finishes the step in progress, writes ``last.pt`` at that step and returns with
     ``"interrupted": True``; a second Ctrl-C stops at once. Returns ``{"epoch", "best", "out_dir", "last",
     "best_path", "interrupted"}``, ``last`` and ``best_path`` None when that file is not there (a run stopped before
@@ -337,7 +337,7 @@ def train(
         with runlock.hold(out_dir, "hypliloc train"):  # the spawned ranks write under this process's lock
             return launch_local(config.processes, train, dict(
                 config=config, data=data, out_dir=out_dir, resume=resume, progress=progress, stop_after=stop_after,
-                overwrite=overwrite, keep_last=keep_last, command=list(sys.argv if command is None else command),
+                overwrite=overwrite, keep_last=keep_last, command=list(provenance.typed_command() if command is None else command),
                 lock=False))
     with contextlib.ExitStack() as held:
         if lock and (env_world_size() <= 1 or int(os.environ.get("RANK", "0")) == 0):
