@@ -9,20 +9,8 @@ hyperboloid), ``LorentzFeedForward`` and the pre-norm ``LorentzTransformerLayer`
 Padded tokens get no attention weight, so they never change real tokens' outputs; their own outputs are the
 origin :math:`(1/\sqrt{c}, 0, \dots, 0)`.
 
-**The weighted Lorentz centroid without cancellation.** The centroid of Law, Liao, Snell, Zemel (ICML 2019) of
-points :math:`v_j` with weights :math:`\alpha_j \ge 0` is :math:`\mu = s / (\sqrt{c}\, \sqrt{-\langle s,
-s\rangle_L})`, :math:`s = \sum_j \alpha_j v_j`. Written out, :math:`-\langle s, s\rangle_L = s_0^2 - \|s_{1:}\|^2`
-subtracts two numbers of size :math:`e^{2r}/c` for points at radius :math:`r` (for three points 1e-3 apart at
-radius 18 float64 gives 0.75 for 1.000001; tests/hypgeo/nn/test_lorentz_transformer.py). Here it is the sum of
-non-negative terms
-
-.. math:: -c\,\langle s, s\rangle_L = \sum_{j,k} \alpha_j \alpha_k\, (-c\langle v_j, v_k\rangle_L)
-          = \Big(\sum_j \alpha_j\Big)^2 + 2 \sum_{j,k} \alpha_j \alpha_k\, h_{jk},
-          \qquad h_{jk} = \sinh^2\frac{\sqrt{c}\, d(v_j, v_k)}{2},
-
-(:math:`-c\langle v_j, v_k\rangle_L = \cosh(\sqrt c d_{jk}) = 1 + 2h_{jk}`), with the distances of
-:func:`hypgeo.lorentz.cdist` (no cancellation), so only the space part :math:`\mu_{1:} = s_{1:} / \sqrt{-c\langle
-s, s\rangle_L}` is computed and the time coordinate recomputed from it (:func:`lorentz_centroid`).
+The weighted Lorentz centroid of Law, Liao, Snell, Zemel (ICML 2019) that aggregates the attention heads and
+joins the residual stream is :func:`hypgeo.lorentz.centroid` (cancellation-free normalisation; float64).
 """
 
 from __future__ import annotations
@@ -38,6 +26,7 @@ from hypgeo._numerics import same_size
 from hypgeo.nn._checks import check_lorentz_width, check_nodes, flag, head_width, one_of, positive_int, positive_number
 from hypgeo.nn.attention import masked_softmax
 from hypgeo.nn.lorentz_linear import LorentzLinear
+from hypgeo.nn.lorentz_norm import LorentzBatchNorm
 from hypgeo.nn.maps import Curvature
 
 __all__ = [
@@ -48,27 +37,12 @@ __all__ = [
     "LorentzFeedForward",
     "LorentzTransformerLayer",
     "LorentzTransformer",
-    "lorentz_centroid",
 ]
 
 #: Nonlinearities of :class:`LorentzFeedForward`, applied to the space part.
 LORENTZ_ACTIVATIONS = {"gelu": torch.nn.functional.gelu, "relu": torch.relu, "tanh": torch.tanh}
 #: Normalisations of :class:`LorentzTransformerLayer`.
-LORENTZ_NORMS = (None,)
-
-
-def lorentz_centroid(v: Tensor, weights: Tensor, c: float) -> Tensor:
-    r"""Weighted Lorentz centroids (Law et al., ICML 2019) of the points ``v: (..., N, D + 1)`` with the weights
-    ``weights: (..., M, N)`` (non-negative, each row not all zero): ``(..., M, D + 1)``, row ``i`` the centroid
-    :math:`\sum_j w_{ij} v_j` normalised onto the hyperboloid by the cancellation-free form of the module
-    docstring (float64; :math:`O(N^2 D)` for the pairwise distances of ``v`` and :math:`O(M N^2)` for the
-    quadratic forms). The result is in the dtype of ``v``, time coordinate recomputed from the rounded space
-    part."""
-    space = v[..., 1:].double()
-    w = weights.double()
-    h = torch.sinh(math.sqrt(c) * lorentz.cdist(v.double(), v.double(), c=c) / 2.0).square()  # (..., N, N)
-    quad = w.sum(-1).square() + 2.0 * ((w @ h) * w).sum(-1)  # -c <s, s>_L, (..., M)
-    return lorentz.from_space((w @ space / torch.sqrt(quad).unsqueeze(-1)).to(v.dtype), c=c)
+LORENTZ_NORMS = (None, "batch")
 
 
 def _origin_at_padded(y: Tensor, mask: Tensor | None, c: float) -> Tensor:
@@ -92,7 +66,7 @@ class LorentzMultiheadAttention(nn.Module):
 
     the squared Lorentzian distance of HyboNet's scores (computed from :func:`hypgeo.lorentz.cdist`, not from
     the cancelling inner product), a learnable inverse temperature :math:`\tau = \exp(\text{log_tau}) > 0`
-    (HyboNet learns a scale too) and the weighted Lorentz centroid (:func:`lorentz_centroid`); the heads' space
+    (HyboNet learns a scale too) and the weighted Lorentz centroid (:func:`hypgeo.lorentz.centroid`); the heads' space
     parts are concatenated into one point and mapped by a last ``LorentzLinear`` :math:`f_O`. Parameters: four
     ``LorentzLinear(D, D)`` and :math:`\log\tau`.
 
@@ -103,7 +77,8 @@ class LorentzMultiheadAttention(nn.Module):
         bias: whether the ``LorentzLinear`` maps learn offsets.
 
     Shapes: ``x: (B, N, D + 1)``, ``mask: (B, N)`` bool or None -> ``(B, N, D + 1)``; padded tokens get no
-    weight and output the origin. Float64 temporaries of ``(B, heads, N, N, d)`` (the pairwise distances).
+    weight and output the origin. Float64 temporaries of ``(B, heads, N, N, d)`` (the pairwise distances and the
+    centroids' sums).
     """
 
     def __init__(self, dim: int, heads: int = 8, *, c: float = 1.0, bias: bool = True) -> None:
@@ -130,7 +105,8 @@ class LorentzMultiheadAttention(nn.Module):
         if mask is not None:
             # a batch element with no real token has all-zero weights: give it ones; its outputs are reset below
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
-        heads = lorentz_centroid(v, weights, c)  # (B, H, N, d + 1)
+        # query i's centroid over the keys j, the weights rounded to the points' dtype (the result's dtype)
+        heads = lorentz.centroid(v.unsqueeze(-3), weights.to(v.dtype), c=c)  # (B, H, N, d + 1)
         b, n = x.shape[:2]
         joined = lorentz.from_space(heads[..., 1:].transpose(1, 2).reshape(b, n, self.dim), c=c)
         return _origin_at_padded(self.out(joined), mask, c)
@@ -146,8 +122,8 @@ class LorentzResidual(nn.Module):
 
     .. math:: z = \frac{w_x x + w_y\, f(x)}{\sqrt{c}\, \big|\|w_x x + w_y f(x)\|_L\big|}, \qquad w_x, w_y > 0,
 
-    the weighted Lorentz centroid of the two (:func:`lorentz_centroid`, cancellation-free: :math:`-c\|s\|_L^2 =
-    (w_x + w_y)^2 + 4 w_x w_y \sinh^2(\sqrt c\, d(x, f(x))/2)`). Fixed weights (default 1 and 1: the midpoint of
+    the weighted Lorentz centroid of the two (:func:`hypgeo.lorentz.centroid`, whose normalisation does not
+    cancel). Fixed weights (default 1 and 1: the midpoint of
     the geodesic between them; Python floats, exact in float64), or learnable (``learnable=True``: :math:`w =
     \exp(\text{log_w})`, initialised to the given weights). It is bounded by its inputs (on the geodesic between
     them), the safe choice when the sublayer outputs can be far out, and contracts an unchanged token towards the
@@ -177,8 +153,7 @@ class LorentzResidual(nn.Module):
         if x.shape[-1] < 2:
             raise ValueError(f"a Lorentz point needs at least 2 coordinates, got shape {tuple(x.shape)}")
         w = torch.exp(self.log_w) if self.learnable else torch.tensor(self.weights, dtype=torch.float64)
-        y = lorentz_centroid(torch.stack([x, fx], dim=-2), w.reshape(1, 2), self.curvature())
-        return y.squeeze(-2)
+        return lorentz.centroid(torch.stack([x, fx], dim=-2), w.to(x.dtype), c=self.curvature())
 
     def extra_repr(self) -> str:
         return f"weights={self.weights}, learnable={self.learnable}"
@@ -229,7 +204,8 @@ class LorentzTransformerLayer(nn.Module):
 
     with :math:`\oplus_L` the :class:`LorentzResidual` of LResNet, ``Attn`` the
     :class:`LorentzMultiheadAttention`, ``FFN`` the :class:`LorentzFeedForward` and ``Norm`` nothing
-    (``norm=None``, the one choice of :data:`LORENTZ_NORMS`).
+    (``norm=None``, default) or the :class:`hypgeo.nn.LorentzBatchNorm` of Bdeir et al. (``norm="batch"``, over
+    the real tokens of the batch).
 
     Args:
         dim: space width ``D`` of the tokens.
@@ -237,7 +213,7 @@ class LorentzTransformerLayer(nn.Module):
         c: curvature magnitude, > 0.
         ffn_dim: hidden width of the feed-forward block (default ``4 * dim``).
         activation: the feed-forward nonlinearity (``"gelu"``, ``"relu"``, ``"tanh"``).
-        norm: None.
+        norm: None or ``"batch"``.
         learnable_residual: learn the weights of the residual connections (:class:`LorentzResidual`).
         bias: whether the ``LorentzLinear`` maps learn offsets.
 
@@ -280,7 +256,7 @@ class LorentzTransformerLayer(nn.Module):
 
 
 def _make_norm(norm: str | None, dim: int, c: float) -> nn.Module | None:
-    return None
+    return None if norm is None else LorentzBatchNorm(dim, c=c)
 
 
 def _apply_norm(norm: nn.Module | None, x: Tensor, mask: Tensor | None) -> Tensor:

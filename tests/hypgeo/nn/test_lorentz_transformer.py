@@ -1,10 +1,9 @@
-"""The transformer kit on the hyperboloid: lorentz_centroid, LorentzMultiheadAttention (HyboNet), LorentzResidual
+"""The transformer kit on the hyperboloid: LorentzMultiheadAttention (HyboNet), LorentzResidual
 (LResNet), LorentzFeedForward, LorentzTransformerLayer and LorentzTransformer."""
 
 import copy
 import math
 
-import mpmath
 import pytest
 import torch
 
@@ -15,7 +14,6 @@ from hypgeo.nn.lorentz_transformer import (
     LorentzResidual,
     LorentzTransformer,
     LorentzTransformerLayer,
-    lorentz_centroid,
 )
 from tests.hypgeo.nn.ball_kit import assert_grads_reach_every_parameter
 from tests.hypgeo.nn.lorentz_kit import assert_on_sheet, far_lorentz, tangent_error
@@ -50,6 +48,9 @@ MODULES = {
     "transformer": lambda c=1.0: LorentzTransformer(D, 2, H, c=c, ffn_dim=12),
     "transformer_learnable_residual": lambda c=1.0: LorentzTransformer(D, 2, H, c=c, ffn_dim=12,
                                                                         learnable_residual=True),
+    # batch statistics over the real tokens (training) and the running ones (eval)
+    "layer_batch_norm": lambda c=1.0: LorentzTransformerLayer(D, H, c=c, ffn_dim=12, norm="batch"),
+    "layer_batch_norm_eval": lambda c=1.0: LorentzTransformerLayer(D, H, c=c, ffn_dim=12, norm="batch").eval(),
 }
 
 
@@ -57,44 +58,6 @@ def _naive_centroid(v, w, c):
     """Law et al.'s formula written out in float64: s / (sqrt(c) sqrt(-<s, s>_L))."""
     s = w @ v
     return s / (math.sqrt(c) * torch.sqrt(-lorentz.lorentz_inner(s, s, keepdim=True)))
-
-
-@pytest.mark.parametrize("c", [0.5, 1.0, 2.0])
-def test_centroid_is_law_et_al_near_the_origin_and_on_the_sheet(c):
-    v = far_lorentz((3, 6, 4), 3.0, c=c, seed=1, dtype=torch.float64)
-    w = torch.rand(3, 2, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
-    mu = lorentz_centroid(v, w, c)
-    assert mu.shape == (3, 2, 4)
-    torch.testing.assert_close(mu, _naive_centroid(v, w, c), rtol=1e-12, atol=1e-12)
-    assert_on_sheet(mu, c)
-    torch.testing.assert_close(lorentz_centroid(v, 7.0 * w, c), mu, rtol=1e-14, atol=1e-14)
-
-
-def test_centroid_keeps_its_digits_for_close_points_far_from_the_origin():
-    """Three points 1e-3 apart at radius 18: the written-out -<s, s>_L keeps no digit in float64, the form of
-    the module docstring matches 50-digit arithmetic on the same (float64) coordinates to 1e-9."""
-    mpmath.mp.dps = 50
-    u = torch.tensor([0.0, 0.6, -0.48, 0.64, 0.0], dtype=torch.float64)  # a unit direction
-    base = lorentz.expmap0(18.0 * u)
-    # space-part steps: across the radius of length 1e-3, along it of 1e-3 x0 (a distance of 1e-3 either way)
-    across = torch.randn(3, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
-    across = across - (across @ u[1:])[:, None] * u[1:]
-    across = 1e-3 * across / across.norm(dim=-1, keepdim=True)
-    along = 1e-3 * base[0] * torch.tensor([[1.0], [-0.5], [0.3]], dtype=torch.float64) * u[1:]
-    v = lorentz.from_space(base[1:] + across + along, c=1.0)
-    assert float(lorentz.cdist(v, v).max()) < 5e-3
-    w = torch.tensor([[0.2, 0.5, 0.3]], dtype=torch.float64)
-    mu = lorentz_centroid(v, w, 1.0)[0]
-    space = [[mpmath.mpf(float(t)) for t in row[1:]] for row in v]
-    time = [mpmath.sqrt(1 + sum(t * t for t in row)) for row in space]
-    ws = [mpmath.mpf(float(t)) for t in w[0]]
-    s0 = sum(wi * ti for wi, ti in zip(ws, time))
-    ss = [sum(wi * row[j] for wi, row in zip(ws, space)) for j in range(4)]
-    norm = mpmath.sqrt(s0 * s0 - sum(t * t for t in ss))
-    exact = torch.tensor([float(t / norm) for t in ss], dtype=torch.float64)
-    torch.testing.assert_close(mu[1:], exact, rtol=1e-9, atol=0)
-    naive = _naive_centroid(v, w, 1.0)[0]
-    assert not torch.allclose(naive[1:], exact, rtol=1e-3, atol=0)
 
 
 def _explicit_attention(layer, x, c):
