@@ -5,6 +5,10 @@ MetricAttention, HyperbolicAttention), ``fusion`` (DualSpaceAttention), and the 
 ``poincare_linear`` (PoincareLinear), ``norm`` (PoincareBatchNorm, PoincareLayerNorm) and ``transformer``
 (PoincareMultiheadAttention, PoincareResidual, PoincareFeedForward, PoincareTransformerLayer,
 PoincareTransformer). The layers call ``hypgeo.poincare`` and ``hypgeo.functional`` for all ball maths.
+
+On the hyperboloid (points ``(..., D + 1)``, time coordinate first; the maths is ``hypgeo.lorentz``'s):
+``lorentz_linear`` (LorentzLinear, LorentzMLR), ``lorentz_norm`` (LorentzBatchNorm) and ``lorentz_transformer``
+(LorentzMultiheadAttention, LorentzResidual, LorentzFeedForward, LorentzTransformerLayer, LorentzTransformer).
 """
 
 from hypgeo.nn.attention import (
@@ -19,6 +23,15 @@ from hypgeo.nn.attention import (
 )
 from hypgeo.nn.fusion import HYPERBOLIC_BRANCHES, DualSpaceAttention
 from hypgeo.nn.linear import HypMLR, MobiusLinear
+from hypgeo.nn.lorentz_linear import LorentzLinear, LorentzMLR
+from hypgeo.nn.lorentz_norm import LorentzBatchNorm
+from hypgeo.nn.lorentz_transformer import (
+    LorentzFeedForward,
+    LorentzMultiheadAttention,
+    LorentzResidual,
+    LorentzTransformer,
+    LorentzTransformerLayer,
+)
 from hypgeo.nn.maps import Curvature, FromPoincare, ToPoincare
 from hypgeo.nn.norm import PoincareBatchNorm, PoincareLayerNorm
 from hypgeo.nn.poincare_linear import PoincareLinear
@@ -42,6 +55,14 @@ __all__ = [
     "GraphAttention",
     "HyperbolicAttention",
     "HypMLR",
+    "LorentzBatchNorm",
+    "LorentzFeedForward",
+    "LorentzLinear",
+    "LorentzMLR",
+    "LorentzMultiheadAttention",
+    "LorentzResidual",
+    "LorentzTransformer",
+    "LorentzTransformerLayer",
     "MetricAttention",
     "MobiusLinear",
     "PoincareBatchNorm",
