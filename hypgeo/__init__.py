@@ -24,12 +24,15 @@ from hypgeo import functional  # noqa: E402  (functional forms of the layers: ML
 from hypgeo import nn  # noqa: E402  (layers: maps, Mobius linear, attention, fusion, transformer kit)
 from hypgeo import distributions  # noqa: E402  (WrappedNormal, RiemannianNormal)
 from hypgeo.manifold import PoincareBall  # noqa: E402  (the geoopt manifold)
+from hypgeo.lorentz_manifold import Lorentz  # noqa: E402  (the hyperboloid's geoopt manifold)
 
 __all__ = [
+    "Lorentz",
     "PoincareBall",
     "distributions",
     "functional",
     "lorentz",
+    "lorentz_manifold",
     "nn",
     "poincare",
 ]

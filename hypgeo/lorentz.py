@@ -97,6 +97,7 @@ __all__ = [
     "logmap",
     "transp",
     "centroid",
+    "tangent_inner",
 ]
 
 
@@ -334,7 +335,12 @@ def _pair_parts(xs: torch.Tensor, ys: torch.Tensor, x_dtype: torch.dtype, y_dtyp
     prod = torch.where(far, nx * ny, 0.0)
     angular = (cv.c / 4.0) * (torch.sum(w * w, dim=dim, keepdim=True) * ratio
                               + prod * torch.sum(du * du, dim=dim, keepdim=True))
-    return radial + angular, s, angular, nx, ny, sx0, sy0
+    # At a point exactly at the origin the two terms depend on it through its norm alone, whose gradient there is
+    # 0; the half-distance's true gradient is -c y_s / 2 (and -c x_s / 2 for y). -c <x_s, y_s> / 2 is exactly 0
+    # on those rows and carries it.
+    origin = ~both
+    at_origin = torch.where(origin, -0.5 * cv.c * torch.sum(xs * ys, dim=dim, keepdim=True), 0.0)
+    return radial + angular + at_origin, s, angular, nx, ny, sx0, sy0
 
 
 def _step_cap(cv: Float64Curvature, dtype: torch.dtype) -> torch.Tensor:
@@ -1009,7 +1015,52 @@ def centroid(x: torch.Tensor, weights: torch.Tensor | None = None, *, c: float |
     xhat = torch.where(pos, xs / torch.where(pos, nx, one), 0.0)
     du = xhat - e
     term = torch.where(has, 1.0 / (cv.c * (x0 + nx)) + 0.5 * nx * torch.sum(du * du, dim=dim, keepdim=True), x0)
+    # a point exactly at the origin enters the term through its norm alone (gradient 0 there); the term's true
+    # gradient there is -e, carried by -<e, x_s>, which is exactly 0 on those rows
+    term = term + torch.where(pos, 0.0, -torch.sum(e * xs, dim=dim, keepdim=True))
     q = cv.c * torch.sum(w * term, dim=reducedim, keepdim=True) * (s0 + ns)  # -c <s, s>_L
     space = ss / torch.sqrt(torch.where(q > 0, q, one))
     out = _with_time(space, cv, dtype, dim)
     return out if keepdim else out.squeeze(reducedim)
+
+
+def tangent_inner(x: torch.Tensor, u: torch.Tensor, v: torch.Tensor | None = None, *,
+                  c: float | torch.Tensor = 1.0, dim: int = -1, keepdim: bool = False) -> torch.Tensor:
+    r"""Riemannian inner product :math:`\langle u, v\rangle_L` of two tangent vectors at ``x``, read by the
+    tangent-vector rule of :func:`expmap` (space parts; :math:`u_0 = \langle x_{1:}, u_{1:}\rangle / x_0`).
+
+    Written out, :math:`\langle u_{1:}, v_{1:}\rangle - u_0 v_0` cancels by a factor :math:`\cosh^2 r_x` for
+    vectors along the radius; far from the origin (:math:`\sqrt{c}\|x_{1:}\| > 1`) both are split along the
+    radial frame of ``x`` (:func:`expmap`: :math:`u = b_u e_r + (0, p_u)`) and
+    :math:`\langle u, v\rangle_L = b_u b_v + \langle p_u, p_v\rangle`, a sum without that cancellation; nearer
+    the origin the written-out form (cancelling by at most a factor 2) is used. Float64.
+
+    Args:
+        x: ``(..., D + 1)`` point, time coordinate first along ``dim`` (not read).
+        u: ``(..., D + 1)`` tangent vector at ``x`` (time coordinate not read).
+        v: the second tangent vector, or None for ``u`` (then the squared norm).
+        c: curvature magnitude (float or broadcastable tensor, > 0).
+        dim: the coordinate dimension.
+        keepdim: keep ``dim`` (with size 1) in the result.
+
+    Returns:
+        ``(...)`` (``(..., 1)`` with ``keepdim``) in the promoted dtype of the inputs.
+
+    Raises:
+        ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
+            broadcast.
+    """
+    cv = as_curvature(c)
+    v = u if v is None else v
+    xs, us, vs = _space(x, dim).double(), _space(u, dim).double(), _space(v, dim).double()
+    _check_pair(x, u, dim, "tangent_inner")
+    _check_pair(x, v, dim, "tangent_inner")
+    nx = _norm64(xs, dim, x.dtype)
+    far, _, _, pu, bu = _radial_frame(xs, nx, us, cv, dim)
+    _, _, _, pv, bv = _radial_frame(xs, nx, vs, cv, dim)
+    split = bu * bv + torch.sum(pu * pv, dim=dim, keepdim=True)
+    x0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device) / cv.sqrt_c, nx)
+    written = (torch.sum(us * vs, dim=dim, keepdim=True)
+               - torch.sum(xs * us, dim=dim, keepdim=True) * torch.sum(xs * vs, dim=dim, keepdim=True) / (x0 * x0))
+    res = torch.where(far, split, written).to(torch.promote_types(torch.promote_types(x.dtype, u.dtype), v.dtype))
+    return res if keepdim else res.squeeze(dim)

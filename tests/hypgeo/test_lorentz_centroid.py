@@ -194,3 +194,13 @@ def test_compiles_as_one_graph_and_runs_on_meta_tensors():
     assert torch.equal(compiled(x, w), lorentz.centroid(x, w, c=0.5))
     out = lorentz.centroid(torch.empty(4, 6, 5, device="meta"), torch.empty(4, 6, device="meta"))
     assert out.device.type == "meta" and out.shape == (4, 5)
+
+
+def test_derivatives_at_a_point_exactly_at_the_origin():
+    """A point at the origin gets the derivatives of a point 1e-9 away (to 1e-6)."""
+    y = lorentz.expmap0(torch.tensor([[0.0, 1.0, -2.0, 0.5], [0.0, 0.2, 0.3, 0.0]], dtype=torch.float64))
+    w = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
+    fn = lambda a: lorentz.centroid(torch.cat([a, y]), w, c=0.5)  # noqa: E731
+    at = torch.autograd.functional.jacobian(fn, torch.zeros(1, 4, dtype=torch.float64))
+    by = torch.autograd.functional.jacobian(fn, torch.tensor([[0.0, 1e-9, 0.0, 0.0]], dtype=torch.float64))
+    torch.testing.assert_close(at, by, rtol=1e-6, atol=1e-6)

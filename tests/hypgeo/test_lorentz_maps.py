@@ -408,3 +408,21 @@ def test_float32_pairs_1e_3_apart_at_radius_15(phi):
     v = torch.tensor([0.0, *[float(t) for t in want]])
     err, size = rel_err(lorentz.expmap(x, v), ref_expmap(x, v, 1.0))
     assert err <= EPS32 * size
+
+
+def test_derivatives_at_a_point_exactly_at_the_origin():
+    """A point at the origin (the usual initialisation) gets the derivatives of its neighbours: ``dist``'s
+    gradient there is ``-y_s / |y_s|`` (the unit vector away from ``y``), and ``dist``, ``logmap`` and ``transp``
+    have the derivatives of a point 1e-9 away to 1e-6."""
+    y = lorentz.expmap0(torch.tensor([[0.0, 1.0, -2.0, 0.5]], dtype=torch.float64), c=0.5)
+    v = torch.tensor([[0.0, 0.3, 0.1, -0.2]], dtype=torch.float64)
+    for fn in (lambda a: lorentz.dist(a, y, c=0.5), lambda a: lorentz.dist(y, a, c=0.5),
+               lambda a: lorentz.logmap(a, y, c=0.5), lambda a: lorentz.logmap(y, a, c=0.5),
+               lambda a: lorentz.transp(a, y, v, c=0.5)):
+        o = torch.zeros(1, 4, dtype=torch.float64, requires_grad=True)
+        near = torch.tensor([[0.0, 1e-9, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+        at, by = torch.autograd.functional.jacobian(fn, o), torch.autograd.functional.jacobian(fn, near)
+        torch.testing.assert_close(at, by, rtol=1e-6, atol=1e-6)
+    o = torch.zeros(1, 4, dtype=torch.float64, requires_grad=True)
+    lorentz.dist(o, y, c=0.5).sum().backward()
+    torch.testing.assert_close(o.grad[0, 1:], -y[0, 1:] / y[0, 1:].norm())
