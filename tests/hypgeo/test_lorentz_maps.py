@@ -10,9 +10,10 @@ reference's (the rounding of the dtype is about eps/2 of it). Measured and asser
   rounding is half an epsilon) at base radii up to 15, pairs 1e-6 to 10 apart along the radius, across it or
   between, and steps of 1e-3 to 15 at every angle to the radius, the step back to the origin included;
   ``expmap`` with an absolute floor of ``16 eps64 (r / sqrt(c) + 2^-26 |v_s| sinh(z)/z)`` (:func:`expmap_floor`);
-* float64: within ``64 eps64 cosh(r)`` (``r`` the larger radius) to radius 30 (``logmap``; ``expmap``: base
-  radius and step each to 15), the conditioning of space-part coordinates (``x_s`` rounded by ``eps64 sinh r``
-  moves a nearby point by that much);
+* float64: within ``64 eps64 cosh(r)`` to radius 30 (``logmap``, ``r`` the larger radius; ``expmap``, ``r`` the
+  base radius, base radii and steps each to 30), the conditioning of space-part coordinates (``x_s`` rounded by
+  ``eps64 sinh r`` moves a nearby point by that much);
+* float32 ``transp`` within one float32 epsilon of the reference for the pairs of ``logmap`` (radius 15);
 * ``transp`` (float64, radii to 12) within ``64 eps64 cosh(r)`` of the reference, tangent at ``y``, of the
   Minkowski norm of ``v`` and undone by the transport back to ``64 eps64 cosh(r)^2``;
 * round trips ``expmap(x, logmap(x, y)) ~ y`` and ``logmap(x, expmap(x, v)) ~ v``;
@@ -161,12 +162,26 @@ def test_float32_expmap_within_one_epsilon_of_the_reference_to_radius_15(case):
 
 
 @settings(max_examples=200, deadline=None)
-@given(steps(15.0))
+@given(steps(30.0))
 def test_float64_expmap_error_grows_no_faster_than_eps_cosh_r(case):
+    """Base radii and steps up to 30 each; ``r_x`` is the base point's radius (measured: at most 4.5 eps64
+    beyond the floor, relative, at every radius)."""
     x, v, c, r, length = case
     got = lorentz.expmap(x, v, c=c)
     err, size = rel_err(got, ref_expmap(x, v, c))
-    assert err <= 64 * EPS64 * math.cosh(r) * size + expmap_floor(v, c, r, length)
+    assert err <= 64 * EPS64 * math.cosh(r - length) * size + expmap_floor(v, c, r, length)
+
+
+@settings(max_examples=100, deadline=None)
+@given(near_pairs(15.0))
+def test_float32_transp_within_one_epsilon_of_the_reference_to_radius_15(case):
+    x, y, c, r = case
+    x, y = x.float(), y.float()
+    v = lorentz.proju(x, torch.cat([torch.zeros(1), y[1:].roll(1)]), c=c)
+    got = lorentz.transp(x, y, v, c=c)
+    assert got.dtype == torch.float32
+    err, size = rel_err(got, ref_transp(x, y, v, c))
+    assert err <= EPS32 * size
 
 
 def test_the_step_back_to_the_origin_keeps_its_digits():
@@ -426,3 +441,17 @@ def test_derivatives_at_a_point_exactly_at_the_origin():
     o = torch.zeros(1, 4, dtype=torch.float64, requires_grad=True)
     lorentz.dist(o, y, c=0.5).sum().backward()
     torch.testing.assert_close(o.grad[0, 1:], -y[0, 1:] / y[0, 1:].norm())
+
+
+def test_torch_func_vmap_and_grad():
+    torch.manual_seed(6)
+    x, y, v = (torch.randn(6, 4, dtype=torch.float64) * 3 for _ in range(3))
+    for fn, args in ((lorentz.expmap, (x, v)), (lorentz.logmap, (x, y)), (lorentz.transp, (x, y, v)),
+                     (lorentz.proju, (x, v)), (lorentz.egrad2rgrad, (x, v))):
+        torch.testing.assert_close(torch.func.vmap(fn)(*args), fn(*args), rtol=1e-14, atol=1e-14)
+        grads = torch.func.vmap(torch.func.grad(lambda *a, fn=fn: fn(*a).sum()))(*args)
+        assert torch.isfinite(grads).all()
+    w = torch.rand(6, 5, dtype=torch.float64)
+    pts = x.unsqueeze(0).expand(5, 6, 4)
+    torch.testing.assert_close(torch.func.vmap(lorentz.centroid)(pts, w.T.contiguous()),
+                               lorentz.centroid(pts, w.T.contiguous()), rtol=1e-14, atol=1e-14)
