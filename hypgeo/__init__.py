@@ -8,7 +8,10 @@ The public surface is ``__all__``:
   unidirectional MLR and Poincare FC layer, beta-split and beta-concatenation), as ``torch.nn.functional`` is to
   ``torch.nn``;
 * ``hypgeo.PoincareBall``: the manifold object (a ``geoopt.PoincareBall``) over ``hypgeo.poincare``;
-* ``hypgeo.lorentz``: conversions to and from the hyperboloid and the Klein ball, the hyperboloid distance;
+* ``hypgeo.lorentz``: the functional ops of the hyperboloid (distances, exp/log maps, transport, projections, the
+  Lorentz centroid) and the conversions to and from the ball and the Klein ball;
+* ``hypgeo.Lorentz``: the manifold object (a ``geoopt.Lorentz``, with geoopt's ``k = 1/c``) over ``hypgeo.lorentz``,
+  in ``hypgeo.lorentz_manifold``;
 * ``hypgeo.nn``: the layers (maps, Mobius linear and MLR, attention, fusion, the transformer kit);
 * ``hypgeo.distributions``: the wrapped and Riemannian normals on the ball.
 

@@ -18,9 +18,10 @@ reference's (the rounding of the dtype is about eps/2 of it). Measured and asser
   Minkowski norm of ``v`` and undone by the transport back to ``64 eps64 cosh(r)^2``;
 * round trips ``expmap(x, logmap(x, y)) ~ y`` and ``logmap(x, expmap(x, v)) ~ v``;
 * agreement with geoopt's ``Lorentz(k = 1/c)`` (its clamps cost it about 1e-7) at radii up to about 4;
-* first and second derivatives by gradcheck / gradgradcheck, finite gradients at coincident points and at the
-  origin, finite outputs for huge steps, ``torch.compile(fullgraph=True)`` bit for bit, meta tensors, and errors
-  that name the bad shapes and curvature.
+* first and second derivatives by gradcheck / gradgradcheck, finite gradients at coincident points, the
+  derivatives of a neighbour at a point exactly at the origin, finite outputs for huge steps, float16 / bfloat16
+  within 2 epsilons of the float64 result, ``torch.compile(fullgraph=True)`` (and ``dynamic=True``) bit for bit,
+  ``torch.func`` vmap and grad, meta tensors, and errors that name the bad shapes and curvature.
 """
 
 import math
@@ -455,3 +456,32 @@ def test_torch_func_vmap_and_grad():
     pts = x.unsqueeze(0).expand(5, 6, 4)
     torch.testing.assert_close(torch.func.vmap(lorentz.centroid)(pts, w.T.contiguous()),
                                lorentz.centroid(pts, w.T.contiguous()), rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_types_within_a_few_epsilons(dtype):
+    """16-bit inputs (radii up to 3: float16 space parts overflow near radius 11) are computed in float64 and
+    rounded once: within 2 epsilons of the dtype of the float64 result on the same inputs."""
+    torch.manual_seed(7)
+    x = lorentz.expmap0(torch.randn(64, 4, dtype=torch.float64)).to(dtype)
+    y = lorentz.expmap0(torch.randn(64, 4, dtype=torch.float64)).to(dtype)
+    v = lorentz.transp0(x.double(), torch.randn(64, 4, dtype=torch.float64)).to(dtype)
+    eps = torch.finfo(dtype).eps
+    for fn, args in ((lorentz.expmap, (x, v)), (lorentz.logmap, (x, y)), (lorentz.transp, (x, y, v))):
+        got = fn(*args)
+        want = fn(*(a.double() for a in args))
+        assert got.dtype == dtype
+        err = (got[:, 1:].double() - want[:, 1:]).norm(dim=-1)
+        assert torch.all(err <= 2 * eps * want[:, 1:].norm(dim=-1) + torch.finfo(dtype).tiny), fn.__name__
+    got = lorentz.centroid(torch.stack([x, y], dim=-2))
+    want = lorentz.centroid(torch.stack([x, y], dim=-2).double())
+    assert torch.all((got[:, 1:].double() - want[:, 1:]).norm(dim=-1) <= 2 * eps * want[:, 1:].norm(dim=-1))
+
+
+def test_compiles_with_dynamic_shapes():
+    torch.manual_seed(8)
+    for fn in (lorentz.expmap, lorentz.logmap):
+        compiled = torch.compile(lambda a, b, fn=fn: fn(a, b, c=2.0), fullgraph=True, dynamic=True)
+        for n in (8, 5):
+            a, b = torch.randn(n, 4) * 5, torch.randn(n, 4)
+            assert torch.equal(compiled(a, b), fn(a, b, c=2.0)), (fn.__name__, n)
