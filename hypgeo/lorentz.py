@@ -311,7 +311,9 @@ def _pair_parts(xs: torch.Tensor, ys: torch.Tensor, x_dtype: torch.dtype, y_dtyp
     (float64, broadcastable; ``x_dtype`` and ``y_dtype`` the dtypes they came from), each ``(..., 1)``:
     ``half`` :math:`= \sinh^2(\sqrt{c}\, d / 2)`, ``s`` :math:`= \sinh(r_x - r_y)`, ``angular``
     :math:`= \sinh r_x \sinh r_y \sin^2(\theta/2) = c\|x_{1:}\|\|y_{1:}\|\|u_x - u_y\|^2/4`, the norms
-    :math:`\|x_{1:}\|`, :math:`\|y_{1:}\|` and :math:`\sqrt{c}\, x_0 = \cosh r_x`, :math:`\sqrt{c}\, y_0 = \cosh r_y`."""
+    :math:`\|x_{1:}\|`, :math:`\|y_{1:}\|` and :math:`\sqrt{c}\, x_0 = \cosh r_x`,
+    :math:`\sqrt{c}\, y_0 = \cosh r_y`. ``half`` carries the true gradient at a point exactly at the origin (a
+    term that is 0 there, below)."""
     nx, ny = _norm64(xs, dim, x_dtype), _norm64(ys, dim, y_dtype)
     one = torch.ones((), dtype=torch.float64, device=xs.device)
     sx0, sy0 = torch.hypot(one, cv.sqrt_c * nx), torch.hypot(one, cv.sqrt_c * ny)  # sqrt(c) x_0, sqrt(c) y_0
