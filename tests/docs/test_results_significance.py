@@ -164,3 +164,15 @@ def test_write_puts_the_table_between_the_markers_or_the_sentence_when_no_row_ha
     else:
         raise AssertionError("a page without the markers was written")
     assert bare.read_text() == "# no markers\n"
+
+
+def test_the_reading_of_the_study_is_its_summary():
+    """The paragraph under the Significance table names the comparisons that pass: the summary line must list the
+    same ones (each alone, then after Holm's correction), with every row at its full count of seeds."""
+    rows = significance.read_rows(DOC)
+    assert all(n == 3 for _, _, n in rows.values()), "the reading is of the whole study, three seeds a row"
+    doc = prose()
+    assert "of the comparisons above only those two pass, and only the fusion block's survives Holm's correction" \
+        in doc
+    assert ("(Welch, two-sided, each alone): base -> + spherical branch; base -> + fusion block. After Holm's "
+            "correction over the 12 tested comparisons: base -> + fusion block.") in doc
