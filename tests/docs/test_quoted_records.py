@@ -175,14 +175,17 @@ def geometry_claims() -> str:
     """README's "What sets it apart" sentence, from the two geometry reports in docs/numerics.md: the range table's
     float32 / float64 radii (the smaller of the two hypgeo columns), the largest hypgeo error of the float32
     accuracy table (all radii to 15, rounded up to a power of ten) and geoopt's `dist` error at radius 8, the
-    range of the speed ratios at 2 threads and at 1, and the CPU of the runs."""
+    range of the speed ratios of the core ops at 2 threads and at 1, the CPU of the runs, and the ratios of the
+    saturating expmap batch."""
     two, one = geometry_block(2), geometry_block(1)
     radius = {(r[0], r[1]): min(float(r[2]), float(r[3])) for r in table_rows(two, "Range")}
     accuracy = table_rows(two, "Accuracy")
     worst = max(float(v) for r in accuracy for i, v in enumerate(r[1:]) if i % 2 == 0)
     bound = 10.0 ** math.ceil(math.log10(worst))
     geoopt_dist8 = next(float(r[2]) for r in accuracy if r[0] == "8")
-    ratios = {t: [float(r[3].rstrip("x")) for r in table_rows(b, "Speed")] for t, b in ((2, two), (1, one))}
+    speed = {t: {r[0]: float(r[3].rstrip("x")) for r in table_rows(b, "Speed")} for t, b in ((2, two), (1, one))}
+    ratios = {t: [v for op, v in rows.items() if op != "expmap, saturating"] for t, rows in speed.items()}
+    saturating = {t: rows["expmap, saturating"] for t, rows in speed.items()}
     cpu = re.search(r"^Machine: (.*?), torch ", two, re.M).group(1)
     assert cpu == re.search(r"^Machine: (.*?), torch ", one, re.M).group(1), "the two reports ran on different CPUs"
     return (f"float32 points reach hyperbolic radius {radius['float32', 'hypgeo']:.1f} from the origin (geoopt: "
@@ -190,7 +193,10 @@ def geometry_claims() -> str:
             f"{radius['float64', 'geoopt']:.1f}); `dist`, `dist0` and `logmap0` in float32 stay within {bound:.0e} "
             f"relative error of a 60-digit evaluation up to radius 15 (geoopt's `dist`: {geoopt_dist8:.1e} at radius "
             f"8); forward+backward of the core ops runs {min(ratios[2]):.2f}x-{max(ratios[2]):.2f}x as fast as "
-            f"geoopt's eager ops at 2 threads and {min(ratios[1]):.2f}x-{max(ratios[1]):.2f}x at one thread ({cpu})")
+            f"geoopt's eager ops at 2 threads and {min(ratios[1]):.2f}x-{max(ratios[1]):.2f}x at one thread ({cpu}), "
+            f"and an `expmap` batch in which two steps of three end on the float32 boundary, where hypgeo gives the "
+            f"saturated rows one gradient in every form and geoopt clamps, {saturating[2]:.2f}x and "
+            f"{saturating[1]:.2f}x")
 
 
 def test_the_readme_geometry_figures_are_the_numerics_reports():
