@@ -99,16 +99,18 @@ class LorentzMultiheadAttention(nn.Module):
         check_nodes(x, self.dim + 1, mask)
         c = self.curvature()
         q, k, v = (self._split(f(x), c) for f in (self.q, self.k, self.v))
-        sq = (4.0 / c) * torch.sinh(math.sqrt(c) * lorentz.cdist(q, k, c=c).double() / 2.0).square()
+        # float64 distances (q, k converted exactly): the gradient of sinh^2 at distance 16 exceeds float16's range
+        sq = (4.0 / c) * torch.sinh(math.sqrt(c) * lorentz.cdist(q.double(), k.double(), c=c) / 2.0).square()
         scores = (-torch.exp(self.log_tau.double()) / math.sqrt(self.head_dim)) * sq  # (B, H, N, N)
         weights = masked_softmax(scores, mask)
         if mask is not None:
             # a batch element with no real token has all-zero weights: give it ones; its outputs are reset below
             weights = weights + (~mask.any(dim=-1))[:, None, None, None].to(weights.dtype)
-        # query i's centroid over the keys j, the weights rounded to the points' dtype (the result's dtype)
-        heads = lorentz.centroid(v.unsqueeze(-3), weights.to(v.dtype), c=c)  # (B, H, N, d + 1)
+        # query i's centroid over the keys j with float64 weights (a float64 result: the gradient of a weight,
+        # of the size of the points' coordinates, stays float64), its space part rounded to the dtype of x
+        heads = lorentz.centroid(v.unsqueeze(-3), weights, c=c)  # (B, H, N, d + 1)
         b, n = x.shape[:2]
-        joined = lorentz.from_space(heads[..., 1:].transpose(1, 2).reshape(b, n, self.dim), c=c)
+        joined = lorentz.from_space(heads[..., 1:].transpose(1, 2).reshape(b, n, self.dim).to(x.dtype), c=c)
         return _origin_at_padded(self.out(joined), mask, c)
 
     def extra_repr(self) -> str:
@@ -153,7 +155,9 @@ class LorentzResidual(nn.Module):
         if x.shape[-1] < 2:
             raise ValueError(f"a Lorentz point needs at least 2 coordinates, got shape {tuple(x.shape)}")
         w = torch.exp(self.log_w) if self.learnable else torch.tensor(self.weights, dtype=torch.float64)
-        return lorentz.centroid(torch.stack([x, fx], dim=-2), w.to(x.dtype), c=self.curvature())
+        c = self.curvature()
+        z = lorentz.centroid(torch.stack([x, fx], dim=-2), w.double(), c=c)  # float64, as the attention's
+        return lorentz.from_space(z[..., 1:].to(x.dtype), c=c)
 
     def extra_repr(self) -> str:
         return f"weights={self.weights}, learnable={self.learnable}"
