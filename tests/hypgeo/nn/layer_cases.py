@@ -11,6 +11,11 @@ from hypgeo.nn import (
     GraphAttention,
     HyperbolicAttention,
     HypMLR,
+    LorentzBatchNorm,
+    LorentzLinear,
+    LorentzMLR,
+    LorentzMultiheadAttention,
+    LorentzTransformer,
     MetricAttention,
     MobiusLinear,
     PoincareBatchNorm,
@@ -42,6 +47,14 @@ LAYERS = {
     "PoincareMultiheadAttention": lambda: PoincareMultiheadAttention(8, 2, c=0.5),
     "PoincareFeedForward": lambda: PoincareFeedForward(8, 12, c=0.5),
     "PoincareTransformer": lambda: PoincareTransformer(8, 1, 2, c=0.5, ffn_dim=12),
+    # the hyperboloid's layers read the (..., 8) node points as Lorentz tensors of space width 7 (a tensor stands
+    # for the point of its space part, hypgeo.lorentz)
+    "LorentzLinear": lambda: LorentzLinear(7, 3, c=0.5),
+    "LorentzLinearNormalized": lambda: LorentzLinear(7, 3, c=0.5, normalize=True),
+    "LorentzMLR": lambda: LorentzMLR(7, 3, c=0.5),
+    "LorentzBatchNormEval": lambda: LorentzBatchNorm(7, c=0.5).eval(),
+    "LorentzMultiheadAttention": lambda: LorentzMultiheadAttention(7, 1, c=0.5),
+    "LorentzTransformer": lambda: LorentzTransformer(7, 1, 1, c=0.5, ffn_dim=12),
 }
 
 
