@@ -1,12 +1,16 @@
 """The hyperboloid's layers under torch.compile (fullgraph, aot_eager), torch.func (vmap, grad of
-functional_call) and in eval mode, as the ball's layers are tested (test_transformer, test_func_layers)."""
+functional_call), torch.export with a dynamic batch and torch.jit.trace, as the ball's layers are tested
+(test_transformer, test_func_layers, test_export_and_trace)."""
 
 import copy
+import warnings
 
 import pytest
 import torch
+from torch.export import Dim
 from torch.func import functional_call, grad, vmap
 
+from hypgeo import lorentz
 from hypgeo.nn import (
     LorentzBatchNorm,
     LorentzFeedForward,
@@ -94,3 +98,44 @@ def test_grad_of_functional_call_is_autograd(name):
     ref_module(*args).square().sum().backward()
     for k, p in ref_module.named_parameters():
         torch.testing.assert_close(g[k], p.grad, rtol=1e-10, atol=1e-12)
+
+
+class _Model(torch.nn.Module):
+    """Euclidean features -> the hyperboloid (expmap0) -> a Lorentz transformer -> Lorentz MLR."""
+
+    def __init__(self):
+        super().__init__()
+        self.encoder = LorentzTransformer(D, 1, 2, c=0.5, ffn_dim=12)
+        self.mlr = LorentzMLR(D, 3, c=0.5)
+
+    def forward(self, x, mask):
+        y = lorentz.expmap0(torch.nn.functional.pad(x, (1, 0)), c=0.5)
+        return self.mlr(self.encoder(y, mask))
+
+
+def _features(batch, seed=0):
+    return torch.randn(batch, N, D, generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("strict", [False, True])
+def test_export_with_a_dynamic_batch_matches_eager(strict):
+    torch.manual_seed(0)
+    model = _Model()
+    mask = torch.ones(4, N, dtype=torch.bool)
+    batch = Dim("batch")
+    ep = torch.export.export(model, (_features(4), mask), dynamic_shapes={"x": {0: batch}, "mask": {0: batch}},
+                             strict=strict)
+    for b in (7, 2):
+        x, m = _features(b, seed=b), torch.rand(b, N, generator=torch.Generator().manual_seed(b)) < 0.8
+        torch.testing.assert_close(ep.module()(x, m), model(x, m), rtol=1e-5, atol=1e-5)
+
+
+def test_jit_trace_replays_on_another_batch():
+    torch.manual_seed(0)
+    model = _Model()
+    mask = torch.ones(3, N, dtype=torch.bool)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        traced = torch.jit.trace(model, (_features(3), mask), check_trace=False)
+    x, m = _features(6, seed=6), torch.rand(6, N, generator=torch.Generator().manual_seed(6)) < 0.8
+    torch.testing.assert_close(traced(x, m), model(x, m), rtol=1e-5, atol=1e-5)
