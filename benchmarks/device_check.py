@@ -112,8 +112,9 @@ def _speed_rows(report: Path) -> Callable[[dict, Path], list | None]:
             return None
         section = report.read_text().split("## Speed", 1)[-1]
         rows = [line.strip("|").split("|") for line in section.splitlines() if line.startswith("| ")][1:]
+        # the first four columns (op, geoopt ms, hypgeo ms, their ratio); the compiled naive formula's follow
         return [{"op": op.strip(), "geoopt_ms": float(g), "hypgeo_ms": float(h), "geoopt_over_hypgeo":
-                 float(r.strip().rstrip("x"))} for op, g, h, r in rows]
+                 float(r.strip().rstrip("x"))} for op, g, h, r, *_ in rows]
     return read
 
 

@@ -14,7 +14,11 @@ One run measures three tables and prints them as markdown (and writes them with 
    inside float32's range; a last row, ``expmap, saturating``, takes the tangent vectors of ``expmap0`` at those
    points instead (Euclidean norm about 4, Riemannian steps of median length 28), so that about two thirds of
    its steps end on the float32 boundary: the cost of hypgeo's rule for the gradient of a saturated result
-   (``hypgeo.poincare.expmap``), which geoopt, clamping, does not pay. ``--device`` (e.g. ``cuda``) and
+   (``hypgeo.poincare.expmap``), which geoopt, clamping, does not pay. Beside them, the naive formula
+   (:func:`naive_op`: the textbook expressions in the input dtype, as one writes them without a library)
+   compiled with ``torch.compile(fullgraph=True)`` (inductor), timed in the same alternation after its compiling
+   first call, whose seconds are reported apart; ``--no-compiled`` leaves the column out, and a compile that
+   fails (inductor's C++ build, e.g. with the AVX2 kernels forced on a machine of more) says so in the cell. ``--device`` (e.g. ``cuda``) and
    ``--speed-dtype bfloat16`` move this table's points and balls to another device and dtype (on CUDA each timed
    call is bracketed by ``torch.cuda.synchronize``); the accuracy and range tables stay on the CPU.
 
@@ -22,6 +26,7 @@ Usage::
 
     python -m benchmarks.geometry [--out runs/demo/geometry.md] [--quick] [--repeats N] [--threads N]
                                   [--docs docs/numerics.md] [--device cuda] [--speed-dtype bfloat16]
+                                  [--no-compiled]
 
 ``--quick`` uses tiny sizes (a smoke test, its speed numbers mean nothing). ``--docs PATH`` also writes the report
 into ``PATH`` between the markers ``<!-- geometry-threads-N:begin -->`` and ``<!-- geometry-threads-N:end -->``,
@@ -52,6 +57,8 @@ SPEED_OPS = ("mobius_add", "expmap", "expmap0", "logmap0", "dist", "expmap, satu
 #: the rows of the speed table whose inputs stay inside the dtype's range (the README's "core ops")
 CORE_OPS = SPEED_OPS[:5]
 LIBRARIES = ("geoopt", "hypgeo")
+#: the third column of the speed table: the naive formula compiled (:func:`naive_op`)
+NAIVE = "compiled naive"
 # Untimed calls before the timed repeats: geoopt's TorchScript functions are profiled on the first call and
 # optimised on the second; both libraries also warm the allocator.
 WARMUP = 2
@@ -71,6 +78,7 @@ class BenchConfig:
     mp_digits: int = 60
     device: str = "cpu"  # of the speed table
     speed_dtype: str = "float32"  # of the speed table's points (and geoopt's curvature): float32 or bfloat16
+    compiled_naive: bool = True  # time the naive formula compiled beside the two libraries
 
 
 PRESETS = {
@@ -226,6 +234,55 @@ def _speed_call(ball, op: str, t: dict[str, torch.Tensor]) -> Callable[[], torch
     return calls[op]
 
 
+def _naive_mobius_add(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    xy, x2, y2 = (x * y).sum(-1, keepdim=True), (x * x).sum(-1, keepdim=True), (y * y).sum(-1, keepdim=True)
+    return ((1 + 2 * xy + y2) * x + (1 - x2) * y) / (1 + 2 * xy + x2 * y2)
+
+
+def _naive_expmap(x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    n = v.norm(dim=-1, keepdim=True).clamp_min(1e-15)
+    lam = 2 / (1 - (x * x).sum(-1, keepdim=True))
+    return _naive_mobius_add(x, torch.tanh(lam * n / 2) * v / n)
+
+
+def _naive_expmap0(v: torch.Tensor) -> torch.Tensor:
+    n = v.norm(dim=-1, keepdim=True).clamp_min(1e-15)
+    return torch.tanh(n) * v / n
+
+
+def _naive_logmap0(x: torch.Tensor) -> torch.Tensor:
+    n = x.norm(dim=-1, keepdim=True).clamp_min(1e-15)
+    return torch.atanh(n.clamp_max(1 - 1e-7)) * x / n
+
+
+def _naive_dist(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    return 2 * torch.atanh(_naive_mobius_add(-x, y).norm(dim=-1).clamp_max(1 - 1e-7))
+
+
+def naive_op(op: str) -> tuple[Callable[..., torch.Tensor], tuple[str, ...]]:
+    r"""The textbook formula of the speed op ``op`` at c = 1 and the names of its inputs in the speed table:
+    :math:`x \oplus y` (HNN eq. 4), :math:`\exp_x(v) = x \oplus \tanh(\lambda_x |v| / 2)\, v / |v|`,
+    :math:`\exp_0(v) = \tanh(|v|)\, v/|v|`, :math:`\log_0(x) = \operatorname{artanh}(|x|)\, x/|x|`,
+    :math:`d(x, y) = 2 \operatorname{artanh}|(-x) \oplus y|`, in the input dtype, with the two guards a
+    naive version needs to stay finite (norms floored at 1e-15, artanh's argument capped at 1 - 1e-7, geoopt's
+    values) and nothing else: the formula whose compiled speed hypgeo's accurate one is measured against."""
+    table = {
+        "mobius_add": (_naive_mobius_add, ("x", "y")),
+        "expmap": (_naive_expmap, ("x", "v")),
+        "expmap, saturating": (_naive_expmap, ("x", "u")),
+        "expmap0": (_naive_expmap0, ("u",)),
+        "logmap0": (_naive_logmap0, ("x",)),
+        "dist": (_naive_dist, ("x", "y")),
+    }
+    return table[op]
+
+
+def _compiled_naive(op: str, t: dict[str, torch.Tensor]) -> Callable[[], torch.Tensor]:
+    fn, names = naive_op(op)
+    compiled = torch.compile(fn, fullgraph=True)
+    return lambda: compiled(*(t[n] for n in names))
+
+
 def _time_forward_backward(fn: Callable[[], torch.Tensor], leaves: Sequence[torch.Tensor]) -> float:
     for leaf in leaves:
         leaf.grad = None
@@ -240,8 +297,9 @@ def _time_forward_backward(fn: Callable[[], torch.Tensor], leaves: Sequence[torc
 
 
 def speed_table(cfg: BenchConfig) -> list[dict]:
-    """Median forward+backward seconds per op and library; the libraries alternate within every repeat so both
-    see the same machine load."""
+    """Median forward+backward seconds per op and library (and of the compiled naive formula, with its first,
+    compiling call's seconds under ``"compile_s"``, or the compiler's error under ``"compile_error"``); the
+    columns alternate within every repeat so all see the same machine load."""
     dtype = getattr(torch, cfg.speed_dtype)
     balls = {lib: ball.to(cfg.device) for lib, ball in make_balls(dtype).items()}
     inputs = {k: v.to(cfg.device, dtype).requires_grad_(True) for k, v in _speed_inputs(cfg).items()}
@@ -249,14 +307,24 @@ def speed_table(cfg: BenchConfig) -> list[dict]:
     rows = []
     for op in SPEED_OPS:
         calls = {lib: _speed_call(ball, op, inputs) for lib, ball in balls.items()}
-        times: dict[str, list[float]] = {lib: [] for lib in LIBRARIES}
+        row: dict = {"op": op}
+        if cfg.compiled_naive:
+            calls[NAIVE] = _compiled_naive(op, inputs)
+            try:
+                row["compile_s"] = _time_forward_backward(calls[NAIVE], leaves)
+            except Exception as err:  # inductor's build failing is a result of the machine, reported in the cell
+                row["compile_error"] = " ".join(str(err).split())[:160]
+                del calls[NAIVE]
+        names = list(calls)
+        times: dict[str, list[float]] = {name: [] for name in names}
         for rep in range(WARMUP + cfg.repeats):
-            for lib in LIBRARIES if rep % 2 == 0 else reversed(LIBRARIES):
-                t = _time_forward_backward(calls[lib], leaves)
+            for name in names if rep % 2 == 0 else reversed(names):
+                t = _time_forward_backward(calls[name], leaves)
                 if rep >= WARMUP:
-                    times[lib].append(t)
-        med = {lib: statistics.median(ts) for lib, ts in times.items()}
-        rows.append({"op": op, **med, "ratio": med["geoopt"] / med["hypgeo"]})
+                    times[name].append(t)
+        row.update({name: statistics.median(ts) for name, ts in times.items()})
+        row["ratio"] = row["geoopt"] / row["hypgeo"]
+        rows.append(row)
     return rows
 
 
@@ -296,13 +364,17 @@ def render(
         + ("" if cfg.device == "cpu" else f" on {cfg.device}")
         + f", median of {cfg.repeats} after {WARMUP} warm-up calls, same process)",
         "",
-        "| op | geoopt ms | hypgeo ms | geoopt / hypgeo |",
-        "|---|---|---|---|",
+        "| op | geoopt ms | hypgeo ms | geoopt / hypgeo |" + (" compiled naive ms | compiled naive / hypgeo | "
+                                                           "its compiling call s |" if cfg.compiled_naive else ""),
+        "|---|---|---|---|" + ("---|---|---|" if cfg.compiled_naive else ""),
     ]
     for row in speed:
-        lines.append(
-            f"| {row['op']} | {1e3 * row['geoopt']:.1f} | {1e3 * row['hypgeo']:.1f} | {row['ratio']:.2f}x |"
-        )
+        cells = f"| {row['op']} | {1e3 * row['geoopt']:.1f} | {1e3 * row['hypgeo']:.1f} | {row['ratio']:.2f}x |"
+        if NAIVE in row:
+            cells += f" {1e3 * row[NAIVE]:.1f} | {row[NAIVE] / row['hypgeo']:.2f}x | {row['compile_s']:.1f} |"
+        elif cfg.compiled_naive:
+            cells += f" compile failed: {row['compile_error'].replace('|', '/')} | | |"
+        lines.append(cells)
     return "\n".join(lines) + "\n"
 
 
@@ -327,6 +399,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     parser.add_argument("--device", default="cpu", help="torch device of the speed table, e.g. cuda (default cpu)")
     parser.add_argument("--speed-dtype", default="float32", choices=("float32", "bfloat16"),
                         help="dtype of the speed table's points (default float32)")
+    parser.add_argument("--no-compiled", action="store_true",
+                        help="leave out the speed table's compiled naive formula (and its compiling calls)")
     args = timing_cli.parse(parser, argv)
     try:
         device = torch.device(args.device)
@@ -334,7 +408,8 @@ def main(argv: Sequence[str] | None = None) -> str:
         parser.error(f"--device: {' '.join(str(err).split())}")
     if device.type == "cuda" and not torch.cuda.is_available():
         parser.error(f"--device {args.device}: torch.cuda.is_available() is False")
-    cfg = dataclasses.replace(timing_cli.preset(PRESETS, args), device=args.device, speed_dtype=args.speed_dtype)
+    cfg = dataclasses.replace(timing_cli.preset(PRESETS, args), device=args.device, speed_dtype=args.speed_dtype,
+                              compiled_naive=not args.no_compiled)
     report = timing_cli.publish(run(cfg, timing_cli.command(__file__, argv)), args.out)
     if args.docs is not None:
         write_into_docs(args.docs, report, torch.get_num_threads())

@@ -239,7 +239,7 @@ def test_the_geometry_part_reads_the_speed_table_of_a_bfloat16_run(dc, tmp_path)
     and the part's reader turns the table into one row per op."""
     geometry = load_benchmark("geometry")
     report = tmp_path / "geometry-bfloat16.md"
-    geometry.main(["--quick", "--device", "cpu", "--speed-dtype", "bfloat16", "--out", str(report)])
+    geometry.main(["--quick", "--no-compiled", "--device", "cpu", "--speed-dtype", "bfloat16", "--out", str(report)])
     assert "## Speed (forward + backward, 2,048 x 16 bfloat16, median" in report.read_text()
     (step,) = [s for s in dc.plan("geometry", "cpu", tmp_path, "tiny") if "bfloat16" in s.argv]
     rows = step.read({"rc": 0}, tmp_path)

@@ -1,6 +1,9 @@
 """Smoke test of benchmarks/geometry.py: the CLI runs at --quick sizes and its tables hold the targets."""
 
+import dataclasses
+
 import pytest
+import torch
 
 from tests.benchmarks.scripts import BENCHMARKS, load_benchmark, markdown_table
 
@@ -12,7 +15,7 @@ def _load():
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "sub" / "geometry.md"
-    printed = _load().main(["--quick", "--out", str(out)])
+    printed = _load().main(["--quick", "--no-compiled", "--out", str(out)])
     assert out.read_text() == printed
     return printed
 
@@ -72,3 +75,33 @@ def test_row_blocks_benchmark_runs_and_restores_the_block_size(tmp_path):
     assert out.read_text() == report and engine._ROW_BLOCK == block
     rows = markdown_table(report, "rotating within every repeat.")
     assert [row[0] for row in rows] == ["mobius_add", "expmap", "expmap0", "logmap0", "dist"]
+
+
+@pytest.mark.parametrize("op", ["mobius_add", "expmap", "expmap0", "logmap0", "dist"])
+def test_the_naive_formulas_are_the_ops_where_they_are_well_conditioned(op):
+    """The naive column times the textbook formula of the same op: on float64 inputs near the origin (radii up
+    to 2, steps up to 2) it gives hypgeo's values to float64 rounding times the conditioning."""
+    geometry = _load()
+    cfg = geometry.BenchConfig(speed_rows=64, speed_dim=8)
+    t = {k: v.double() * 0.4 for k, v in geometry._speed_inputs(cfg).items()}
+    fn, names = geometry.naive_op(op)
+    ball = geometry.make_balls(torch.float64)["hypgeo"]
+    want = geometry._speed_call(ball, op, t)()
+    assert torch.allclose(fn(*(t[n] for n in names)), want, rtol=1e-10, atol=1e-12)
+
+
+def test_the_compiled_naive_column(tmp_path):
+    """One op compiled (the others' cells are the same code): its time, its ratio to hypgeo and its compiling
+    call's seconds are in the row; a failed compile is a cell that says so, not an exception."""
+    geometry = _load()
+    cfg = dataclasses.replace(geometry.PRESETS["quick"], speed_rows=256, repeats=1)
+    inputs = {k: v.requires_grad_(True) for k, v in geometry._speed_inputs(cfg).items()}
+    call = geometry._compiled_naive("logmap0", inputs)
+    fn, names = geometry.naive_op("logmap0")
+    assert torch.allclose(call().detach(), fn(*(inputs[n] for n in names)).detach(), rtol=1e-5, atol=1e-6)
+    rows = [{"op": "logmap0", "geoopt": 2e-3, "hypgeo": 1e-3, "ratio": 2.0, geometry.NAIVE: 5e-4, "compile_s": 3.25},
+            {"op": "dist", "geoopt": 2e-3, "hypgeo": 1e-3, "ratio": 2.0, "compile_error": "CppCompileError: a | b"}]
+    speed = geometry.render(cfg, [], [], rows, "cmd", "now", "machine").split("## Speed", 1)[1]
+    assert "| logmap0 | 2.0 | 1.0 | 2.00x | 0.5 | 0.50x | 3.2 |" in speed
+    assert "| dist | 2.0 | 1.0 | 2.00x | compile failed: CppCompileError: a / b | | |" in speed
+    assert "| op | geoopt ms | hypgeo ms | geoopt / hypgeo | compiled naive ms | compiled naive / hypgeo |" in speed
