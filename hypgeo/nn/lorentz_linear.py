@@ -19,7 +19,6 @@ import torch
 from torch import Tensor, nn
 
 from hypgeo import lorentz
-from hypgeo._limits import TINY
 from hypgeo.nn._checks import check_lorentz_width, flag, positive_int
 from hypgeo.nn.maps import Curvature
 
@@ -28,6 +27,10 @@ __all__ = ["LorentzLinear", "LorentzMLR"]
 #: HyboNet's margin of the normalised form: :math:`\sqrt{c}\, y_0 \ge 1.1`, the output at least
 #: :math:`\operatorname{arcosh}(1.1)/\sqrt{c} \approx 0.44/\sqrt{c}` from the origin.
 _TIME_MARGIN = 1.1
+#: HyboNet's floor of the direction's norm in the normalised form (their clamp of :math:`\|Wx + b\|^2` at 1e-8):
+#: below it the output moves linearly to the origin instead of jumping, so the gradient stays below
+#: :math:`\sqrt{u(u + 2)} / (\sqrt{c}\, 10^{-4})`.
+_DIRECTION_FLOOR = 1e-4
 
 
 class LorentzLinear(nn.Module):
@@ -50,8 +53,9 @@ class LorentzLinear(nn.Module):
 
     :math:`\lambda = \exp(\text{log_scale})` learnable (initialised to 10 as HyboNet), :math:`\sqrt{u(u + 2)}
     = \sqrt{(\sqrt c y_0)^2 - 1}` written without the subtraction; the output's radius is then at most
-    :math:`\operatorname{arcosh}(\lambda + 1.1)/\sqrt{c}`. The direction's norm is floored at
-    :data:`hypgeo._limits.TINY` (float64) where :math:`Wx + b = 0`.
+    :math:`\operatorname{arcosh}(\lambda + 1.1)/\sqrt{c}`. The direction's norm :math:`\|Wx + b\|` is floored at
+    1e-4 as HyboNet's code floors its square at 1e-8: below it the output moves linearly to the origin, where a
+    float64 floor such as 1e-150 would give gradients of 1e150 (NaN in float32) as :math:`Wx + b \to 0`.
 
     The matrix product runs in the input's dtype (under autocast, in the autocast dtype); the input's time
     coordinate, the normalised form's time row :math:`t` (a per-row scalar whose rounding the slope of
@@ -99,7 +103,7 @@ class LorentzLinear(nn.Module):
         # the time row, a per-row scalar whose rounding the sigmoid's slope amplifies: float64
         t = torch.nn.functional.linear(xp.double(), self.weight[:1].double(), None if b[0] is None else b[0].double())
         u = torch.exp(self.log_scale.double()) * torch.sigmoid(t) + (_TIME_MARGIN - 1.0)
-        norm = torch.linalg.vector_norm(s, dim=-1, keepdim=True).clamp_min(TINY)
+        norm = torch.linalg.vector_norm(s, dim=-1, keepdim=True).clamp_min(_DIRECTION_FLOOR)
         space = torch.sqrt(u * (u + 2.0)) / math.sqrt(c) * (s / norm)
         return lorentz.from_space(space.to(x.dtype), c=c)
 

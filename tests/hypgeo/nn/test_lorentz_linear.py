@@ -230,3 +230,21 @@ def test_bf16_autocast_keeps_float32_points_within_a_few_bf16_eps_of_float64_up_
     for g in torch.autograd.grad(scalar, [x, *layer.parameters()]):
         assert torch.isfinite(g).all()
 
+
+
+def test_normalized_linear_goes_to_the_origin_where_its_direction_vanishes():
+    """HyboNet's floor of |W x + b| at 1e-4: at W x + b = 0 the output is the origin with finite gradients (a
+    float64 floor of 1e-150 gave NaN in float32), below the floor the space part is linear in W x + b."""
+    torch.manual_seed(0)
+    layer = LorentzLinear(D_IN, D_OUT, normalize=True, bias=False)  # weight[:, 0] = 0: the origin maps to W x = 0
+    origin = lorentz.from_space(torch.zeros(3, D_IN)).requires_grad_()
+    y = layer(origin)
+    assert torch.equal(y[..., 1:], torch.zeros(3, D_OUT))
+    for g in torch.autograd.grad(lorentz.logmap0(y).sum(), [origin, *layer.parameters()]):
+        assert torch.isfinite(g).all()
+    x = lorentz.from_space(torch.randn(3, D_IN, dtype=torch.float64) * 1e-7)
+    s = x @ layer.weight[1:].double().t()
+    assert float(s.norm(dim=-1).max()) < 1e-4
+    u = torch.exp(layer.log_scale.double()) * torch.sigmoid(x @ layer.weight[:1].double().t()) + 0.1
+    expected = torch.sqrt(u * (u + 2.0)) * s / 1e-4
+    torch.testing.assert_close(layer.double()(x)[..., 1:], expected, rtol=1e-12, atol=0)

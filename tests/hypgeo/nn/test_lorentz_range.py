@@ -3,8 +3,12 @@ bf16 autocast) and bfloat16 points to radius 30, float16 points to radius 10 (fl
 is radius asinh(65504) = 11.8; a layer's linear map may lengthen a point by its weights' norm, so 10 leaves room).
 Every output point is on the hyperboloid to the rounding of its own dtype, in the dtype of its input."""
 
+import math
+
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hypgeo import lorentz
 from hypgeo.nn import (
@@ -16,6 +20,7 @@ from hypgeo.nn import (
     LorentzTransformer,
 )
 from tests.hypgeo.nn.lorentz_kit import assert_on_sheet, far_lorentz
+from tests.hypgeo.strategies import seeds
 
 B, N, D = 2, 5, 8
 #: name -> (module factory, whether it takes a mask, whether it returns logits)
@@ -67,3 +72,26 @@ def test_residual_is_finite_far_out():
         assert_on_sheet(y)
         for g in torch.autograd.grad(lorentz.logmap0(y).float().sum(), [x, *res.parameters()]):
             assert torch.isfinite(g).all()
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=seeds, scaled_radius=st.floats(0.0, 30.0), c=st.floats(0.1, 10.0), gain=st.floats(0.1, 10.0))
+def test_property_float32_outputs_on_the_sheet_with_finite_gradients(seed, scaled_radius, c, gain):
+    """Hypothesis-drawn seeds, radii (sqrt(c) r up to 30), curvatures and weight gains (weights scaled up to
+    saturate the sigmoid of the normalised form and the softmax)."""
+    torch.manual_seed(seed % 1000)
+    model = torch.nn.ModuleDict({
+        "fc": LorentzLinear(D, D, c=c, normalize=seed % 2 == 0),
+        "encoder": LorentzTransformer(D, 1, 2, c=c, ffn_dim=12, norm="batch"),
+        "mlr": LorentzMLR(D, 3, c=c),
+    })
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(gain)
+    x = far_lorentz((B, N, D + 1), scaled_radius / math.sqrt(c), seed=seed, c=c).requires_grad_()
+    h = model["encoder"](model["fc"](x), _mask())
+    assert_on_sheet(h, c)
+    logits = model["mlr"](h)
+    assert torch.isfinite(logits).all()
+    for g in torch.autograd.grad(lorentz.logmap0(h, c=c).sum() + logits.sum(), [x, *model.parameters()]):
+        assert torch.isfinite(g).all()
