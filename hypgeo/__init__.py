@@ -35,7 +35,6 @@ __all__ = [
     "distributions",
     "functional",
     "lorentz",
-    "lorentz_manifold",
     "nn",
     "poincare",
 ]

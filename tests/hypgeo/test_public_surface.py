@@ -18,10 +18,10 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCS = {name: ROOT / "docs" / name for name in ("api.md", "reference.md")}
 
 #: What a user imports from ``hypgeo`` itself (docs/api.md, "Where things are").
-USER_NAMES = {"poincare", "functional", "lorentz", "nn", "distributions", "PoincareBall"}
-#: Public submodules of ``hypgeo`` that ``hypgeo.__all__`` leaves out, with why: ``manifold`` holds one class, listed
-#: as ``hypgeo.PoincareBall``.
-NOT_LISTED = {"manifold"}
+USER_NAMES = {"poincare", "functional", "lorentz", "nn", "distributions", "PoincareBall", "Lorentz"}
+#: Public submodules of ``hypgeo`` that ``hypgeo.__all__`` leaves out, with why: ``manifold`` and
+#: ``lorentz_manifold`` hold one class each, listed as ``hypgeo.PoincareBall`` and ``hypgeo.Lorentz``.
+NOT_LISTED = {"manifold", "lorentz_manifold"}
 
 #: Private modules whose ``__all__`` still lists names: each is another change's file (issue 29, item 6), whose line
 #: ``__all__: list[str] = []`` is yet to be made. Strict: the test of a module fails once it exports nothing, so

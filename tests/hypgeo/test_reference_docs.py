@@ -19,8 +19,9 @@ def _public_modules() -> list[str]:
 def test_every_public_module_has_a_reference_entry():
     directives = {line[4:].strip() for line in (ROOT / "docs" / "reference.md").read_text().splitlines()
                   if line.startswith("::: ")}
-    # hypgeo.manifold holds one class, documented where users import it from
-    wanted = {"hypgeo.PoincareBall" if m == "hypgeo.manifold" else m for m in _public_modules()}
+    # hypgeo.manifold and hypgeo.lorentz_manifold hold one class each, documented where users import it from
+    one_class = {"hypgeo.manifold": "hypgeo.PoincareBall", "hypgeo.lorentz_manifold": "hypgeo.Lorentz"}
+    wanted = {one_class.get(m, m) for m in _public_modules()}
     assert len(wanted) >= 10
     assert wanted == directives, (sorted(wanted - directives), sorted(directives - wanted))
 
