@@ -5,6 +5,7 @@ import math
 
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from hypgeo import lorentz
 from hypgeo.nn.lorentz_linear import LorentzLinear, LorentzMLR
@@ -248,3 +249,28 @@ def test_normalized_linear_goes_to_the_origin_where_its_direction_vanishes():
     u = torch.exp(layer.log_scale.double()) * torch.sigmoid(x @ layer.weight[:1].double().t()) + 0.1
     expected = torch.sqrt(u * (u + 2.0)) * s / 1e-4
     torch.testing.assert_close(layer.double()(x)[..., 1:], expected, rtol=1e-12, atol=0)
+
+
+class _Products(TorchDispatchMode):
+    """The operand dtypes of every matrix product that runs."""
+
+    def __init__(self):
+        super().__init__()
+        self.dtypes = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func.overloadpacket.__name__ in ("mm", "bmm", "addmm", "baddbmm"):
+            self.dtypes.append(tuple(a.dtype for a in args if isinstance(a, torch.Tensor)))
+        return func(*args, **(kwargs or {}))
+
+
+def test_autocast_runs_the_linear_map_in_bf16_and_the_mlr_in_float64():
+    x = far_lorentz((4, 8, D_IN + 1), 10.0, seed=3)
+    seen = _Products()
+    with torch.autocast("cpu", dtype=torch.bfloat16), seen:
+        LorentzLinear(D_IN, D_OUT)(x)
+    assert seen.dtypes and all(d == (torch.bfloat16,) * len(d) for d in seen.dtypes), seen.dtypes
+    seen = _Products()
+    with torch.autocast("cpu", dtype=torch.bfloat16), seen:
+        LorentzMLR(D_IN, K)(x)
+    assert seen.dtypes and all(set(d) == {torch.float64} for d in seen.dtypes), seen.dtypes
