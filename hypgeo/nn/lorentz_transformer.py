@@ -66,9 +66,9 @@ class LorentzMultiheadAttention(nn.Module):
 
     the squared Lorentzian distance of HyboNet's scores (computed from :func:`hypgeo.lorentz.cdist`, not from
     the cancelling inner product), a learnable inverse temperature :math:`\tau = \exp(\text{log_tau}) > 0`
-    (HyboNet learns a scale too) and the weighted Lorentz centroid (:func:`hypgeo.lorentz.centroid`); the heads' space
-    parts are concatenated into one point and mapped by a last ``LorentzLinear`` :math:`f_O`. Parameters: four
-    ``LorentzLinear(D, D)`` and :math:`\log\tau`.
+    (HyboNet learns a scale too) and the weighted Lorentz centroid (:func:`hypgeo.lorentz.centroid`, float64
+    weights); the heads' space parts are concatenated into one point and mapped by a last ``LorentzLinear``
+    :math:`f_O`. Parameters: four ``LorentzLinear(D, D)`` and :math:`\log\tau`.
 
     Args:
         dim: space width ``D`` of the tokens (the tensors have ``D + 1`` coordinates).
@@ -125,11 +125,11 @@ class LorentzResidual(nn.Module):
     .. math:: z = \frac{w_x x + w_y\, f(x)}{\sqrt{c}\, \big|\|w_x x + w_y f(x)\|_L\big|}, \qquad w_x, w_y > 0,
 
     the weighted Lorentz centroid of the two (:func:`hypgeo.lorentz.centroid`, whose normalisation does not
-    cancel). Fixed weights (default 1 and 1: the midpoint of
-    the geodesic between them; Python floats, exact in float64), or learnable (``learnable=True``: :math:`w =
-    \exp(\text{log_w})`, initialised to the given weights). It is bounded by its inputs (on the geodesic between
-    them), the safe choice when the sublayer outputs can be far out, and contracts an unchanged token towards the
-    origin when the sublayer outputs the origin.
+    cancel; float64 weights, the space part rounded to the dtype of ``x``). Fixed weights (default 1 and 1: the
+    midpoint of the geodesic between them; Python floats, exact in float64), or learnable (``learnable=True``:
+    :math:`w = \exp(\text{log_w})`, initialised to the given weights). It is bounded by its inputs (on the
+    geodesic between them), the safe choice when the sublayer outputs can be far out, and contracts an unchanged
+    token towards the origin when the sublayer outputs the origin.
 
     Args:
         c: curvature magnitude, > 0.
