@@ -104,7 +104,7 @@ def test_float32_agrees_with_float64(train):
         low.eval(), high.eval()
     y, ref = low(x), high(x.double())
     assert y.dtype == torch.float32
-    assert tangent_error(y, ref) <= 64 * F32, tangent_error(y, ref) / F32
+    assert tangent_error(y, ref) <= 4 * F32, tangent_error(y, ref) / F32  # measured: at most 1 eps
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -142,7 +142,7 @@ def test_float32_agrees_with_float64(name):
     ref = module(x.double(), _mask())
     low = copy.deepcopy(module).float()(x, _mask())
     assert low.dtype == torch.float32
-    assert tangent_error(low, ref) <= 64 * F32, tangent_error(low, ref) / F32
+    assert tangent_error(low, ref) <= 4 * F32, tangent_error(low, ref) / F32  # measured: at most 1 eps
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
