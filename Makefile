@@ -8,7 +8,7 @@ TORCH   := torch==2.13.0
 STAMP   := $(VENV)/.installed
 DOCS_STAMP := $(VENV)/.docs-installed
 
-.PHONY: install demo geometry test bench docs clean
+.PHONY: install demo geometry lorentz-geometry test bench docs clean
 
 $(STAMP): pyproject.toml examples/hypliloc/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,6 +24,9 @@ demo: $(STAMP)
 
 geometry: $(STAMP)
 	$(BIN)/python -m benchmarks.geometry --out runs/geometry.md
+
+lorentz-geometry: $(STAMP)
+	$(BIN)/python -m benchmarks.lorentz_geometry --out runs/lorentz_geometry.md
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
