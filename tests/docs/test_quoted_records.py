@@ -139,6 +139,20 @@ def test_results_md_3d_branch_section_is_its_records():
     assert (f"validation {float(rows[0]['val/t_mean']):.1f} m at epoch {int(float(rows[0]['epoch']))} and "
             f"{float(rows[-1]['val/t_mean']):.1f} m at epoch {int(float(rows[-1]['epoch']))}") in doc
     assert f"test {ml['t_mean']:.2f} / {ml['t_median']:.2f} m, {100 * ml['t_mean'] / base['t_mean']:.0f} %" in doc
+    # the one-change table of the 3D branch alone: each row's errors and share are its record's, and its change
+    # is the record's configuration beside the base run's
+    changes = {"3d-4096-r816tr-e24": {"num_points": 4096}, "3d-fps-r816tr-vs15-e24": {"view_shift_m": 1.5},
+               "3d-fps-r816tr-n32x16-e24": {"sa_neighbours": [32, 16]},
+               "3d-fps-r816tr-c128n32x16-e24": {"sa_neighbours": [32, 16], "sa_centroids": [128, 32]}}
+    base_train = json.loads((runs / long / "run.json").read_text())["configs"]["train"]
+    for name in [long.split("/")[1], *changes]:
+        m = metrics(f"point-branch/{name}")
+        assert (f"| [{name}](runs/point-branch/{name}/metrics.json) |" in doc and f"| {m['mean']['t_mean']:.2f} / "
+                f"{m['mean']['t_median']:.2f} | {100 * m['mean']['t_mean'] / m['baseline']['t_mean']:.0f} % |" in doc), name
+        train = json.loads((runs / "point-branch" / name / "run.json").read_text())["configs"]["train"]
+        got = {k: v for k, v in train["model_overrides"].items() if base_train["model_overrides"].get(k) != v}
+        got |= {k: v for k, v in train.items() if k not in ("model_overrides", "preprocess") and base_train.get(k) != v}
+        assert got == changes.get(name, {}), (name, got)
 
 
 def test_results_md_gives_the_hyperbolic_branch_wall_times_of_its_study():
