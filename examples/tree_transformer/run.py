@@ -1,8 +1,9 @@
 """Train the Poincare transformer (Mobius-addition residuals), the same with gyromidpoint residuals, a Euclidean
-transformer of the same parameter count, and the Poincare transformer under bfloat16 autocast on ancestor detection
-in a deep tree, at each encoder width of ``--dims``; 3 seeds each; write a table (mean +- std over the seeds and
-Welch's two-sided p against the Poincare float32 row of the same width) and results.json (one record per run:
-model, precision, dim, seed, metric, value, seconds, parameters).
+transformer of the same parameter count, the Lorentz transformer (on the hyperboloid; D + F + 1 parameters more per
+layer than the Euclidean one at width D and feed-forward width F, tree_transformer/models.py) and the Poincare
+transformer under bfloat16 autocast on ancestor detection in a deep tree, at each encoder width of ``--dims``; 3
+seeds each; write a table (mean +- std over the seeds and Welch's two-sided p against the Poincare float32 row of
+the same width) and results.json (one record per run: model, precision, dim, seed, metric, value, seconds, parameters).
 
     python examples/tree_transformer/run.py                      # the full run into runs/tree_transformer/
     python examples/tree_transformer/run.py --update-committed   # the same, rewriting the committed results/
@@ -54,7 +55,7 @@ significance = _load_significance()
 
 #: (model, precision) of each configuration, in table order.
 CONFIGS = (("poincare", "float32"), ("poincare-midpoint", "float32"), ("euclidean", "float32"),
-           ("poincare", "bf16-autocast"))
+           ("lorentz", "float32"), ("poincare", "bf16-autocast"))
 METRIC = "test_accuracy"
 SPLIT_TEXT = {"queries": "held-out query nodes",
               "reconstruction": "reconstruction (every query node in train and test, fresh test sets)"}

@@ -3,9 +3,22 @@
 ``"poincare"``: embeddings are tangent vectors at the origin, mapped to the ball (``expmap0``), encoded by
 :class:`hypgeo.nn.PoincareTransformer` (HNN++ layers, layer norm on the ball, Mobius residuals
 ``x (+)_c f(x)``), mapped back (``logmap0``) and scored by a linear head. ``"poincare-midpoint"``: the same with
-gyromidpoint residuals ``mid_c(x, f(x))`` (:class:`hypgeo.nn.PoincareResidual`'s two forms). ``"euclidean"``: the same embeddings and head around
-``torch.nn.TransformerEncoder`` (pre-norm, no dropout) of the same width, heads and feed-forward width. The
-parameter counts differ only by the Poincare attention's inverse temperature (one scalar per layer).
+gyromidpoint residuals ``mid_c(x, f(x))`` (:class:`hypgeo.nn.PoincareResidual`'s two forms). ``"euclidean"``: the
+same embeddings and head around ``torch.nn.TransformerEncoder`` (pre-norm, no dropout) of the same width, heads and
+feed-forward width. ``"lorentz"``: the same embeddings, read as the space part of tangent vectors ``(0, v)`` at the
+hyperboloid's origin, mapped onto the hyperboloid (:func:`hypgeo.lorentz.expmap0`), encoded by
+:class:`hypgeo.nn.LorentzTransformer` (HyboNet's Lorentz attention and ``LorentzLinear`` maps, LResNet's
+residuals, no normalisation) of the same width, heads and feed-forward width, mapped back
+(:func:`hypgeo.lorentz.logmap0`) and its space part scored by the same head.
+
+Parameter counts: the Poincare models have the Euclidean one's plus the Poincare attention's inverse temperature
+(one scalar per layer). The Lorentz model has more: each ``LorentzLinear`` map from space width ``a`` to ``b``
+reads all ``a + 1`` coordinates (``(a + 1) b`` weights and ``b`` offsets, where ``torch.nn.Linear`` has ``a b``
+and ``b``) and has no layer norm, so per layer it has ``5 D + F`` weights more than the Euclidean layer (four
+``D -> D`` maps, ``D -> F`` and ``F -> D``; ``D`` the width, ``F`` the feed-forward width), one inverse temperature
+more and ``4 D`` layer-norm numbers fewer: ``D + F + 1`` more per layer. With the study's 2 layers and
+feed-forward ``2 D`` that is 26, 50 and 98 more than the Euclidean model (24, 48 and 96 more than the Poincare
+ones) at widths 4, 8 and 16: 2423, 5355 and 12755 against 2397, 5305 and 12657 (511 nodes).
 """
 
 from __future__ import annotations
@@ -13,12 +26,12 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from hypgeo import poincare
-from hypgeo.nn import PoincareTransformer
+from hypgeo import lorentz, poincare
+from hypgeo.nn import LorentzTransformer, PoincareTransformer
 
 __all__ = ["MODELS", "TokenScorer", "parameter_count"]
 
-MODELS = ("poincare", "poincare-midpoint", "euclidean")
+MODELS = ("poincare", "poincare-midpoint", "euclidean", "lorentz")
 #: the residual form of each Poincare model
 RESIDUAL = {"poincare": "add", "poincare-midpoint": "midpoint"}
 
@@ -26,8 +39,13 @@ RESIDUAL = {"poincare": "add", "poincare-midpoint": "midpoint"}
 class TokenScorer(nn.Module):
     """``ids: (B, N)`` int64 node ids (token 0 the query) -> logits ``(B, N)``: is token j an ancestor of token 0.
 
+    The embeddings ``(B, N, dim)`` (the query's plus a learnt flag) are tangent vectors at the origin: the Poincare
+    models encode them on the ball ``(B, N, dim)``, the Lorentz model on the hyperboloid ``(B, N, dim + 1)`` (time
+    coordinate first), the Euclidean model as they are; the head scores the tangent vector (its space part on the
+    hyperboloid) that comes back.
+
     Args:
-        model: ``"poincare"``, ``"poincare-midpoint"`` or ``"euclidean"``.
+        model: ``"poincare"``, ``"poincare-midpoint"``, ``"euclidean"`` or ``"lorentz"``.
         nodes: number of node ids.
         dim, depth, heads, ffn_dim: the encoder's width, layers, heads and feed-forward width.
     """
@@ -42,6 +60,8 @@ class TokenScorer(nn.Module):
         self.query_flag = nn.Parameter(torch.zeros(dim))
         if model in RESIDUAL:
             self.encoder = PoincareTransformer(dim, depth, heads, ffn_dim=ffn_dim, residual=RESIDUAL[model])
+        elif model == "lorentz":
+            self.encoder = LorentzTransformer(dim, depth, heads, ffn_dim=ffn_dim)
         else:
             layer = nn.TransformerEncoderLayer(dim, heads, ffn_dim, dropout=0.0, batch_first=True, norm_first=True)
             self.encoder = nn.TransformerEncoder(layer, depth, enable_nested_tensor=False)
@@ -52,6 +72,9 @@ class TokenScorer(nn.Module):
         h = torch.cat([h[:, :1] + self.query_flag, h[:, 1:]], dim=1)
         if self.model in RESIDUAL:
             h = poincare.logmap0(self.encoder(poincare.expmap0(h)))
+        elif self.model == "lorentz":
+            tangent = torch.cat([torch.zeros_like(h[..., :1]), h], dim=-1)  # (0, v): (B, N, dim + 1)
+            h = lorentz.logmap0(self.encoder(lorentz.expmap0(tangent)))[..., 1:]
         else:
             h = self.encoder(h)
         return self.head(h).squeeze(-1).float()

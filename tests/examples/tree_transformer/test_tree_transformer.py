@@ -13,6 +13,9 @@ EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "tree_transformer"
 sys.path.insert(0, str(EXAMPLE))
 
 import run  # noqa: E402
+import tree_transformer.models as models  # noqa: E402
+from hypgeo import lorentz  # noqa: E402
+from hypgeo.nn import LorentzTransformer  # noqa: E402
 from tree_transformer.models import TokenScorer, parameter_count  # noqa: E402
 from tree_transformer.task import make_task  # noqa: E402
 
@@ -58,10 +61,12 @@ def test_models_have_the_same_parameters_but_one_temperature_per_layer(depth):
 def test_tiny_run_writes_one_record_per_run_and_the_table(tmp_path):
     assert run.main(["--tiny", "--seeds", "0", "1", "--dims", "4", "6", "--out", str(tmp_path)]) == 0
     records = json.loads((tmp_path / "results.json").read_text())
-    assert len(records) == len(run.CONFIGS) * 2 * 2
+    assert len(records) == len(run.CONFIGS) * 2 * 2 and ("lorentz", "float32") in run.CONFIGS
+    nodes = make_task(depth=5, tokens=6).tree.n  # the tree of --tiny
     for r in records:
         assert {"model", "precision", "dim", "seed", "metric", "value", "seconds"} <= set(r)
         assert 0.0 <= r["value"] <= 1.0 and r["seconds"] > 0
+        assert r["parameters"] == parameter_count(TokenScorer(r["model"], nodes, r["dim"], 2, 2, 2 * r["dim"]))
     assert {(r["model"], r["precision"], r["dim"]) for r in records} == {c + (d,) for c in run.CONFIGS for d in (4, 6)}
     table = (tmp_path / "results.md").read_text()
     assert table.count("\n| ") == 2 * len(run.CONFIGS) + 1  # header and one row per width and configuration
@@ -85,7 +90,7 @@ def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="unknown split 'pairs'"):
         make_task(split="pairs")
     with pytest.raises(ValueError, match="unknown model"):
-        TokenScorer("lorentz", 10)
+        TokenScorer("klein", 10)
 
 
 
@@ -99,6 +104,60 @@ def test_a_bad_count_exits_with_one_error_line(capsys, argv, message):
     with pytest.raises(SystemExit) as e:
         run.main(argv)
     assert e.value.code == 2 and capsys.readouterr().err.strip().splitlines()[-1].endswith(message)
+
+
+@pytest.mark.parametrize("depth", [1, 2])
+def test_the_lorentz_model_has_dim_plus_ffn_plus_one_parameters_more_per_layer_than_the_euclidean(depth):
+    dim, ffn = 8, 16
+    lor, euc = (parameter_count(TokenScorer(m, 63, dim, depth, 2, ffn)) for m in ("lorentz", "euclidean"))
+    assert lor - euc == depth * (dim + ffn + 1)
+
+
+def test_the_models_docstring_gives_the_studys_parameter_counts():
+    counts = {m: [parameter_count(TokenScorer(m, 511, d, 2, 2, 2 * d)) for d in (4, 8, 16)]
+              for m in ("lorentz", "euclidean", "poincare")}
+    doc = " ".join(models.__doc__.split())
+    more = [str(a - b) for a, b in zip(counts["lorentz"], counts["euclidean"])]
+    more_p = [str(a - b) for a, b in zip(counts["lorentz"], counts["poincare"])]
+    lor, euc = ([str(n) for n in counts[m]] for m in ("lorentz", "euclidean"))
+    assert (f"{more[0]}, {more[1]} and {more[2]} more than the Euclidean model ({more_p[0]}, {more_p[1]} and "
+            f"{more_p[2]} more than the Poincare ones) at widths 4, 8 and 16: {lor[0]}, {lor[1]} and {lor[2]} "
+            f"against {euc[0]}, {euc[1]} and {euc[2]} (511 nodes)") in doc
+
+
+def test_the_lorentz_model_encodes_points_of_the_hyperboloid_and_trains():
+    torch.manual_seed(0)
+    task, gen = make_task(depth=5, tokens=6), np.random.default_rng(0)
+    net = TokenScorer("lorentz", task.tree.n, 8, 2, 2, 16)
+    assert isinstance(net.encoder, LorentzTransformer) and len(net.encoder.layers) == 2
+    seen = []
+    net.encoder.register_forward_hook(lambda mod, inp, out: seen.append((inp[0].detach(), out.detach())))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    before = [p.detach().clone() for p in net.parameters()]
+    for _ in range(3):
+        ids, labels = task.sample("train", 8, gen)
+        logits = net(ids)
+        assert logits.shape == (8, 6) and logits.dtype == torch.float32 and torch.isfinite(logits).all()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(logits[:, 1:], labels[:, 1:])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        for name, p in net.named_parameters():  # every parameter gets a finite gradient, not all zero
+            assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+        opt.step()
+    assert all(not torch.equal(a, b.detach()) for a, b in zip(before, net.parameters()))
+    x, y = seen[0]
+    assert x.shape == y.shape == (8, 6, 9)  # (B, N, dim + 1): time coordinate first
+    for pt in (x, y):  # on the hyperboloid of curvature -1: <p, p>_L = -1
+        inner = -pt[..., 0].double() ** 2 + (pt[..., 1:].double() ** 2).sum(-1)
+        assert torch.allclose(inner, torch.full_like(inner, -1.0), atol=1e-4)
+    # the encoder's input is expmap0 of the embeddings (0, v): logmap0 gives them back
+    ids = task.sample("train", 8, np.random.default_rng(0))[0]
+    h = net.embed(ids)
+    h = torch.cat([h[:, :1] + net.query_flag, h[:, 1:]], dim=1).detach()
+    seen.clear()
+    net(ids)
+    assert torch.allclose(lorentz.logmap0(seen[0][0])[..., 1:], h, atol=1e-5)
+    assert torch.equal(lorentz.logmap0(seen[0][0])[..., 0], torch.zeros(8, 6))
 
 
 def test_the_midpoint_model_uses_midpoint_residuals_and_the_same_parameters():
@@ -161,7 +220,7 @@ def test_ctrl_c_is_one_line_and_keeps_the_finished_runs(tmp_path, monkeypatch, c
     monkeypatch.setattr(run, "train_one", interrupted)
     assert run.main(["--tiny", "--seeds", "0", "--out", str(tmp_path)]) == 130
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("interrupted after 1 of 4 runs") and "Traceback" not in "\n".join(err)
+    assert err[-1].startswith(f"interrupted after 1 of {len(run.CONFIGS)} runs") and "Traceback" not in "\n".join(err)
     assert len(json.loads((tmp_path / "results.partial.json").read_text())) == 1
     assert not (tmp_path / "results.json").exists()
 

@@ -47,3 +47,22 @@ def test_the_tree_embedding_figure_is_that_examples_record():
            if ln.startswith("| balanced b=2 depth=10 | 2 |") for g in [ln.split("|")[3].strip()]}
     doc = " ".join((EXAMPLE / "README.md").read_text().split())
     assert f"MAP of the ancestors {row['hypgeo']} against {row['euclidean']})" in doc
+
+
+def test_every_configuration_of_run_py_is_in_the_record_or_announced_for_the_next_run():
+    """The committed record holds the runs of run.py's configurations; one that it lacks is named in the README
+    with "its row comes from the next run of the study", until the study is rerun (then the record must hold it)."""
+    import json
+    import sys
+
+    sys.path.insert(0, str(EXAMPLE))
+    import run
+
+    recorded = {(r["model"], r["precision"]) for r in json.loads((EXAMPLE / "results" / "results.json").read_text())}
+    assert recorded <= set(run.CONFIGS)
+    doc = " ".join((EXAMPLE / "README.md").read_text().split())
+    for model, precision in run.CONFIGS:
+        if (model, precision) not in recorded:
+            announced = re.search(rf"`{re.escape(model)} / {precision}`[^;]*; its row comes from the next run of "
+                                  r"the study\.", doc)
+            assert announced, (model, precision)
