@@ -153,6 +153,22 @@ def test_results_md_3d_branch_section_is_its_records():
         got = {k: v for k, v in train["model_overrides"].items() if base_train["model_overrides"].get(k) != v}
         got |= {k: v for k, v in train.items() if k not in ("model_overrides", "preprocess") and base_train.get(k) != v}
         assert got == changes.get(name, {}), (name, got)
+    demo = metrics("demo-probes/fps-r816tr-c128n32-e10")
+    c64 = metrics("demo-probes/fps-c64-e10")
+    assert (f"3D head {demo['heads']['3d']['t_mean']:.2f} m, "
+            f"{100 * demo['heads']['3d']['t_mean'] / demo['baseline']['t_mean']:.0f} % of the constant pose, against "
+            f"{c64['heads']['3d']['t_mean']:.1f} m for `fps-c64-e10`") in doc
+    assert (f"fused head {demo['mean']['t_mean']:.2f} / {demo['mean']['t_median']:.2f} m, rotation median "
+            f"{demo['mean']['r_median']:.2f} deg") in doc
+
+    def rate(path):
+        speeds = [float(r["samples_per_s"]) for r in csv.DictReader((runs / path / "epochs.csv").open())]
+        return f"{min(speeds):.0f}-{max(speeds):.0f}"
+    assert (f"ran at {rate('demo-probes/fps-r816tr-c128n32-e10')} samples/s against "
+            f"{rate('demo-probes/fps-c64-e10')} for") in doc
+    probe = json.loads((runs / "demo-probes" / "fps-r816tr-c128n32-e10" / "run.json").read_text())["configs"]["train"]
+    assert probe["epochs"] == 10 and probe["model_overrides"]["sa_neighbours"] == [32, 16]
+    assert probe["model_overrides"]["sa_centroids"] == [128, 32]
 
 
 def test_results_md_gives_the_hyperbolic_branch_wall_times_of_its_study():

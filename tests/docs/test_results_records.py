@@ -413,7 +413,7 @@ def test_the_head_inputs_prose_is_its_records():
 def test_the_3d_branch_machine_is_its_records():
     """"bfloat16 on the 2-core AVX512-BF16 EPYC": every record of the section ran there, in bfloat16."""
     runs = sorted((RUNS / "demo-probes").glob("*/run.json")) + sorted((RUNS / "point-branch").glob("*/run.json"))
-    assert len(runs) == 18
+    assert len(runs) == 19
     for path in runs:
         record = json.loads(path.read_text())
         assert (record["machine"]["cores"], record["machine"]["cpu_model"]) == (2, "AMD EPYC"), path
