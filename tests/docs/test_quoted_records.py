@@ -271,3 +271,31 @@ def test_hypliloc_md_quotes_the_centroid_step_records():
             f"float32 with the AVX2 kernels, and {cpu_step(native, 'bf16')} s against "
             f"{cpu_step(native, 'bf16+c128')} s under bfloat16 autocast") in doc
     assert "ATen AVX2" in (RECORDS / forced).read_text() and "bfloat16 native: yes" in (RECORDS / native).read_text()
+
+
+def test_the_hyperboloid_paragraph_is_its_reports():
+    """numerics.md's reading of the two lorentz_geometry reports: hypgeo's largest float32 `dist` error (all three
+    kinds of pair), geoopt's near-pair errors and its NaN, the along-the-radius ranges, the speed ratios."""
+    doc = (ROOT / "docs" / "numerics.md").read_text()
+    text = " ".join(doc.split("## The hyperboloid beside geoopt's Lorentz", 1)[1].split("<!-- lorentz-geometry", 1)[0]
+                    .split())
+    blocks = []
+    for t in (2, 1):
+        begin, end = f"<!-- lorentz-geometry-threads-{t}:begin -->", f"<!-- lorentz-geometry-threads-{t}:end -->"
+        blocks.append(doc[doc.index(begin):doc.index(end)])
+    for block in blocks:
+        acc = table_rows(block, "Accuracy")
+        ours = [float(r[i]) for r in acc for i in (1, 3, 5)]
+        assert max(ours) < 6e-8
+        near = [r[i] for r in acc for i in (4, 6)]
+        finite = [float(v) for v in near if v != "nan"]
+        assert 0.3 <= min(finite) and max(finite) < 1e4
+        assert [r[0] for r in acc if r[4] == "nan"] == ["10", "12", "15"]
+        rng = {(r[0], r[1]): r[3] for r in table_rows(block, "Range")}
+        assert (rng["float32", "hypgeo"], rng["float64", "hypgeo"]) == ("31.5", "30.5")
+        speed = {r[0]: float(r[2]) / float(r[1]) for r in table_rows(block, "Speed")}
+        assert 18 <= speed["dist"] <= 22 and 6 <= speed["expmap"] <= 8 and 1.0 <= speed["logmap0"] <= 1.2
+    assert "within 6e-8 of the reference at every radius to 15" in text
+    assert "off by 0.3 to 1e3 relative and returns NaN from radius 10" in text
+    assert "to 31.5 (float32) and 30.5 (float64)" in text
+    assert "`dist` takes about 20 times geoopt's time and `expmap` about 7 times" in text
