@@ -26,6 +26,10 @@ Conventions of every op ``op(x, ..., *, c=1.0, dim=-1)``:
   smaller maximum hyperbolic radius. A row with a NaN or infinite coordinate gives a result row that is not all
   finite, and leaves the other rows as they are.
 * Gradients: rows of subnormal coordinates get the gradient of the formula (:func:`hypgeo._norms.norm_grad`).
+
+Not an op, and so not in ``__all__``: ``row_block_size(rows)``, a context manager setting the row blocks in which
+the ops evaluate their per-row float64 sections (``benchmarks/row_blocks.py`` measures the blocks against one
+piece with it; values and input gradients do not depend on it).
 """
 
 from __future__ import annotations
@@ -82,7 +86,6 @@ __all__ = [
     "weighted_midpoint",
     "attention_midpoint",
     "dist2plane",
-    "row_block_size",
 ]
 
 _F64 = torch.float64

@@ -23,11 +23,6 @@ USER_NAMES = {"poincare", "functional", "lorentz", "nn", "distributions", "Poinc
 #: ``lorentz_manifold`` hold one class each, listed as ``hypgeo.PoincareBall`` and ``hypgeo.Lorentz``.
 NOT_LISTED = {"manifold", "lorentz_manifold"}
 
-#: Private modules whose ``__all__`` still lists names: each is another change's file (issue 29, item 6), whose line
-#: ``__all__: list[str] = []`` is yet to be made. Strict: the test of a module fails once it exports nothing, so
-#: that its entry here is removed.
-
-
 def _is_private(dotted: str) -> bool:
     """Whether a dotted name has a component with a leading underscore (a dunder such as ``__all__`` is public)."""
     return any(p.startswith("_") and not (p.startswith("__") and p.endswith("__")) for p in dotted.split("."))
