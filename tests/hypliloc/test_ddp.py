@@ -39,6 +39,9 @@ CHILD = textwrap.dedent(
     # what each replica saw differs (DistributedSampler shards), so equal weights mean gradients were averaged
     torch.save({"model": model.state_dict(), "loss": loss.state_dict(), "world": dist.get_world_size()},
                os.path.join(out, f"rank{rank}.pt"))
+    # both ranks reach the teardown together: a rank tearing gloo down while the other still talks to it was seen
+    # to abort at exit ("terminate called without an active exception", exit -6) in one full-suite run
+    dist.barrier()
     dist.destroy_process_group()
     """
 )
