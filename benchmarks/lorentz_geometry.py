@@ -50,7 +50,6 @@ import argparse
 import dataclasses
 import math
 import statistics
-import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -62,6 +61,8 @@ import hypgeo
 from hypgeo import lorentz
 
 from benchmarks import doc_markers  # the report written into a docs file
+# the ball's benchmark: its mpmath helpers and its forward + backward timer, shared
+from benchmarks.geometry import _mp_sq, _mp_vec, _time_forward_backward
 from benchmarks import timing_cli  # options, report head, printing and writing
 
 # The radii the accuracy table reports (hyperbolic distance from the origin, c = 1).
@@ -180,14 +181,6 @@ def pairs_across(radius: float, n: int, dim: int, gen: torch.Generator,
 
 
 # ---------------------------------------------------------------------------------------------------- references
-def _mp_vec(row: torch.Tensor) -> list:
-    return [mpmath.mpf(float(t)) for t in row.tolist()]
-
-
-def _mp_sq(v: list):
-    return mpmath.fsum(t * t for t in v)
-
-
 def _digits_for(r: float, base: int) -> int:
     """Decimal digits that leave ``base`` after the chord's cancellation at radius ``r`` (see the module)."""
     return base + math.ceil(2 * r / math.log(10)) + 2
@@ -374,14 +367,6 @@ def _speed_call(ops: Callable[[str], Callable[..., torch.Tensor]], op: str,
     names = {"dist": ("x", "y"), "expmap0": ("u",), "logmap0": ("x",), "expmap": ("x", "v")}[op]
     fn = ops(op)
     return lambda: fn(*(t[k] for k in names))
-
-
-def _time_forward_backward(fn: Callable[[], torch.Tensor], leaves: Sequence[torch.Tensor]) -> float:
-    for leaf in leaves:
-        leaf.grad = None
-    start = time.perf_counter()
-    fn().sum().backward()
-    return time.perf_counter() - start
 
 
 def speed_table(cfg: BenchConfig) -> list[dict]:

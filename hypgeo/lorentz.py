@@ -709,13 +709,7 @@ def proju(x: torch.Tensor, u: torch.Tensor, *, c: float | torch.Tensor = 1.0, di
         ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
             broadcast.
     """
-    cv = as_curvature(c)
-    xs, us = _space(x, dim).double(), _space(u, dim).double()
-    _check_pair(x, u, dim, "proju")
-    nx = _norm64(xs, dim, x.dtype)
-    x0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device) / cv.sqrt_c, nx)
-    cxu = cv.c * (torch.sum(xs * us, dim=dim, keepdim=True) - x0 * u.narrow(dim, 0, 1).double())
-    return _tangent_at(xs, nx, us + cxu * xs, cv, torch.promote_types(x.dtype, u.dtype), dim)
+    return _ambient_to_tangent(x, u, c, dim, -1.0, "proju")
 
 
 def egrad2rgrad(x: torch.Tensor, g: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:
@@ -744,13 +738,22 @@ def egrad2rgrad(x: torch.Tensor, g: torch.Tensor, *, c: float | torch.Tensor = 1
         ValueError: ``c`` not finite or <= 0, fewer than 2 coordinates along ``dim``, or shapes that do not
             broadcast.
     """
+    return _ambient_to_tangent(x, g, c, dim, 1.0, "egrad2rgrad")
+
+
+def _ambient_to_tangent(x: torch.Tensor, u: torch.Tensor, c: float | torch.Tensor, dim: int, time_sign: float,
+                        op: str) -> torch.Tensor:
+    r"""The float64 body of :func:`proju` (``time_sign = -1``: :math:`c\langle x, u\rangle_L` with the Minkowski
+    sign on :math:`u_0`) and :func:`egrad2rgrad` (``time_sign = +1``: the metric flip of :math:`g_0` folded into
+    the same product): :math:`u_{1:} + c\,(\langle x_{1:}, u_{1:}\rangle + s\, x_0 u_0)\, x_{1:}`, returned as a
+    tangent vector at ``x`` (:func:`_tangent_at`)."""
     cv = as_curvature(c)
-    xs, gs = _space(x, dim).double(), _space(g, dim).double()
-    _check_pair(x, g, dim, "egrad2rgrad")
+    xs, us = _space(x, dim).double(), _space(u, dim).double()
+    _check_pair(x, u, dim, op)
     nx = _norm64(xs, dim, x.dtype)
     x0 = torch.hypot(torch.ones((), dtype=torch.float64, device=xs.device) / cv.sqrt_c, nx)
-    cxh = cv.c * (torch.sum(xs * gs, dim=dim, keepdim=True) + x0 * g.narrow(dim, 0, 1).double())
-    return _tangent_at(xs, nx, gs + cxh * xs, cv, torch.promote_types(x.dtype, g.dtype), dim)
+    cxu = cv.c * (torch.sum(xs * us, dim=dim, keepdim=True) + time_sign * (x0 * u.narrow(dim, 0, 1).double()))
+    return _tangent_at(xs, nx, us + cxu * xs, cv, torch.promote_types(x.dtype, u.dtype), dim)
 
 
 def expmap(x: torch.Tensor, v: torch.Tensor, *, c: float | torch.Tensor = 1.0, dim: int = -1) -> torch.Tensor:

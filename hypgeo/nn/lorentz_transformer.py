@@ -28,9 +28,9 @@ from hypgeo.nn.attention import masked_softmax
 from hypgeo.nn.lorentz_linear import LorentzLinear
 from hypgeo.nn.lorentz_norm import LorentzBatchNorm
 from hypgeo.nn.maps import Curvature
+from hypgeo.nn.transformer import ACTIVATIONS  # the ball's feed-forward nonlinearities, the same table
 
 __all__ = [
-    "LORENTZ_ACTIVATIONS",
     "LORENTZ_NORMS",
     "LorentzMultiheadAttention",
     "LorentzResidual",
@@ -39,8 +39,6 @@ __all__ = [
     "LorentzTransformer",
 ]
 
-#: Nonlinearities of :class:`LorentzFeedForward`, applied to the space part.
-LORENTZ_ACTIVATIONS = {"gelu": torch.nn.functional.gelu, "relu": torch.relu, "tanh": torch.tanh}
 #: Normalisations of :class:`LorentzTransformerLayer`.
 LORENTZ_NORMS = (None, "batch")
 
@@ -185,7 +183,7 @@ class LorentzFeedForward(nn.Module):
         super().__init__()
         self.dim = positive_int("dim", dim)
         self.hidden = 4 * dim if hidden is None else positive_int("hidden", hidden)
-        self.activation = one_of("activation", activation, sorted(LORENTZ_ACTIVATIONS), "activation")
+        self.activation = one_of("activation", activation, sorted(ACTIVATIONS), "activation")
         self.curvature = Curvature(c)
         self.fc1 = LorentzLinear(dim, self.hidden, c=c, bias=bias)
         self.fc2 = LorentzLinear(self.hidden, dim, c=c, bias=bias)
@@ -193,7 +191,7 @@ class LorentzFeedForward(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         check_lorentz_width(x, self.dim)
         h = self.fc1(x)
-        act = LORENTZ_ACTIVATIONS[self.activation]
+        act = ACTIVATIONS[self.activation]
         return self.fc2(lorentz.from_space(act(h[..., 1:]), c=self.curvature()))
 
     def extra_repr(self) -> str:
